@@ -1,0 +1,1 @@
+"""Package data: robot URDFs and the shipped default checkpoints."""

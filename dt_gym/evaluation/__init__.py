@@ -1,0 +1,1 @@
+"""Evaluation: success statistics, closed-loop evaluation of policy variants, videos and plots."""

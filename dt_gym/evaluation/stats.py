@@ -1,0 +1,34 @@
+"""Success-rate statistics: Wilson score intervals (well behaved at 0% and 100%, unlike the normal
+approximation) and a one-line formatter used by every table."""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["wilson_interval", "format_rate"]
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson score interval for a binomial proportion (default 95%). Returns ``(low, high)`` in [0, 1].
+
+    Example:
+        >>> lo, hi = wilson_interval(95, 100)
+        >>> round(lo, 3), round(hi, 3)
+        (0.888, 0.978)
+    """
+    if n < 0 or successes < 0 or successes > n:
+        raise ValueError(f"wilson_interval: need 0 <= successes <= n, got {successes}/{n}")
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def format_rate(successes: int, n: int) -> str:
+    """``'95.0% [88.8, 97.8] (95/100)'``: rate, Wilson 95% interval in percent, counts."""
+    lo, hi = wilson_interval(successes, n)
+    rate = 100.0 * successes / n if n else float("nan")
+    return f"{rate:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}] ({successes}/{n})"

@@ -1,0 +1,1 @@
+"""Gymnasium wrappers, installed as ``dt_gym.wrappers``."""

@@ -1,0 +1,1 @@
+"""Vector-env twins of the wrappers."""
