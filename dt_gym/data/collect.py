@@ -1,0 +1,163 @@
+"""Record episodes of a registered env driven by its privileged expert (``dt-gym collect``).
+
+Observations are recorded exactly as a learned policy sees them (through ``env.step``), together with the
+``info`` fields the labels need (``ee_pose_base``, ``base_pose``). Episodes are written as they finish, so an
+interrupted run keeps its work. ``workers > 1`` runs seeds in parallel processes (one env each).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from dt_gym.data.episode import Episode
+from dt_gym.data.experts import ExpertNoise
+from dt_gym.data.hdf5 import EpisodeWriter
+
+__all__ = ["record_episode", "collect_episodes", "CollectSummary"]
+
+
+@dataclass
+class CollectSummary:
+    path: Path
+    episodes: int
+    successes: int
+    steps: int
+
+    @property
+    def success_rate(self) -> float:
+        return self.successes / max(self.episodes, 1)
+
+
+def record_episode(env, act: Callable[[dict, dict], np.ndarray], seed: int, done: Callable[[], bool] | None = None,
+                   max_steps: int | None = None, meta: dict | None = None) -> Episode:
+    """Run one episode of ``env`` (a gymnasium env) with ``act(obs, info) -> action`` and record it.
+
+    The episode ends on ``terminated`` or ``truncated``, when ``done()`` returns True, or after ``max_steps``.
+    """
+    obs, info = env.reset(seed=seed)
+    rec = {k: [] for k in ("state", "head_rgb", "wrist_rgb", "ee_pose_base", "base_pose")}
+    steps = {k: [] for k in ("actions", "success", "terminated", "truncated", "rewards")}
+
+    def observe(o, inf):
+        for k in ("state", "head_rgb", "wrist_rgb"):
+            if k in o:
+                rec[k].append(np.asarray(o[k]))
+        rec["ee_pose_base"].append(np.asarray(inf["ee_pose_base"], dtype=np.float64))
+        rec["base_pose"].append(np.asarray(inf["base_pose"], dtype=np.float64))
+
+    observe(obs, info)
+    instruction = str(info.get("instruction", getattr(env.unwrapped, "instruction", "")))
+    task = str(info.get("task", ""))
+    t = 0
+    while True:
+        a = np.asarray(act(obs, info), dtype=np.float32)
+        obs, reward, terminated, truncated, info = env.step(a)
+        observe(obs, info)
+        steps["actions"].append(a)
+        steps["success"].append(bool(info.get("is_success", False)))
+        steps["terminated"].append(bool(terminated))
+        steps["truncated"].append(bool(truncated))
+        steps["rewards"].append(float(reward))
+        t += 1
+        if terminated or truncated or (done is not None and done()) or (max_steps is not None and t >= max_steps):
+            break
+    arrays = {k: np.stack(v) for k, v in rec.items() if v}
+    return Episode(
+        state=arrays["state"].astype(np.float32),
+        head_rgb=arrays.get("head_rgb"),
+        wrist_rgb=arrays.get("wrist_rgb"),
+        ee_pose_base=arrays["ee_pose_base"],
+        base_pose=arrays["base_pose"],
+        actions=np.stack(steps["actions"]),
+        success=np.asarray(steps["success"]),
+        terminated=np.asarray(steps["terminated"]),
+        truncated=np.asarray(steps["truncated"]),
+        rewards=np.asarray(steps["rewards"], dtype=np.float32),
+        instruction=instruction,
+        task=task,
+        meta={"seed": int(seed), **(meta or {})},
+    ).validate(where=f"episode seed {seed}")
+
+
+def _make_env(env_id: str, env_kwargs: dict):
+    import gymnasium as gym
+
+    import dt_gym  # noqa: F401  (registers the ids in a fresh worker process)
+
+    return gym.make(env_id, **env_kwargs)
+
+
+def _expert_episode(env, seed: int, noise: ExpertNoise) -> Episode:
+    if not hasattr(env.unwrapped, "make_expert"):
+        raise TypeError(f"{env.unwrapped.__class__.__name__} has no scripted expert (make_expert)")
+    holder = {}  # the expert is made on the first act(), i.e. after record_episode's reset
+
+
+    def act(obs, info):
+        if "expert" not in holder:
+            holder["expert"] = env.unwrapped.make_expert(noise=noise, seed=seed)
+        return holder["expert"].act(obs, info)
+
+    def done():
+        return "expert" in holder and holder["expert"].done
+
+    return record_episode(env, act, seed, done=done, meta={"noise": noise.to_dict(), "source": "expert"})
+
+
+_WORKER_ENV = {}
+
+
+def _worker(args) -> Episode:
+    env_id, env_kwargs, seed, noise = args
+    key = (env_id, repr(sorted(env_kwargs.items())))
+    if key not in _WORKER_ENV:
+        _WORKER_ENV[key] = _make_env(env_id, env_kwargs)
+    return _expert_episode(_WORKER_ENV[key], seed, noise)
+
+
+def collect_episodes(env_id: str, num_episodes: int, out: str | Path, noise: ExpertNoise | None = None,
+                     seed: int = 0, env_kwargs: dict | None = None, workers: int = 1, overwrite: bool = False,
+                     progress: bool = True) -> CollectSummary:
+    """Record ``num_episodes`` expert episodes with seeds ``seed, seed + 1, ...`` into ``out`` (HDF5 + JSON)."""
+    if num_episodes < 1:
+        raise ValueError(f"collect_episodes: num_episodes must be >= 1, got {num_episodes}")
+    noise = noise or ExpertNoise()
+    env_kwargs = dict(env_kwargs or {})
+    probe = _make_env(env_id, env_kwargs)
+    spec = probe.spec
+    embodiment = getattr(probe.unwrapped, "embodiment", None)
+    env_info = {"env_id": env_id, "env_kwargs": env_kwargs,
+                "max_episode_steps": getattr(spec, "max_episode_steps", None)}
+    layout = embodiment.layout() if embodiment is not None else {}
+    seeds = [seed + i for i in range(num_episodes)]
+    successes = steps = 0
+    bar = tqdm(total=num_episodes, desc=f"collect {env_id}", disable=not progress, unit="ep")
+    with EpisodeWriter(out, env_info, layout, overwrite=overwrite) as writer:
+        if workers <= 1:
+            episodes = (_expert_episode(probe, s, noise) for s in seeds)
+            pool = None
+        else:
+            probe.close()
+            pool = mp.get_context("spawn").Pool(workers)
+            episodes = pool.imap(_worker, [(env_id, env_kwargs, s, noise) for s in seeds])
+        try:
+            for ep in episodes:
+                writer.add(ep)
+                successes += ep.is_success
+                steps += ep.num_steps
+                bar.update(1)
+                bar.set_postfix(success=f"{successes}/{bar.n}")
+        finally:
+            if pool is not None:
+                pool.close()
+                pool.join()
+            bar.close()
+    if workers <= 1:
+        probe.close()
+    return CollectSummary(Path(out), num_episodes, successes, steps)
