@@ -1,0 +1,271 @@
+"""The one training loop both stages use: AdamW + warmup/cosine, EMA weights, validation, early stopping,
+resumable state, tqdm progress, and DDP through ``torchrun`` (gloo on CPU, nccl on GPU).
+
+A model plugs in by providing ``compute_loss(batch) -> {"loss": scalar, ...}`` and ``save_pretrained(dir)``.
+The loop never looks inside the batch except to move tensors to the device and to apply image augmentation.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+import random
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from torch.utils.data import DataLoader, Dataset
+from tqdm.auto import tqdm
+
+__all__ = ["TrainConfig", "TrainResult", "train", "seed_everything", "random_shift", "distributed_context"]
+
+
+@dataclass
+class TrainConfig:
+    steps: int = 2000  # optimizer steps (the budget; identical across ablation variants)
+    batch_size: int = 64  # global batch size (split across DDP ranks)
+    lr: float = 3e-4  # peak learning rate
+    weight_decay: float = 1e-4  # AdamW weight decay
+    warmup_steps: int = 100  # linear warmup, then cosine decay to lr * min_lr_ratio
+    min_lr_ratio: float = 0.05
+    grad_clip: float = 1.0  # global grad-norm clip (0 disables)
+    ema_decay: float = 0.995  # EMA of the weights, used for validation and saving (0 disables)
+    val_every: int = 200  # validate (and maybe checkpoint) every this many steps
+    patience: int = 0  # early stopping: stop after this many validations without improvement (0 = never)
+    image_shift: int = 4  # random-shift augmentation in pixels (DrQ-style pad + crop); 0 disables
+    seed: int = 0
+    num_workers: int = 0  # DataLoader workers (0 is fastest for in-memory windows on 2 cores)
+    log_every: int = 20
+
+    def __post_init__(self):
+        if self.steps < 1 or self.batch_size < 1:
+            raise ValueError("TrainConfig: steps and batch_size must be >= 1")
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise ValueError(f"TrainConfig.ema_decay must be in [0, 1), got {self.ema_decay}")
+        if self.lr <= 0 or self.val_every < 1 or self.image_shift < 0:
+            raise ValueError("TrainConfig: lr > 0, val_every >= 1, image_shift >= 0 required")
+
+
+@dataclass
+class TrainResult:
+    steps: int
+    best_val_loss: float
+    final_train_loss: float
+    history: list[dict]
+    seconds: float
+    stopped_early: bool
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def random_shift(images: torch.Tensor, pad: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Random translation by up to ``pad`` pixels of ``(B, H, W, C)`` images (edge-replicate pad + crop)."""
+    if pad <= 0:
+        return images
+    B, H, W, C = images.shape
+    x = images.permute(0, 3, 1, 2).float()
+    x = nn.functional.pad(x, (pad, pad, pad, pad), mode="replicate")
+    dx = torch.randint(0, 2 * pad + 1, (B,), generator=generator)
+    dy = torch.randint(0, 2 * pad + 1, (B,), generator=generator)
+    rows = (dy[:, None] + torch.arange(H)[None, :])[:, None, :, None].expand(B, C, H, W + 2 * pad)
+    x = torch.gather(x, 2, rows)
+    cols = (dx[:, None] + torch.arange(W)[None, :])[:, None, None, :].expand(B, C, H, W)
+    x = torch.gather(x, 3, cols)
+    return x.permute(0, 2, 3, 1).to(images.dtype)
+
+
+@dataclass
+class _Dist:
+    rank: int = 0
+    world_size: int = 1
+    local_rank: int = 0
+
+    @property
+    def enabled(self) -> bool:
+        return self.world_size > 1
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+
+def distributed_context() -> _Dist:
+    """Initialise torch.distributed when launched by ``torchrun`` (WORLD_SIZE > 1); gloo on CPU."""
+    ws = int(os.environ.get("WORLD_SIZE", "1"))
+    if ws <= 1:
+        return _Dist()
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return _Dist(dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", "0")))
+
+
+class _LossModule(nn.Module):
+    """Wrap ``model.compute_loss`` as ``forward`` so DDP's gradient hooks see the call."""
+
+    def __init__(self, model: nn.Module):
+        super().__init__()
+        self.model = model
+
+    def forward(self, batch: dict) -> dict:
+        return self.model.compute_loss(batch)
+
+
+def _to_device(batch: dict, device: torch.device) -> dict:
+    return {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
+
+
+def _lr_at(step: int, cfg: TrainConfig) -> float:
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    frac = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
+    return cfg.lr * (cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0))))
+
+
+@torch.no_grad()
+def _validate(model: nn.Module, loader: DataLoader, device: torch.device) -> dict[str, float]:
+    model.eval()
+    sums: dict[str, float] = {}
+    n = 0
+    gen = torch.Generator().manual_seed(1234)  # fixed noise/time draws: comparable across validations
+    state = torch.get_rng_state()
+    torch.manual_seed(int(torch.randint(0, 2**31 - 1, (1,), generator=gen)))
+    for batch in loader:
+        out = model.compute_loss(_to_device(batch, device))
+        b = len(batch["state"])
+        for k, v in out.items():
+            sums[k] = sums.get(k, 0.0) + float(v) * b
+        n += b
+    torch.set_rng_state(state)
+    model.train()
+    return {k: v / max(n, 1) for k, v in sums.items()}
+
+
+def train(model: nn.Module, train_set: Dataset, val_set: Dataset | None, cfg: TrainConfig, out_dir: str | Path,
+          resume: bool = False, device: str | torch.device = "cpu", progress: bool = True,
+          on_validate: Callable[[int, dict], None] | None = None) -> TrainResult:
+    """Train ``model`` and save its best (EMA) weights to ``out_dir`` with ``model.save_pretrained``.
+
+    ``out_dir/train_state.pt`` holds optimizer, schedule, EMA and RNG state; ``resume=True`` continues from it.
+    ``out_dir/metrics.jsonl`` logs every validation. Under ``torchrun`` only rank 0 writes.
+    """
+    dist_ctx = distributed_context()
+    device = torch.device(device)
+    out = Path(out_dir)
+    seed_everything(cfg.seed + dist_ctx.rank)
+    model.to(device).train()
+    ema = copy.deepcopy(model).eval() if cfg.ema_decay > 0 else model
+    for p in ema.parameters():
+        p.requires_grad_(False)
+    wrapped: nn.Module = _LossModule(model)
+    if dist_ctx.enabled:
+        wrapped = nn.parallel.DistributedDataParallel(wrapped)
+    decay, no_decay = [], []
+    for name, p in model.named_parameters():
+        (no_decay if p.ndim < 2 or "pos" in name or "embed" in name else decay).append(p)
+    opt = torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay},
+                             {"params": no_decay, "weight_decay": 0.0}], lr=cfg.lr)
+    sampler = None
+    per_rank = max(1, cfg.batch_size // dist_ctx.world_size)
+    if dist_ctx.enabled:
+        sampler = torch.utils.data.DistributedSampler(train_set, seed=cfg.seed, drop_last=True)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    loader = DataLoader(train_set, batch_size=per_rank, shuffle=sampler is None, sampler=sampler, drop_last=True,
+                        num_workers=cfg.num_workers, generator=gen)
+    if len(loader) == 0:
+        raise ValueError(f"train: {len(train_set)} training windows are fewer than one batch of {per_rank}")
+    val_loader = DataLoader(val_set, batch_size=per_rank, shuffle=False) if val_set is not None else None
+    step, best, bad_vals, history = 0, math.inf, 0, []
+    state_path = out / "train_state.pt"
+    if resume and state_path.is_file():
+        st = torch.load(state_path, weights_only=False)
+        model.load_state_dict(st["model"])
+        ema.load_state_dict(st["ema"])
+        opt.load_state_dict(st["opt"])
+        step, best, bad_vals, history = st["step"], st["best"], st["bad_vals"], st["history"]
+        torch.set_rng_state(st["torch_rng"])
+    aug_gen = torch.Generator().manual_seed(cfg.seed + 7919 * (dist_ctx.rank + 1) + step)
+    t0, last_loss, stopped = time.time(), math.nan, False
+    bar = tqdm(total=cfg.steps, initial=step, desc="train", disable=not (progress and dist_ctx.is_main))
+    # Each epoch's order comes from (seed, epoch) alone, so a resumed run replays the same batches exactly.
+    epoch, skip = divmod(step, len(loader))
+    while step < cfg.steps and not stopped:
+        gen.manual_seed(cfg.seed * 1_000_003 + epoch)
+        if sampler is not None:
+            sampler.set_epoch(epoch)
+        epoch += 1
+        for batch in loader:
+            if skip:
+                skip -= 1
+                continue
+            if step >= cfg.steps:
+                break
+            if cfg.image_shift:
+                for k in ("head_rgb", "wrist_rgb"):
+                    if k in batch:
+                        batch[k] = random_shift(batch[k], cfg.image_shift, aug_gen)
+            for g in opt.param_groups:
+                g["lr"] = _lr_at(step, cfg)
+            losses = wrapped(_to_device(batch, device))
+            loss = losses["loss"]
+            if not torch.isfinite(loss):
+                raise FloatingPointError(f"train: non-finite loss {float(loss)} at step {step}")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if cfg.grad_clip > 0:
+                nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            opt.step()
+            if ema is not model:
+                with torch.no_grad():
+                    d = min(cfg.ema_decay, (1 + step) / (10 + step))  # fast EMA start
+                    for pe, pm in zip(ema.parameters(), model.parameters()):
+                        pe.lerp_(pm, 1 - d)
+                    for be, bm in zip(ema.buffers(), model.buffers()):
+                        be.copy_(bm)
+            step += 1
+            last_loss = float(loss.detach())
+            bar.update(1)
+            if step % cfg.log_every == 0:
+                bar.set_postfix(loss=f"{last_loss:.4f}")
+            if step % cfg.val_every == 0 or step == cfg.steps:
+                val = _validate(ema, val_loader, device) if val_loader is not None else {"loss": last_loss}
+                rec = {"step": step, "train_loss": last_loss, **{f"val_{k}": v for k, v in val.items()},
+                       "lr": _lr_at(step - 1, cfg), "seconds": round(time.time() - t0, 1)}
+                history.append(rec)
+                improved = val["loss"] < best
+                if improved:
+                    best, bad_vals = val["loss"], 0
+                else:
+                    bad_vals += 1
+                if dist_ctx.is_main:
+                    out.mkdir(parents=True, exist_ok=True)
+                    with open(out / "metrics.jsonl", "a") as f:
+                        f.write(json.dumps(rec) + "\n")
+                    if improved:
+                        ema.save_pretrained(out)
+                    torch.save({"model": model.state_dict(), "ema": ema.state_dict(), "opt": opt.state_dict(),
+                                "step": step, "best": best, "bad_vals": bad_vals, "history": history,
+                                "torch_rng": torch.get_rng_state(),
+                                "config": asdict(cfg)}, state_path)
+                if on_validate is not None:
+                    on_validate(step, rec)
+                if cfg.patience and bad_vals >= cfg.patience:
+                    stopped = True
+                    break
+    bar.close()
+    if dist_ctx.enabled:
+        import torch.distributed as dist
+
+        dist.barrier()
+    return TrainResult(step, best, last_loss, history, time.time() - t0, stopped)

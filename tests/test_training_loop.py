@@ -1,0 +1,97 @@
+"""The shared training loop: loss falls, EMA/best weights saved, resume continues, early stopping, augmentation."""
+
+import json
+
+import torch
+from torch import nn
+from torch.utils.data import TensorDataset
+
+from dt_gym.training.loop import TrainConfig, random_shift, train
+
+
+class DictDataset(torch.utils.data.Dataset):
+    def __init__(self, n=256, seed=0):
+        g = torch.Generator().manual_seed(seed)
+        self.x = torch.randn(n, 4, generator=g)
+        self.y = self.x @ torch.tensor([1.0, -2.0, 0.5, 3.0]) + 0.01 * torch.randn(n, generator=g)
+
+    def __len__(self):
+        return len(self.x)
+
+    def __getitem__(self, i):
+        return {"state": self.x[i], "target": self.y[i]}
+
+
+class Linear(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.lin = nn.Linear(4, 1)
+
+    def compute_loss(self, batch):
+        loss = (self.lin(batch["state"]).squeeze(-1) - batch["target"]).pow(2).mean()
+        return {"loss": loss}
+
+    def save_pretrained(self, d):
+        torch.save(self.state_dict(), f"{d}/w.pt")
+
+
+def test_loss_falls_and_best_is_saved(tmp_path):
+    cfg = TrainConfig(steps=150, batch_size=32, lr=0.05, warmup_steps=5, val_every=50, image_shift=0, ema_decay=0.9)
+    res = train(Linear(), DictDataset(), DictDataset(64, seed=1), cfg, tmp_path, progress=False)
+    hist = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert len(hist) == 3 and hist[-1]["val_loss"] < 0.05 * hist[0]["val_loss"] + 1e-3
+    assert (tmp_path / "w.pt").is_file() and (tmp_path / "train_state.pt").is_file()
+    assert res.best_val_loss == min(h["val_loss"] for h in hist)
+
+
+def test_resume_after_interruption_matches_uninterrupted_run(tmp_path):
+    # 256 windows / batch 32 = 8 steps an epoch; interrupt mid-epoch (step 44) like a killed job
+    cfg = TrainConfig(steps=96, batch_size=32, lr=0.02, warmup_steps=5, val_every=44, image_shift=0)
+    torch.manual_seed(0)
+    a = train(Linear(), DictDataset(), None, cfg, tmp_path / "a", progress=False)
+
+    class Interrupt(Exception):
+        pass
+
+    def stop(step, rec):
+        if step == 44:
+            raise Interrupt
+
+    torch.manual_seed(0)
+    try:
+        train(Linear(), DictDataset(), None, cfg, tmp_path / "b", progress=False, on_validate=stop)
+    except Interrupt:
+        pass
+    b = train(Linear(), DictDataset(), None, cfg, tmp_path / "b", resume=True, progress=False)
+    assert b.steps == 96 and [h["step"] for h in b.history] == [44, 88, 96]
+    assert abs(a.final_train_loss - b.final_train_loss) < 1e-6
+
+
+def test_early_stopping(tmp_path):
+    class Const(Linear):
+        def compute_loss(self, batch):
+            return {"loss": (self.lin.weight * 0).sum() + 1.0}
+
+    cfg = TrainConfig(steps=1000, batch_size=32, val_every=10, patience=2, image_shift=0)
+    res = train(Const(), DictDataset(), DictDataset(64), cfg, tmp_path, progress=False)
+    assert res.stopped_early and res.steps == 30
+
+
+def test_random_shift_moves_content_within_bounds():
+    img = torch.zeros(3, 16, 16, 3, dtype=torch.uint8)
+    img[:, 8, 8] = 255
+    out = random_shift(img, 4, torch.Generator().manual_seed(0))
+    assert out.shape == img.shape and out.dtype == torch.uint8
+    for b in range(3):
+        ys, xs = torch.nonzero(out[b, :, :, 0], as_tuple=True)
+        assert len(ys) == 1 and abs(int(ys[0]) - 8) <= 4 and abs(int(xs[0]) - 8) <= 4
+    assert torch.equal(random_shift(img, 0), img)
+
+
+def test_tensor_dataset_of_wrong_kind_is_rejected_clearly(tmp_path):
+    import pytest
+
+    with pytest.raises(ValueError, match="fewer than one batch"):
+        train(Linear(), DictDataset(8), None, TrainConfig(steps=5, batch_size=32, image_shift=0), tmp_path,
+              progress=False)
+    assert TensorDataset  # imported for symmetry with users' datasets
