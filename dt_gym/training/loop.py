@@ -64,7 +64,7 @@ class TrainResult:
 
 def seed_everything(seed: int) -> None:
     random.seed(seed)
-    np.random.seed(seed)
+    np.random.seed(seed)  # noqa: NPY002  (third-party code may still use the legacy global RNG)
     torch.manual_seed(seed)
 
 
