@@ -1,1 +1,5 @@
-"""refine"""
+"""Search-predict-score refinement: AR(1) candidates, trajectory/smoothness scores, the refiner, oracle."""
+
+from dt_gym.refine.refiner import RefineResult, RefinerConfig, TrajectoryRefiner
+
+__all__ = ["RefinerConfig", "RefineResult", "TrajectoryRefiner"]

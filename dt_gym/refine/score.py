@@ -1,0 +1,66 @@
+"""Candidate scores: planned-vs-predicted trajectory agreement and action smoothness.
+
+The paper's refinement objective (Eq. refinement_objective) is
+
+    a* = argmax_a  lambda * S_traj(a) + (1 - lambda) * eta * S_smooth(a),      lambda = 0.5, eta = 1e-3,
+
+and leaves S_traj and S_smooth to its supplement. dt_gym defines them as follows (both are <= 0, higher is
+better, so the argmax picks the best agreement):
+
+    S_traj(a)   = -(1/H) * sum_h [ ||p~_h(a) - p^_h||_2  +  w_rot * theta(q~_h(a), q^_h) ]
+    S_smooth(a) = -(1/H) * [ ||a_0 - a_prev||_2^2 + sum_{h=1}^{H-1} ||a_h - a_{h-1}||_2^2 ]
+
+where ``p~, q~`` is the world model's predicted trajectory of candidate ``a``, ``p^, q^`` the planned one (both in
+``B_t``), ``theta`` the geodesic angle (radians) between unit quaternions, ``w_rot`` converts radians to metres
+(default 0.1 m/rad: a 10-degree error weighs like 17 mm), and ``a_prev`` is the last executed action (the join
+with the previous chunk; the first term is dropped when there is none). Actions are in the env's normalized
+units. S_traj is in metres.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from dt_gym.geometry_torch import quat_angle, quat_normalize
+
+__all__ = ["trajectory_agreement", "smoothness", "combined_score"]
+
+
+def trajectory_agreement(predicted: torch.Tensor, planned: torch.Tensor, rot_weight: float = 0.1,
+                         valid: torch.Tensor | None = None) -> torch.Tensor:
+    """``S_traj``: ``(B, N, H, 7)`` predictions vs the ``(B, H, 7)`` plan -> ``(B, N)`` scores (metres, <= 0).
+
+    ``valid`` (``(B, H)`` bool) restricts the mean to planned waypoints that exist.
+    """
+    if predicted.dim() != 4 or predicted.shape[-1] != 7:
+        raise ValueError(f"trajectory_agreement: predicted must be (B, N, H, 7), got {tuple(predicted.shape)}")
+    if planned.shape != (predicted.shape[0], predicted.shape[2], 7):
+        raise ValueError(f"trajectory_agreement: planned must be {(predicted.shape[0], predicted.shape[2], 7)}, "
+                         f"got {tuple(planned.shape)}")
+    plan = planned[:, None]
+    pos_err = (predicted[..., :3] - plan[..., :3]).norm(dim=-1)  # (B, N, H)
+    rot_err = quat_angle(quat_normalize(predicted[..., 3:]), quat_normalize(plan[..., 3:]))
+    per_step = pos_err + rot_weight * rot_err
+    if valid is None:
+        return -per_step.mean(-1)
+    w = valid[:, None].to(per_step.dtype)
+    return -(per_step * w).sum(-1) / w.sum(-1).clamp_min(1.0)
+
+
+def smoothness(candidates: torch.Tensor, prev_action: torch.Tensor | None = None) -> torch.Tensor:
+    """``S_smooth``: ``(B, N, H, A)`` candidates (and ``(B, A)`` last executed actions) -> ``(B, N)`` (<= 0)."""
+    if candidates.dim() != 4:
+        raise ValueError(f"smoothness: candidates must be (B, N, H, A), got {tuple(candidates.shape)}")
+    H = candidates.shape[2]
+    jumps = (candidates[:, :, 1:] - candidates[:, :, :-1]).pow(2).sum((-1, -2))
+    if prev_action is not None:
+        if prev_action.shape != (candidates.shape[0], candidates.shape[-1]):
+            raise ValueError(f"smoothness: prev_action must be {(candidates.shape[0], candidates.shape[-1])}, "
+                             f"got {tuple(prev_action.shape)}")
+        jumps = jumps + (candidates[:, :, 0] - prev_action[:, None]).pow(2).sum(-1)
+    return -jumps / H
+
+
+def combined_score(s_traj: torch.Tensor, s_smooth: torch.Tensor, lam: float = 0.5, eta: float = 1e-3) -> torch.Tensor:
+    """``lambda * S_traj + (1 - lambda) * eta * S_smooth`` (paper Eq. refinement_objective)."""
+    return lam * s_traj + (1.0 - lam) * eta * s_smooth
