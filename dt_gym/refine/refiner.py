@@ -130,7 +130,7 @@ class TrajectoryRefiner:
         self.generator.manual_seed(self.config.seed if seed is None else seed)
 
     @torch.no_grad()
-    def refine(self, obs: Mapping, actions, plan=None, prev_action=None,
+    def refine(self, obs: Mapping, actions, plan=None, prev_action=None, prev_valid=None,
                oracle: Callable[[torch.Tensor], torch.Tensor] | None = None) -> RefineResult:
         """Pick the candidate whose predicted trajectory best matches ``plan``.
 
@@ -140,6 +140,7 @@ class TrajectoryRefiner:
             actions: ``(B, H, A)`` proposed chunks in the env's action space.
             plan: ``(B, H, 7)`` planned trajectories in ``B_t`` (required unless selection is original/random).
             prev_action: ``(B, A)`` last executed actions for the smoothness join, or None.
+            prev_valid: ``(B,)`` bool, which envs have a previous action (default: all, if prev_action is given).
             oracle: for selection="oracle": ``candidates (B, N, H, A) -> true trajectories (B, N, H, 7)``.
         """
         cfg = self.config
@@ -182,7 +183,8 @@ class TrajectoryRefiner:
         t_pred = time.perf_counter() - t1
         s_traj = trajectory_agreement(pred, plan, cfg.rot_weight)
         prev = None if prev_action is None else _as_tensor(prev_action, torch.float32)
-        s_smooth = smoothness(cand, prev)
+        valid = None if prev_valid is None else _as_tensor(prev_valid, torch.bool)
+        s_smooth = smoothness(cand, prev, valid)
         scores = combined_score(s_traj, s_smooth, cfg.lam, cfg.eta)
         idx = scores.argmax(dim=1)
         chosen = cand[torch.arange(B), idx]

@@ -47,8 +47,12 @@ def trajectory_agreement(predicted: torch.Tensor, planned: torch.Tensor, rot_wei
     return -(per_step * w).sum(-1) / w.sum(-1).clamp_min(1.0)
 
 
-def smoothness(candidates: torch.Tensor, prev_action: torch.Tensor | None = None) -> torch.Tensor:
-    """``S_smooth``: ``(B, N, H, A)`` candidates (and ``(B, A)`` last executed actions) -> ``(B, N)`` (<= 0)."""
+def smoothness(candidates: torch.Tensor, prev_action: torch.Tensor | None = None,
+               prev_valid: torch.Tensor | None = None) -> torch.Tensor:
+    """``S_smooth``: ``(B, N, H, A)`` candidates (and ``(B, A)`` last executed actions) -> ``(B, N)`` (<= 0).
+
+    ``prev_valid`` (``(B,)`` bool) marks envs that have a previous action (a fresh episode has none).
+    """
     if candidates.dim() != 4:
         raise ValueError(f"smoothness: candidates must be (B, N, H, A), got {tuple(candidates.shape)}")
     H = candidates.shape[2]
@@ -57,7 +61,10 @@ def smoothness(candidates: torch.Tensor, prev_action: torch.Tensor | None = None
         if prev_action.shape != (candidates.shape[0], candidates.shape[-1]):
             raise ValueError(f"smoothness: prev_action must be {(candidates.shape[0], candidates.shape[-1])}, "
                              f"got {tuple(prev_action.shape)}")
-        jumps = jumps + (candidates[:, :, 0] - prev_action[:, None]).pow(2).sum(-1)
+        join = (candidates[:, :, 0] - prev_action[:, None]).pow(2).sum(-1)
+        if prev_valid is not None:
+            join = join * prev_valid[:, None].to(join.dtype)
+        jumps = jumps + join
     return -jumps / H
 
 
