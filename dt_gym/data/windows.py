@@ -137,6 +137,10 @@ class WindowDataset(Dataset):
             item["wrist_rgb"] = torch.from_numpy(self._wrist[row])
         return item
 
+    def window_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(state (n, S), actions (n, H, A), trajectory (n, H, 7))`` of every window (views, not copies)."""
+        return self._state[self.index[:, 2]], self._actions, self._traj
+
     def stats(self) -> dict[str, dict[str, list[float]]]:
         """Training-set statistics for ``state`` (window starts), ``actions`` and ``trajectory`` (valid steps)."""
         rows = self.index[:, 2]

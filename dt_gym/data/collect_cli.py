@@ -1,0 +1,37 @@
+"""``dt-gym collect --env ID --episodes N --out FILE.h5 [--noise none|low|medium|high]``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from dt_gym.data.collect import collect_episodes
+from dt_gym.data.experts import ExpertNoise
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--env", required=True, help="registered env id, e.g. dt_gym/ArxLift-PickPlace-v0")
+    p.add_argument("--episodes", type=int, required=True, help="number of episodes")
+    p.add_argument("--out", required=True, help="output .h5 file (a .json sidecar is written next to it)")
+    p.add_argument("--noise", default="none", choices=["none", "low", "medium", "high"],
+                   help="expert noise preset (noisy experts also fail: Stage II data)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first episode (episode i uses seed + i)")
+    p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    p.add_argument("--env-kwargs", default="{}", help='JSON kwargs for gym.make, e.g. \'{"image_size": 64}\'')
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+
+
+def run(args: argparse.Namespace) -> int:
+    import dt_gym  # noqa: F401  (registers the env ids)
+
+    try:
+        env_kwargs = json.loads(args.env_kwargs)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"--env-kwargs is not valid JSON: {e}") from None
+    summary = collect_episodes(args.env, args.episodes, args.out, ExpertNoise.preset(args.noise), seed=args.seed,
+                               env_kwargs=env_kwargs, workers=args.workers, overwrite=args.overwrite)
+    print(f"wrote {summary.episodes} episodes ({summary.steps} steps, {summary.successes} successes, "
+          f"{100 * summary.success_rate:.1f}%) to {summary.path}")
+    return 0

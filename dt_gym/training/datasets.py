@@ -1,0 +1,74 @@
+"""Load episode files into train/validation window datasets for either training stage."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import h5py
+
+from dt_gym.data.episode import DataFormatError
+from dt_gym.data.hdf5 import FORMAT, EpisodeFile, open_episodes
+from dt_gym.data.windows import WindowDataset, split_episodes
+from dt_gym.embodiment import Embodiment, get_embodiment
+
+__all__ = ["TrainingData", "load_training_data"]
+
+
+@dataclass
+class TrainingData:
+    train: WindowDataset
+    val: WindowDataset | None
+    embodiment: Embodiment
+    image_size: int | None
+    files: list[str]
+    train_episodes: int
+    val_episodes: int
+    successes: int
+
+    def summary(self) -> dict:
+        return {"files": self.files, "embodiment": self.embodiment.name, "image_size": self.image_size,
+                "train_episodes": self.train_episodes, "val_episodes": self.val_episodes,
+                "successful_episodes": self.successes, "train_windows": len(self.train),
+                "val_windows": 0 if self.val is None else len(self.val)}
+
+
+def _embodiment_of(path: Path) -> Embodiment:
+    with h5py.File(path, "r") as f:
+        ours = f.attrs.get("format") == FORMAT
+    if ours:
+        with EpisodeFile(path) as ef:
+            layout = ef.embodiment
+        emb = get_embodiment(layout.get("name", ""))
+        emb.check_layout(layout, what=f"dataset {path}")
+        return emb
+    return get_embodiment("fetch_mshab")  # MS-HAB demo files are Fetch by construction
+
+
+def load_training_data(paths: list[str | Path], horizon: int = 16, val_fraction: float = 0.1, seed: int = 0,
+                       images: bool = True, pad_end: bool = False, max_episodes: int | None = None) -> TrainingData:
+    """Read every episode of ``paths``, split by episode, and build window datasets.
+
+    All files must share one embodiment (checked against each file's stored layout) and one image size.
+    ``max_episodes`` keeps the first episodes of the (seeded) training split only: the data-scaling curve uses it.
+    """
+    if not paths:
+        raise ValueError("load_training_data: no data files given")
+    paths = [Path(p) for p in paths]
+    embs = {p: _embodiment_of(p) for p in paths}
+    names = {e.name for e in embs.values()}
+    if len(names) != 1:
+        raise DataFormatError(f"data files mix embodiments {sorted(names)}: " +
+                              ", ".join(f"{p.name}={e.name}" for p, e in embs.items()))
+    episodes = [ep for p in paths for ep in open_episodes(p, images=images)]
+    sizes = {ep.head_rgb.shape[1:3] for ep in episodes if ep.head_rgb is not None}
+    if len(sizes) > 1:
+        raise DataFormatError(f"data files mix image sizes {sorted(sizes)}; record them with one image_size")
+    train_eps, val_eps = split_episodes(episodes, val_fraction, seed)
+    if max_episodes is not None:
+        train_eps = train_eps[:max_episodes]
+    train = WindowDataset(train_eps, horizon, pad_end=pad_end, images=images)
+    val = WindowDataset(val_eps, horizon, pad_end=pad_end, images=images) if val_eps else None
+    size = next(iter(sizes))[0] if sizes else None
+    return TrainingData(train, val, next(iter(embs.values())), size, [str(p) for p in paths], len(train_eps),
+                        len(val_eps), sum(ep.is_success for ep in episodes))

@@ -1,0 +1,93 @@
+"""Stage I: train the trajectory-guided (or action-only) flow-matching policy (``dt-gym train-policy``).
+
+    dt-gym train-policy --data demos_*.h5 --out runs/policy_traj
+    dt-gym train-policy --data demos_*.h5 --out runs/policy_action_only --no-trajectory-guidance
+    torchrun --nproc_per_node 2 -m dt_gym.training.train_policy --data ... --out ...   # DDP
+
+Multi-task: every task's demonstrations go into one model; the instruction is the task signal (the vocabulary
+is built from the training instructions and stored in the checkpoint). Both ablation variants use the same
+data, steps, batch size and seed, so the comparison is at equal budget (paper, "Baselines and variants").
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from dt_gym.training.datasets import load_training_data
+from dt_gym.training.loop import TrainConfig, distributed_context, seed_everything, train
+
+__all__ = ["add_arguments", "run", "train_policy"]
+
+
+def train_policy(data: list[str], out: str | Path, trajectory_guidance: bool = True, preset: str = "small",
+                 train_config: TrainConfig | None = None, val_fraction: float = 0.1, resume: bool = False,
+                 device: str = "cpu", progress: bool = True, **config_overrides):
+    """Train and save a policy; returns ``(model, TrainResult, data_summary)``."""
+    from dt_gym.models.policy_config import PolicyModelConfig
+    from dt_gym.models.policy_inputs import policy_stats
+    from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
+    from dt_gym.models.text import TextConfig, build_vocabulary
+
+    tc = train_config or TrainConfig()
+    seed_everything(tc.seed)
+    horizon = config_overrides.get("horizon", 16)
+    # Windows near an episode's end are padded (last action / pose repeated): the final approach before success
+    # is where a policy most needs data.
+    td = load_training_data(data, horizon=horizon, val_fraction=val_fraction, seed=tc.seed, pad_end=True)
+    size = td.image_size or 96
+    cfg = PolicyModelConfig.preset(preset, embodiment=td.embodiment.name, trajectory_guidance=trajectory_guidance,
+                                   image_size=(size, size),
+                                   text=TextConfig(vocabulary=build_vocabulary(td.train.vocabulary_text)),
+                                   **config_overrides)
+    state, actions, traj = td.train.window_arrays()
+    stats = policy_stats(td.embodiment, state, actions, traj if trajectory_guidance else None)
+    model = TrajectoryGuidedPolicyModel(cfg, stats)
+    if distributed_context().is_main:
+        print(f"policy ({'trajectory-guided' if trajectory_guidance else 'action-only'}, {preset}): "
+              f"{model.num_parameters():,} parameters ({model.trajectory_head_parameters():,} trajectory head); "
+              f"{len(td.train)} train windows", file=sys.stderr)
+    result = train(model, td.train, td.val, tc, out, resume=resume, device=device, progress=progress)
+    if distributed_context().is_main:
+        summary = {"trajectory_guidance": trajectory_guidance, "preset": preset,
+                   "num_parameters": model.num_parameters(),
+                   "trajectory_head_parameters": model.trajectory_head_parameters(), "data": td.summary(),
+                   "train": tc.__dict__, "best_val_loss": result.best_val_loss, "steps": result.steps,
+                   "seconds": round(result.seconds, 1), "stopped_early": result.stopped_early}
+        Path(out, "train_summary.json").write_text(json.dumps(summary, indent=2))
+    return model, result, td.summary()
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", nargs="+", required=True, help="expert demonstration .h5 files (all tasks)")
+    p.add_argument("--out", required=True, help="checkpoint directory")
+    p.add_argument("--no-trajectory-guidance", action="store_true",
+                   help="the action-only ablation (paper: DT w/o trajectory guidance)")
+    p.add_argument("--preset", default="small", choices=["small", "paper"])
+    p.add_argument("--steps", type=int, default=6000)
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--val-fraction", type=float, default=0.1)
+    p.add_argument("--val-every", type=int, default=500)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/train_state.pt")
+
+
+def run(args: argparse.Namespace) -> int:
+    tc = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, val_every=args.val_every,
+                     seed=args.seed)
+    model, result, data = train_policy(args.data, args.out, not args.no_trajectory_guidance, args.preset, tc,
+                                       args.val_fraction, args.resume, args.device)
+    if distributed_context().is_main:
+        print(f"saved {args.out}: best val loss {result.best_val_loss:.4f} after {result.steps} steps "
+              f"({result.seconds:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":  # torchrun -m dt_gym.training.train_policy ...
+    parser = argparse.ArgumentParser(prog="train_policy")
+    add_arguments(parser)
+    sys.exit(run(parser.parse_args()))

@@ -1,0 +1,79 @@
+"""Stage II: train a trajectory world model on interaction windows (``dt-gym train-wm``).
+
+    dt-gym train-wm --data wm_data.h5 --arch gru --preset small --out runs/wm_gru
+    torchrun --nproc_per_node 2 -m dt_gym.training.train_world_model --data ... --out ...   # DDP (gloo on CPU)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from dt_gym.training.datasets import load_training_data
+from dt_gym.training.loop import TrainConfig, distributed_context, seed_everything, train
+
+__all__ = ["add_arguments", "run", "train_world_model"]
+
+
+def train_world_model(data: list[str], out: str | Path, arch: str = "gru", preset: str = "small",
+                      train_config: TrainConfig | None = None, val_fraction: float = 0.1,
+                      max_episodes: int | None = None, resume: bool = False, device: str = "cpu",
+                      progress: bool = True, **config_overrides):
+    """Train and save a world model; returns ``(model, TrainResult, data_summary)``."""
+    from dt_gym.models.world_model import WorldModelConfig, build_world_model, compute_world_model_stats
+
+    tc = train_config or TrainConfig()
+    seed_everything(tc.seed)
+    td = load_training_data(data, horizon=config_overrides.get("horizon", 16), val_fraction=val_fraction,
+                            seed=tc.seed, max_episodes=max_episodes)
+    cfg = WorldModelConfig(arch=arch, preset=preset, embodiment=td.embodiment.name,
+                           image_size=td.image_size or 96, **config_overrides)
+    state, actions, traj = td.train.window_arrays()
+    stats = compute_world_model_stats(td.embodiment, state, actions, traj, relative=cfg.relative)
+    model = build_world_model(cfg, stats, td.embodiment)
+    if distributed_context().is_main:
+        print(f"world model {arch}/{preset}: {model.num_parameters():,} parameters; "
+              f"{len(td.train)} train / {0 if td.val is None else len(td.val)} val windows", file=sys.stderr)
+    result = train(model, td.train, td.val, tc, out, resume=resume, device=device, progress=progress)
+    if distributed_context().is_main:
+        summary = {"arch": arch, "preset": preset, "num_parameters": model.num_parameters(), "data": td.summary(),
+                   "train": tc.__dict__, "best_val_loss": result.best_val_loss, "steps": result.steps,
+                   "seconds": round(result.seconds, 1), "stopped_early": result.stopped_early}
+        Path(out, "train_summary.json").write_text(json.dumps(summary, indent=2))
+    return model, result, td.summary()
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", nargs="+", required=True, help="episode .h5 files (dt_gym or MS-HAB layout)")
+    p.add_argument("--arch", default="gru", choices=["gru", "transformer", "cross_attention", "diffusion"])
+    p.add_argument("--preset", default="small", choices=["small", "paper"])
+    p.add_argument("--out", required=True, help="checkpoint directory")
+    p.add_argument("--steps", type=int, default=3000)
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--val-fraction", type=float, default=0.1, help="episodes held out for validation")
+    p.add_argument("--val-every", type=int, default=250)
+    p.add_argument("--patience", type=int, default=4, help="early stopping after this many flat validations")
+    p.add_argument("--max-episodes", type=int, default=None, help="use only this many training episodes")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/train_state.pt")
+
+
+def run(args: argparse.Namespace) -> int:
+    tc = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, val_every=args.val_every,
+                     patience=args.patience, seed=args.seed)
+    model, result, data = train_world_model(args.data, args.out, args.arch, args.preset, tc, args.val_fraction,
+                                            args.max_episodes, args.resume, args.device)
+    if distributed_context().is_main:
+        print(f"saved {args.out}: best val loss {result.best_val_loss:.4f} after {result.steps} steps "
+              f"({result.seconds:.0f} s, {data['train_windows']} windows)")
+    return 0
+
+
+if __name__ == "__main__":  # torchrun -m dt_gym.training.train_world_model ...
+    parser = argparse.ArgumentParser(prog="train_world_model")
+    add_arguments(parser)
+    sys.exit(run(parser.parse_args()))
