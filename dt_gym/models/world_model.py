@@ -1,0 +1,306 @@
+"""Trajectory world models: the shared interface, the observation context and the factory.
+
+``W(head_rgb, wrist_rgb, state, actions[H, A]) -> trajectory[H, 7]`` predicts the end-effector trajectory a
+candidate action chunk would induce (paper, "Action Refinement with a Trajectory World Model"). Poses are in
+the chunk-local frame ``B_t`` with the paper's one-step offset: waypoint ``h`` is the pose after executing
+``a_{t+h}``. The refiner scores N = 30 candidates per observation, so the interface is split:
+
+* :meth:`TrajectoryWorldModel.encode` runs the cameras and the state once per observation and returns a
+  :class:`WorldModelContext`;
+* :meth:`TrajectoryWorldModel.rollout` predicts ``(B, N, H, 7)`` for all candidates ``(B, N, H, A)`` in one
+  batched call (the context is repeated over ``N``; there is no Python loop over candidates).
+
+Actions are the env's normalized actions, standardized inside the model with training-set statistics; what
+is predicted (offsets from the current EE pose, in ``B_t``) is described in :mod:`dt_gym.models.wm_targets`.
+Architectures (one module each): ``gru`` (the paper's), ``transformer``, ``cross_attention``, ``diffusion``.
+"""
+
+from __future__ import annotations
+
+import abc
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from dt_gym import geometry_torch as GT
+from dt_gym.checkpoint import CheckpointError, load_state_dict, read_checkpoint_config, save_checkpoint
+from dt_gym.embodiment import Embodiment, get_embodiment
+from dt_gym.models.encoders import MLP, ImageEncoder
+from dt_gym.models.wm_config import ARCHS, PRESETS, WorldModelConfig
+from dt_gym.models.wm_inputs import check_actions, check_obs, check_trajectory
+from dt_gym.models.wm_targets import check_stats, compute_world_model_stats, target_to_trajectory, trajectory_to_target
+from dt_gym.normalize import Normalizer
+
+__all__ = [
+    "ARCHS",
+    "PRESETS",
+    "CHECKPOINT_KIND",
+    "WorldModelConfig",
+    "WorldModelContext",
+    "ObservationEncoder",
+    "TrajectoryWorldModel",
+    "build_world_model",
+    "load_world_model",
+    "compute_world_model_stats",
+]
+
+CHECKPOINT_KIND = "trajectory_world_model"
+
+
+@dataclass
+class WorldModelContext:
+    """The per-observation part of a world-model forward pass (paid once, shared by all candidates).
+
+    Attributes:
+        vector: ``(B, D)`` fused observation vector (both cameras + state).
+        tokens: ``(B, T, D)`` observation tokens: head-image grid, wrist-image grid, one state token.
+        ee_pose: ``(B, 7)`` current EE pose in ``B_t`` (from the state's ``ee_state`` entries).
+    """
+
+    vector: torch.Tensor
+    tokens: torch.Tensor
+    ee_pose: torch.Tensor
+
+    @property
+    def batch_size(self) -> int:
+        return int(self.vector.shape[0])
+
+    def repeat(self, n: int) -> WorldModelContext:
+        """Each observation repeated ``n`` times along the batch (``(B * n, ...)``, candidate-major inner)."""
+        return WorldModelContext(*(x.repeat_interleave(n, dim=0) for x in (self.vector, self.tokens, self.ee_pose)))
+
+
+class ObservationEncoder(nn.Module):
+    """``head_rgb, wrist_rgb (B, Hi, Wi, 3) uint8`` and standardized ``state (B, S)`` to a context.
+
+    One :class:`~dt_gym.models.encoders.ImageEncoder` per camera and a two-layer state MLP. The tokens are the
+    two image grids plus the state token; the vector fuses both cameras' keypoint summaries, the state and a
+    learned-query attention readout of the tokens (so every architecture uses the spatial tokens and no
+    parameter is left without a gradient, which DDP would reject).
+    """
+
+    def __init__(self, config: WorldModelConfig, state_dim: int):
+        super().__init__()
+        D, E = config.width, config.image_encoder.out_dim
+        self.head = ImageEncoder(config.image_encoder)
+        self.wrist = ImageEncoder(config.image_encoder)
+        self.state_mlp = MLP(state_dim, config.state_hidden, D, depth=2)
+        self.token_proj = nn.Linear(E, D)
+        self.readout_query = nn.Parameter(torch.randn(1, 1, D) * 0.02)
+        self.readout = nn.MultiheadAttention(D, config.num_heads, batch_first=True)
+        self.fuse = nn.Sequential(MLP(2 * E + 2 * D, D, D, depth=1), nn.LayerNorm(D))
+
+    def forward(self, head_rgb: torch.Tensor, wrist_rgb: torch.Tensor,
+                state_n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Returns ``(vector (B, D), tokens (B, 2 * grid**2 + 1, D))``."""
+        head_tok, head_vec = self.head(head_rgb)
+        wrist_tok, wrist_vec = self.wrist(wrist_rgb)
+        s = self.state_mlp(state_n)
+        tokens = torch.cat([self.token_proj(head_tok), self.token_proj(wrist_tok), s.unsqueeze(1)], dim=1)
+        query = self.readout_query.expand(tokens.shape[0], -1, -1)
+        readout = self.readout(query, tokens, tokens, need_weights=False)[0][:, 0]
+        return self.fuse(torch.cat([head_vec, wrist_vec, s, readout], dim=-1)), tokens
+
+
+class TrajectoryWorldModel(nn.Module, abc.ABC):
+    """Base class of every learned trajectory world model (use :func:`build_world_model`).
+
+    Args:
+        config: the model config (its ``embodiment`` names the action/state layout).
+        stats: standardization statistics from :func:`compute_world_model_stats`.
+        embodiment: the layout object, if not the registered one of ``config.embodiment`` (same name required).
+    """
+
+    def __init__(self, config: WorldModelConfig, stats: dict, embodiment: Embodiment | None = None):
+        super().__init__()
+        if config.arch != self.arch:
+            raise ValueError(f"{type(self).__name__} is the {self.arch!r} world model, config.arch is "
+                             f"{config.arch!r} (use build_world_model)")
+        emb = embodiment if embodiment is not None else get_embodiment(config.embodiment)
+        if emb.name != config.embodiment:
+            raise ValueError(f"embodiment {emb.name!r} does not match config.embodiment {config.embodiment!r}")
+        check_stats(stats, emb)
+        self.config, self.embodiment = config, emb
+        self.normalizer = Normalizer({k: stats[k] for k in ("state", "actions", "trajectory")})
+        self.observation = ObservationEncoder(config, emb.state_dim)
+        self.register_buffer("_ee_index", torch.tensor(emb.ee_state, dtype=torch.long), persistent=False)
+        self._build()
+
+    arch: str = ""
+
+    # ------------------------------------------------------------------ architecture hooks
+    @abc.abstractmethod
+    def _build(self) -> None:
+        """Create the architecture's modules (called at the end of ``__init__``)."""
+
+    @abc.abstractmethod
+    def _predict(self, context: WorldModelContext, actions_n: torch.Tensor, **kwargs) -> torch.Tensor:
+        """``(M, H, A)`` standardized actions with an ``M``-row context to ``(M, H, 7)`` standardized targets."""
+
+    def _loss(self, context: WorldModelContext, actions_n: torch.Tensor,
+              target_n: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Supervised regression: MSE on standardized positions + ``1 - <q, q_hat>^2`` on unit quaternions."""
+        pred = self._predict(context, actions_n)
+        position = (pred[..., :3] - target_n[..., :3]).pow(2).mean()
+        q_hat = GT.quat_normalize(self._unstandardize(pred)[..., 3:])
+        q = GT.quat_normalize(self._unstandardize(target_n)[..., 3:])
+        rotation = GT.quat_chordal_sq(q_hat, q).mean()
+        loss = self.config.position_weight * position + self.config.rotation_weight * rotation
+        return {"loss": loss, "position_loss": position.detach(), "rotation_loss": rotation.detach()}
+
+    # ------------------------------------------------------------------ public interface
+    @property
+    def device(self) -> torch.device:
+        return self.normalizer.state_mean.device
+
+    def num_parameters(self) -> int:
+        """Number of learnable parameters (normalization statistics excluded)."""
+        return sum(p.numel() for p in self.parameters())
+
+    def encode(self, obs: dict) -> WorldModelContext:
+        """Observation part of the model, run once per observation.
+
+        Args:
+            obs: ``head_rgb`` and ``wrist_rgb`` ``(B, Hi, Wi, 3)`` uint8 (``Hi = Wi = config.image_size``),
+                ``state`` ``(B, S)`` float raw, in the embodiment's ``state_names`` layout.
+
+        Returns:
+            A :class:`WorldModelContext` of batch ``B``.
+        """
+        o = check_obs(obs, self.config.image_size, self.embodiment.state_dim, device=self.device)
+        vector, tokens = self.observation(o["head_rgb"], o["wrist_rgb"], self.normalizer.normalize("state",
+                                                                                                   o["state"]))
+        return WorldModelContext(vector, tokens, o["state"][:, self._ee_index])
+
+    def rollout(self, context: WorldModelContext, actions, **kwargs) -> torch.Tensor:
+        """Predicted trajectories of all candidate chunks in one batched call.
+
+        Args:
+            context: from :meth:`encode`, batch ``B``.
+            actions: ``(B, N, H, A)`` candidate chunks in the env's normalized action space (N >= 1).
+
+        Returns:
+            ``(B, N, H, 7)`` poses in ``B_t`` with unit quaternions.
+        """
+        a, _ = check_actions(actions, self.config.horizon, self.embodiment.action_dim, batch=context.batch_size,
+                             device=self.device, allow_single=False)
+        B, N, H, A = a.shape
+        ctx = context.repeat(N)
+        pred_n = self._predict(ctx, self.normalizer.normalize("actions", a).reshape(B * N, H, A), **kwargs)
+        traj = target_to_trajectory(self._unstandardize(pred_n), ctx.ee_pose, self.config.relative)
+        return traj.reshape(B, N, H, 7)
+
+    def predict(self, obs: dict, actions, **kwargs) -> torch.Tensor:
+        """:meth:`encode` + :meth:`rollout`; ``actions`` ``(B, N, H, A)`` -> ``(B, N, H, 7)``, or one chunk per
+        observation ``(B, H, A)`` -> ``(B, H, 7)``."""
+        context = self.encode(obs)
+        a, single = check_actions(actions, self.config.horizon, self.embodiment.action_dim,
+                                  batch=context.batch_size, device=self.device)
+        traj = self.rollout(context, a, **kwargs)
+        return traj.squeeze(1) if single else traj
+
+    def compute_loss(self, batch: dict) -> dict[str, torch.Tensor]:
+        """Training loss on a batch of windows.
+
+        Args:
+            batch: ``head_rgb``, ``wrist_rgb`` ``(B, Hi, Wi, 3)`` uint8, ``state`` ``(B, S)`` raw,
+                ``actions`` ``(B, H, A)`` normalized env actions, ``trajectory`` ``(B, H, 7)`` executed poses
+                in ``B_t`` (``dt_gym.geometry.chunk_targets``).
+
+        Returns:
+            ``{"loss": scalar to minimise, ...}`` plus detached per-term values (names depend on the arch).
+        """
+        for k in ("actions", "trajectory"):
+            if k not in batch:
+                raise ValueError(f"compute_loss: batch is missing {k!r} (has {sorted(batch)})")
+        context = self.encode(batch)
+        B, H = context.batch_size, self.config.horizon
+        a, single = check_actions(batch["actions"], H, self.embodiment.action_dim, batch=B, device=self.device)
+        if not single:
+            raise ValueError(f"compute_loss: actions must be one chunk per window (B, {H}, "
+                             f"{self.embodiment.action_dim}), got {tuple(a.shape)}")
+        traj = check_trajectory(batch["trajectory"], H, batch=B, device=self.device)
+        target = trajectory_to_target(traj, context.ee_pose, self.config.relative)
+        return self._loss(context, self.normalizer.normalize("actions", a[:, 0]),
+                          self.normalizer.normalize("trajectory", target))
+
+    def _unstandardize(self, target_n: torch.Tensor) -> torch.Tensor:
+        return self.normalizer.unnormalize("trajectory", target_n)
+
+    # ------------------------------------------------------------------ checkpoints
+    def save_pretrained(self, directory: str | Path) -> Path:
+        """Write ``config.json`` (config + embodiment layout + schema version), ``model.safetensors`` (weights
+        and statistics) and ``stats.json`` to ``directory``."""
+        return save_checkpoint(directory, CHECKPOINT_KIND, self.config.to_dict(), self.embodiment.layout(),
+                               self.state_dict(), stats=self.normalizer.stats_dict(),
+                               extra={"num_parameters": self.num_parameters()})
+
+    @classmethod
+    def from_pretrained(cls, directory: str | Path, embodiment: Embodiment | str | None = None,
+                        map_location: str | torch.device = "cpu") -> TrajectoryWorldModel:
+        """Load a checkpoint written by :meth:`save_pretrained` (same as :func:`load_world_model`)."""
+        model = load_world_model(directory, embodiment, map_location)
+        if not isinstance(model, cls):
+            raise CheckpointError(f"checkpoint {directory} holds a {model.config.arch!r} world model, not a "
+                                  f"{cls.__name__}")
+        return model
+
+    def load_pretrained(self, directory: str | Path) -> None:
+        """Load a checkpoint's weights into this model; raises if its layout, architecture or sizes differ."""
+        meta = read_checkpoint_config(directory, CHECKPOINT_KIND)
+        self.embodiment.check_layout(meta["embodiment"])
+        theirs = WorldModelConfig.from_dict(meta["config"])
+        diffs = [k for k, v in self.config.to_dict().items() if theirs.to_dict()[k] != v
+                 and k in ("arch", "horizon", "image_size", "relative")]
+        if diffs:
+            raise CheckpointError(f"checkpoint {directory} was made for another model: " + "; ".join(
+                f"{k}: checkpoint {getattr(theirs, k)!r}, model {getattr(self.config, k)!r}" for k in diffs))
+        load_state_dict(directory, self)
+
+
+def build_world_model(config: WorldModelConfig, stats: dict, embodiment: Embodiment | None = None
+                      ) -> TrajectoryWorldModel:
+    """The world model of ``config.arch`` (modules are imported here, on use)."""
+    if config.arch == "gru":
+        from dt_gym.models.wm_gru import GRUWorldModel as cls
+    elif config.arch == "transformer":
+        from dt_gym.models.wm_transformer import TransformerWorldModel as cls
+    elif config.arch == "cross_attention":
+        from dt_gym.models.wm_cross_attention import CrossAttentionWorldModel as cls
+    elif config.arch == "diffusion":
+        from dt_gym.models.wm_diffusion import DiffusionWorldModel as cls
+    else:  # WorldModelConfig validates arch; this guards hand-edited configs
+        raise ValueError(f"unknown world-model arch {config.arch!r}; choose from {ARCHS}")
+    return cls(config, stats, embodiment)
+
+
+def load_world_model(directory: str | Path, embodiment: Embodiment | str | None = None,
+                     map_location: str | torch.device = "cpu") -> TrajectoryWorldModel:
+    """Rebuild a world model from a checkpoint directory.
+
+    Args:
+        directory: written by :meth:`TrajectoryWorldModel.save_pretrained`.
+        embodiment: the layout the caller will feed (an env's); raises
+            :class:`~dt_gym.embodiment.EmbodimentMismatchError` if the checkpoint was made for another one.
+            ``None`` trusts the checkpoint's embodiment name.
+        map_location: device for the weights.
+    """
+    meta = read_checkpoint_config(directory, CHECKPOINT_KIND)
+    config = WorldModelConfig.from_dict(meta["config"])
+    emb = get_embodiment(embodiment) if isinstance(embodiment, str) else embodiment
+    if emb is None:
+        emb = get_embodiment(config.embodiment)
+    emb.check_layout(meta["embodiment"])
+    model = build_world_model(config, _read_stats(directory), emb)
+    load_state_dict(directory, model)
+    return model.to(map_location)
+
+
+def _read_stats(directory: str | Path) -> dict:
+    path = Path(directory) / "stats.json"
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {directory} is missing stats.json")
+    return json.loads(path.read_text())
