@@ -151,6 +151,24 @@ def test_sample_shapes_determinism_and_cache():
     assert torch.equal(a5, a1) and torch.equal(t5, t1)
 
 
+def test_prefix_is_encoded_once_per_sample_with_cache(monkeypatch):
+    batch = make_batch()
+    model = make_model(batch=batch)
+    calls = {"prefill": 0, "forward_suffix": 0, "forward": 0}
+    for name in calls:
+        original = getattr(model.expert, name)
+
+        def counted(*a, _name=name, _orig=original, **k):
+            calls[_name] += 1
+            return _orig(*a, **k)
+
+        monkeypatch.setattr(model.expert, name, counted)
+    model.sample(batch, num_steps=7, generator=gen(0))
+    assert calls == {"prefill": 1, "forward_suffix": 7, "forward": 0}
+    model.sample(batch, num_steps=7, generator=gen(0), use_cache=False)
+    assert calls == {"prefill": 1, "forward_suffix": 7, "forward": 7}
+
+
 def test_one_euler_step_uses_the_velocity_field():
     batch = make_batch()
     model = make_model(batch=batch)
@@ -234,6 +252,9 @@ def test_unknown_instruction_words():
     assert ids[0].tolist() == [tok._ids["open"], tok._ids["the"], 1, 1] and mask.all()
     actions, _ = model.sample(dict(batch, instruction=["open the fridge"] * B), generator=gen(0))
     assert torch.isfinite(actions).all()
+    strict_model = make_model(batch=batch, text=TextConfig(vocabulary=tok.vocabulary, strict=True))
+    with pytest.raises(ValueError, match=r"unknown instruction words \['fridge'\]"):
+        strict_model.sample(dict(batch, instruction=["open the fridge"] * B))
     strict = WordTokenizer(tok.vocabulary, 8, strict=True)
     with pytest.raises(ValueError, match=r"\['fridge', 'please'\]"):
         strict(["open the fridge please"])

@@ -13,7 +13,9 @@ jump between them. :func:`align_trajectory_quaternions` makes the first waypoint
 half of the double cover as the current EE orientation (the state's ``ee_state`` entries, which are the EE pose
 in the base frame at ``t``, i.e. in ``B_t``) and every later waypoint in the same half as the previous one. The
 policy applies it to labels before standardization in ``compute_loss``, and :func:`policy_stats` applies it
-before computing the trajectory statistics, so training targets are continuous in time and in the state.
+before computing the trajectory statistics, so training targets are continuous in time and in the state. The
+state's own quaternion is used as the simulator reports it (no canonical hemisphere such as ``w >= 0``: a
+top-down gripper sits right at ``w = 0``, where such a rule would flip back and forth).
 """
 
 from __future__ import annotations
