@@ -261,6 +261,8 @@ def test_bad_inputs_raise_clear_errors(data, stats):
     bad_state[1, 3] = float("nan")
     with pytest.raises(ValueError, match="state contains NaN or inf"):
         model.encode(dict(obs, state=bad_state))
+    with pytest.raises(ValueError, match="at least one observation, got batch size 0"):
+        model.encode({k: v[:0] for k, v in obs.items()})
     with pytest.raises(ValueError, match="missing \\['head_rgb'\\]"):
         model.encode({k: v for k, v in obs.items() if k != "head_rgb"})
     ctx = model.encode(obs)

@@ -21,6 +21,7 @@ class CrossAttentionWorldModel(TrajectoryWorldModel):
     """Action tokens attend to observation tokens; one waypoint per action token."""
 
     arch = "cross_attention"
+    uses_tokens = True
 
     def _build(self) -> None:
         c = self.config

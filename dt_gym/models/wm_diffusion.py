@@ -74,7 +74,8 @@ class DiffusionWorldModel(TrajectoryWorldModel):
 
     def _loss(self, context: WorldModelContext, actions_n: torch.Tensor,
               target_n: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Conditional flow matching: ``mean |v(x_t, t) - (eps - x)|^2`` with ``t ~ Beta`` (openpi)."""
+        """Conditional flow matching: ``mean |v(x_t, t) - (eps - x)|^2`` with ``t ~ Beta`` (openpi); ``t`` and
+        ``eps`` come from torch's global RNG (seed it with ``torch.manual_seed`` for reproducible steps)."""
         c = self.config
         t = sample_time_beta(target_n.shape[0], alpha=c.time_beta_alpha, beta=c.time_beta_beta,
                              device=target_n.device)

@@ -56,21 +56,24 @@ class WorldModelContext:
 
     Attributes:
         vector: ``(B, D)`` fused observation vector (both cameras + state).
-        tokens: ``(B, T, D)`` observation tokens: head-image grid, wrist-image grid, one state token.
+        tokens: ``(B, T, D)`` observation tokens: head-image grid, wrist-image grid, one state token
+            (``None`` in a repeated context of an architecture that reads only the vector).
         ee_pose: ``(B, 7)`` current EE pose in ``B_t`` (from the state's ``ee_state`` entries).
     """
 
     vector: torch.Tensor
-    tokens: torch.Tensor
+    tokens: torch.Tensor | None
     ee_pose: torch.Tensor
 
     @property
     def batch_size(self) -> int:
         return int(self.vector.shape[0])
 
-    def repeat(self, n: int) -> WorldModelContext:
-        """Each observation repeated ``n`` times along the batch (``(B * n, ...)``, candidate-major inner)."""
-        return WorldModelContext(*(x.repeat_interleave(n, dim=0) for x in (self.vector, self.tokens, self.ee_pose)))
+    def repeat(self, n: int, with_tokens: bool = True) -> WorldModelContext:
+        """Each observation repeated ``n`` times along the batch: row ``b * n + i`` is observation ``b``."""
+        tokens = self.tokens.repeat_interleave(n, dim=0) if with_tokens and self.tokens is not None else None
+        return WorldModelContext(self.vector.repeat_interleave(n, dim=0), tokens,
+                                 self.ee_pose.repeat_interleave(n, dim=0))
 
 
 class ObservationEncoder(nn.Module):
@@ -114,6 +117,9 @@ class TrajectoryWorldModel(nn.Module, abc.ABC):
         embodiment: the layout object, if not the registered one of ``config.embodiment`` (same name required).
     """
 
+    arch: str = ""  # the WorldModelConfig.arch this class implements
+    uses_tokens: bool = False  # whether _predict reads context.tokens (else rollout does not repeat them)
+
     def __init__(self, config: WorldModelConfig, stats: dict, embodiment: Embodiment | None = None):
         super().__init__()
         if config.arch != self.arch:
@@ -128,8 +134,6 @@ class TrajectoryWorldModel(nn.Module, abc.ABC):
         self.observation = ObservationEncoder(config, emb.state_dim)
         self.register_buffer("_ee_index", torch.tensor(emb.ee_state, dtype=torch.long), persistent=False)
         self._build()
-
-    arch: str = ""
 
     # ------------------------------------------------------------------ architecture hooks
     @abc.abstractmethod
@@ -188,7 +192,7 @@ class TrajectoryWorldModel(nn.Module, abc.ABC):
         a, _ = check_actions(actions, self.config.horizon, self.embodiment.action_dim, batch=context.batch_size,
                              device=self.device, allow_single=False)
         B, N, H, A = a.shape
-        ctx = context.repeat(N)
+        ctx = context.repeat(N, with_tokens=self.uses_tokens)
         pred_n = self._predict(ctx, self.normalizer.normalize("actions", a).reshape(B * N, H, A), **kwargs)
         traj = target_to_trajectory(self._unstandardize(pred_n), ctx.ee_pose, self.config.relative)
         return traj.reshape(B, N, H, 7)
