@@ -5,13 +5,16 @@ the median over interleaved rounds (so load changes on a shared machine hit ever
 
 * sampling latency with and without the prefix KV cache, and the speedup;
 * total parameters, trajectory-head parameters (the parameters only the trajectory stream has) and their share;
-* the latency the trajectory stream adds (guided vs action-only, both cached).
+* the latency the trajectory stream adds (guided vs action-only, both cached);
+* optionally (``--train-batch``) the time of one training step (``compute_loss``, backward, AdamW) of the guided
+  model, to size CPU training runs.
 
 Weights are freshly initialised and the normalizer statistics are identity (latency does not depend on them).
 
 Usage::
 
-    nice -n 10 .venv/bin/python benchmarks/bench_policy_model.py --presets small --rounds 21 --threads 1
+    nice -n 10 .venv/bin/python benchmarks/bench_policy_model.py --presets small --rounds 21 --threads 1 \
+        --train-batch 32
     nice -n 10 .venv/bin/python benchmarks/bench_policy_model.py --presets paper --rounds 3 --threads 1
 
 On a shared 2-core machine use ``--threads 1``: with two intra-op threads a busy second core stalls every
@@ -68,6 +71,28 @@ def build_models(preset: str, embodiment: str, horizon: int, steps: int) -> dict
     return models
 
 
+def _train_step_ms(model: TrajectoryGuidedPolicyModel, batch: int, steps: int) -> float:
+    """Median time of ``compute_loss`` + backward + AdamW step on random data (``steps`` timed after one warm-up)."""
+    g = np.random.default_rng(1)
+    H, A = model.config.horizon, model.embodiment.action_dim
+    data = _obs(model, batch)
+    data["actions"] = g.uniform(-1, 1, (batch, H, A)).astype(np.float32)
+    data["trajectory"] = g.normal(size=(batch, H, 7)).astype(np.float32)
+    model.train()
+    opt = torch.optim.AdamW(model.parameter_groups(0.01), lr=1e-4)
+    gen, times = torch.Generator().manual_seed(0), []
+    for i in tqdm(range(steps + 1), desc="train steps", leave=False):
+        t0 = time.perf_counter()
+        loss = model.compute_loss(data, generator=gen)["loss"]
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        if i:
+            times.append(1e3 * (time.perf_counter() - t0))
+    model.eval()
+    return statistics.median(times)
+
+
 def _obs(model: TrajectoryGuidedPolicyModel, batch: int) -> dict:
     g = np.random.default_rng(0)
     h, w = model.config.image_size
@@ -90,7 +115,8 @@ def _time_ms(fn) -> float:
 
 
 def benchmark_preset(preset: str, embodiment: str = "arx_lift_analogue", horizon: int = 16, steps: int = 10,
-                     batch: int = 1, rounds: int = 7, warmup: int = 1) -> dict:
+                     batch: int = 1, rounds: int = 7, warmup: int = 1, train_batch: int = 0,
+                     train_steps: int = 5) -> dict:
     """Measure one preset; returns a dict of medians (ms) and parameter counts."""
     models = build_models(preset, embodiment, horizon, steps)
     obs = _obs(models["guided"], batch)
@@ -105,6 +131,7 @@ def benchmark_preset(preset: str, embodiment: str = "arx_lift_analogue", horizon
                     samples[key].append(ms)
     med = {k: statistics.median(v) for k, v in samples.items()}
     guided = models["guided"]
+    train_ms = _train_step_ms(guided, train_batch, train_steps) if train_batch > 0 else None
     total, head = guided.num_parameters(), guided.trajectory_head_parameters()
     return {
         "preset": preset, "embodiment": embodiment, "horizon": horizon, "steps": steps, "batch": batch,
@@ -117,6 +144,7 @@ def benchmark_preset(preset: str, embodiment: str = "arx_lift_analogue", horizon
         "cache_speedup_action_only": med["action_only_nocache"] / med["action_only_cache"],
         "traj_added_ms": med["guided_cache"] - med["action_only_cache"],
         "traj_added_pct": 100.0 * (med["guided_cache"] / med["action_only_cache"] - 1.0),
+        "train_batch": train_batch, "train_step_ms": train_ms,
     }
 
 
@@ -128,12 +156,16 @@ def _report(r: dict) -> str:
         f"parameters: total {r['params_total']:,} | action-only model {r['params_action_only']:,} | "
         f"trajectory head {r['params_traj_head']:,} ({r['traj_head_share_pct']:.3f}% of total)",
     ]
+    iqr = {k: f"[{lo:.1f}, {hi:.1f}]" for k, (lo, hi) in r["ms_iqr"].items()}
     for name in ("guided", "action_only"):
         c, n = ms[f"{name}_cache"], ms[f"{name}_nocache"]
-        lines.append(f"{name:12s} sample(): with prefix KV cache {c:9.2f} ms | without {n:9.2f} ms | "
-                     f"speedup x{n / c:.2f}")
+        lines.append(f"{name:12s} sample(): with prefix KV cache {c:9.2f} ms IQR {iqr[name + '_cache']} | without "
+                     f"{n:9.2f} ms IQR {iqr[name + '_nocache']} | speedup x{n / c:.2f}")
     lines.append(f"trajectory stream adds {r['traj_added_ms']:.2f} ms ({r['traj_added_pct']:+.1f}%) per sample() "
                  f"(guided vs action-only, both cached)")
+    if r["train_step_ms"] is not None:
+        lines.append(f"training step (guided, batch {r['train_batch']}, loss + backward + AdamW): "
+                     f"{r['train_step_ms']:.1f} ms median")
     return "\n".join(lines)
 
 
@@ -145,6 +177,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--steps", type=int, default=10, help="Euler steps K")
     p.add_argument("--batch", type=int, default=1)
     p.add_argument("--rounds", type=int, default=7, help="timed rounds per variant (after one warm-up round)")
+    p.add_argument("--train-batch", type=int, default=0, help="also time a training step at this batch size")
+    p.add_argument("--train-steps", type=int, default=5, help="timed training steps (after one warm-up step)")
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     p.add_argument("--json", default=None, help="also write the results to this JSON file")
     args = p.parse_args(argv)
@@ -154,7 +188,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     print("machine: " + ", ".join(f"{k}={v}" for k, v in info.items()))
     results = []
     for preset in args.presets:
-        r = benchmark_preset(preset, args.embodiment, args.horizon, args.steps, args.batch, args.rounds)
+        r = benchmark_preset(preset, args.embodiment, args.horizon, args.steps, args.batch, args.rounds,
+                             train_batch=args.train_batch, train_steps=args.train_steps)
         print(_report(r), flush=True)
         results.append(r)
     if args.json:
