@@ -36,10 +36,11 @@ class OdometryFilterConfig:
     dt: float = 0.1  # seconds between two filter steps (the control period)
     pose_std: float = 0.003  # m, std of the x / y pose measurement
     yaw_std: float = 0.003  # rad, std of the yaw measurement
-    twist_std: float = 0.03  # m/s, how far the real linear velocity strays from the command (lag, slip)
-    yaw_rate_std: float = 0.06  # rad/s, the same for the yaw rate
-    accel_std: float = 1.0  # m/s^2, white-noise acceleration driving the constant-velocity model
-    yaw_accel_std: float = 2.0  # rad/s^2, the same for yaw
+    # The next four were tuned on expert episodes of the ARX LIFT envs (0.25 s lag, 5 % slip, 3 mm / 3 mrad noise).
+    twist_std: float = 0.02  # m/s, how far the real linear velocity strays from the command (lag, slip)
+    yaw_rate_std: float = 0.02  # rad/s, the same for the yaw rate
+    accel_std: float = 0.5  # m/s^2, white-noise acceleration driving the constant-velocity model
+    yaw_accel_std: float = 0.5  # rad/s^2, the same for yaw
     init_pose_std: float = 0.005  # m and rad, prior std of the pose at reset
 
     def __post_init__(self):

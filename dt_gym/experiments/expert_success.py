@@ -18,6 +18,7 @@ import time
 from collections import defaultdict
 from dataclasses import dataclass
 
+import numpy as np
 from tqdm import tqdm
 
 from dt_gym.evaluation.stats import format_rate
@@ -38,6 +39,8 @@ class EpisodeResult:
     steps: int  # env steps taken
     variant: str  # e.g. the fruit of a pick-and-place episode ("" otherwise)
     seconds: float  # wall time of the episode
+    odom_error: float = float("nan")  # mean |base_pose - base_pose_true| in xy (m): the filter's estimate
+    raw_odom_error: float = float("nan")  # the same for the raw measurement the filter fused (m)
 
 
 def run_expert_episodes(env_id: str, episodes: int, noise: str = "none", seed0: int = 0,
@@ -59,15 +62,18 @@ def run_expert_episodes(env_id: str, episodes: int, noise: str = "none", seed0: 
             t0 = time.perf_counter()
             obs, info = env.reset(seed=seed)
             expert = env.unwrapped.make_expert(noise=None if preset.is_clean else preset, seed=seed)
-            success, steps = bool(info["is_success"]), 0
+            success, steps, est_err, raw_err = bool(info["is_success"]), 0, [], []
             while True:
                 obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
                 steps += 1
                 success = success or bool(info["is_success"])
+                true = info["base_pose_true"][:2]
+                est_err.append(np.linalg.norm(info["base_pose"][:2] - true))
+                raw_err.append(np.linalg.norm(info.get("base_pose_measured", np.full(3, np.nan))[:2] - true))
                 if terminated or truncated or expert.done:
                     break
             results.append(EpisodeResult(env_id, seed, noise, success, steps, str(info.get("fruit", "")),
-                                         time.perf_counter() - t0))
+                                         time.perf_counter() - t0, float(np.mean(est_err)), float(np.mean(raw_err))))
     finally:
         env.close()
     return results
@@ -80,14 +86,16 @@ def success_table(results: list[EpisodeResult], by_variant: bool = True) -> str:
         groups[(r.env_id, r.noise, "")].append(r)
         if by_variant and r.variant:
             groups[(r.env_id, r.noise, r.variant)].append(r)
-    lines = ["| env id | noise | variant | success [Wilson 95%] (n) | mean steps | max steps | s / episode |",
-             "| --- | --- | --- | --- | --- | --- | --- |"]
+    lines = ["| env id | noise | variant | success [Wilson 95%] (n) | mean steps | max steps | s / episode | "
+             "odometry xy error mm: filter / raw |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for (env_id, noise, variant), rs in groups.items():
         k = sum(r.success for r in rs)
         steps = sum(r.steps for r in rs) / len(rs)
         secs = sum(r.seconds for r in rs) / len(rs)
+        odom = f"{1e3 * np.mean([r.odom_error for r in rs]):.2f} / {1e3 * np.mean([r.raw_odom_error for r in rs]):.2f}"
         lines.append(f"| {env_id} | {noise} | {variant or 'all'} | {format_rate(k, len(rs))} | {steps:.1f} | "
-                     f"{max(r.steps for r in rs)} | {secs:.2f} |")
+                     f"{max(r.steps for r in rs)} | {secs:.2f} | {odom} |")
     return "\n".join(lines)
 
 

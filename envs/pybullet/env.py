@@ -10,7 +10,8 @@ Spaces (``dt_gym.embodiment.ARX_LIFT``, docs/conventions.md):
   the base frame).
 
 ``info`` every step: ``ee_pose_base`` ``(7,)`` (base frame), ``base_pose`` ``(3,)`` odometry estimate
-``(x, y, yaw)``, ``base_pose_true`` ``(3,)``, ``is_success``, ``task``, ``grasped``, ``robot_collision``, plus
+``(x, y, yaw)``, ``base_pose_true`` ``(3,)`` (ground truth), ``base_pose_measured`` ``(3,)`` (the raw noisy
+measurement the filter fused), ``is_success``, ``task``, ``grasped``, ``robot_collision``, plus
 ``fruit`` (pick-and-place) or ``drawer_opening`` (drawer tasks); ``instruction`` at reset.
 
 Example:
@@ -198,10 +199,13 @@ class ArxLiftEnv(gym.Env):
     def _info(self) -> dict:
         true = self.robot.base_pose_true()
         true[2] = wrap_angle(true[2])
+        measured = self.robot.base_pose_measured.copy()
+        measured[2] = wrap_angle(measured[2])
         return {
             "ee_pose_base": self.robot.ee_pose_base(),
             "base_pose": self.robot.base_pose_estimate,
             "base_pose_true": true,
+            "base_pose_measured": measured,
             "is_success": bool(self.task.is_success()),
             "task": self.task.name,
             **self.task.info(),

@@ -133,6 +133,7 @@ class ArxLiftRobot:
         self.odometry = PlanarOdometryFilter(OdometryFilterConfig(
             dt=self.substeps * self.dt,
             pose_std=max(realism.odom_pose_std, 1e-4), yaw_std=max(realism.odom_yaw_std, 1e-4)))
+        self.base_pose_measured = np.zeros(3)  # the latest raw (noisy) odometry measurement, yaw continuous
         sim.register_state("robot", self.get_state, self.set_state)
         self.reset((0.0, 0.0, 0.0), 0.0, np.zeros(6), FINGER_STROKE)
 
@@ -229,6 +230,7 @@ class ArxLiftRobot:
         cfg = self.realism
         if rng is not None and (cfg.odom_pose_std > 0 or cfg.odom_yaw_std > 0):
             z = z + rng.standard_normal(3) * np.array([cfg.odom_pose_std, cfg.odom_pose_std, cfg.odom_yaw_std])
+        self.base_pose_measured = z
         return z
 
     def base_pose_true(self) -> np.ndarray:
@@ -288,7 +290,7 @@ class ArxLiftRobot:
             "base_command": self.base_command.copy(), "base_velocity": self.base_velocity.copy(),
             "last_twist": self.last_twist.copy(), "lift_target": self.lift_target,
             "arm_target": self.arm_target.copy(), "finger_target": self.finger_target,
-            "odometry": self.odometry.get_state(),
+            "odometry": self.odometry.get_state(), "base_pose_measured": self.base_pose_measured.copy(),
         }
 
     def set_state(self, state: dict) -> None:
@@ -299,3 +301,4 @@ class ArxLiftRobot:
         self.arm_target = state["arm_target"].copy()
         self.finger_target = float(state["finger_target"])
         self.odometry.set_state(state["odometry"])
+        self.base_pose_measured = state["base_pose_measured"].copy()
