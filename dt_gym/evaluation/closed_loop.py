@@ -1,0 +1,244 @@
+"""Closed-loop evaluation of policy variants (``dt-gym eval``), laid out like the paper's ablation table.
+
+    dt-gym eval --env dt_gym/ArxLift-OpenDrawer-v0 --policy CKPT/policy_traj --world-model CKPT/world_model \\
+                --action-only-policy CKPT/policy_action_only --variants action_only,traj,dt --episodes 100
+
+Every variant runs the same seeds (episode ``i`` of a task uses ``seed + i``), so differences are paired. Envs run
+in a gymnasium vector env (``AsyncVectorEnv`` with ``--num-envs > 1``; the ``oracle`` variant needs in-process
+envs and uses ``SyncVectorEnv``); envs that need a new chunk at the same step replan in one batched policy +
+refiner call. Success rates come with Wilson 95% intervals; per-stage timing is reported per replanning step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dt_gym.evaluation.stats import format_rate, wilson_interval
+
+__all__ = ["VARIANTS", "EpisodeResult", "evaluate_variant", "add_arguments", "run", "ablation_markdown"]
+
+VARIANTS = ("action_only", "traj", "dt", "random", "oracle")
+VARIANT_LABELS = {
+    "action_only": "DT w/o trajectory guidance (action-only)",
+    "traj": "DT w/o refiner (trajectory-guided)",
+    "dt": "DT (trajectory-guided + world-model refiner)",
+    "random": "traj + random candidate (noise-injection control)",
+    "oracle": "traj + oracle selection (true simulator rollouts)",
+}
+
+
+@dataclass
+class EpisodeResult:
+    seed: int
+    success: bool
+    steps: int
+    replans: int
+
+
+@dataclass
+class VariantResult:
+    env_id: str
+    variant: str
+    episodes: list[EpisodeResult] = field(default_factory=list)
+    timing_ms: dict = field(default_factory=dict)  # mean per replanning step: policy, world_model, refiner, env
+    wall_s: float = 0.0
+
+    @property
+    def successes(self) -> int:
+        return sum(e.success for e in self.episodes)
+
+    def to_dict(self) -> dict:
+        n = len(self.episodes)
+        lo, hi = wilson_interval(self.successes, n)
+        return {"env_id": self.env_id, "variant": self.variant, "episodes": n, "successes": self.successes,
+                "success_rate": self.successes / max(n, 1), "wilson95": [lo, hi],
+                "mean_steps": float(np.mean([e.steps for e in self.episodes])) if n else None,
+                "timing_ms_per_replan": self.timing_ms, "wall_s": round(self.wall_s, 1),
+                "per_episode": [e.__dict__ for e in self.episodes]}
+
+
+def _make_vec_env(env_id: str, num_envs: int, env_kwargs: dict, sync: bool):
+    import gymnasium as gym
+
+    def factory():
+        import dt_gym  # noqa: F401  (registers ids in async workers)
+
+        return gym.make(env_id, **env_kwargs)
+
+    cls = gym.vector.SyncVectorEnv if sync or num_envs == 1 else gym.vector.AsyncVectorEnv
+    kwargs = {"autoreset_mode": gym.vector.AutoresetMode.DISABLED}
+    if cls is gym.vector.AsyncVectorEnv:
+        kwargs["context"] = "forkserver"
+    return cls([factory] * num_envs, **kwargs)
+
+
+def _instructions(info: dict, n: int) -> list[str]:
+    texts = info.get("instruction")
+    if texts is None:
+        raise ValueError("eval: env did not report info['instruction'] at reset")
+    return [str(t) for t in texts][:n]
+
+
+def _env_info(info: dict, i: int) -> dict:
+    """Sub-env ``i``'s entries of a vector env's merged info dict."""
+    return {k: v[i] for k, v in info.items() if not k.startswith("_") and hasattr(v, "__getitem__")
+            and not isinstance(v, (str, dict))}
+
+
+def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs: int = 1,
+                     env_kwargs: dict | None = None, progress: bool = True, recorder=None) -> VariantResult:
+    """Run ``episodes`` episodes (seeds ``seed .. seed + episodes - 1``) of ``policy`` on ``env_id``.
+
+    ``policy`` is a :class:`dt_gym.policy.DreamTrajectoryPolicy`; for the oracle variant its ``oracle`` is
+    bound to the vector env's sub-envs here. ``recorder`` (optional, e.g.
+    :class:`dt_gym.evaluation.video.EpisodeVideoRecorder`) gets every step of sub-env 0.
+    """
+    from tqdm.auto import tqdm
+
+    from dt_gym.refine.oracle import SimulatorOracle
+
+    oracle_mode = policy.refiner_config.selection == "oracle"
+    num_envs = max(1, min(num_envs, episodes))
+    venv = _make_vec_env(env_id, num_envs, dict(env_kwargs or {}), sync=oracle_mode)
+    result = VariantResult(env_id, policy.variant)
+    seeds = list(range(seed, seed + episodes))
+    next_seed = iter(seeds)
+    active = [next(next_seed) for _ in range(num_envs)]  # seed of each sub-env's running episode (None: idle)
+    steps = np.zeros(num_envs, int)
+    replans = np.zeros(num_envs, int)
+    anchors: list = [None] * num_envs
+    timing = {"policy": [], "world_model": [], "refiner": [], "env": []}
+    if oracle_mode:
+        oracles = [SimulatorOracle(e) for e in venv.envs]
+        policy.oracle = lambda i, cand: oracles[i].rollout(cand, anchors[i])
+    t_start = time.perf_counter()
+    obs, info = venv.reset(seed=active)
+    texts = _instructions(info, num_envs)
+    anchors = [np.asarray(b) for b in info["base_pose"]]
+    policy.reset()
+    policy.refiner.reset(seed)
+    episode_start = np.ones(num_envs, bool)
+    bar = tqdm(total=episodes, desc=f"{policy.variant} {env_id.split('/')[-1]}", disable=not progress, unit="ep")
+    try:
+        while any(s is not None for s in active):
+            live = np.array([s is not None for s in active])
+            before = {i: len(policy._queues.get(i, ())) for i in range(num_envs)}
+            actions, _ = policy.predict(obs, episode_start=episode_start, instruction=texts)
+            replanned = [i for i in range(num_envs) if live[i] and (before[i] == 0 or episode_start[i])]
+            if replanned:
+                for k in ("policy", "world_model", "refiner"):
+                    timing[k].append(policy.last_timing.get(f"{k}_ms", 0.0))
+                replans[replanned] += 1
+            t0 = time.perf_counter()
+            obs, _, term, trunc, info = venv.step(actions)
+            timing["env"].append(1e3 * (time.perf_counter() - t0))
+            steps[live] += 1
+            if recorder is not None and live[0]:
+                recorder.step({k: v[0] for k, v in obs.items()}, _env_info(info, 0), policy,
+                              replanned=0 in replanned, done=bool(term[0] or trunc[0]))
+            done = live & (np.asarray(term) | np.asarray(trunc))
+            episode_start = np.zeros(num_envs, bool)
+            for i in np.flatnonzero(done):
+                success = bool(np.asarray(info["is_success"])[i])
+                result.episodes.append(EpisodeResult(int(active[i]), success, int(steps[i]), int(replans[i])))
+                bar.update(1)
+                bar.set_postfix(success=f"{result.successes}/{len(result.episodes)}")
+                active[i] = next(next_seed, None)
+                steps[i] = replans[i] = 0
+            # anchors of B_t for the oracle: the base pose at each env's latest observation
+            anchors = [np.asarray(b) for b in info["base_pose"]]
+            if done.any():
+                mask = np.array([d and a is not None for d, a in zip(done, active)])
+                if mask.any():
+                    obs, rinfo = venv.reset(seed=[s if s is not None else 0 for s in active],
+                                            options={"reset_mask": mask})
+                    for i in np.flatnonzero(mask):
+                        texts[i] = str(rinfo["instruction"][i])
+                        anchors[i] = np.asarray(rinfo["base_pose"][i])
+                    episode_start = mask
+    finally:
+        bar.close()
+        venv.close()
+    result.wall_s = time.perf_counter() - t_start
+    # per replanning step: env time is per action, a replanning step executes `execute` actions
+    result.timing_ms = {k: float(np.mean(v)) if v else 0.0 for k, v in timing.items() if k != "env"}
+    result.timing_ms["env_per_chunk"] = float(np.mean(timing["env"])) * policy.execute if timing["env"] else 0.0
+    result.episodes.sort(key=lambda e: e.seed)
+    return result
+
+
+def ablation_markdown(results: list[dict], task_names: dict[str, str] | None = None) -> str:
+    """Rows: variants; columns: tasks + average; cells: ``rate [Wilson 95%] (k/n)``."""
+    envs = list(dict.fromkeys(r["env_id"] for r in results))
+    variants = [v for v in VARIANTS if any(r["variant"] == v for r in results)]
+    names = task_names or {e: e.split("/")[-1].removesuffix("-v0") for e in envs}
+    head = "| Method | " + " | ".join(names[e] for e in envs) + " | Avg. |"
+    lines = [head, "|" + "---|" * (len(envs) + 2)]
+    for v in variants:
+        cells, rates = [], []
+        for e in envs:
+            r = next((x for x in results if x["env_id"] == e and x["variant"] == v), None)
+            if r is None:
+                cells.append("-")
+                continue
+            cells.append(format_rate(r["successes"], r["episodes"]))
+            rates.append(r["success_rate"])
+        avg = f"{100 * np.mean(rates):.1f}%" if rates else "-"
+        lines.append(f"| {VARIANT_LABELS.get(v, v)} | " + " | ".join(cells) + f" | {avg} |")
+    return "\n".join(lines)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--env", nargs="+", required=True, help="registered env id(s)")
+    p.add_argument("--policy", default=None, help="trajectory-guided policy checkpoint (default: the shipped one)")
+    p.add_argument("--action-only-policy", default=None, help="action-only checkpoint for the action_only variant")
+    p.add_argument("--world-model", default=None, help="world-model checkpoint for the dt variant")
+    p.add_argument("--variants", default="action_only,traj,dt", help=f"comma-separated subset of {VARIANTS}")
+    p.add_argument("--episodes", type=int, default=100, help="episodes per task and variant")
+    p.add_argument("--num-envs", type=int, default=2, help="parallel envs (AsyncVectorEnv)")
+    p.add_argument("--execute", type=int, default=8, help="actions executed per chunk before replanning")
+    p.add_argument("--candidates", type=int, default=30, help="refiner N")
+    p.add_argument("--sigma", type=float, default=0.05, help="refiner perturbation sigma")
+    p.add_argument("--seed", type=int, default=1000, help="first evaluation seed (held out from training seeds)")
+    p.add_argument("--env-kwargs", default="{}", help="JSON kwargs for gym.make")
+    p.add_argument("--out", default="runs/eval", help="output directory (results.json, results.md, videos)")
+    p.add_argument("--video", type=int, default=0, help="record this many episodes per task and variant")
+
+
+def run(args: argparse.Namespace) -> int:
+    from dt_gym.evaluation.variants import build_variant, resolve_checkpoints
+    from dt_gym.evaluation.video import EpisodeVideoRecorder
+
+    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    bad = [v for v in variants if v not in VARIANTS]
+    if bad:
+        raise ValueError(f"unknown variants {bad}; choose from {VARIANTS}")
+    ckpt = resolve_checkpoints(args.policy, args.action_only_policy, args.world_model)
+    env_kwargs = json.loads(args.env_kwargs)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = []
+    for env_id in args.env:
+        for v in variants:
+            policy = build_variant(v, ckpt, execute=args.execute, num_candidates=args.candidates, sigma=args.sigma)
+            rec = None
+            if args.video:
+                rec = EpisodeVideoRecorder(out / "videos" / f"{env_id.split('/')[-1]}_{v}", args.video)
+            r = evaluate_variant(policy, env_id, args.episodes, args.seed, args.num_envs, env_kwargs,
+                                 recorder=rec)
+            if rec is not None:
+                rec.close()
+            results.append(r.to_dict())
+            print(f"{env_id} {v}: {format_rate(r.successes, len(r.episodes))}  timing/replan {r.timing_ms}")
+            (out / "results.json").write_text(json.dumps({"results": results, "args": vars(args)}, indent=1,
+                                                         default=str))
+    md = ablation_markdown(results)
+    (out / "results.md").write_text(md + "\n")
+    print(md)
+    return 0
