@@ -1,6 +1,8 @@
 """The PyBullet ARX LIFT envs: gymnasium API, spaces and info, determinism, save/restore replay, action
 validation, the realism knobs and the base anti-windup."""
 
+import subprocess
+import sys
 import warnings
 
 import numpy as np
@@ -34,6 +36,14 @@ def scripted_actions(n: int, seed: int = 0) -> list[np.ndarray]:
         a[10] = 1.0 if t < n // 2 else -1.0
         out.append(np.clip(a + 0.05 * rng.standard_normal(11).astype(np.float32), -1, 1))
     return out
+
+
+def test_import_registers_without_loading_pybullet():
+    code = ("import sys, gymnasium, dt_gym, dt_gym.envs.pybullet as m; "
+            "assert 'pybullet' not in sys.modules and 'pinocchio' not in sys.modules; "
+            "print(sum(i in gymnasium.registry for i in m.PYBULLET_ENV_IDS))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "7"
 
 
 def test_ids_registered_and_idempotent():

@@ -85,10 +85,14 @@ class WholeBodyExpert(ScriptedExpert):
             raise TypeError(f"noise must be an ExpertNoise or None, got {type(noise).__name__}")
         self.rng = np.random.default_rng(seed)
         self.kin = RobotKinematics(ARX_LIFT.urdf_path(), KIN_JOINTS, ARX_LIFT.ee_frame)
+        self.reset()
+
+    def reset(self) -> None:
+        """Start the script over (call after ``env.reset`` to reuse the expert; the noise stream continues)."""
         self.done = False
         self.phase = "start"
         self._info: dict = {}
-        self._script: Generator[np.ndarray, None, None] | None = None
+        self._script: Generator[np.ndarray, None, None] | None = None  # created at the first act()
         self._grip = OPEN
         self._perturb: list[np.ndarray] = []
 

@@ -10,8 +10,9 @@ Nothing here imports pybullet: the entry point module is imported only when an e
 | ``dt_gym/ArxLift-CloseDrawer-v0`` | push the drawer closed | 200 |
 
 The step limits are about twice the clean expert's longest episode over 100 seeds
-(``python -m dt_gym.experiments.expert_success``: pick-and-place <= 115 steps, drawers <= 90 steps), which also
-leaves room for the noise-injected experts' perturbations and recoveries (up to ~190 steps at "high").
+(``python -m dt_gym.experiments.expert_success``: pick-and-place <= 120 steps, drawers <= 92 steps), which also
+leaves room for the noise-injected experts' perturbations and recoveries (pick-and-place at "high": mean 177
+steps).
 """
 
 from __future__ import annotations
