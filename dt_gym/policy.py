@@ -13,6 +13,8 @@ Variants (the paper's ablation, :attr:`DreamTrajectoryPolicy.variant`):
 * ``"traj"`` - the trajectory-guided policy, executing its proposed chunk ("DT w/o refiner");
 * ``"dt"`` - trajectory-guided + world-model refinement of every chunk (full DreamTrajectory).
 
+Camera images of another resolution than the checkpoint's are resized with area interpolation
+(:func:`dt_gym.models.encoders.resize_images`), so a model trained on 64x64 frames runs on a 96x96 env.
 Sampled actions are clipped to ``[-1, 1]`` (the policy's own output, like SB3's ``predict``). ``deterministic``
 draws the flow-matching noise from a generator reseeded with ``seed`` at every call (flow matching has no mean
 action); otherwise from the policy's running generator.
@@ -28,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dt_gym.models.encoders import resize_images
 from dt_gym.refine import RefinerConfig, TrajectoryRefiner
 
 __all__ = ["DreamTrajectoryPolicy"]
@@ -142,6 +145,11 @@ class DreamTrajectoryPolicy:
             out = {k: v[None] for k, v in out.items()}
         return out, batched
 
+    @staticmethod
+    def _fit(batch: dict, size) -> dict:
+        """The batch with its camera images resized to ``size`` (a model's input resolution)."""
+        return {k: resize_images(v, size) if k in ("head_rgb", "wrist_rgb") else v for k, v in batch.items()}
+
     @torch.no_grad()
     def predict_chunk(self, obs: dict, instruction=None, deterministic: bool = False,
                       prev_action: np.ndarray | None = None, env_indices: Sequence[int] | None = None):
@@ -155,7 +163,8 @@ class DreamTrajectoryPolicy:
         batch["instruction"] = self._instructions(B, instruction)
         gen = torch.Generator().manual_seed(self.seed) if deterministic else self.generator
         t0 = time.perf_counter()
-        actions, traj = self.model.sample(batch, num_steps=self.num_inference_steps, generator=gen)
+        actions, traj = self.model.sample(self._fit(batch, self.config.image_size), num_steps=self.num_inference_steps,
+                                          generator=gen)
         actions = actions.clamp(-1.0, 1.0)
         t1 = time.perf_counter()
         timing = {"policy_ms": 1e3 * (t1 - t0), "world_model_ms": 0.0, "refiner_ms": 0.0}
@@ -169,6 +178,9 @@ class DreamTrajectoryPolicy:
                 oracle = lambda c: torch.as_tensor(np.stack([self.oracle(i, c[k].numpy()) for k, i in enumerate(idx)]))  # noqa: E731
             prev = None if prev_action is None else torch.as_tensor(np.asarray(prev_action), dtype=torch.float32)
             obs_wm = {k: batch[k] for k in _OBS_KEYS}
+            wm_size = getattr(getattr(self.world_model, "config", None), "image_size", None)
+            if wm_size is not None:
+                obs_wm = self._fit(obs_wm, wm_size)
             res = self.refiner.refine(obs_wm, actions, traj, prev_action=prev, oracle=oracle)
             actions = res.actions
             diag = res

@@ -151,3 +151,19 @@ def test_sb3_evaluate_policy_on_a_vecenv():
     rewards, lengths = evaluate_policy(policy, venv, n_eval_episodes=2, return_episode_rewards=True)
     assert len(rewards) == 2 and all(n == 12 for n in lengths)
     venv.close()
+
+
+def test_other_camera_resolution_is_resized_to_the_model():
+    from dt_gym.models.encoders import resize_images
+
+    img = torch.zeros(1, 48, 48, 3, dtype=torch.uint8)
+    img[:, :24] = 200
+    small = resize_images(img, 32)
+    assert small.shape == (1, 32, 32, 3) and small.dtype == torch.uint8
+    assert int(small[0, 0, 0, 0]) == 200 and int(small[0, -1, 0, 0]) == 0
+    e = gym.make(ENV, image_size=48)
+    obs, _ = e.reset(seed=0)
+    policy = DreamTrajectoryPolicy(tiny_model(), instruction="open the drawer")
+    a, traj = policy.predict_chunk(obs)
+    assert a.shape == (16, 11) and traj.shape == (16, 7)
+    e.close()

@@ -12,10 +12,11 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from dt_gym.models.encoders import resize_images
 from dt_gym.refine import RefinerConfig, TrajectoryRefiner
 from dt_gym.refine.oracle import make_oracle
 
-__all__ = ["DTRefineWrapper", "batch_observation", "resolve_planner", "check_world_model_fits"]
+__all__ = ["DTRefineWrapper", "batch_observation", "fit_to_model", "resolve_planner", "check_world_model_fits"]
 
 TRAJ_BOUND = 50.0  # metres: finite bounds for the planned-trajectory Box (quaternion entries stay in [-1, 1])
 
@@ -23,6 +24,14 @@ TRAJ_BOUND = 50.0  # metres: finite bounds for the planned-trajectory Box (quate
 def batch_observation(obs: dict, keys=("head_rgb", "wrist_rgb", "state")) -> dict:
     """Unbatched numpy observation -> ``(1, ...)`` torch tensors (only the keys the models read)."""
     return {k: torch.as_tensor(np.asarray(obs[k]))[None] for k in keys if k in obs}
+
+
+def fit_to_model(obs_b: dict, world_model) -> dict:
+    """Resize camera images to the world model's input resolution (area interpolation) if they differ."""
+    size = getattr(getattr(world_model, "config", None), "image_size", None)
+    if size is None:
+        return obs_b
+    return {k: resize_images(v, size) if k in ("head_rgb", "wrist_rgb") else v for k, v in obs_b.items()}
 
 
 def resolve_planner(planner, env: gym.Env, horizon: int) -> Callable | None:
@@ -72,7 +81,8 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
     ``ActionWrapper.action`` never sees it. Diagnostics (scores, chosen index, predicted trajectories, the plan,
     timing) are in ``info["dt_refine"]``.
 
-    Trajectory quaternions within 0.1 of unit norm are normalized; others raise ``ValueError``.
+    Trajectory quaternions within 0.1 of unit norm are normalized; others raise ``ValueError``. Camera images
+    are resized to the world model's input resolution when the env renders another one.
 
     Args:
         env: a chunked env with a ``Box(H, A)`` action space.
@@ -138,7 +148,7 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
 
     def _model_obs(self) -> dict:
         obs = self.obs_adapter(self._obs) if self.obs_adapter is not None else self._obs
-        return batch_observation(obs)
+        return fit_to_model(batch_observation(obs), self.world_model)
 
     def action(self, action):
         if self._obs is None:

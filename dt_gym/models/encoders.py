@@ -14,7 +14,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-__all__ = ["ImageEncoderConfig", "ImageEncoder", "SpatialSoftmax", "MLP", "images_to_float"]
+__all__ = ["ImageEncoderConfig", "ImageEncoder", "SpatialSoftmax", "MLP", "images_to_float", "resize_images"]
 
 
 def images_to_float(images: torch.Tensor) -> torch.Tensor:
@@ -24,6 +24,21 @@ def images_to_float(images: torch.Tensor) -> torch.Tensor:
     x = images.permute(0, 3, 1, 2)
     x = x.float() / 255.0 if images.dtype == torch.uint8 else x.float()
     return x * 2.0 - 1.0
+
+
+def resize_images(images: torch.Tensor, size: int | tuple[int, int]) -> torch.Tensor:
+    """Resize ``(B, H, W, 3)`` uint8 images to ``size`` with area interpolation (anti-aliased downsampling);
+    returns the input unchanged when it already has that size. Lets a model trained at one camera resolution
+    run on an env rendering another (the policy object and the refine wrapper call it)."""
+    hw = (size, size) if isinstance(size, int) else tuple(size)
+    if images.dim() != 4 or images.shape[-1] != 3:
+        raise ValueError(f"images must be (B, H, W, 3), got {tuple(images.shape)}")
+    if tuple(images.shape[1:3]) == hw:
+        return images
+    x = F.interpolate(images.permute(0, 3, 1, 2).float(), size=hw, mode="area")
+    if images.dtype == torch.uint8:
+        x = x.round().clamp(0, 255).to(torch.uint8)
+    return x.permute(0, 2, 3, 1).contiguous()
 
 
 @dataclass

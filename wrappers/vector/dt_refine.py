@@ -10,7 +10,7 @@ import torch
 
 from dt_gym.refine import RefinerConfig, TrajectoryRefiner
 from dt_gym.refine.oracle import make_oracle
-from dt_gym.wrappers.dt_refine import TRAJ_BOUND, check_world_model_fits, resolve_planner
+from dt_gym.wrappers.dt_refine import TRAJ_BOUND, check_world_model_fits, fit_to_model, resolve_planner
 
 __all__ = ["DTRefineWrapper"]
 
@@ -105,7 +105,8 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
             raise ValueError(f"vector DTRefineWrapper: actions must be {(n, self.horizon, self.action_dim)}, "
                              f"got {chunk.shape}")
         obs = self.obs_adapter(self._obs) if self.obs_adapter is not None else self._obs
-        obs_b = {k: torch.as_tensor(np.asarray(obs[k])) for k in ("head_rgb", "wrist_rgb", "state") if k in obs}
+        obs_b = fit_to_model({k: torch.as_tensor(np.asarray(obs[k])) for k in ("head_rgb", "wrist_rgb", "state")
+                              if k in obs}, self.world_model)
         chunk_t = torch.as_tensor(chunk, dtype=torch.float32)
         if plan is None and self.config.selection in ("world_model", "oracle"):
             if self.planner is None:
