@@ -19,12 +19,11 @@ COLORS = {"planned": "tab:blue", "predicted": "tab:orange", "executed": "tab:gre
 
 
 def _figure(width_px: int, height_px: int):
-    import matplotlib
-
-    matplotlib.use("Agg")
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(width_px / 100, height_px / 100), dpi=100)
+    FigureCanvasAgg(fig)  # off-screen canvas: no global pyplot state, safe in worker processes
     return fig, fig.subplots(1, 2)
 
 
