@@ -1,0 +1,53 @@
+"""Every example script runs (tiny settings) against the shipped checkpoints."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+def load(name):
+    spec = importlib.util.spec_from_file_location(name.removesuffix(".py"), EXAMPLES / name)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_every_example_has_a_test():
+    tested = {"01_make_env_and_run_dt.py", "02_refine_a_foreign_policy.py", "03_stable_baselines3.py",
+              "04_gymnasium_wrapper_stack.py"}
+    assert {p.name for p in EXAMPLES.glob("*.py")} == tested
+
+
+def test_make_env_and_run_dt():
+    assert load("01_make_env_and_run_dt.py").main(["--episodes", "1", "--max-steps", "16"]) in (0, 1)
+
+
+def test_refine_a_foreign_policy(capsys):
+    load("02_refine_a_foreign_policy.py").main(["--max-chunks", "2"])
+    out = capsys.readouterr().out
+    assert out.count("chose candidate") == 2 and "/30" in out
+
+
+def test_stable_baselines3(capsys):
+    load("03_stable_baselines3.py").main(["--episodes", "2", "--max-steps", "16"])
+    out = capsys.readouterr().out
+    assert "over 2 episodes" in out and "refined chunk indices" in out
+
+
+def test_gymnasium_wrapper_stack(tmp_path):
+    info = load("04_gymnasium_wrapper_stack.py").main(["--max-chunks", "2", "--video-dir", str(tmp_path)])
+    assert "is_success" in info
+    assert list(tmp_path.glob("*.mp4")), "RecordVideo wrote no video"
+
+
+@pytest.fixture(autouse=True)
+def _small_torch():
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
