@@ -4,7 +4,8 @@ Architecture (pi0-style, trained from scratch; see :mod:`dt_gym.models.policy_co
 
 * **Prefix** (bidirectional, block marker 0): each camera view through :class:`~dt_gym.models.encoders.ImageEncoder`
   (one CNN shared by the views by default, ``share_image_encoder``; a learned per-view embedding tells the views
-  apart), projected to ``d_model``; the standardized proprio state as one token; the instruction tokens
+  apart): its token grid plus one spatial-softmax keypoint token per view, projected to ``d_model``; the
+  standardized proprio state as one token; the instruction tokens
   (:mod:`dt_gym.models.text`, padding masked out).
 * **Suffix**: ``H`` trajectory tokens (7-D poses in the chunk-local frame ``B_t``) then ``H`` action tokens
   (``A``-D whole-body actions). Each noisy input is linearly embedded, concatenated with the sinusoidal embedding
@@ -138,12 +139,15 @@ class TrajectoryGuidedPolicyModel(nn.Module):
     def embed_prefix(self, inputs: Mapping) -> tuple[torch.Tensor, torch.Tensor]:
         """Checked inputs (:func:`check_observation`) -> prefix tokens ``(B, Np, D)`` and pad mask ``(B, Np)``.
 
-        Order: view tokens (``token_grid**2`` per view, embodiment ``image_keys`` order), state token, words.
+        Order: view tokens (``token_grid**2`` grid tokens + 1 keypoint token per view, embodiment ``image_keys``
+        order), state token, words.
         """
         tokens = []
         for i, key in enumerate(self.embodiment.image_keys):
             enc = self.image_encoder if self.config.share_image_encoder else self.image_encoders[key]
-            tokens.append(self.image_proj(enc(inputs[key])[0]) + self.view_embed[i])
+            grid, keypoints = enc(inputs[key])  # (B, g*g, C) tokens, (B, C) spatial-softmax summary
+            # the keypoint summary rides along as one more token: precise positions the coarse grid averages out
+            tokens.append(self.image_proj(torch.cat([grid, keypoints[:, None]], 1)) + self.view_embed[i])
         tokens.append(self.state_proj(self.normalizer.normalize("state", inputs["state"]))[:, None])
         B = inputs["state"].shape[0]
         text, text_mask = self.text_encoder.encode(inputs["instruction"])
