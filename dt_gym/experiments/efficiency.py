@@ -1,0 +1,140 @@
+"""Efficiency table (paper, "Computational Efficiency"): added parameters and added latency per replanning step.
+
+    python -m dt_gym.experiments.efficiency --presets small paper --out docs/results/efficiency
+
+Rows, per preset: the action-only policy (the baseline's own cost), the trajectory head (trajectory-guided
+minus action-only policy at equal size: parameters and sampling latency), the trajectory world model + refiner
+(GRU ``encode`` once + ``rollout`` of N = 30 candidates + scoring, through :class:`TrajectoryRefiner`) and the
+complete DT. Latency is the median of repeated runs for one observation (batch 1), on this machine's CPU
+(and on CUDA when available). Weights are random: latency does not depend on their values.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import torch
+
+__all__ = ["measure", "main"]
+
+
+def _median_ms(fn, repeats: int, warmup: int = 2) -> float:
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        if torch.cuda.is_available():
+            torch.cuda.synchronize()
+        ts.append(1e3 * (time.perf_counter() - t))
+    return statistics.median(ts)
+
+
+def _obs(emb, size: int, device: str) -> dict:
+    g = torch.Generator().manual_seed(0)
+    obs = {k: torch.randint(0, 255, (1, size, size, 3), dtype=torch.uint8, generator=g).to(device)
+           for k in emb.image_keys}
+    state = torch.zeros(1, emb.state_dim)
+    state[0, emb.ee_state[3]] = 1.0  # a unit EE quaternion
+    obs["state"] = state.to(device)
+    return obs
+
+
+def measure(preset: str, device: str = "cpu", repeats: int = 20, num_candidates: int = 30,
+            image_size: int | None = None) -> dict:
+    """Parameters and latencies (ms) of one preset; see the module docstring."""
+    from dt_gym.embodiment import ARX_LIFT
+    from dt_gym.models.policy_config import PolicyModelConfig
+    from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
+    from dt_gym.models.text import TextConfig
+    from dt_gym.models.world_model import WorldModelConfig, build_world_model
+    from dt_gym.refine import RefinerConfig, TrajectoryRefiner
+
+    emb = ARX_LIFT
+    S, A = emb.state_dim, emb.action_dim
+    pstats = {"state": {"mean": [0.0] * S, "std": [1.0] * S}, "actions": {"mean": [0.0] * A, "std": [1.0] * A},
+              "trajectory": {"mean": [0.0] * 7, "std": [1.0] * 7}}
+    base_cfg = PolicyModelConfig.preset(preset, text=TextConfig(vocabulary=("open", "the", "drawer")))
+    size = image_size or base_cfg.image_size[0]
+    policies = {}
+    for guided in (False, True):
+        cfg = PolicyModelConfig.preset(preset, trajectory_guidance=guided, image_size=(size, size),
+                                       text=TextConfig(vocabulary=("open", "the", "drawer")))
+        policies[guided] = TrajectoryGuidedPolicyModel(cfg, pstats).to(device).eval()
+    wm_cfg = WorldModelConfig(arch="gru", preset=preset, image_size=size)
+    wstats = {"state": pstats["state"], "actions": pstats["actions"], "trajectory": pstats["trajectory"]}
+    wm = build_world_model(wm_cfg, wstats).to(device).eval()
+    refiner = TrajectoryRefiner(wm, RefinerConfig(num_candidates=num_candidates))
+    obs = _obs(emb, size, device)
+    obs_p = {**obs, "instruction": ["open the drawer"]}
+    with torch.no_grad():
+        lat_ao = _median_ms(lambda: policies[False].sample(obs_p), repeats)
+        lat_tg = _median_ms(lambda: policies[True].sample(obs_p), repeats)
+        actions, plan = policies[True].sample(obs_p)
+        lat_ref = _median_ms(lambda: refiner.refine(obs, actions.clamp(-1, 1).cpu(), plan.cpu()), repeats)
+    p_ao = policies[False].num_parameters()
+    p_tg = policies[True].num_parameters()
+    return {
+        "preset": preset, "device": device, "image_size": size, "num_candidates": num_candidates,
+        "policy_params": p_ao, "policy_latency_ms": lat_ao,
+        "trajectory_head_params": policies[True].trajectory_head_parameters(),
+        "trajectory_head_params_vs_param_difference": p_tg - p_ao,
+        "trajectory_head_latency_ms": lat_tg - lat_ao,
+        "world_model_params": wm.num_parameters(), "world_model_refiner_latency_ms": lat_ref,
+        "complete_dt_params_added": policies[True].trajectory_head_parameters() + wm.num_parameters(),
+        "complete_dt_latency_added_ms": lat_tg - lat_ao + lat_ref,
+    }
+
+
+def _markdown(rows: list[dict]) -> str:
+    lines = ["| preset | device | component | added params (share of policy) | "
+             "added latency / replan (ratio to policy) |",
+             "|---|---|---|---|---|"]
+    for r in rows:
+        base_p, base_t = r["policy_params"], r["policy_latency_ms"]
+        lines.append(f"| {r['preset']} | {r['device']} | action-only policy (baseline) | {base_p:,} | "
+                     f"{base_t:.1f} ms |")
+        for name, p, t in (("trajectory head", r["trajectory_head_params"], r["trajectory_head_latency_ms"]),
+                           (f"world model + refiner (N={r['num_candidates']})", r["world_model_params"],
+                            r["world_model_refiner_latency_ms"]),
+                           ("complete DT", r["complete_dt_params_added"], r["complete_dt_latency_added_ms"])):
+            lines.append(f"| {r['preset']} | {r['device']} | {name} | {p:,} ({100 * p / base_p:.2f}%) | "
+                         f"{t:.1f} ms ({t / base_t:.2f}x) |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--presets", nargs="+", default=["small", "paper"])
+    p.add_argument("--repeats", type=int, default=20)
+    p.add_argument("--candidates", type=int, default=30)
+    p.add_argument("--image-size", type=int, default=None, help="override the presets' camera resolution")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
+    p.add_argument("--out", default="docs/results/efficiency")
+    args = p.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+    rows = [measure(pr, d, args.repeats, args.candidates, args.image_size) for pr in args.presets for d in devices]
+    machine = {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count(),
+               "torch_threads": torch.get_num_threads(), "torch": torch.__version__,
+               "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "efficiency.json").write_text(json.dumps({"machine": machine, "rows": rows}, indent=2))
+    md = _markdown(rows)
+    (out / "efficiency.md").write_text(md + f"\n\nMachine: {machine}\n")
+    print(md)
+    print(machine)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
