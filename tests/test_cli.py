@@ -1,0 +1,83 @@
+"""The dt-gym command line end to end at CI scale: reproduce (collect -> train both stages), eval-wm, eval, demo,
+plus its error handling."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from dt_gym.cli import COMMANDS, main
+
+
+def dt_gym(*args, timeout=900):
+    proc = subprocess.run([sys.executable, "-m", "dt_gym.cli", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, env={"OMP_NUM_THREADS": "1", **__import__("os").environ})
+    return proc
+
+
+def test_help_lists_every_command(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = capsys.readouterr().out
+    assert all(name in out for name in COMMANDS)
+
+
+def test_user_errors_are_one_clear_line(tmp_path, capsys):
+    assert main(["collect", "--env", "dt_gym/ArxLift-OpenDrawer-v0", "--episodes", "1", "--out",
+                 str(tmp_path / "x.h5"), "--env-kwargs", "{not json"]) == 2
+    assert "--env-kwargs is not valid JSON" in capsys.readouterr().err
+    assert main(["train-wm", "--data", str(tmp_path / "missing.h5"), "--out", str(tmp_path / "wm")]) == 2
+    assert "missing.h5" in capsys.readouterr().err
+    assert main(["eval", "--env", "dt_gym/ArxLift-OpenDrawer-v0", "--variants", "best"]) == 2
+    assert "unknown variants" in capsys.readouterr().err
+
+
+def test_envs_listing(capsys):
+    assert main(["envs", "--backend", "pybullet"]) == 0
+    assert "dt_gym/ArxLift-PickPlace-v0" in capsys.readouterr().out
+
+
+@pytest.fixture(scope="module")
+def ci_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce_ci")
+    proc = dt_gym("reproduce", "--out", out, "--scale", "ci", "--workers", "1")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out
+
+
+def test_reproduce_ci_scale_writes_every_stage(ci_run):
+    summary = json.loads((ci_run / "reproduce_summary.json").read_text())
+    assert len(summary["demos"]) == 3 and len(summary["wm_data"]) == 9 and len(summary["heldout"]) == 9
+    for ck in ("policy_traj", "policy_action_only", "world_model"):
+        assert (ci_run / ck / "model.safetensors").is_file() and (ci_run / ck / "train_summary.json").is_file()
+    side = json.loads((ci_run / "data" / "wm_pick_place_high.json").read_text())
+    assert side["episodes"][0]["noise"]["action_std"] > 0
+
+
+def test_eval_wm_and_closed_loop_eval_on_the_ci_checkpoints(ci_run, tmp_path):
+    data = sorted(str(p) for p in (ci_run / "data").glob("heldout_*.h5"))
+    proc = dt_gym("eval-wm", "--data", *data, "--models", "fk", ci_run / "world_model", "--windows", "64",
+                  "--out", tmp_path / "wm")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    table = json.loads((tmp_path / "wm" / "table.json").read_text())["summary"]
+    assert set(table) == {"fk", "gru"} and table["gru"]["windows"] == 64
+    assert (tmp_path / "wm" / "trajectories.png").stat().st_size > 10_000
+    proc = dt_gym("eval", "--env", "dt_gym/ArxLift-CloseDrawer-v0", "--policy", ci_run, "--variants",
+                  "action_only,traj,dt,random", "--episodes", "1", "--num-envs", "1", "--candidates", "4",
+                  "--env-kwargs", '{"image_size": 64, "max_episode_steps": 10}', "--out", tmp_path / "eval")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.loads((tmp_path / "eval" / "results.json").read_text())["results"]
+    assert [r["variant"] for r in res] == ["action_only", "traj", "dt", "random"]
+    assert all(r["episodes"] == 1 and r["per_episode"][0]["steps"] == 10 for r in res)
+    assert res[2]["timing_ms_per_replan"]["world_model"] > 0
+    assert "DT (trajectory-guided + world-model refiner)" in (tmp_path / "eval" / "results.md").read_text()
+
+
+def test_demo_on_the_ci_checkpoints(ci_run, tmp_path):
+    proc = dt_gym("demo", "--checkpoints", ci_run, "--episodes", "1", "--num-envs", "1", "--out", tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (tmp_path / "dt_episode_0.mp4").stat().st_size > 10_000
+    assert (tmp_path / "refinement.png").is_file() and (tmp_path / "results.md").is_file()
+    assert Path(tmp_path / "results.json").is_file()
