@@ -73,7 +73,8 @@ def _done(ckpt: Path) -> bool:
     return (ckpt / "train_summary.json").is_file()
 
 
-def reproduce(out: str | Path, scale: str = "full", workers: int = 1, progress: bool = True) -> dict:
+def reproduce(out: str | Path, scale: str = "full", workers: int = 1, progress: bool = True,
+              threads: int | None = None) -> dict:
     """Run every stage; returns ``{"demos": [...], "wm_data": [...], "heldout": [...], checkpoint paths}``."""
     from dt_gym.training.loop import TrainConfig
     from dt_gym.training.train_policy import train_policy
@@ -96,13 +97,15 @@ def reproduce(out: str | Path, scale: str = "full", workers: int = 1, progress: 
     t_data = time.time() - t0
     ckpts = {"policy_traj": out / "policy_traj", "policy_action_only": out / "policy_action_only",
              "world_model": out / "world_model"}
-    ptc = TrainConfig(steps=sc.policy_steps, batch_size=sc.policy_batch, lr=3e-4, val_every=sc.val_every)
+    ptc = TrainConfig(steps=sc.policy_steps, batch_size=sc.policy_batch, lr=3e-4, val_every=sc.val_every,
+                      threads=threads)
     for name, guided in (("policy_traj", True), ("policy_action_only", False)):
         if not _done(ckpts[name]):
             train_policy([str(p) for p in demos], ckpts[name], trajectory_guidance=guided, train_config=ptc,
                          progress=progress)
     if not _done(ckpts["world_model"]):
-        wtc = TrainConfig(steps=sc.wm_steps, batch_size=sc.wm_batch, lr=1e-3, val_every=sc.val_every, patience=4)
+        wtc = TrainConfig(steps=sc.wm_steps, batch_size=sc.wm_batch, lr=1e-3, val_every=sc.val_every, patience=4,
+                          threads=threads)
         train_world_model([str(p) for p in wm_data + demos], ckpts["world_model"], "gru", "small", wtc,
                           progress=progress)
     summary = {"scale": asdict(sc), "image_size": IMAGE_SIZE, "demos": [str(p) for p in demos],
@@ -135,11 +138,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="runs/reproduce", help="run directory (data/ and the checkpoints)")
     p.add_argument("--scale", default="full", choices=sorted(SCALES))
     p.add_argument("--workers", type=int, default=2, help="parallel collection processes")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads for training")
     p.add_argument("--ship", action="store_true", help="copy the checkpoints into dt_gym/assets/checkpoints")
 
 
 def run(args: argparse.Namespace) -> int:
-    summary = reproduce(args.out, args.scale, args.workers)
+    summary = reproduce(args.out, args.scale, args.workers, threads=args.threads)
     print(json.dumps(summary["checkpoints"], indent=2))
     if args.ship:
         print(f"shipped to {ship(args.out)}")

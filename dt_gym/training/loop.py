@@ -42,6 +42,7 @@ class TrainConfig:
     seed: int = 0
     num_workers: int = 0  # DataLoader workers (0 is fastest for in-memory windows on 2 cores)
     log_every: int = 20
+    threads: int | None = None  # torch intra-op threads; 1 avoids oversubscription when other jobs share the CPU
 
     def __post_init__(self):
         if self.steps < 1 or self.batch_size < 1:
@@ -161,6 +162,8 @@ def train(model: nn.Module, train_set: Dataset, val_set: Dataset | None, cfg: Tr
     ``out_dir/metrics.jsonl`` logs every validation. Under ``torchrun`` only rank 0 writes.
     """
     dist_ctx = distributed_context()
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
     device = torch.device(device)
     out = Path(out_dir)
     seed_everything(cfg.seed + dist_ctx.rank)

@@ -72,13 +72,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--val-fraction", type=float, default=0.1)
     p.add_argument("--val-every", type=int, default=500)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads (use 1 when other jobs share the machine: oversubscription is slow)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--resume", action="store_true", help="continue from OUT/train_state.pt")
 
 
 def run(args: argparse.Namespace) -> int:
     tc = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, val_every=args.val_every,
-                     seed=args.seed)
+                     seed=args.seed, threads=args.threads)
     model, result, data = train_policy(args.data, args.out, not args.no_trajectory_guidance, args.preset, tc,
                                        args.val_fraction, args.resume, args.device)
     if distributed_context().is_main:

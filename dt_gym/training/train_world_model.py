@@ -58,13 +58,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--patience", type=int, default=4, help="early stopping after this many flat validations")
     p.add_argument("--max-episodes", type=int, default=None, help="use only this many training episodes")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads (use 1 when other jobs share the machine: oversubscription is slow)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--resume", action="store_true", help="continue from OUT/train_state.pt")
 
 
 def run(args: argparse.Namespace) -> int:
     tc = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, val_every=args.val_every,
-                     patience=args.patience, seed=args.seed)
+                     patience=args.patience, seed=args.seed, threads=args.threads)
     model, result, data = train_world_model(args.data, args.out, args.arch, args.preset, tc, args.val_fraction,
                                             args.max_episodes, args.resume, args.device)
     if distributed_context().is_main:
