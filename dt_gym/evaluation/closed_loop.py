@@ -209,12 +209,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--env-kwargs", default="{}", help="JSON kwargs for gym.make")
     p.add_argument("--out", default="runs/eval", help="output directory (results.json, results.md, videos)")
     p.add_argument("--video", type=int, default=0, help="record this many episodes per task and variant")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (1 when other jobs share the CPU)")
 
 
 def run(args: argparse.Namespace) -> int:
     from dt_gym.evaluation.variants import build_variant, resolve_checkpoints
     from dt_gym.evaluation.video import EpisodeVideoRecorder
 
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
     bad = [v for v in variants if v not in VARIANTS]
     if bad:

@@ -98,7 +98,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--num-envs", type=int, default=2)
     p.add_argument("--seed", type=int, default=100_000)
     p.add_argument("--out", default="docs/results/ablation_arx")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (1 when other jobs share the CPU)")
     args = p.parse_args(argv)
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
     tasks = {t: ARX_TASKS.get(t, t.split("/")[-1]) for t in args.tasks}
     run_ablation(args.bundle, tasks, [v.strip() for v in args.variants.split(",")], args.episodes,
                  args.oracle_episodes, Path(args.out), args.seed, args.num_envs)

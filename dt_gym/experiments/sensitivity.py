@@ -36,7 +36,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--num-envs", type=int, default=2)
     p.add_argument("--seed", type=int, default=100_000)
     p.add_argument("--out", default="docs/results/sensitivity_arx")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (1 when other jobs share the CPU)")
     args = p.parse_args(argv)
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
     ckpt = resolve_checkpoints(args.bundle)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
