@@ -3,6 +3,7 @@
     dt-gym reproduce --out runs/reproduce            # full scale (hours on 2 CPU cores), resumable
     dt-gym reproduce --out runs/repro_ci --scale ci  # minutes: the pipeline test in CI
     dt-gym reproduce --out runs/reproduce --ship     # also copy the checkpoints into dt_gym/assets
+    dt-gym reproduce --suite fetch --out runs/reproduce_fetch   # the Fetch set-table scene (ManiSkill)
 
 Stages (each is skipped when its output already exists, so an interrupted run resumes):
 
@@ -29,8 +30,15 @@ from pathlib import Path
 
 __all__ = ["Scale", "SCALES", "TASKS", "reproduce", "add_arguments", "run", "ship"]
 
-TASKS = {"pick_place": "dt_gym/ArxLift-PickPlace-v0", "open_drawer": "dt_gym/ArxLift-OpenDrawer-v0",
-         "close_drawer": "dt_gym/ArxLift-CloseDrawer-v0"}
+SUITES = {
+    "arx_lift": {"pick_place": "dt_gym/ArxLift-PickPlace-v0", "open_drawer": "dt_gym/ArxLift-OpenDrawer-v0",
+                 "close_drawer": "dt_gym/ArxLift-CloseDrawer-v0"},
+    # the synthetic MS-HAB-compatible Fetch set-table scene (ManiSkill 3; see dt_gym.envs.maniskill)
+    "fetch": {t: f"dt_gym/FetchSetTable-{n}-v0" for t, n in (
+        ("pick_apple", "PickApple"), ("pick_bowl", "PickBowl"), ("open_fridge", "OpenFridge"),
+        ("close_fridge", "CloseFridge"), ("open_drawer", "OpenDrawer"), ("close_drawer", "CloseDrawer"))},
+}
+TASKS = SUITES["arx_lift"]
 IMAGE_SIZE = 64
 # seed ranges: demos [0, 10k), interaction data [10k, 40k), held-out [50k, 60k), closed-loop evaluation >= 100k
 SEEDS = {"demos": 0, "wm": 10_000, "heldout": 50_000}
@@ -50,8 +58,12 @@ class Scale:
 
 
 SCALES = {
-    "full": Scale({"pick_place": 240, "open_drawer": 120, "close_drawer": 120}, 40, 8, 6000, 64, 4000, 64, 500),
-    "ci": Scale({"pick_place": 2, "open_drawer": 2, "close_drawer": 2}, 1, 1, 4, 8, 4, 8, 2),
+    ("arx_lift", "full"): Scale({"pick_place": 240, "open_drawer": 120, "close_drawer": 120}, 40, 8, 6000, 64, 4000,
+                                64, 500),
+    ("arx_lift", "ci"): Scale({t: 2 for t in SUITES["arx_lift"]}, 1, 1, 4, 8, 4, 8, 2),
+    # Fetch episodes last up to 200 steps at ~10 rendered steps/s on a CPU: a reduced scale (see docs/results.md)
+    ("fetch", "full"): Scale({t: 40 for t in SUITES["fetch"]}, 8, 2, 4000, 64, 3000, 64, 500),
+    ("fetch", "ci"): Scale({t: 1 for t in SUITES["fetch"]}, 1, 1, 2, 4, 2, 4, 1),
 }
 
 
@@ -74,22 +86,30 @@ def _done(ckpt: Path) -> bool:
 
 
 def reproduce(out: str | Path, scale: str = "full", workers: int = 1, progress: bool = True,
-              threads: int | None = None) -> dict:
-    """Run every stage; returns ``{"demos": [...], "wm_data": [...], "heldout": [...], checkpoint paths}``."""
+              threads: int | None = None, suite: str = "arx_lift", tasks: list[str] | None = None) -> dict:
+    """Run every stage; returns ``{"demos": [...], "wm_data": [...], "heldout": [...], checkpoint paths}``.
+
+    ``tasks`` restricts the suite to some of its tasks (e.g. one Fetch subtask for a small end-to-end run).
+    """
     from dt_gym.training.loop import TrainConfig
     from dt_gym.training.train_policy import train_policy
     from dt_gym.training.train_world_model import train_world_model
 
-    sc = SCALES[scale]
+    if (suite, scale) not in SCALES:
+        raise ValueError(f"unknown suite/scale {suite}/{scale}; known: {sorted(SCALES)}")
+    sc = SCALES[(suite, scale)]
+    suite_tasks = {t: e for t, e in SUITES[suite].items() if tasks is None or t in tasks}
+    if not suite_tasks:
+        raise ValueError(f"no task of suite {suite!r} matches {tasks}; tasks: {sorted(SUITES[suite])}")
     out = Path(out)
     data = out / "data"
     data.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     demos = [_collect(env, sc.demos[task], data / f"demos_{task}.h5", "none", SEEDS["demos"], workers)
-             for task, env in TASKS.items()]
+             for task, env in suite_tasks.items()]
     wm_data, heldout = [], []
     for k, noise in enumerate(NOISE_LEVELS):
-        for task, env in TASKS.items():
+        for task, env in suite_tasks.items():
             wm_data.append(_collect(env, sc.wm_per_noise, data / f"wm_{task}_{noise}.h5", noise,
                                     SEEDS["wm"] + 10_000 * k, workers))
             heldout.append(_collect(env, sc.heldout_per_noise, data / f"heldout_{task}_{noise}.h5", noise,
@@ -108,7 +128,8 @@ def reproduce(out: str | Path, scale: str = "full", workers: int = 1, progress: 
                           threads=threads)
         train_world_model([str(p) for p in wm_data + demos], ckpts["world_model"], "gru", "small", wtc,
                           progress=progress)
-    summary = {"scale": asdict(sc), "image_size": IMAGE_SIZE, "demos": [str(p) for p in demos],
+    summary = {"suite": suite, "tasks": suite_tasks, "scale": asdict(sc), "image_size": IMAGE_SIZE,
+               "demos": [str(p) for p in demos],
                "wm_data": [str(p) for p in wm_data], "heldout": [str(p) for p in heldout],
                "checkpoints": {k: str(v) for k, v in ckpts.items()}, "data_seconds": round(t_data, 1),
                "total_seconds": round(time.time() - t0, 1)}
@@ -136,15 +157,17 @@ def ship(run_dir: str | Path, name: str = "arx_lift") -> Path:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="runs/reproduce", help="run directory (data/ and the checkpoints)")
-    p.add_argument("--scale", default="full", choices=sorted(SCALES))
+    p.add_argument("--suite", default="arx_lift", choices=sorted(SUITES))
+    p.add_argument("--scale", default="full", choices=["full", "ci"])
+    p.add_argument("--tasks", nargs="+", default=None, help="only these tasks of the suite")
     p.add_argument("--workers", type=int, default=2, help="parallel collection processes")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads for training")
     p.add_argument("--ship", action="store_true", help="copy the checkpoints into dt_gym/assets/checkpoints")
 
 
 def run(args: argparse.Namespace) -> int:
-    summary = reproduce(args.out, args.scale, args.workers, threads=args.threads)
+    summary = reproduce(args.out, args.scale, args.workers, threads=args.threads, suite=args.suite, tasks=args.tasks)
     print(json.dumps(summary["checkpoints"], indent=2))
     if args.ship:
-        print(f"shipped to {ship(args.out)}")
+        print(f"shipped to {ship(args.out, args.suite)}")
     return 0
