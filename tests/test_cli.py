@@ -81,3 +81,18 @@ def test_demo_on_the_ci_checkpoints(ci_run, tmp_path):
     assert (tmp_path / "dt_episode_0.mp4").stat().st_size > 10_000
     assert (tmp_path / "refinement.png").is_file() and (tmp_path / "results.md").is_file()
     assert Path(tmp_path / "results.json").is_file()
+
+
+def test_collect_policy_rollouts_for_stage_two(ci_run, tmp_path):
+    out = tmp_path / "rollouts.h5"
+    proc = dt_gym("collect", "--env", "dt_gym/ArxLift-OpenDrawer-v0", "--episodes", "2", "--out", out, "--policy",
+                  ci_run / "policy_traj", "--env-kwargs", '{"image_size": 64, "max_episode_steps": 12}')
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    side = json.loads(out.with_suffix(".json").read_text())
+    assert [e["source"] for e in side["episodes"]] == ["policy", "policy"]
+    assert all(e["elapsed_steps"] == 12 for e in side["episodes"])
+    from dt_gym.data.hdf5 import EpisodeFile
+
+    with EpisodeFile(out) as f:
+        ep = f.episode(0)
+        assert ep.head_rgb.shape == (13, 64, 64, 3) and abs(ep.actions).max() <= 1.0

@@ -1,8 +1,12 @@
-"""Record episodes of a registered env driven by its privileged expert (``dt-gym collect``).
+"""Record episodes of a registered env (``dt-gym collect``), driven by its privileged expert or by a policy.
 
 Observations are recorded exactly as a learned policy sees them (through ``env.step``), together with the
 ``info`` fields the labels need (``ee_pose_base``, ``base_pose``). Episodes are written as they finish, so an
 interrupted run keeps its work. ``workers > 1`` runs seeds in parallel processes (one env each).
+
+Sources: :class:`~dt_gym.data.experts.ExpertNoise` (the scripted expert, clean or noise-injected) or
+:class:`PolicySource` (rollouts of a trained policy, e.g. with the refiner's ``random`` selection so chunks are
+perturbed like refinement candidates): Stage II's "policy rollouts" with their successes and failures.
 """
 
 from __future__ import annotations
@@ -19,7 +23,22 @@ from dt_gym.data.episode import Episode
 from dt_gym.data.experts import ExpertNoise
 from dt_gym.data.hdf5 import EpisodeWriter
 
-__all__ = ["record_episode", "collect_episodes", "CollectSummary"]
+__all__ = ["record_episode", "collect_episodes", "CollectSummary", "PolicySource"]
+
+
+@dataclass
+class PolicySource:
+    """Record rollouts of a trained policy instead of the expert."""
+
+    policy_dir: str  # a trajectory-guided or action-only policy checkpoint
+    selection: str = "random"  # refiner selection while recording: "random" perturbs chunks, "original" does not
+    num_candidates: int = 30  # candidate-set size for the perturbation draw
+    sigma: float = 0.05  # AR(1) perturbation scale
+    execute: int = 8  # actions executed per chunk
+
+    def to_dict(self) -> dict:
+        return {"policy_dir": str(self.policy_dir), "selection": self.selection, "sigma": self.sigma,
+                "num_candidates": self.num_candidates, "execute": self.execute}
 
 
 @dataclass
@@ -110,24 +129,58 @@ def _expert_episode(env, seed: int, noise: ExpertNoise) -> Episode:
     return record_episode(env, act, seed, done=done, meta={"noise": noise.to_dict(), "source": "expert"})
 
 
+_POLICIES: dict = {}
+
+
+def _policy_episode(env, seed: int, source: PolicySource) -> Episode:
+    from dt_gym.policy import DreamTrajectoryPolicy
+    from dt_gym.refine import RefinerConfig
+
+    key = repr(source.to_dict())
+    if key not in _POLICIES:
+        selection = source.selection if source.selection != "random" or source.num_candidates > 1 else "original"
+        _POLICIES[key] = DreamTrajectoryPolicy.from_pretrained(
+            source.policy_dir, refiner=RefinerConfig(selection=selection, num_candidates=source.num_candidates,
+                                                     sigma=source.sigma), execute=source.execute)
+    policy = _POLICIES[key]
+    policy.reset()
+    policy.refiner.reset(seed)
+    holder = {}
+
+    def act(obs, info):
+        holder.setdefault("instruction", info.get("instruction"))
+        return policy.select_action(obs, instruction=holder["instruction"])
+
+    return record_episode(env, act, seed, meta={"source": "policy", "policy": source.to_dict()})
+
+
+def _episode(env, seed: int, source) -> Episode:
+    if isinstance(source, PolicySource):
+        return _policy_episode(env, seed, source)
+    return _expert_episode(env, seed, source)
+
+
 _WORKER_ENV = {}
 
 
 def _worker(args) -> Episode:
-    env_id, env_kwargs, seed, noise = args
+    env_id, env_kwargs, seed, source = args
     key = (env_id, repr(sorted(env_kwargs.items())))
     if key not in _WORKER_ENV:
         _WORKER_ENV[key] = _make_env(env_id, env_kwargs)
-    return _expert_episode(_WORKER_ENV[key], seed, noise)
+    return _episode(_WORKER_ENV[key], seed, source)
 
 
 def collect_episodes(env_id: str, num_episodes: int, out: str | Path, noise: ExpertNoise | None = None,
                      seed: int = 0, env_kwargs: dict | None = None, workers: int = 1, overwrite: bool = False,
-                     progress: bool = True) -> CollectSummary:
-    """Record ``num_episodes`` expert episodes with seeds ``seed, seed + 1, ...`` into ``out`` (HDF5 + JSON)."""
+                     progress: bool = True, policy: PolicySource | None = None) -> CollectSummary:
+    """Record ``num_episodes`` episodes with seeds ``seed, seed + 1, ...`` into ``out`` (HDF5 + JSON), driven by
+    the env's expert (with ``noise``) or, if ``policy`` is given, by that policy."""
     if num_episodes < 1:
         raise ValueError(f"collect_episodes: num_episodes must be >= 1, got {num_episodes}")
-    noise = noise or ExpertNoise()
+    if policy is not None and noise is not None and not noise.is_clean:
+        raise ValueError("collect_episodes: give either expert noise or a policy source, not both")
+    source = policy if policy is not None else (noise or ExpertNoise())
     env_kwargs = dict(env_kwargs or {})
     probe = _make_env(env_id, env_kwargs)
     spec = probe.spec
@@ -140,12 +193,12 @@ def collect_episodes(env_id: str, num_episodes: int, out: str | Path, noise: Exp
     bar = tqdm(total=num_episodes, desc=f"collect {env_id}", disable=not progress, unit="ep")
     with EpisodeWriter(out, env_info, layout, overwrite=overwrite) as writer:
         if workers <= 1:
-            episodes = (_expert_episode(probe, s, noise) for s in seeds)
+            episodes = (_episode(probe, s, source) for s in seeds)
             pool = None
         else:
             probe.close()
             pool = mp.get_context("spawn").Pool(workers)
-            episodes = pool.imap(_worker, [(env_id, env_kwargs, s, noise) for s in seeds])
+            episodes = pool.imap(_worker, [(env_id, env_kwargs, s, source) for s in seeds])
         try:
             for ep in episodes:
                 writer.add(ep)

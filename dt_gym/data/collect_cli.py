@@ -1,11 +1,11 @@
-"""``dt-gym collect --env ID --episodes N --out FILE.h5 [--noise none|low|medium|high]``."""
+"""``dt-gym collect --env ID --episodes N --out FILE.h5 [--noise none|low|medium|high | --policy DIR]``."""
 
 from __future__ import annotations
 
 import argparse
 import json
 
-from dt_gym.data.collect import collect_episodes
+from dt_gym.data.collect import PolicySource, collect_episodes
 from dt_gym.data.experts import ExpertNoise
 
 __all__ = ["add_arguments", "run"]
@@ -17,6 +17,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output .h5 file (a .json sidecar is written next to it)")
     p.add_argument("--noise", default="none", choices=["none", "low", "medium", "high"],
                    help="expert noise preset (noisy experts also fail: Stage II data)")
+    p.add_argument("--policy", default=None, help="record rollouts of this policy checkpoint instead of the expert")
+    p.add_argument("--selection", default="random", choices=["random", "original"],
+                   help="with --policy: perturb each chunk like a refinement candidate (random) or not")
+    p.add_argument("--sigma", type=float, default=0.05, help="with --policy: perturbation scale")
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode (episode i uses seed + i)")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
     p.add_argument("--env-kwargs", default="{}", help='JSON kwargs for gym.make, e.g. \'{"image_size": 64}\'')
@@ -30,8 +34,10 @@ def run(args: argparse.Namespace) -> int:
         env_kwargs = json.loads(args.env_kwargs)
     except json.JSONDecodeError as e:
         raise ValueError(f"--env-kwargs is not valid JSON: {e}") from None
-    summary = collect_episodes(args.env, args.episodes, args.out, ExpertNoise.preset(args.noise), seed=args.seed,
-                               env_kwargs=env_kwargs, workers=args.workers, overwrite=args.overwrite)
+    source = PolicySource(args.policy, args.selection, sigma=args.sigma) if args.policy else None
+    noise = None if source is not None else ExpertNoise.preset(args.noise)
+    summary = collect_episodes(args.env, args.episodes, args.out, noise, seed=args.seed, env_kwargs=env_kwargs,
+                               workers=args.workers, overwrite=args.overwrite, policy=source)
     print(f"wrote {summary.episodes} episodes ({summary.steps} steps, {summary.successes} successes, "
           f"{100 * summary.success_rate:.1f}%) to {summary.path}")
     return 0
