@@ -50,6 +50,7 @@ class WorldModelConfig:
     horizon: int = 16  # H: actions per candidate chunk = waypoints per predicted trajectory
     image_size: int = 96  # side of the square head/wrist images the model accepts (Hi = Wi)
     relative: bool = True  # predict waypoints as offsets from the current EE pose (see wm_targets)
+    kinematic_prior: bool = False  # predict the deviation from the chunk's open-loop FK rollout, also an input
     width: int | None = None  # model width D: context vector, tokens, GRU hidden state
     depth: int | None = None  # GRU layers, or transformer blocks of the attention models
     num_heads: int | None = None  # attention heads (token readout of every arch; transformer blocks)
@@ -105,6 +106,8 @@ class WorldModelConfig:
             raise ValueError("WorldModelConfig.time_beta_alpha and time_beta_beta must be > 0")
         if not isinstance(self.relative, bool):
             raise ValueError(f"WorldModelConfig.relative must be a bool, got {self.relative!r}")
+        if not isinstance(self.kinematic_prior, bool):
+            raise ValueError(f"WorldModelConfig.kinematic_prior must be a bool, got {self.kinematic_prior!r}")
 
     def to_dict(self) -> dict:
         """JSON-serialisable dict (the ``config`` entry of a checkpoint's ``config.json``)."""

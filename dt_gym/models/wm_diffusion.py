@@ -33,7 +33,7 @@ class DiffusionWorldModel(TrajectoryWorldModel):
 
     def _build(self) -> None:
         c = self.config
-        D, A = c.width, self.embodiment.action_dim
+        D, A = c.width, self.action_input_dim
         self.context_proj = nn.Linear(D, D)
         self.time_mlp = MLP(D, D, D, depth=1)
         self.x_embed = nn.Linear(7, D)

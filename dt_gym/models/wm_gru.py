@@ -23,7 +23,7 @@ class GRUWorldModel(TrajectoryWorldModel):
 
     def _build(self) -> None:
         c = self.config
-        D, L, A = c.width, c.depth, self.embodiment.action_dim
+        D, L, A = c.width, c.depth, self.action_input_dim
         self.init_hidden = nn.Linear(D, L * D)
         self.action_embed = MLP(A, D, D, depth=1)
         self.gru = nn.GRU(D, D, num_layers=L, batch_first=True, dropout=c.dropout if L > 1 else 0.0)

@@ -30,7 +30,7 @@ class TransformerWorldModel(TrajectoryWorldModel):
 
     def _build(self) -> None:
         c = self.config
-        D, A = c.width, self.embodiment.action_dim
+        D, A = c.width, self.action_input_dim
         self.context_proj = nn.Linear(D, D)
         self.action_embed = MLP(A, D, D, depth=1)
         self.step_embed = nn.Parameter(torch.randn(c.horizon, D) * 0.02)

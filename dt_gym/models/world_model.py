@@ -59,11 +59,13 @@ class WorldModelContext:
         tokens: ``(B, T, D)`` observation tokens: head-image grid, wrist-image grid, one state token
             (``None`` in a repeated context of an architecture that reads only the vector).
         ee_pose: ``(B, 7)`` current EE pose in ``B_t`` (from the state's ``ee_state`` entries).
+        state: ``(B, S)`` raw state (the kinematic prior integrates the chunk from it), or ``None``.
     """
 
     vector: torch.Tensor
     tokens: torch.Tensor | None
     ee_pose: torch.Tensor
+    state: torch.Tensor | None = None
 
     @property
     def batch_size(self) -> int:
@@ -72,8 +74,9 @@ class WorldModelContext:
     def repeat(self, n: int, with_tokens: bool = True) -> WorldModelContext:
         """Each observation repeated ``n`` times along the batch: row ``b * n + i`` is observation ``b``."""
         tokens = self.tokens.repeat_interleave(n, dim=0) if with_tokens and self.tokens is not None else None
+        state = None if self.state is None else self.state.repeat_interleave(n, dim=0)
         return WorldModelContext(self.vector.repeat_interleave(n, dim=0), tokens,
-                                 self.ee_pose.repeat_interleave(n, dim=0))
+                                 self.ee_pose.repeat_interleave(n, dim=0), state)
 
 
 class ObservationEncoder(nn.Module):
@@ -128,12 +131,41 @@ class TrajectoryWorldModel(nn.Module, abc.ABC):
         emb = embodiment if embodiment is not None else get_embodiment(config.embodiment)
         if emb.name != config.embodiment:
             raise ValueError(f"embodiment {emb.name!r} does not match config.embodiment {config.embodiment!r}")
-        check_stats(stats, emb)
+        check_stats(stats, emb, prior=config.kinematic_prior)
         self.config, self.embodiment = config, emb
-        self.normalizer = Normalizer({k: stats[k] for k in ("state", "actions", "trajectory")})
+        names = ("state", "actions", "trajectory") + (("prior",) if config.kinematic_prior else ())
+        self.normalizer = Normalizer({k: stats[k] for k in names})
+        self.kinematics = None
+        if config.kinematic_prior:
+            from dt_gym.models.fk import AnalyticalFKConfig, AnalyticalFKModel
+
+            self.kinematics = AnalyticalFKModel(AnalyticalFKConfig(embodiment=emb.name, horizon=config.horizon), emb)
         self.observation = ObservationEncoder(config, emb.state_dim)
         self.register_buffer("_ee_index", torch.tensor(emb.ee_state, dtype=torch.long), persistent=False)
         self._build()
+
+    @property
+    def action_input_dim(self) -> int:
+        """Width of the per-step input the architectures embed: the action, plus the prior's pose offset."""
+        return self.embodiment.action_dim + (7 if self.config.kinematic_prior else 0)
+
+    def _inputs(self, state: torch.Tensor | None, ee_pose: torch.Tensor, actions: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Standardized per-step inputs ``(M, H, A[+7])`` and the target reference (``(M, 7)`` EE pose, or the
+        ``(M, H, 7)`` FK rollout for a kinematic prior), for raw ``(M, H, A)`` actions."""
+        a_n = self.normalizer.normalize("actions", actions)
+        if self.kinematics is None:
+            return a_n, ee_pose
+        if state is None:
+            raise ValueError("a kinematic-prior world model needs the raw state in its context (use encode())")
+        with torch.no_grad():
+            fk = self.kinematics.rollout(self.kinematics.encode({"state": state.cpu()}), actions[:, None].cpu())
+        fk = fk[:, 0].to(actions)
+        prior_n = self.normalizer.normalize("prior", trajectory_to_target(fk, ee_pose, True))
+        return torch.cat([a_n, prior_n], -1), fk
+
+    def _reference_relative(self) -> bool:
+        return True if self.kinematics is not None else self.config.relative
 
     # ------------------------------------------------------------------ architecture hooks
     @abc.abstractmethod
@@ -177,7 +209,7 @@ class TrajectoryWorldModel(nn.Module, abc.ABC):
         o = check_obs(obs, self.config.image_size, self.embodiment.state_dim, device=self.device)
         vector, tokens = self.observation(o["head_rgb"], o["wrist_rgb"], self.normalizer.normalize("state",
                                                                                                    o["state"]))
-        return WorldModelContext(vector, tokens, o["state"][:, self._ee_index])
+        return WorldModelContext(vector, tokens, o["state"][:, self._ee_index], o["state"])
 
     def rollout(self, context: WorldModelContext, actions, **kwargs) -> torch.Tensor:
         """Predicted trajectories of all candidate chunks in one batched call.
@@ -193,8 +225,9 @@ class TrajectoryWorldModel(nn.Module, abc.ABC):
                              device=self.device, allow_single=False)
         B, N, H, A = a.shape
         ctx = context.repeat(N, with_tokens=self.uses_tokens)
-        pred_n = self._predict(ctx, self.normalizer.normalize("actions", a).reshape(B * N, H, A), **kwargs)
-        traj = target_to_trajectory(self._unstandardize(pred_n), ctx.ee_pose, self.config.relative)
+        inputs, ref = self._inputs(ctx.state, ctx.ee_pose, a.reshape(B * N, H, A))
+        pred_n = self._predict(ctx, inputs, **kwargs)
+        traj = target_to_trajectory(self._unstandardize(pred_n), ref, self._reference_relative())
         return traj.reshape(B, N, H, 7)
 
     def predict(self, obs: dict, actions, **kwargs) -> torch.Tensor:
@@ -227,9 +260,9 @@ class TrajectoryWorldModel(nn.Module, abc.ABC):
             raise ValueError(f"compute_loss: actions must be one chunk per window (B, {H}, "
                              f"{self.embodiment.action_dim}), got {tuple(a.shape)}")
         traj = check_trajectory(batch["trajectory"], H, batch=B, device=self.device)
-        target = trajectory_to_target(traj, context.ee_pose, self.config.relative)
-        return self._loss(context, self.normalizer.normalize("actions", a[:, 0]),
-                          self.normalizer.normalize("trajectory", target))
+        inputs, ref = self._inputs(context.state, context.ee_pose, a[:, 0])
+        target = trajectory_to_target(traj, ref, self._reference_relative())
+        return self._loss(context, inputs, self.normalizer.normalize("trajectory", target))
 
     def _unstandardize(self, target_n: torch.Tensor) -> torch.Tensor:
         return self.normalizer.unnormalize("trajectory", target_n)

@@ -17,6 +17,22 @@ from dt_gym.training.loop import TrainConfig, distributed_context, seed_everythi
 __all__ = ["add_arguments", "run", "train_world_model"]
 
 
+def _fk_rollouts(embodiment, horizon: int, state, actions, chunk: int = 2048):
+    """Open-loop FK trajectories ``(M, H, 7)`` of every training window (the kinematic prior's statistics)."""
+    import numpy as np
+    import torch
+    from tqdm.auto import tqdm
+
+    from dt_gym.models.fk import AnalyticalFKConfig, AnalyticalFKModel
+
+    fk = AnalyticalFKModel(AnalyticalFKConfig(embodiment=embodiment.name, horizon=horizon), embodiment)
+    out = []
+    for s in tqdm(range(0, len(state), chunk), desc="FK prior", disable=not distributed_context().is_main):
+        ctx = fk.encode({"state": torch.as_tensor(state[s:s + chunk])})
+        out.append(fk.rollout(ctx, torch.as_tensor(actions[s:s + chunk])[:, None])[:, 0].numpy())
+    return np.concatenate(out)
+
+
 def train_world_model(data: list[str], out: str | Path, arch: str = "gru", preset: str = "small",
                       train_config: TrainConfig | None = None, val_fraction: float = 0.1,
                       max_episodes: int | None = None, resume: bool = False, device: str = "cpu",
@@ -31,14 +47,16 @@ def train_world_model(data: list[str], out: str | Path, arch: str = "gru", prese
     cfg = WorldModelConfig(arch=arch, preset=preset, embodiment=td.embodiment.name,
                            image_size=td.image_size or 96, **config_overrides)
     state, actions, traj = td.train.window_arrays()
-    stats = compute_world_model_stats(td.embodiment, state, actions, traj, relative=cfg.relative)
+    prior = _fk_rollouts(td.embodiment, cfg.horizon, state, actions) if cfg.kinematic_prior else None
+    stats = compute_world_model_stats(td.embodiment, state, actions, traj, relative=cfg.relative, prior=prior)
     model = build_world_model(cfg, stats, td.embodiment)
     if distributed_context().is_main:
         print(f"world model {arch}/{preset}: {model.num_parameters():,} parameters; "
               f"{len(td.train)} train / {0 if td.val is None else len(td.val)} val windows", file=sys.stderr)
     result = train(model, td.train, td.val, tc, out, resume=resume, device=device, progress=progress)
     if distributed_context().is_main:
-        summary = {"arch": arch, "preset": preset, "num_parameters": model.num_parameters(), "data": td.summary(),
+        summary = {"arch": arch, "preset": preset, "kinematic_prior": cfg.kinematic_prior,
+                   "num_parameters": model.num_parameters(), "data": td.summary(),
                    "train": tc.__dict__, "best_val_loss": result.best_val_loss, "steps": result.steps,
                    "seconds": round(result.seconds, 1), "stopped_early": result.stopped_early}
         Path(out, "train_summary.json").write_text(json.dumps(summary, indent=2))
@@ -49,6 +67,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", nargs="+", required=True, help="episode .h5 files (dt_gym or MS-HAB layout)")
     p.add_argument("--arch", default="gru", choices=["gru", "transformer", "cross_attention", "diffusion"])
     p.add_argument("--preset", default="small", choices=["small", "paper"])
+    p.add_argument("--kinematic-prior", action="store_true",
+                   help="learn the deviation from the chunk's open-loop FK rollout (a physics prior)")
     p.add_argument("--out", required=True, help="checkpoint directory")
     p.add_argument("--steps", type=int, default=3000)
     p.add_argument("--batch-size", type=int, default=64)
@@ -68,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
     tc = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, val_every=args.val_every,
                      patience=args.patience, seed=args.seed, threads=args.threads)
     model, result, data = train_world_model(args.data, args.out, args.arch, args.preset, tc, args.val_fraction,
-                                            args.max_episodes, args.resume, args.device)
+                                            args.max_episodes, args.resume, args.device,
+                                            kinematic_prior=args.kinematic_prior)
     if distributed_context().is_main:
         print(f"saved {args.out}: best val loss {result.best_val_loss:.4f} after {result.steps} steps "
               f"({result.seconds:.0f} s, {data['train_windows']} windows)")
