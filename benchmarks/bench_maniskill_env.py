@@ -92,7 +92,9 @@ def _render_device_name() -> str:
     try:
         import sapien
 
-        return str(sapien.render.RenderSystem(sapien.Device("cpu")).device.name)
+        sapien.render.RenderSystem(sapien.Device("cpu"))
+        first = sapien.render.get_device_summary().splitlines()[0]  # e.g. "GPU: llvmpipe (LLVM 15.0.6, 256 bits)"
+        return first.removeprefix("GPU: ")
     except Exception as e:  # report, do not fail the benchmark
         return f"unavailable ({e})"
 

@@ -29,7 +29,7 @@ import torch
 from gymnasium import spaces
 
 from dt_gym.embodiment import FETCH
-from dt_gym.geometry import quat_apply
+from dt_gym.geometry import pose_to_se2
 
 __all__ = ["FetchGymAdapter", "OBS_MODES", "check_obs_mode", "check_render_mode", "fetch_state_from_obs"]
 
@@ -123,9 +123,7 @@ class FetchGymAdapter(gym.Env):
 
     def base_pose(self) -> np.ndarray:
         """``(3,)`` odometry ``(x, y, yaw)`` of ``base_link`` in the world frame (ground truth)."""
-        raw = _np(self.sim_env.agent.base_link.pose.raw_pose)[0].astype(np.float64)
-        x_axis = quat_apply(raw[3:], np.array([1.0, 0.0, 0.0]))
-        return np.array([raw[0], raw[1], np.arctan2(x_axis[1], x_axis[0])])
+        return pose_to_se2(_np(self.sim_env.agent.base_link.pose.raw_pose)[0].astype(np.float64))
 
     def _info(self, raw_info: dict, state: np.ndarray) -> dict:
         info = {}

@@ -11,7 +11,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from dt_gym.envs.maniskill.experts import ARM_REST, Command, FetchSetTableExpert, rotation
+from dt_gym.envs.maniskill.experts import ARM_REST, REVERSE_RANGE, Command, FetchSetTableExpert, rotation
 from dt_gym.envs.maniskill.spawn import base_clearance, folded_arm_clearance
 from dt_gym.geometry import wrap_angle
 
@@ -22,9 +22,6 @@ HALF = 1.0 / 3.0  # finger targets 0.03 m: open enough for a 2 cm bar, narrow en
 REACH = 0.6  # m, base centre to a top-down grasp point
 APPLE_REACH = 0.7  # m, base centre to the apple
 DOOR_OPEN_TARGET = 0.79  # open_fridge pulls the door to this fraction of its range (success: > 0.75)
-REVERSE_RANGE = 1.2  # m: the base backs up to targets behind it that are closer than this
-_Q_DRAWER = rotation([1, 0, 0], [0, 0, 1])  # approach +x, fingers close vertically around the horizontal bar
-_Q_FORWARD = rotation([1, 0, 0], [0, 1, 0])  # approach +x, fingers close horizontally
 _Q_TOPDOWN = rotation([0, 0, -1], [1, 0, 0])  # approach straight down, fingers close along x
 
 
@@ -37,7 +34,7 @@ def _pose(p, q) -> np.ndarray:
 
 
 def _arm_now(ex: FetchSetTableExpert) -> np.ndarray:
-    return ex.motion.qpos()[[5, 7, 8, 9, 10, 11, 12]]
+    return ex.motion.arm_joints()
 
 
 def _pose_clear(ex: FetchSetTableExpert, xy: np.ndarray, heading: float) -> float:

@@ -26,14 +26,15 @@ from dt_gym.geometry import (
     matrix_to_quat,
     pose_compose,
     pose_inverse,
+    pose_to_se2,
     quat_angle,
-    quat_apply,
     se2_to_pose,
     wrap_angle,
 )
 from dt_gym.kinematics import RobotKinematics
 
-__all__ = ["FetchSetTableExpert", "FetchMotion", "Command", "rotation", "make_set_table_expert", "ARM_REST"]
+__all__ = ["FetchSetTableExpert", "FetchMotion", "Command", "rotation", "make_set_table_expert", "ARM_REST",
+           "REVERSE_RANGE"]
 
 _REST = np.asarray(FETCH_REST_QPOS)
 _ARM_IDX = np.array([5, 7, 8, 9, 10, 11, 12])  # sim qpos indices of the 7 arm joints (FETCH_ARM_JOINTS order)
@@ -41,6 +42,7 @@ ARM_REST = _REST[_ARM_IDX]
 _HEAD_IDX, _TORSO_IDX = (4, 6), 3
 _GRIP_OPEN, _GRIP_CLOSED = 1.0, -1.0
 _NEAR = 0.15  # m: inside this radius the base stops steering towards the goal point
+REVERSE_RANGE = 1.2  # m: the base backs up to goals behind it that are closer than this
 JOINT_STEP = 0.04  # rad: the largest joint motion one control step achieves with a = +-1 (measured)
 _CONTINUOUS = np.array([False, False, True, False, True, False, True])  # upperarm, forearm, wrist roll
 _KIN_CACHE: dict[str, RobotKinematics] = {}
@@ -88,17 +90,17 @@ class FetchMotion:
     def qpos(self) -> np.ndarray:
         return self.sim.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
 
-    def qvel(self) -> np.ndarray:
-        return self.sim.agent.robot.get_qvel()[0].cpu().numpy().astype(np.float64)
-
     def base_pose(self) -> np.ndarray:
         """(7,) ``base_link`` pose."""
         return self.sim.agent.base_link.pose.raw_pose[0].cpu().numpy().astype(np.float64)
 
     def base_se2(self) -> np.ndarray:
-        b = self.base_pose()
-        x_axis = quat_apply(b[3:], np.array([1.0, 0.0, 0.0]))
-        return np.array([b[0], b[1], np.arctan2(x_axis[1], x_axis[0])])
+        """(3,) planar ``base_link`` pose ``(x, y, yaw)``."""
+        return pose_to_se2(self.base_pose())
+
+    def arm_joints(self) -> np.ndarray:
+        """(7,) measured arm joints (FETCH_ARM_JOINTS order)."""
+        return self.qpos()[_ARM_IDX]
 
     def arm_q(self) -> np.ndarray:
         """(8,) torso + 7 arm joints, the IK joint order."""
@@ -206,7 +208,7 @@ class FetchSetTableExpert(ScriptedExpert):
         self._perturb = np.zeros(FETCH.action_dim)
         self._script: Iterator[Command] = SCRIPTS[self.subtask.name](self)
         self.done = False
-        self.phase = ""
+        self._last_grip = _GRIP_OPEN
 
     def act(self, obs: dict, info: dict) -> np.ndarray:
         if self.done:
@@ -220,8 +222,6 @@ class FetchSetTableExpert(ScriptedExpert):
         self._last_grip = cmd.grip
         a = self.motion.action(cmd)
         return self._corrupt(a).astype(np.float32)
-
-    _last_grip = _GRIP_OPEN
 
     def _corrupt(self, a: np.ndarray) -> np.ndarray:
         n = self.noise
@@ -241,7 +241,7 @@ class FetchSetTableExpert(ScriptedExpert):
     # ------------------------------------------------------------------ primitives (generators of Commands)
     def _arm_towards(self, q_goal: np.ndarray | None) -> np.ndarray | None:
         """The next rate-limited joint-space step towards ``q_goal`` (``None``: hold the current joints)."""
-        q = self.motion.qpos()[_ARM_IDX]
+        q = self.motion.arm_joints()
         if q_goal is None:
             return q
         err = np.asarray(q_goal) - q
@@ -272,7 +272,7 @@ class FetchSetTableExpert(ScriptedExpert):
             if rho > _NEAR or yaw is None:
                 alpha = wrap_angle(np.arctan2(d[1], d[0]) - th)
                 sign = 1.0
-                if abs(alpha) > 0.5 * np.pi and rho < 1.2:  # goal behind: back up instead of turning round
+                if abs(alpha) > 0.5 * np.pi and rho < REVERSE_RANGE:  # goal behind: back up, do not turn round
                     alpha, sign = wrap_angle(alpha + np.pi), -1.0
                 # turn on the spot first, then drive straight (the path the planner checked for clearance)
                 v = 0.0 if abs(alpha) > 0.35 else sign * min(v_max, 2.0 * rho + 0.05) * np.cos(alpha)
@@ -326,13 +326,13 @@ class FetchSetTableExpert(ScriptedExpert):
         """Joint-space move of the 7 arm joints to ``q_arm`` (rate limited, so the path is a straight line)."""
         q_goal = np.asarray(q_arm, dtype=np.float64)
         for _ in range(max_steps):
-            if np.max(np.abs(q_goal - self.motion.qpos()[_ARM_IDX])) < tol:
+            if np.max(np.abs(q_goal - self.motion.arm_joints())) < tol:
                 return
             v, w = base() if base is not None else (0.0, 0.0)
             yield Command(arm=self._arm_towards(q_goal), grip=grip, v=v, w=w)
 
     def hold(self, steps: int, grip: float, arm: np.ndarray | None = None) -> Iterator[Command]:
-        arm = self.motion.qpos()[_ARM_IDX] if arm is None else arm
+        arm = self.motion.arm_joints() if arm is None else arm
         for _ in range(steps):
             yield Command(arm=arm, grip=grip)
 
