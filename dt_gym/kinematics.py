@@ -39,6 +39,7 @@ class RobotKinematics:
         urdf = Path(urdf)
         if not urdf.is_file():
             raise FileNotFoundError(f"RobotKinematics: URDF not found: {urdf}")
+        self._args = (str(urdf), tuple(joints), ee_frame)
         self.model = pin.buildModelFromUrdf(str(urdf))
         self.data = self.model.createData()
         self.joints = tuple(joints)
@@ -59,6 +60,14 @@ class RobotKinematics:
         self._frame_ids: dict[str, int] = {}
         self._frame_id(ee_frame)
         self._q_neutral = pin.neutral(m)
+
+    # Pinocchio models do not pickle; rebuilding from the URDF is cheap (milliseconds), so copies (deepcopy for EMA
+    # weights, pickling into worker processes) rebuild instead.
+    def __getstate__(self) -> tuple:
+        return self._args
+
+    def __setstate__(self, args: tuple) -> None:
+        self.__init__(*args)
 
     # ------------------------------------------------------------------ configuration <-> named joint values
     def _frame_id(self, frame: str) -> int:
