@@ -197,6 +197,12 @@ class FetchGymAdapter(gym.Env):
         self._last_info = info
         return state, info
 
+    def step_physics(self, action) -> dict:
+        """The cross-backend name of :meth:`step_state` (the refiner's oracle uses it on every dt_gym env):
+        the step's ``info``, with the ``(42,)`` state under ``info["state"]``."""
+        state, info = self.step_state(action)
+        return {**info, "state": state}
+
     def render(self):
         if self.render_mode is None:
             raise RuntimeError("render_mode is None; make the env with render_mode='rgb_array'")
