@@ -23,9 +23,10 @@ from dt_gym.models.trajectory_metrics import METRIC_NAMES, trajectory_errors
 
 __all__ = ["add_arguments", "run", "evaluate_models", "load_predictor", "heldout_windows", "markdown_table"]
 
-ROW_ORDER = ("fk", "diffusion", "transformer", "cross_attention", "gru")
+ROW_ORDER = ("fk", "diffusion", "transformer", "cross_attention", "gru", "gru_prior")
 ROW_LABELS = {"fk": "Analytical FK (open-loop)", "diffusion": "Diffusion", "transformer": "One-shot Transformer",
-              "cross_attention": "Cross Attention", "gru": "GRU (used in DT)"}
+              "cross_attention": "Cross Attention", "gru": "GRU (the paper's DT world model)",
+              "gru_prior": "GRU + kinematic prior (dt_gym default)"}
 
 
 def heldout_windows(paths: list[str], horizon: int = 16, max_windows: int | None = 4096, seed: int = 0):
@@ -44,7 +45,8 @@ def heldout_windows(paths: list[str], horizon: int = 16, max_windows: int | None
 
 
 def load_predictor(spec: str, embodiment, horizon: int = 16):
-    """``"fk"`` or a world-model checkpoint directory -> (row name, model)."""
+    """``"fk"`` or a world-model checkpoint directory -> (row name: the arch, ``_prior`` for a kinematic prior;
+    model)."""
     if spec == "fk":
         from dt_gym.models.fk import AnalyticalFKConfig, AnalyticalFKModel
 
@@ -52,7 +54,7 @@ def load_predictor(spec: str, embodiment, horizon: int = 16):
     from dt_gym.models.world_model import load_world_model
 
     model = load_world_model(spec, embodiment=embodiment).eval()
-    return model.config.arch, model
+    return model.config.arch + ("_prior" if model.config.kinematic_prior else ""), model
 
 
 @torch.no_grad()
@@ -137,7 +139,8 @@ def run(args: argparse.Namespace) -> int:
     (out / "table.md").write_text(md + f"\n\n{len(idx)} held-out windows from {n_eps} episodes.\n")
     _plot(out / "trajectories.png", preds, targets)
     print(md)
-    if "fk" in summary and "gru" in summary:
-        print(f"FK / GRU xyz ADE ratio: {summary['fk']['xyz_ade'] / summary['gru']['xyz_ade']:.1f}x "
-              f"(paper: 0.241 / 0.028 = 8.6x)")
+    for gru in ("gru", "gru_prior"):
+        if "fk" in summary and gru in summary:
+            print(f"FK / {gru} xyz ADE ratio: {summary['fk']['xyz_ade'] / summary[gru]['xyz_ade']:.1f}x "
+                  f"(paper: 0.241 / 0.028 = 8.6x)")
     return 0

@@ -12,7 +12,8 @@ Stages (each is skipped when its output already exists, so an interrupted run re
    plus the clean demos (paper, "Stage II: World Model Training").
 3. Held-out interaction data (disjoint seeds) for the world-model accuracy table.
 4. The trajectory-guided policy and its action-only ablation: same data, steps, batch and seed.
-5. The GRU trajectory world model.
+5. The GRU trajectory world model, with the kinematic prior (it learns the deviation from the chunk's open-loop
+   FK rollout; ``dt_gym.models.wm_targets``), which is more accurate on held-out data than the pure GRU.
 
 Images are recorded at 64x64 (the env default is 96x96; the policy and wrappers resize): on 2 CPU cores this
 halves rendering and more than halves training time.
@@ -127,7 +128,7 @@ def reproduce(out: str | Path, scale: str = "full", workers: int = 1, progress: 
         wtc = TrainConfig(steps=sc.wm_steps, batch_size=sc.wm_batch, lr=1e-3, val_every=sc.val_every, patience=4,
                           threads=threads)
         train_world_model([str(p) for p in wm_data + demos], ckpts["world_model"], "gru", "small", wtc,
-                          progress=progress)
+                          progress=progress, kinematic_prior=True)
     summary = {"suite": suite, "tasks": suite_tasks, "scale": asdict(sc), "image_size": IMAGE_SIZE,
                "demos": [str(p) for p in demos],
                "wm_data": [str(p) for p in wm_data], "heldout": [str(p) for p in heldout],

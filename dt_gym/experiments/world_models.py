@@ -3,9 +3,10 @@
     python -m dt_gym.experiments.world_models architectures --run runs/reproduce --out docs/results/wm_arx
     python -m dt_gym.experiments.world_models scaling --run runs/reproduce --out docs/results/wm_scaling
 
-``architectures`` trains the diffusion, one-shot transformer and cross-attention models on exactly the run's
-Stage II data with the same step budget and seed as its GRU, then evaluates all of them and the analytical FK
-baseline on the held-out interaction files (episodes never seen in training), like the paper's table.
+``architectures`` trains the diffusion, one-shot transformer, cross-attention and pure GRU models (the paper's
+rows) on exactly the run's Stage II data with the same step budget and seed as its shipped world model (a GRU
+with the kinematic prior), then evaluates all of them and the analytical FK baseline on the held-out
+interaction files (episodes never seen in training), like the paper's table.
 ``scaling`` retrains the GRU on growing subsets of the training episodes and reports held-out accuracy per
 subset (how much interaction data a user needs).
 """
@@ -48,7 +49,7 @@ def architectures(run: Path, out: Path, steps: int | None = None, windows: int =
 
     train, heldout, summary = _run_files(run)
     models = ["fk"]
-    for arch in ("diffusion", "transformer", "cross_attention"):
+    for arch in ("diffusion", "transformer", "cross_attention", "gru"):
         ck = out / f"wm_{arch}"
         if not (ck / "train_summary.json").is_file():
             train_world_model(train, ck, arch, "small", _train_cfg(summary, steps))
