@@ -110,7 +110,7 @@ def reproduce(out: str | Path, scale: str = "full", workers: int = 1, progress: 
              for task, env in suite_tasks.items()]
     wm_data, heldout = [], []
     for k, noise in enumerate(NOISE_LEVELS):
-        for task, env in suite_tasks.items():
+        for task, env in sorted(suite_tasks.items()):  # file order fixes the seeded train/val split
             wm_data.append(_collect(env, sc.wm_per_noise, data / f"wm_{task}_{noise}.h5", noise,
                                     SEEDS["wm"] + 10_000 * k, workers))
             heldout.append(_collect(env, sc.heldout_per_noise, data / f"heldout_{task}_{noise}.h5", noise,
