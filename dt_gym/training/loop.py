@@ -23,7 +23,8 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset
 from tqdm.auto import tqdm
 
-__all__ = ["TrainConfig", "TrainResult", "train", "seed_everything", "random_shift", "distributed_context"]
+__all__ = ["TrainConfig", "TrainResult", "train", "seed_everything", "random_shift", "distributed_context",
+           "add_train_arguments", "train_config_from_args"]
 
 
 @dataclass
@@ -51,6 +52,27 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.ema_decay must be in [0, 1), got {self.ema_decay}")
         if self.lr <= 0 or self.val_every < 1 or self.image_shift < 0:
             raise ValueError("TrainConfig: lr > 0, val_every >= 1, image_shift >= 0 required")
+
+
+def add_train_arguments(p, steps: int, lr: float, val_every: int, patience: int = 0) -> None:
+    """The command-line flags both training commands share (defaults per stage)."""
+    p.add_argument("--out", required=True, help="checkpoint directory")
+    p.add_argument("--steps", type=int, default=steps, help="optimizer steps")
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--lr", type=float, default=lr, help="peak learning rate")
+    p.add_argument("--val-fraction", type=float, default=0.1, help="episodes held out for validation")
+    p.add_argument("--val-every", type=int, default=val_every)
+    p.add_argument("--patience", type=int, default=patience, help="early stopping after this many flat validations")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads (use 1 when other jobs share the machine: oversubscription is slow)")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/train_state.pt")
+
+
+def train_config_from_args(args) -> TrainConfig:
+    return TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, val_every=args.val_every,
+                       patience=args.patience, seed=args.seed, threads=args.threads)
 
 
 @dataclass

@@ -17,7 +17,14 @@ import sys
 from pathlib import Path
 
 from dt_gym.training.datasets import load_training_data
-from dt_gym.training.loop import TrainConfig, distributed_context, seed_everything, train
+from dt_gym.training.loop import (
+    TrainConfig,
+    add_train_arguments,
+    distributed_context,
+    seed_everything,
+    train,
+    train_config_from_args,
+)
 
 __all__ = ["add_arguments", "run", "train_policy"]
 
@@ -62,25 +69,14 @@ def train_policy(data: list[str], out: str | Path, trajectory_guidance: bool = T
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", nargs="+", required=True, help="expert demonstration .h5 files (all tasks)")
-    p.add_argument("--out", required=True, help="checkpoint directory")
     p.add_argument("--no-trajectory-guidance", action="store_true",
                    help="the action-only ablation (paper: DT w/o trajectory guidance)")
     p.add_argument("--preset", default="small", choices=["small", "paper"])
-    p.add_argument("--steps", type=int, default=6000)
-    p.add_argument("--batch-size", type=int, default=64)
-    p.add_argument("--lr", type=float, default=3e-4)
-    p.add_argument("--val-fraction", type=float, default=0.1)
-    p.add_argument("--val-every", type=int, default=500)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=None,
-                   help="torch CPU threads (use 1 when other jobs share the machine: oversubscription is slow)")
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--resume", action="store_true", help="continue from OUT/train_state.pt")
+    add_train_arguments(p, steps=6000, lr=3e-4, val_every=500)
 
 
 def run(args: argparse.Namespace) -> int:
-    tc = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, val_every=args.val_every,
-                     seed=args.seed, threads=args.threads)
+    tc = train_config_from_args(args)
     model, result, data = train_policy(args.data, args.out, not args.no_trajectory_guidance, args.preset, tc,
                                        args.val_fraction, args.resume, args.device)
     if distributed_context().is_main:

@@ -12,7 +12,14 @@ import sys
 from pathlib import Path
 
 from dt_gym.training.datasets import load_training_data
-from dt_gym.training.loop import TrainConfig, distributed_context, seed_everything, train
+from dt_gym.training.loop import (
+    TrainConfig,
+    add_train_arguments,
+    distributed_context,
+    seed_everything,
+    train,
+    train_config_from_args,
+)
 
 __all__ = ["add_arguments", "run", "train_world_model"]
 
@@ -69,24 +76,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", default="small", choices=["small", "paper"])
     p.add_argument("--kinematic-prior", action="store_true",
                    help="learn the deviation from the chunk's open-loop FK rollout (a physics prior)")
-    p.add_argument("--out", required=True, help="checkpoint directory")
-    p.add_argument("--steps", type=int, default=3000)
-    p.add_argument("--batch-size", type=int, default=64)
-    p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--val-fraction", type=float, default=0.1, help="episodes held out for validation")
-    p.add_argument("--val-every", type=int, default=250)
-    p.add_argument("--patience", type=int, default=4, help="early stopping after this many flat validations")
     p.add_argument("--max-episodes", type=int, default=None, help="use only this many training episodes")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=None,
-                   help="torch CPU threads (use 1 when other jobs share the machine: oversubscription is slow)")
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--resume", action="store_true", help="continue from OUT/train_state.pt")
+    add_train_arguments(p, steps=4000, lr=1e-3, val_every=500, patience=4)
 
 
 def run(args: argparse.Namespace) -> int:
-    tc = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, val_every=args.val_every,
-                     patience=args.patience, seed=args.seed, threads=args.threads)
+    tc = train_config_from_args(args)
     model, result, data = train_world_model(args.data, args.out, args.arch, args.preset, tc, args.val_fraction,
                                             args.max_episodes, args.resume, args.device,
                                             kinematic_prior=args.kinematic_prior)
