@@ -88,6 +88,21 @@ def run_ablation(bundle: str | None, tasks: dict, variants: list[str], episodes:
     return results
 
 
+def merge(out: Path, parts: list[str], tasks: dict) -> list[dict]:
+    """Combine the ``ablation.json`` of runs made in parallel (e.g. one process per task) into one table."""
+    from dt_gym.evaluation.closed_loop import ablation_markdown
+
+    results = [r for part in parts for r in json.loads((Path(part) / "ablation.json").read_text())["results"]]
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "ablation.json").write_text(json.dumps({"results": results, "tasks": tasks, "merged_from": parts},
+                                                  indent=1))
+    md = ablation_markdown(results, tasks)
+    (out / "ablation.md").write_text(md + "\n")
+    _plot(results, tasks, out / "ablation.png")
+    print(md)
+    return results
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--bundle", default=None, help="checkpoint bundle (default: the shipped ARX LIFT one)")
@@ -98,6 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--num-envs", type=int, default=2)
     p.add_argument("--seed", type=int, default=100_000)
     p.add_argument("--out", default="docs/results/ablation_arx")
+    p.add_argument("--merge", nargs="+", default=None, help="only merge these finished output directories into --out")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (1 when other jobs share the CPU)")
     args = p.parse_args(argv)
     if args.threads:
@@ -105,6 +121,9 @@ def main(argv: list[str] | None = None) -> int:
 
         torch.set_num_threads(args.threads)
     tasks = {t: ARX_TASKS.get(t, t.split("/")[-1]) for t in args.tasks}
+    if args.merge:
+        merge(Path(args.out), args.merge, tasks)
+        return 0
     run_ablation(args.bundle, tasks, [v.strip() for v in args.variants.split(",")], args.episodes,
                  args.oracle_episodes, Path(args.out), args.seed, args.num_envs)
     return 0
