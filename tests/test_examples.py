@@ -21,8 +21,10 @@ def test_every_example_has_a_test():
     assert {p.name for p in EXAMPLES.glob("*.py")} == tested
 
 
-def test_make_env_and_run_dt():
-    assert load("01_make_env_and_run_dt.py").main(["--episodes", "1", "--max-steps", "16"]) in (0, 1)
+def test_make_env_and_run_dt(capsys):
+    load("01_make_env_and_run_dt.py").main(["--episodes", "1", "--max-steps", "16"])
+    out = capsys.readouterr().out
+    assert "episode 0: success=" in out and "world_model_ms" in out and "/1 successes on" in out
 
 
 def test_refine_a_foreign_policy(capsys):
