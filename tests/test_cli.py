@@ -62,7 +62,8 @@ def test_eval_wm_and_closed_loop_eval_on_the_ci_checkpoints(ci_run, tmp_path):
                   "--out", tmp_path / "wm")
     assert proc.returncode == 0, proc.stderr[-3000:]
     table = json.loads((tmp_path / "wm" / "table.json").read_text())["summary"]
-    assert set(table) == {"fk", "gru"} and table["gru"]["windows"] == 64
+    # reproduce trains the kinematic-prior GRU (the shipped default), so its row is "gru_prior"
+    assert set(table) == {"fk", "gru_prior"} and table["gru_prior"]["windows"] == 64
     assert (tmp_path / "wm" / "trajectories.png").stat().st_size > 10_000
     proc = dt_gym("eval", "--env", "dt_gym/ArxLift-CloseDrawer-v0", "--policy", ci_run, "--variants",
                   "action_only,traj,dt,random", "--episodes", "1", "--num-envs", "1", "--candidates", "4",
