@@ -97,3 +97,17 @@ def test_collect_policy_rollouts_for_stage_two(ci_run, tmp_path):
     with EpisodeFile(out) as f:
         ep = f.episode(0)
         assert ep.head_rgb.shape == (13, 64, 64, 3) and abs(ep.actions).max() <= 1.0
+
+
+def test_eval_policy_offline_metrics_on_the_ci_checkpoints(ci_run, tmp_path):
+    data = sorted(str(p) for p in (ci_run / "data").glob("heldout_*_low.h5"))
+    proc = dt_gym("eval-policy", "--data", *data, "--policies", ci_run / "policy_traj", ci_run / "policy_action_only",
+                  "--windows", "32", "--out", tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = json.loads((tmp_path / "policy_offline.json").read_text())["rows"]
+    traj, action_only = rows["policy_traj (trajectory-guided)"], rows["policy_action_only (action-only)"]
+    assert traj["windows"] == action_only["windows"] == 32
+    assert 0 < traj["action_mse"] < 4 and 0 < traj["xyz_ade"] < 1 and "xyz_ade" not in action_only
+    proc = dt_gym("eval-policy", "--data", *data, "--policies", ci_run / "policy_traj", "--execute", "99",
+                  "--out", tmp_path / "bad")
+    assert proc.returncode == 2 and "execute must be in [1, 16]" in proc.stderr
