@@ -44,8 +44,8 @@ def _plot(results: list[dict], names: dict, path: Path) -> None:
                 continue
             xs.append(i + (k - (len(variants) - 1) / 2) * w)
             ys.append(100 * r["success_rate"])
-            lo.append(100 * (r["success_rate"] - r["wilson95"][0]))
-            hi.append(100 * (r["wilson95"][1] - r["success_rate"]))
+            lo.append(max(0.0, 100 * (r["success_rate"] - r["wilson95"][0])))  # results from older runs may
+            hi.append(max(0.0, 100 * (r["wilson95"][1] - r["success_rate"])))  # carry a rounding-negative bar
         ax.bar(xs, ys, w, yerr=[lo, hi], capsize=2, label=v)
     ax.set_xticks(range(len(envs)), [names.get(e, e) for e in envs])
     ax.set_ylabel("success (%)")

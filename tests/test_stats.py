@@ -1,0 +1,37 @@
+"""Wilson intervals and the ablation plot that draws them."""
+
+import doctest
+
+import pytest
+
+from dt_gym.evaluation import stats
+from dt_gym.evaluation.stats import format_rate, wilson_interval
+
+
+def test_wilson_matches_the_closed_form_and_its_doctest():
+    assert doctest.testmod(stats).failed == 0
+    lo, hi = wilson_interval(35, 100)
+    assert lo == pytest.approx(0.26364, abs=1e-5) and hi == pytest.approx(0.44746, abs=1e-5)
+
+
+@pytest.mark.parametrize("k,n", [(0, 100), (100, 100), (0, 1), (1, 1), (0, 20)])
+def test_wilson_bounds_are_exact_at_zero_and_all_successes(k, n):
+    lo, hi = wilson_interval(k, n)
+    assert (lo == 0.0) == (k == 0) and (hi == 1.0) == (k == n)
+    assert lo <= k / n <= hi
+
+
+def test_wilson_rejects_impossible_counts():
+    with pytest.raises(ValueError, match="0 <= successes <= n"):
+        wilson_interval(5, 3)
+    assert format_rate(0, 0).startswith("nan%")
+
+
+def test_ablation_plot_accepts_zero_success_rows(tmp_path):
+    from dt_gym.experiments.ablation import _plot
+
+    # a zero-success row as older runs stored it: the lower bound a rounding error above the rate
+    rows = [{"env_id": "t", "variant": "random", "success_rate": 0.0, "wilson95": [3.5e-18, 0.037]},
+            {"env_id": "t", "variant": "traj", "success_rate": 0.35, "wilson95": list(wilson_interval(35, 100))}]
+    _plot(rows, {"t": "task"}, tmp_path / "a.png")
+    assert (tmp_path / "a.png").stat().st_size > 5_000
