@@ -111,3 +111,15 @@ def test_eval_policy_offline_metrics_on_the_ci_checkpoints(ci_run, tmp_path):
     proc = dt_gym("eval-policy", "--data", *data, "--policies", ci_run / "policy_traj", "--execute", "99",
                   "--out", tmp_path / "bad")
     assert proc.returncode == 2 and "execute must be in [1, 16]" in proc.stderr
+
+
+def test_reproduce_data_only_collects_and_trains_nothing(tmp_path):
+    proc = dt_gym("reproduce", "--out", tmp_path, "--scale", "ci", "--tasks", "close_drawer", "--workers", "1",
+                  "--data-only")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((tmp_path / "reproduce_summary.json").read_text())
+    assert summary["checkpoints"] == {} and len(summary["demos"]) == 1 and len(summary["wm_data"]) == 3
+    assert all(Path(p).is_file() for p in summary["demos"] + summary["wm_data"] + summary["heldout"])
+    assert not (tmp_path / "policy_traj").exists() and not (tmp_path / "world_model").exists()
+    proc = dt_gym("reproduce", "--out", tmp_path, "--scale", "ci", "--data-only", "--ship")
+    assert proc.returncode == 2 and "--ship needs trained checkpoints" in proc.stderr

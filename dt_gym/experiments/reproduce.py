@@ -87,10 +87,13 @@ def _done(ckpt: Path) -> bool:
 
 
 def reproduce(out: str | Path, scale: str = "full", workers: int = 1, progress: bool = True,
-              threads: int | None = None, suite: str = "arx_lift", tasks: list[str] | None = None) -> dict:
+              threads: int | None = None, suite: str = "arx_lift", tasks: list[str] | None = None,
+              data_only: bool = False) -> dict:
     """Run every stage; returns ``{"demos": [...], "wm_data": [...], "heldout": [...], checkpoint paths}``.
 
-    ``tasks`` restricts the suite to some of its tasks (e.g. one Fetch subtask for a small end-to-end run).
+    ``tasks`` restricts the suite to some of its tasks (e.g. one Fetch subtask for a small end-to-end run);
+    a task's files are the same whichever other tasks run (seeds are per task). ``data_only`` stops after
+    collection (for custom training budgets), leaving ``checkpoints`` empty in the summary.
     """
     from dt_gym.training.loop import TrainConfig
     from dt_gym.training.train_policy import train_policy
@@ -118,13 +121,15 @@ def reproduce(out: str | Path, scale: str = "full", workers: int = 1, progress: 
     t_data = time.time() - t0
     ckpts = {"policy_traj": out / "policy_traj", "policy_action_only": out / "policy_action_only",
              "world_model": out / "world_model"}
+    if data_only:
+        ckpts = {}
     ptc = TrainConfig(steps=sc.policy_steps, batch_size=sc.policy_batch, lr=3e-4, val_every=sc.val_every,
                       threads=threads)
     for name, guided in (("policy_traj", True), ("policy_action_only", False)):
-        if not _done(ckpts[name]):
+        if not data_only and not _done(ckpts[name]):
             train_policy([str(p) for p in demos], ckpts[name], trajectory_guidance=guided, train_config=ptc,
                          progress=progress)
-    if not _done(ckpts["world_model"]):
+    if not data_only and not _done(ckpts["world_model"]):
         wtc = TrainConfig(steps=sc.wm_steps, batch_size=sc.wm_batch, lr=1e-3, val_every=sc.val_every, patience=4,
                           threads=threads)
         train_world_model([str(p) for p in wm_data + demos], ckpts["world_model"], "gru", "small", wtc,
@@ -164,10 +169,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=2, help="parallel collection processes")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads for training")
     p.add_argument("--ship", action="store_true", help="copy the checkpoints into dt_gym/assets/checkpoints")
+    p.add_argument("--data-only", action="store_true", help="collect the datasets, train nothing")
 
 
 def run(args: argparse.Namespace) -> int:
-    summary = reproduce(args.out, args.scale, args.workers, threads=args.threads, suite=args.suite, tasks=args.tasks)
+    if args.ship and args.data_only:
+        raise ValueError("--ship needs trained checkpoints; drop --data-only")
+    summary = reproduce(args.out, args.scale, args.workers, threads=args.threads, suite=args.suite, tasks=args.tasks,
+                        data_only=args.data_only)
     print(json.dumps(summary["checkpoints"], indent=2))
     if args.ship:
         print(f"shipped to {ship(args.out, args.suite)}")
