@@ -23,3 +23,7 @@ $BIN/dt-gym eval-wm --data $D/heldout_*drawer*.h5 --models fk "$O/world_model" -
 $BIN/python -m dt_gym.experiments.ablation --bundle "$O" --tasks dt_gym/FetchSetTable-OpenDrawer-v0 \
     dt_gym/FetchSetTable-CloseDrawer-v0 --variants action_only,traj,dt,random,oracle --episodes 10 \
     --oracle-episodes 5 --num-envs 1 --threads 1 --out "$O/ablation"
+# the architecture table on Fetch: diffusion, transformer, cross-attention, GRU at the same 1500-step budget
+$BIN/python -m dt_gym.experiments.world_models architectures --run $R --out "$O/wm_architectures" --steps 1500
+$BIN/dt-gym eval-wm --data $D/heldout_*drawer*.h5 --models fk "$O"/wm_architectures/wm_{diffusion,transformer,cross_attention,gru} \
+    "$O/world_model" --windows 4096 --out "$O/wm_architectures_table"

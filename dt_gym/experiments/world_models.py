@@ -54,7 +54,8 @@ def architectures(run: Path, out: Path, steps: int | None = None, windows: int =
         if not (ck / "train_summary.json").is_file():
             train_world_model(train, ck, arch, "small", _train_cfg(summary, steps))
         models.append(str(ck))
-    models.append(str(run / "world_model"))
+    if (run / "world_model" / "model.safetensors").is_file():  # the run's own (kinematic-prior) model, if trained
+        models.append(str(run / "world_model"))
     return _evaluate(models, heldout, windows, out)
 
 
