@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     from dt_gym.training.datasets import _embodiment_of
 
     emb = _embodiment_of(Path(args.data[0]))
-    ds, idx, n_eps = heldout_windows(args.data, max_windows=args.windows, seed=args.seed)
+    ds, idx, n_eps = heldout_windows(args.data, max_windows=args.windows, seed=args.seed, command="eval-policy")
     rows = {}
     for d in args.policies:
         model = TrajectoryGuidedPolicyModel.from_pretrained(d, embodiment=emb).eval()

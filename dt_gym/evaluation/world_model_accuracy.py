@@ -29,7 +29,8 @@ ROW_LABELS = {"fk": "Analytical FK (open-loop)", "diffusion": "Diffusion", "tran
               "gru_prior": "GRU + kinematic prior (dt_gym default)"}
 
 
-def heldout_windows(paths: list[str], horizon: int = 16, max_windows: int | None = 4096, seed: int = 0):
+def heldout_windows(paths: list[str], horizon: int = 16, max_windows: int | None = 4096, seed: int = 0,
+                    command: str = "eval-wm"):
     """A window dataset over every episode of ``paths`` (evaluation data), subsampled to ``max_windows``."""
     from dt_gym.data.hdf5 import open_episodes
     from dt_gym.data.windows import WindowDataset
@@ -40,7 +41,7 @@ def heldout_windows(paths: list[str], horizon: int = 16, max_windows: int | None
     if max_windows is not None and len(ds) > max_windows:
         idx = np.sort(np.random.default_rng(seed).choice(len(ds), max_windows, replace=False))
     elif max_windows is not None and len(ds) < max_windows:
-        print(f"eval-wm: only {len(ds)} held-out windows available (asked for {max_windows})")
+        print(f"{command}: only {len(ds)} held-out windows available (asked for {max_windows})")
     return ds, idx, len(episodes)
 
 
