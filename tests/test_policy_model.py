@@ -16,14 +16,7 @@ INSTRUCTIONS = ["open the drawer", "pick up the red cube"]
 H, B = 6, 4
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny models gain nothing from intra-op threads, and on a shared 2-core machine a busy second core makes
-    OpenMP barriers stall for seconds; one thread keeps the timing stable."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def tiny_config(**kw) -> PolicyModelConfig:

@@ -31,7 +31,9 @@ def test_ablation_plot_accepts_zero_success_rows(tmp_path):
     from dt_gym.experiments.ablation import _plot
 
     # a zero-success row as older runs stored it: the lower bound a rounding error above the rate
-    rows = [{"env_id": "t", "variant": "random", "success_rate": 0.0, "wilson95": [3.5e-18, 0.037]},
-            {"env_id": "t", "variant": "traj", "success_rate": 0.35, "wilson95": list(wilson_interval(35, 100))}]
+    rows = [{"env_id": "t", "variant": "random", "successes": 0, "episodes": 100, "success_rate": 0.0,
+             "wilson95": [3.5e-18, 0.037]},
+            {"env_id": "t", "variant": "traj", "successes": 35, "episodes": 100, "success_rate": 0.35,
+             "wilson95": list(wilson_interval(35, 100))}]
     _plot(rows, {"t": "task"}, tmp_path / "a.png")
     assert (tmp_path / "a.png").stat().st_size > 5_000

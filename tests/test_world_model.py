@@ -22,13 +22,7 @@ from dt_gym.normalize import Normalizer
 H, IMG = 16, 32
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny models run fastest on one thread; more threads only contend on a shared 2-core machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def tiny_config(arch="gru", embodiment="arx_lift_analogue", **kw) -> WorldModelConfig:

@@ -31,6 +31,7 @@ def _plot(results: list[dict], names: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     from dt_gym.evaluation.closed_loop import VARIANTS
+    from dt_gym.evaluation.stats import wilson_interval
 
     envs = list(dict.fromkeys(r["env_id"] for r in results))
     variants = [v for v in VARIANTS if any(r["variant"] == v for r in results)]
@@ -43,9 +44,12 @@ def _plot(results: list[dict], names: dict, path: Path) -> None:
             if r is None:
                 continue
             xs.append(i + (k - (len(variants) - 1) / 2) * w)
-            ys.append(100 * r["success_rate"])
-            lo.append(max(0.0, 100 * (r["success_rate"] - r["wilson95"][0])))  # results from older runs may
-            hi.append(max(0.0, 100 * (r["wilson95"][1] - r["success_rate"])))  # carry a rounding-negative bar
+            # bars from the counts, not the stored interval: results of older runs carry older rounding
+            rate = r["successes"] / r["episodes"]
+            low, high = wilson_interval(r["successes"], r["episodes"])
+            ys.append(100 * rate)
+            lo.append(100 * (rate - low))
+            hi.append(100 * (high - rate))
         ax.bar(xs, ys, w, yerr=[lo, hi], capsize=2, label=v)
     ax.set_xticks(range(len(envs)), [names.get(e, e) for e in envs])
     ax.set_ylabel("success (%)")
