@@ -40,7 +40,7 @@ def _observation(size: int) -> tuple[dict, str]:
 def main(argv: list[str] | None = None) -> dict:
     from dt_gym.evaluation.variants import resolve_checkpoints
     from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
-    from dt_gym.models.world_model import load_world_model
+    from dt_gym.models.world_models import load_world_model
     from dt_gym.refine import RefinerConfig, TrajectoryRefiner
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

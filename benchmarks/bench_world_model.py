@@ -24,7 +24,7 @@ import torch
 from tqdm import tqdm
 
 from dt_gym.embodiment import get_embodiment
-from dt_gym.models.world_model import ARCHS, WorldModelConfig, build_world_model, compute_world_model_stats
+from dt_gym.models.world_models import ARCHS, WorldModelConfig, build_world_model, compute_world_model_stats
 
 __all__ = ["main", "time_call", "machine_description"]
 

@@ -102,7 +102,7 @@ class DreamTrajectoryPolicy:
         model = TrajectoryGuidedPolicyModel.from_pretrained(policy_dir)
         wm = None
         if world_model_dir is not None:
-            from dt_gym.models.world_model import load_world_model
+            from dt_gym.models.world_models import load_world_model
 
             wm = load_world_model(world_model_dir, embodiment=model.embodiment).eval()
         return cls(model, wm, refiner, **kwargs)

@@ -14,7 +14,7 @@ import gymnasium as gym
 
 import dt_gym  # noqa: F401
 from dt_gym.evaluation.variants import resolve_checkpoints
-from dt_gym.models.world_model import load_world_model
+from dt_gym.models.world_models import load_world_model
 from dt_gym.policy import DreamTrajectoryPolicy
 from dt_gym.refine import RefinerConfig
 from dt_gym.wrappers import ChunkedActionWrapper, DTRefineWrapper

@@ -12,7 +12,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 
 import dt_gym  # noqa: F401
 from dt_gym.evaluation.variants import build_variant, resolve_checkpoints
-from dt_gym.models.world_model import load_world_model
+from dt_gym.models.world_models import load_world_model
 from dt_gym.refine import RefinerConfig
 from dt_gym.wrappers import ChunkedActionWrapper, DTRefineWrapper
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import dt_gym  # noqa: F401
-from dt_gym.data.experts import ExpertNoise, ScriptedExpert
+from dt_gym.experts import ExpertNoise, ScriptedExpert
 from dt_gym.envs.maniskill.device import render_device_unavailable
 
 pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore:__array_wrap__:DeprecationWarning"),

@@ -10,7 +10,7 @@ pytest.importorskip("pinocchio", reason="the experts' IK uses Pinocchio")
 import gymnasium as gym  # noqa: E402
 
 import dt_gym  # noqa: E402,F401
-from dt_gym.data.experts import ExpertNoise, ScriptedExpert  # noqa: E402
+from dt_gym.experts import ExpertNoise, ScriptedExpert  # noqa: E402
 from dt_gym.envs.pybullet.env import ArxLiftEnv  # noqa: E402
 from dt_gym.experiments.expert_success import run_expert_episodes, success_table  # noqa: E402
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from dt_gym.geometry import integrate_planar_twist, wrap_angle
-from dt_gym.odometry import OdometryFilterConfig, PlanarOdometryFilter
+from dt_gym.envs.pybullet.odometry import OdometryFilterConfig, PlanarOdometryFilter
 
 pytest.importorskip("filterpy", reason="filterpy is the filter's backend")
 

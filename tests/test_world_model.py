@@ -8,9 +8,9 @@ from dt_gym import geometry as G
 from dt_gym.checkpoint import CheckpointError
 from dt_gym.embodiment import ARX_LIFT, FETCH, EmbodimentMismatchError
 from dt_gym.models.encoders import ImageEncoderConfig
-from dt_gym.models.wm_gru import GRUWorldModel
-from dt_gym.models.wm_targets import target_to_trajectory, trajectory_to_target
-from dt_gym.models.world_model import (
+from dt_gym.models.world_models.gru import GRUWorldModel
+from dt_gym.models.world_models.targets import target_to_trajectory, trajectory_to_target
+from dt_gym.models.world_models import (
     ARCHS,
     WorldModelConfig,
     build_world_model,
@@ -200,7 +200,7 @@ def test_save_load_round_trip(arch, data, stats, tmp_path):
     with torch.no_grad():
         torch.testing.assert_close(loaded.predict(obs, cand), before, atol=0, rtol=0)
     other = make(arch, stats, seed=1)
-    other.load_pretrained(tmp_path / "ckpt")
+    other.load_weights(tmp_path / "ckpt")
     with torch.no_grad():
         torch.testing.assert_close(other.predict(obs, cand), before, atol=0, rtol=0)
 
@@ -218,9 +218,9 @@ def test_config_dict_round_trip():
 def test_mismatched_checkpoints_raise(data, stats, tmp_path):
     make("gru", stats).save_pretrained(tmp_path / "gru")
     with pytest.raises(CheckpointError, match=r"shape mismatch: .*\(32\) vs model \(48\)|shape mismatch"):
-        make("gru", stats, width=48).load_pretrained(tmp_path / "gru")
+        make("gru", stats, width=48).load_weights(tmp_path / "gru")
     with pytest.raises(CheckpointError, match="arch: checkpoint 'gru', model 'transformer'"):
-        make("transformer", stats).load_pretrained(tmp_path / "gru")
+        make("transformer", stats).load_weights(tmp_path / "gru")
     with pytest.raises(EmbodimentMismatchError, match="fetch_mshab"):
         load_world_model(tmp_path / "gru", embodiment=FETCH)
     with pytest.raises(EmbodimentMismatchError, match="control_dt"):
@@ -228,9 +228,9 @@ def test_mismatched_checkpoints_raise(data, stats, tmp_path):
     fetch = synthetic_windows(FETCH, n=4)
     fetch_stats = compute_world_model_stats(FETCH, fetch["state"], fetch["actions"], fetch["trajectory"])
     with pytest.raises(EmbodimentMismatchError, match="arx_lift_analogue"):
-        make("gru", fetch_stats, embodiment="fetch_mshab").load_pretrained(tmp_path / "gru")
+        make("gru", fetch_stats, embodiment="fetch_mshab").load_weights(tmp_path / "gru")
     with pytest.raises(CheckpointError, match="not a 'TransformerWorldModel'|not a TransformerWorldModel"):
-        from dt_gym.models.wm_transformer import TransformerWorldModel
+        from dt_gym.models.world_models.transformer import TransformerWorldModel
 
         TransformerWorldModel.from_pretrained(tmp_path / "gru")
     with pytest.raises(CheckpointError, match="missing"):

@@ -4,7 +4,7 @@ Observations are recorded exactly as a learned policy sees them (through ``env.s
 ``info`` fields the labels need (``ee_pose_base``, ``base_pose``). Episodes are written as they finish, so an
 interrupted run keeps its work. ``workers > 1`` runs seeds in parallel processes (one env each).
 
-Sources: :class:`~dt_gym.data.experts.ExpertNoise` (the scripted expert, clean or noise-injected) or
+Sources: :class:`~dt_gym.experts.ExpertNoise` (the scripted expert, clean or noise-injected) or
 :class:`PolicySource` (rollouts of a trained policy, e.g. with the refiner's ``random`` selection so chunks are
 perturbed like refinement candidates): Stage II's "policy rollouts" with their successes and failures.
 """
@@ -20,7 +20,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from dt_gym.data.episode import Episode
-from dt_gym.data.experts import ExpertNoise
+from dt_gym.experts import ExpertNoise
 from dt_gym.data.hdf5 import EpisodeWriter
 
 __all__ = ["record_episode", "collect_episodes", "CollectSummary", "PolicySource"]

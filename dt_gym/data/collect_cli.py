@@ -6,7 +6,7 @@ import argparse
 import json
 
 from dt_gym.data.collect import PolicySource, collect_episodes
-from dt_gym.data.experts import ExpertNoise
+from dt_gym.experts import ExpertNoise
 
 __all__ = ["add_arguments", "run"]
 

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from dt_gym.models.trajectory_metrics import trajectory_errors
+from dt_gym.evaluation.trajectory_metrics import trajectory_errors
 
 __all__ = ["add_arguments", "run", "evaluate_policy_offline"]
 

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from dt_gym.models.trajectory_metrics import METRIC_NAMES, trajectory_errors
+from dt_gym.evaluation.trajectory_metrics import METRIC_NAMES, trajectory_errors
 
 __all__ = ["add_arguments", "run", "evaluate_models", "load_predictor", "heldout_windows", "markdown_table"]
 
@@ -52,7 +52,7 @@ def load_predictor(spec: str, embodiment, horizon: int = 16):
         from dt_gym.models.fk import AnalyticalFKConfig, AnalyticalFKModel
 
         return "fk", AnalyticalFKModel(AnalyticalFKConfig(embodiment=embodiment.name, horizon=horizon), embodiment)
-    from dt_gym.models.world_model import load_world_model
+    from dt_gym.models.world_models import load_world_model
 
     model = load_world_model(spec, embodiment=embodiment).eval()
     return model.config.arch + ("_prior" if model.config.kinematic_prior else ""), model

@@ -54,7 +54,7 @@ def measure(preset: str, device: str = "cpu", repeats: int = 20, num_candidates:
     from dt_gym.models.policy_config import PolicyModelConfig
     from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
     from dt_gym.models.text import TextConfig
-    from dt_gym.models.world_model import WorldModelConfig, build_world_model
+    from dt_gym.models.world_models import WorldModelConfig, build_world_model
     from dt_gym.refine import RefinerConfig, TrajectoryRefiner
 
     emb = ARX_LIFT

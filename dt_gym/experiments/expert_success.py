@@ -49,7 +49,7 @@ def run_expert_episodes(env_id: str, episodes: int, noise: str = "none", seed0: 
     import gymnasium as gym
 
     import dt_gym  # noqa: F401  (registers the ids)
-    from dt_gym.data.experts import ExpertNoise
+    from dt_gym.experts import ExpertNoise
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from dt_gym.data.experts import ExpertNoise
+from dt_gym.experts import ExpertNoise
 from dt_gym.evaluation.stats import format_rate, wilson_interval
 
 __all__ = ["SubtaskResult", "run_subtask", "results_table", "main"]

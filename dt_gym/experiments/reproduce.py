@@ -13,7 +13,7 @@ Stages (each is skipped when its output already exists, so an interrupted run re
 3. Held-out interaction data (disjoint seeds) for the world-model accuracy table.
 4. The trajectory-guided policy and its action-only ablation: same data, steps, batch and seed.
 5. The GRU trajectory world model, with the kinematic prior (it learns the deviation from the chunk's open-loop
-   FK rollout; ``dt_gym.models.wm_targets``), which is more accurate on held-out data than the pure GRU.
+   FK rollout; ``dt_gym.models.world_models.targets``), which is more accurate on held-out data than the pure GRU.
 
 Images are recorded at 64x64 (the env default is 96x96; the policy and wrappers resize): on 2 CPU cores this
 halves rendering and more than halves training time.
@@ -70,7 +70,7 @@ SCALES = {
 
 def _collect(env_id: str, n: int, out: Path, noise: str, seed: int, workers: int) -> Path:
     from dt_gym.data.collect import collect_episodes
-    from dt_gym.data.experts import ExpertNoise
+    from dt_gym.experts import ExpertNoise
 
     if out.is_file() and out.with_suffix(".json").is_file():
         return out

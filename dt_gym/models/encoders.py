@@ -14,7 +14,21 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-__all__ = ["ImageEncoderConfig", "ImageEncoder", "SpatialSoftmax", "MLP", "images_to_float", "resize_images"]
+__all__ = ["ImageEncoderConfig", "ImageEncoder", "SpatialSoftmax", "MLP", "images_to_float", "resize_images",
+           "image_hw"]
+
+
+def image_hw(size, what: str = "image_size") -> tuple[int, int]:
+    """A model's camera resolution as ``(height, width)``: an int means a square image; ``ValueError`` naming
+    ``what`` for anything that is not one or two positive ints."""
+    hw = (size, size) if isinstance(size, int) and not isinstance(size, bool) else size
+    try:
+        hw = tuple(hw)
+    except TypeError:
+        raise ValueError(f"{what} must be an int or (height, width), got {size!r}") from None
+    if len(hw) != 2 or any(isinstance(v, bool) or not isinstance(v, int) or v <= 0 for v in hw):
+        raise ValueError(f"{what} must be an int or (height, width) of positive ints, got {size!r}")
+    return hw
 
 
 def images_to_float(images: torch.Tensor) -> torch.Tensor:
@@ -30,7 +44,7 @@ def resize_images(images: torch.Tensor, size: int | tuple[int, int]) -> torch.Te
     """Resize ``(B, H, W, 3)`` uint8 images to ``size`` with area interpolation (anti-aliased downsampling);
     returns the input unchanged when it already has that size. Lets a model trained at one camera resolution
     run on an env rendering another (the policy object and the refine wrapper call it)."""
-    hw = (size, size) if isinstance(size, int) else tuple(size)
+    hw = image_hw(size)
     if images.dim() != 4 or images.shape[-1] != 3:
         raise ValueError(f"images must be (B, H, W, 3), got {tuple(images.shape)}")
     if tuple(images.shape[1:3]) == hw:

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields
 
 from dt_gym.embodiment import EMBODIMENTS
-from dt_gym.models.encoders import ImageEncoderConfig
+from dt_gym.models.encoders import ImageEncoderConfig, image_hw
 from dt_gym.models.text import TextConfig
 
 __all__ = ["PolicyModelConfig", "PRESETS"]
@@ -22,7 +22,7 @@ class PolicyModelConfig:
     horizon: int = 16  # H: trajectory waypoints and actions per chunk (paper: shared horizon)
     trajectory_guidance: bool = True  # False: no trajectory stream (paper's "DT w/o trajectory guidance")
     num_inference_steps: int = 10  # K Euler steps from t = 1 (noise) to t = 0 (data)
-    image_size: tuple[int, int] = (96, 96)  # (height, width) every camera image must have
+    image_size: tuple[int, int] = (96, 96)  # (height, width) every camera image must have (an int: square)
     d_model: int = 128  # token width of the action expert
     num_layers: int = 4  # Transformer blocks
     num_heads: int = 4  # attention heads (d_model must be divisible by it)
@@ -46,7 +46,7 @@ class PolicyModelConfig:
                                                        "channels": tuple(self.image_encoder["channels"])})
         if isinstance(self.text, dict):
             self.text = TextConfig(**self.text)
-        self.image_size = tuple(int(s) for s in self.image_size)
+        self.image_size = image_hw(self.image_size, "PolicyModelConfig.image_size")
         if self.embodiment not in EMBODIMENTS:
             raise ValueError(f"PolicyModelConfig.embodiment {self.embodiment!r} is unknown; known: "
                              f"{sorted(EMBODIMENTS)}")

@@ -24,13 +24,11 @@ Architecture (pi0-style, trained from scratch; see :mod:`dt_gym.models.policy_co
 from __future__ import annotations
 
 from collections.abc import Mapping
-from pathlib import Path
 
 import torch
-from safetensors import safe_open
 from torch import nn
 
-from dt_gym.checkpoint import CheckpointError, load_state_dict, read_checkpoint_config, save_checkpoint
+from dt_gym.checkpoint import CheckpointError, PretrainedModel
 from dt_gym.embodiment import Embodiment, get_embodiment
 from dt_gym.geometry_torch import quat_normalize
 from dt_gym.models.attention import group_causal_markers, make_attention_mask
@@ -48,7 +46,7 @@ CHECKPOINT_KIND = "trajectory_guided_policy"
 POSE_DIM = 7  # [x, y, z, qw, qx, qy, qz] in B_t
 
 
-class TrajectoryGuidedPolicyModel(nn.Module):
+class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
     """Joint trajectory + action flow-matching policy.
 
     Args:
@@ -58,6 +56,9 @@ class TrajectoryGuidedPolicyModel(nn.Module):
         text_encoder: required when ``config.text.encoder == "external"``: any :class:`TextEncoder`. An
             ``nn.Module`` encoder is registered as a submodule, so its weights are saved and trained too.
     """
+
+    checkpoint_kind = CHECKPOINT_KIND
+    config_class = PolicyModelConfig
 
     def __init__(self, config: PolicyModelConfig, stats: Mapping, text_encoder: TextEncoder | None = None):
         super().__init__()
@@ -312,47 +313,12 @@ class TrajectoryGuidedPolicyModel(nn.Module):
         return actions, torch.cat([traj[..., :3], quat_normalize(traj[..., 3:])], -1)
 
     # ------------------------------------------------------------------------------------------ checkpoints
-    def save_pretrained(self, directory: str | Path) -> Path:
-        """Write ``config.json`` (config incl. vocabulary + embodiment layout), ``model.safetensors`` (weights and
-        normalizer statistics) and ``stats.json`` through :mod:`dt_gym.checkpoint`."""
-        return save_checkpoint(directory, CHECKPOINT_KIND, self.config.to_dict(), self.embodiment.layout(),
-                               self.state_dict(), self.normalizer.stats_dict())
-
+    # save_pretrained / from_pretrained(directory, embodiment=None, map_location="cpu", text_encoder=None) /
+    # load_weights come from dt_gym.checkpoint.PretrainedModel, the loader every dt_gym model shares.
     @classmethod
-    def from_pretrained(cls, directory: str | Path, embodiment: str | Embodiment | None = None,
-                        text_encoder: TextEncoder | None = None,
-                        map_location: str | torch.device = "cpu") -> TrajectoryGuidedPolicyModel:
-        """Load a checkpoint written by :meth:`save_pretrained`.
-
-        Args:
-            directory: the checkpoint directory.
-            embodiment: if given, the embodiment the caller will run on; a checkpoint for another action/state
-                layout raises :class:`dt_gym.embodiment.EmbodimentMismatchError`.
-            text_encoder: the external encoder, for checkpoints with ``text.encoder == "external"``.
-            map_location: device of the returned model.
-        """
-        meta = read_checkpoint_config(directory, CHECKPOINT_KIND)
-        cfg = PolicyModelConfig.from_dict(meta["config"])
-        if embodiment is not None:
-            emb = get_embodiment(embodiment) if isinstance(embodiment, str) else embodiment
-            emb.check_layout(meta["embodiment"], what=f"policy checkpoint {directory}")
-        get_embodiment(cfg.embodiment).check_layout(meta["embodiment"], what=f"policy checkpoint {directory}")
-        stats: dict = {}
-        with safe_open(str(Path(directory) / "model.safetensors"), framework="pt") as f:
-            for key in f.keys():
-                if key.startswith("normalizer.") and key.endswith(("_mean", "_std")):
-                    name, _, which = key[len("normalizer."):].rpartition("_")
-                    stats.setdefault(name, {})[which] = f.get_tensor(key).tolist()
-        model = cls(cfg, stats, text_encoder)
-        load_state_dict(directory, model)
-        return model.to(map_location)
-
-    def load_weights(self, directory: str | Path) -> None:
-        """Load a checkpoint's weights and statistics into this model; raises :class:`CheckpointError` naming the
-        differing config fields, or ``EmbodimentMismatchError``, if the checkpoint was made for another model."""
-        meta = read_checkpoint_config(directory, CHECKPOINT_KIND)
-        self.embodiment.check_layout(meta["embodiment"], what=f"policy checkpoint {directory}")
-        diffs = self.config.diff(PolicyModelConfig.from_dict(meta["config"]))
-        if diffs:
-            raise CheckpointError(f"policy checkpoint {directory} has another config: differing fields {diffs}")
-        load_state_dict(directory, self)
+    def _from_checkpoint(cls, config: PolicyModelConfig, stats: dict, embodiment: Embodiment,
+                         text_encoder: TextEncoder | None = None) -> TrajectoryGuidedPolicyModel:
+        if embodiment.name != config.embodiment:
+            raise CheckpointError(f"the checkpoint's policy was built for embodiment {config.embodiment!r}, "
+                                  f"not {embodiment.name!r}")
+        return cls(config, stats, text_encoder)

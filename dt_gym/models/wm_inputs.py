@@ -41,14 +41,15 @@ def _float(name: str, t: torch.Tensor, expected: str) -> torch.Tensor:
     return t.float()
 
 
-def check_images(name: str, x, image_size: int, batch: int | None = None,
+def check_images(name: str, x, image_size: tuple[int, int], batch: int | None = None,
                  device: torch.device | None = None) -> torch.Tensor:
-    """A ``(B, image_size, image_size, 3)`` uint8 camera batch (channel-last, as the envs return it)."""
+    """A ``(B, Hi, Wi, 3)`` uint8 camera batch (channel-last, as the envs return it); ``image_size = (Hi, Wi)``."""
     t = as_tensor(name, x, device)
-    expected = f"uint8 (B, {image_size}, {image_size}, 3)"
+    hi, wi = image_size
+    expected = f"uint8 (B, {hi}, {wi}, 3)"
     if t.dtype != torch.uint8:
         raise ValueError(f"{name} must be {expected}, got {t.dtype} {_shape(t)}")
-    if t.dim() != 4 or tuple(t.shape[1:]) != (image_size, image_size, 3):
+    if t.dim() != 4 or tuple(t.shape[1:]) != (hi, wi, 3):
         raise ValueError(f"{name} must be {expected}, got {_shape(t)}")
     _check_batch(name, t, batch, expected)
     return t
@@ -104,16 +105,23 @@ def check_trajectory(x, horizon: int, batch: int | None = None, device: torch.de
     return t
 
 
-def check_obs(obs: Mapping, image_size: int | None, state_dim: int,
-              device: torch.device | None = None) -> dict[str, torch.Tensor]:
+def check_obs(obs: Mapping, image_size: tuple[int, int] | None, state_dim: int,
+              device: torch.device | None = None, image_keys: tuple[str, ...] = ()
+              ) -> dict[str, torch.Tensor]:
     """Check an observation dict; ``image_size=None`` skips the cameras (state-only predictors).
 
+    Args:
+        image_keys: the camera views to check (an embodiment's ``image_keys``; required with ``image_size``).
+
     Returns:
-        ``{"state": (B, S) float32}`` plus ``head_rgb`` / ``wrist_rgb`` ``(B, Hi, Wi, 3)`` uint8 when checked.
+        ``{"state": (B, S) float32}`` plus each view of ``image_keys`` ``(B, Hi, Wi, 3)`` uint8 when checked.
     """
+    views = () if image_size is None else tuple(image_keys)
+    if image_size is not None and not views:
+        raise ValueError("check_obs: image_size given without image_keys (the embodiment's camera views)")
     if not isinstance(obs, Mapping):
-        raise TypeError(f"obs must be a dict with 'head_rgb', 'wrist_rgb' and 'state', got {type(obs).__name__}")
-    keys = ("state",) if image_size is None else ("head_rgb", "wrist_rgb", "state")
+        raise TypeError(f"obs must be a dict with {[*views, 'state']}, got {type(obs).__name__}")
+    keys = (*views, "state")
     missing = [k for k in keys if k not in obs]
     if missing:
         raise ValueError(f"obs is missing {missing} (has {sorted(obs)})")
@@ -121,9 +129,8 @@ def check_obs(obs: Mapping, image_size: int | None, state_dim: int,
     if state.shape[0] == 0:
         raise ValueError("state must hold at least one observation, got batch size 0")
     out = {"state": state}
-    if image_size is not None:
-        for k in ("head_rgb", "wrist_rgb"):
-            out[k] = check_images(k, obs[k], image_size, batch=state.shape[0], device=device)
+    for k in views:
+        out[k] = check_images(k, obs[k], image_size, batch=state.shape[0], device=device)
     return out
 
 

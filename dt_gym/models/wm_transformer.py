@@ -1,44 +1,8 @@
-"""One-shot Transformer trajectory world model ("One-shot Transformer" in the world-model architecture table).
+"""Deprecated alias of :mod:`dt_gym.models.world_models.transformer` (moved there; this path goes in the next release)."""
 
-The fused observation vector is one context token; the ``H`` actions are ``H`` tokens (with a learned step
-embedding). A bidirectional pre-norm Transformer encoder reads all ``1 + H`` tokens and a pose head maps each
-action token to its waypoint, so the whole trajectory is predicted at once.
-"""
+from dt_gym._deprecated import warn_moved
 
-from __future__ import annotations
+warn_moved(__name__, "dt_gym.models.world_models.transformer")
 
-import torch
-from torch import nn
-
-from dt_gym.models.encoders import MLP
-from dt_gym.models.world_model import TrajectoryWorldModel, WorldModelContext
-
-__all__ = ["TransformerWorldModel", "transformer_encoder"]
-
-
-def transformer_encoder(width: int, depth: int, num_heads: int, mlp_ratio: int, dropout: float) -> nn.Module:
-    """``depth`` pre-norm GELU self-attention blocks (``batch_first``), followed by a final LayerNorm."""
-    layer = nn.TransformerEncoderLayer(width, num_heads, width * mlp_ratio, dropout, activation="gelu",
-                                       batch_first=True, norm_first=True)
-    return nn.Sequential(nn.TransformerEncoder(layer, depth, enable_nested_tensor=False), nn.LayerNorm(width))
-
-
-class TransformerWorldModel(TrajectoryWorldModel):
-    """``[context token, action tokens] -> encoder -> head`` on the action positions."""
-
-    arch = "transformer"
-
-    def _build(self) -> None:
-        c = self.config
-        D, A = c.width, self.action_input_dim
-        self.context_proj = nn.Linear(D, D)
-        self.action_embed = MLP(A, D, D, depth=1)
-        self.step_embed = nn.Parameter(torch.randn(c.horizon, D) * 0.02)
-        self.encoder = transformer_encoder(D, c.depth, c.num_heads, c.mlp_ratio, c.dropout)
-        self.head = MLP(D, D, 7, depth=1)
-
-    def _predict(self, context: WorldModelContext, actions_n: torch.Tensor) -> torch.Tensor:
-        """``(M, H, A)`` standardized actions -> ``(M, H, 7)`` standardized targets."""
-        tokens = torch.cat([self.context_proj(context.vector).unsqueeze(1),
-                            self.action_embed(actions_n) + self.step_embed], dim=1)  # (M, 1 + H, D)
-        return self.head(self.encoder(tokens)[:, 1:])
+from dt_gym.models.world_models.transformer import *  # noqa: E402, F403
+from dt_gym.models.world_models.transformer import __all__  # noqa: E402, F401

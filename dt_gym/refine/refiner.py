@@ -106,7 +106,7 @@ class TrajectoryRefiner:
     """Refine ``(B, H, A)`` chunks with a trajectory world model (anything with ``encode`` / ``rollout``).
 
     Args:
-        world_model: e.g. :class:`dt_gym.models.world_model.TrajectoryWorldModel` or the analytical FK model;
+        world_model: e.g. :class:`dt_gym.models.world_models.TrajectoryWorldModel` or the analytical FK model;
             ``None`` is allowed for the ``original`` / ``random`` / ``oracle`` selections.
         config: :class:`RefinerConfig`.
         action_low, action_high: bounds perturbed candidates are clipped to (scalars or ``(A,)``).

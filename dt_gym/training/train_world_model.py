@@ -45,7 +45,7 @@ def train_world_model(data: list[str], out: str | Path, arch: str = "gru", prese
                       max_episodes: int | None = None, resume: bool = False, device: str = "cpu",
                       progress: bool = True, **config_overrides):
     """Train and save a world model; returns ``(model, TrainResult, data_summary)``."""
-    from dt_gym.models.world_model import WorldModelConfig, build_world_model, compute_world_model_stats
+    from dt_gym.models.world_models import WorldModelConfig, build_world_model, compute_world_model_stats
 
     tc = train_config or TrainConfig()
     seed_everything(tc.seed)

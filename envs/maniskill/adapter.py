@@ -237,7 +237,7 @@ class FetchGymAdapter(gym.Env):
         self._last_info = dict(state["last_info"])
 
     def make_expert(self, noise=None, seed: int | None = None):
-        """The privileged scripted expert for this subtask (``dt_gym.data.experts.ScriptedExpert``).
+        """The privileged scripted expert for this subtask (``dt_gym.experts.ScriptedExpert``).
 
         Call after ``reset``: the expert plans from the current episode's scene state.
         """

@@ -2,7 +2,7 @@
 
 Each script is a generator of :class:`Command` built from the expert's primitives; it reads the live simulator
 state (joint values, handle and object poses) at every step, so it corrects its own tracking errors and the
-noise injected by :class:`dt_gym.data.experts.ExpertNoise`. World frame as in :mod:`dt_gym.envs.maniskill.scene`.
+noise injected by :class:`dt_gym.experts.ExpertNoise`. World frame as in :mod:`dt_gym.envs.maniskill.scene`.
 """
 
 from __future__ import annotations

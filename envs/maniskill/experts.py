@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dt_gym.data.experts import ExpertNoise, ScriptedExpert
+from dt_gym.experts import ExpertNoise, ScriptedExpert
 from dt_gym.embodiment import FETCH, FETCH_ARM_JOINTS
 from dt_gym.envs.maniskill.tasks import FETCH_REST_QPOS
 from dt_gym.geometry import (

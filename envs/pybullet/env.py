@@ -233,7 +233,7 @@ class ArxLiftEnv(gym.Env):
         """The privileged scripted expert of this env's task (see :mod:`dt_gym.envs.pybullet.experts`).
 
         Args:
-            noise: a :class:`dt_gym.data.experts.ExpertNoise` (``None``: clean expert).
+            noise: a :class:`dt_gym.experts.ExpertNoise` (``None``: clean expert).
             seed: seed of the expert's own noise (``None``: nondeterministic noise).
         """
         from dt_gym.envs.pybullet.experts import make_expert

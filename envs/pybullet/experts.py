@@ -14,7 +14,7 @@ exactly as a learned policy would see them. Per step:
 Privileged inputs: object / handle poses from the simulator and the robot's own controller targets (the
 integral of its past commands). The base pose comes from the noisy odometry, as on a real robot.
 
-Noise (:class:`dt_gym.data.experts.ExpertNoise`) adds Gaussian action noise, Gaussian offsets on the Cartesian
+Noise (:class:`dt_gym.experts.ExpertNoise`) adds Gaussian action noise, Gaussian offsets on the Cartesian
 goals (grasp, place, handle) and random smooth perturbation segments; noisy experts also fail, which Stage II
 world-model training needs (paper, "Stage II: World Model Training").
 """
@@ -27,7 +27,7 @@ from collections.abc import Callable, Generator
 
 import numpy as np
 
-from dt_gym.data.experts import ExpertNoise, ScriptedExpert
+from dt_gym.experts import ExpertNoise, ScriptedExpert
 from dt_gym.embodiment import ARX_ARM_JOINTS, ARX_LIFT
 from dt_gym.envs.pybullet.robot import BASE_JOINTS
 from dt_gym.envs.pybullet.urdf_builder import ARM_MOUNT
