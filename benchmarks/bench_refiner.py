@@ -38,7 +38,7 @@ def _observation(size: int) -> tuple[dict, str]:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    from dt_gym.evaluation.variants import resolve_checkpoints
+    from dt_gym.bundle import resolve_bundle
     from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
     from dt_gym.models.world_models import load_world_model
     from dt_gym.refine import RefinerConfig, TrajectoryRefiner
@@ -54,10 +54,10 @@ def main(argv: list[str] | None = None) -> dict:
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     cpu = torch.device("cpu")
-    ckpt = resolve_checkpoints(args.bundle)
+    ckpt = resolve_bundle(args.bundle)
     policy = TrajectoryGuidedPolicyModel.from_pretrained(ckpt.policy_traj).eval()
     wm = load_world_model(ckpt.world_model).eval()
-    obs, instruction = _observation(wm.config.image_size)
+    obs, instruction = _observation(wm.config.image_size[0])
     print(f"machine: {machine_description(cpu)}")
     print(f"policy {policy.num_parameters():,} params, world model {wm.config.arch} {wm.num_parameters():,} params, "
           f"images {wm.config.image_size}, median of {args.repeats} runs\n")

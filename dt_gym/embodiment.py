@@ -25,7 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Embodiment", "EmbodimentMismatchError", "ARX_LIFT", "FETCH", "EMBODIMENTS", "get_embodiment"]
+__all__ = ["Embodiment", "EmbodimentMismatchError", "ARX_LIFT", "FETCH", "EMBODIMENTS", "get_embodiment",
+           "DEFAULT_IMAGE_KEYS"]
+
+
+DEFAULT_IMAGE_KEYS = ("head_rgb", "wrist_rgb")  # the paper's two views (head + wrist), dt_gym's observation keys
 
 
 class EmbodimentMismatchError(ValueError):
@@ -54,7 +58,7 @@ class Embodiment:
     urdf: str  # "pkg:<package>/<relative path>" resolved by urdf_path()
     ee_frame: str  # URDF frame of the tool centre point
     fixed_joints: tuple[tuple[str, float], ...] = field(default=())  # joints FK holds at a constant value
-    image_keys: tuple[str, ...] = ("head_rgb", "wrist_rgb")
+    image_keys: tuple[str, ...] = DEFAULT_IMAGE_KEYS  # observation keys of the camera views, in model order
 
     def __post_init__(self):
         A = len(self.action_names)
@@ -198,7 +202,6 @@ FETCH = Embodiment(
     base_substeps=1,
     urdf="pkg:mani_skill/assets/robots/fetch/fetch.urdf",
     ee_frame="gripper_link",
-    image_keys=("head_rgb", "wrist_rgb"),
 )
 
 EMBODIMENTS = {e.name: e for e in (ARX_LIFT, FETCH)}

@@ -2,40 +2,55 @@
 
 * ``reset()``, ``predict_chunk(obs) -> (actions (B, H, A), trajectory (B, H, 7) | None)``,
   ``predict_action_chunk(obs) -> (B, H, A)`` and ``select_action(obs)`` with a per-env chunk queue that replans
-  every ``execute`` steps (LeRobot's ``select_action`` idiom).
+  every ``execute`` steps (LeRobot's ``select_action`` idiom); ``needs_replan(i)`` / ``drop_queued_actions()``
+  expose the queue.
 * ``predict(observation, state=None, episode_start=None, deterministic=False) -> (actions, state)``: the
   stable-baselines3 ``PolicyPredictor`` protocol, batched (``(n_envs, ...)``) or unbatched, clearing env ``i``'s
   queue where ``episode_start[i]``, so ``evaluate_policy`` runs it on a ``VecEnv`` unchanged.
+* ``from_bundle(bundle, variant)`` builds one of the paper's ablation variants from a checkpoint bundle.
 
-Variants (the paper's ablation, :attr:`DreamTrajectoryPolicy.variant`):
+Variants (:data:`VARIANTS`, :attr:`DreamTrajectoryPolicy.variant`):
 
 * ``"action_only"`` - a checkpoint trained with ``trajectory_guidance=False`` (pi0.5-style baseline);
 * ``"traj"`` - the trajectory-guided policy, executing its proposed chunk ("DT w/o refiner");
-* ``"dt"`` - trajectory-guided + world-model refinement of every chunk (full DreamTrajectory).
+* ``"dt"`` - trajectory-guided + world-model refinement of every chunk (full DreamTrajectory);
+* ``"random"`` / ``"oracle"`` - the refiner's controls: a random candidate, or candidates scored by true simulator
+  rollouts (needs ``oracle=``).
 
-Camera images of another resolution than the checkpoint's are resized with area interpolation
-(:func:`dt_gym.models.encoders.resize_images`), so a model trained on 64x64 frames runs on a 96x96 env.
-Sampled actions are clipped to ``[-1, 1]`` (the policy's own output, like SB3's ``predict``). ``deterministic``
-draws the flow-matching noise from a generator reseeded with ``seed`` at every call (flow matching has no mean
-action); otherwise from the policy's running generator.
+Everything runs on :attr:`DreamTrajectoryPolicy.device` (the model's unless given); observations are converted
+to tensors once per call and actions back to numpy once, at the Gymnasium border. Camera images of another
+resolution than the checkpoint's are resized with area interpolation (:func:`dt_gym.models.encoders.resize_images`),
+so a model trained on 64x64 frames runs on a 96x96 env. Sampled actions are clipped to ``[-1, 1]`` (the policy's
+own output, like SB3's ``predict``). ``deterministic`` draws the flow-matching noise from a generator reseeded with
+``seed`` at every call (flow matching has no mean action); otherwise from the policy's running generator.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from dt_gym.bundle import CheckpointBundle, read_bundle, resolve_bundle
 from dt_gym.models.encoders import resize_images
 from dt_gym.refine import RefinerConfig, TrajectoryRefiner
+from dt_gym.refine.context import RefinementContext, batch_observation
 
-__all__ = ["DreamTrajectoryPolicy"]
+__all__ = ["DreamTrajectoryPolicy", "VARIANTS"]
 
-_OBS_KEYS = ("head_rgb", "wrist_rgb", "state")
+# variant -> (bundle component holding the policy, the refiner's selection)
+VARIANTS: dict[str, tuple[str, str]] = {
+    "action_only": ("policy_action_only", "original"),
+    "traj": ("policy_traj", "original"),
+    "dt": ("policy_traj", "world_model"),
+    "random": ("policy_traj", "random"),
+    "oracle": ("policy_traj", "oracle"),
+}
 
 
 class DreamTrajectoryPolicy:
@@ -49,17 +64,24 @@ class DreamTrajectoryPolicy:
         instruction: default language instruction (str, or one per env); ``predict_chunk`` can override it.
         num_inference_steps: Euler steps ``K`` (default: the model's config).
         seed: seed of the sampling generator.
-        oracle: for ``RefinerConfig(selection="oracle")``: callable ``(env_index, candidates (N, H, A)) ->
-            (N, H, 7)`` true trajectories (see :class:`dt_gym.refine.oracle.SimulatorOracle`).
+        oracle: for ``RefinerConfig(selection="oracle")``: the env (or one env per env index, e.g. a
+            ``SyncVectorEnv``'s ``envs``) whose simulator replays the candidates, or a callable ``(env_index,
+            candidates (N, H, A)) -> (N, H, 7)``; see :func:`dt_gym.refine.oracle.bind_oracle`. :meth:`set_oracle`
+            binds one later.
+        device: where sampling and refinement run; the model (and world model) are moved there. Default: the
+            model's device.
 
     Example:
-        >>> # policy = DreamTrajectoryPolicy.from_pretrained("ckpt/policy", world_model_dir="ckpt/world_model")
+        >>> # policy = DreamTrajectoryPolicy.from_bundle(variant="dt")   # the shipped checkpoints
         >>> # action, _ = policy.predict(obs)   # SB3-style; or policy.select_action(obs)
     """
 
     def __init__(self, model, world_model=None, refiner: RefinerConfig | None = None, execute: int = 8,
                  instruction: str | Sequence[str] | None = None, num_inference_steps: int | None = None,
-                 seed: int = 0, oracle=None):
+                 seed: int = 0, oracle=None, device: str | torch.device | None = None):
+        self.device = torch.device(device) if device is not None else model.device
+        if model.device != self.device:
+            model = model.to(self.device)
         self.model = model.eval()
         self.config = model.config
         self.embodiment = model.embodiment
@@ -67,7 +89,6 @@ class DreamTrajectoryPolicy:
         if not 1 <= execute <= H:
             raise ValueError(f"DreamTrajectoryPolicy: execute must be in [1, {H}], got {execute}")
         self.execute = execute
-        self.world_model = world_model
         if world_model is not None:
             wm_emb = getattr(world_model, "embodiment", None)
             if wm_emb is not None:
@@ -75,22 +96,29 @@ class DreamTrajectoryPolicy:
             wm_h = getattr(getattr(world_model, "config", None), "horizon", H)
             if wm_h != H:
                 raise ValueError(f"world model horizon {wm_h} != policy horizon {H}")
+            if isinstance(world_model, torch.nn.Module) and world_model.device != self.device:
+                world_model = world_model.to(self.device).eval()
+        self.world_model = world_model
         self.refiner_config = refiner or RefinerConfig(selection="world_model" if world_model else "original")
         if self.refiner_config.selection in ("world_model", "oracle") and not self.config.trajectory_guidance:
             raise ValueError("refinement against a planned trajectory needs a trajectory-guided checkpoint; this one "
                              "was trained with trajectory_guidance=False")
         if self.refiner_config.selection == "world_model" and world_model is None:
             raise ValueError("RefinerConfig(selection='world_model') needs world_model=...")
-        self.refiner = TrajectoryRefiner(world_model, self.refiner_config)
-        self.oracle = oracle
+        self.refiner = TrajectoryRefiner(world_model, self.refiner_config, device=self.device)
+        self.context = RefinementContext(self.refiner, self.embodiment.image_keys, self.embodiment.action_dim,
+                                         oracle=oracle)
+        self._obs_keys = (*self.embodiment.image_keys, "state")
         self.instruction = instruction
         self.num_inference_steps = num_inference_steps
         self.seed = seed
-        self.generator = torch.Generator().manual_seed(seed)
+        self.generator = torch.Generator(device=self.device).manual_seed(seed)
         self._queues: dict[int, deque] = {}
-        self._prev: dict[int, np.ndarray] = {}
         self.last_timing: dict[str, float] = {}
-        self.last_plan: dict[int, dict] = {}
+        self.last_plan: dict[int, dict] = {}  # env index -> {"actions": (H, A), "trajectory": (H, 7) | None}
+        self.last_replanned: tuple[int, ...] = ()  # env indices that replanned in the latest predict()
+        self.last_refine = None  # the latest RefineResult (tensors on self.device), None without refinement
+        self.last_diagnostics: dict | None = None  # its numpy diagnostics (dt_gym.refine.refiner.DIAGNOSTIC_KEYS)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -107,6 +135,24 @@ class DreamTrajectoryPolicy:
             wm = load_world_model(world_model_dir, embodiment=model.embodiment).eval()
         return cls(model, wm, refiner, **kwargs)
 
+    @classmethod
+    def from_bundle(cls, bundle: str | Path | CheckpointBundle | None = None, variant: str = "dt",
+                    refiner: RefinerConfig | None = None, seed: int = 0, **kwargs) -> DreamTrajectoryPolicy:
+        """One ablation variant (:data:`VARIANTS`) from a checkpoint bundle (default: the shipped one).
+
+        ``refiner`` sets the refinement (N, sigma, ...; default :class:`RefinerConfig` with ``seed=seed``); its
+        ``selection`` is the variant's. Other keyword arguments go to the constructor (``execute``, ``oracle``...).
+        """
+        if variant not in VARIANTS:
+            raise ValueError(f"unknown variant {variant!r}; choose from {tuple(VARIANTS)}")
+        if bundle is None or not isinstance(bundle, CheckpointBundle):
+            bundle = resolve_bundle() if bundle is None else read_bundle(bundle) or CheckpointBundle(Path(bundle))
+        component, selection = VARIANTS[variant]
+        rc = dataclasses.replace(refiner or RefinerConfig(seed=seed), selection=selection)
+        what = f"variant {variant!r}"
+        wm_dir = bundle.require("world_model", what) if selection == "world_model" else None
+        return cls.from_pretrained(bundle.require(component, what), wm_dir, refiner=rc, seed=seed, **kwargs)
+
     @property
     def variant(self) -> str:
         if not self.config.trajectory_guidance:
@@ -114,15 +160,36 @@ class DreamTrajectoryPolicy:
         return "traj" if self.refiner_config.selection == "original" else (
             "dt" if self.refiner_config.selection == "world_model" else self.refiner_config.selection)
 
+    def set_oracle(self, oracle) -> None:
+        """Bind the simulator(s) the ``oracle`` selection replays candidates in (see the ``oracle`` argument)."""
+        self.context.set_oracle(oracle)
+
     # ------------------------------------------------------------------ LeRobot contract
-    def reset(self, env_index: int | None = None) -> None:
-        """Forget queued actions (all envs, or one). Call on ``env.reset()``."""
+    def reset(self, env_index: int | None = None, seed: int | None = None) -> None:
+        """Forget queued actions and the previous action (all envs, or one). Call on ``env.reset()``.
+
+        ``seed`` (all envs only) also reseeds the sampling and candidate generators, so a run is reproducible
+        whatever ran before it.
+        """
+        self.drop_queued_actions(env_index)
+        self.context.reset(env_index)
+        if seed is not None:
+            if env_index is not None:
+                raise ValueError("reset: seed reseeds the whole policy; call reset(seed=...) without env_index")
+            self.generator.manual_seed(seed)
+            self.refiner.reset(seed)
+
+    def drop_queued_actions(self, env_index: int | None = None) -> None:
+        """Discard the queued actions (all envs, or one), so the next call replans at once (LeRobot's
+        ``drop_queued_actions``)."""
         if env_index is None:
             self._queues.clear()
-            self._prev.clear()
         else:
             self._queues.pop(env_index, None)
-            self._prev.pop(env_index, None)
+
+    def needs_replan(self, env_index: int) -> bool:
+        """Whether env ``env_index``'s queue is empty, i.e. its next ``predict`` samples a new chunk."""
+        return not self._queues.get(env_index)
 
     def _instructions(self, B: int, instruction) -> list[str]:
         text = self.instruction if instruction is None else instruction
@@ -133,63 +200,55 @@ class DreamTrajectoryPolicy:
             raise ValueError(f"DreamTrajectoryPolicy: {len(texts)} instructions for a batch of {B}")
         return texts
 
-    @staticmethod
-    def _batch(obs: dict) -> tuple[dict, bool]:
-        missing = [k for k in _OBS_KEYS if k not in obs]
-        if missing:
-            raise ValueError(f"DreamTrajectoryPolicy: observation is missing {missing} (has {sorted(obs)})")
-        state = np.asarray(obs["state"])
-        batched = state.ndim == 2
-        out = {k: torch.as_tensor(np.asarray(obs[k])) for k in _OBS_KEYS}
-        if not batched:
-            out = {k: v[None] for k, v in out.items()}
-        return out, batched
-
-    @staticmethod
-    def _fit(batch: dict, size) -> dict:
-        """The batch with its camera images resized to ``size`` (a model's input resolution)."""
-        return {k: resize_images(v, size) if k in ("head_rgb", "wrist_rgb") else v for k, v in batch.items()}
+    def _tensors(self, obs: Mapping) -> tuple[dict[str, torch.Tensor], bool]:
+        """The observation entries the policy reads as ``(B, ...)`` tensors on :attr:`device` (one conversion)."""
+        if not isinstance(obs, Mapping):
+            raise TypeError(f"DreamTrajectoryPolicy: observation must be a dict, got {type(obs).__name__}")
+        if "state" not in obs:
+            raise ValueError(f"DreamTrajectoryPolicy: observation is missing ['state'] (has {sorted(obs)})")
+        batched = np.ndim(obs["state"]) == 2
+        try:
+            return batch_observation(obs, self._obs_keys, batched, self.device), batched
+        except ValueError as e:
+            raise ValueError(f"DreamTrajectoryPolicy: {e}") from None
 
     @torch.no_grad()
-    def predict_chunk(self, obs: dict, instruction=None, deterministic: bool = False,
-                      prev_action: np.ndarray | None = None, env_indices: Sequence[int] | None = None):
-        """Sample (and refine) chunks: ``(actions (B, H, A), trajectory (B, H, 7) | None)`` as numpy.
-
-        Unbatched observations give unbatched outputs. ``prev_action`` ``(B, A)`` feeds the refiner's smoothness
-        join; ``env_indices`` tell the oracle which sub-env each row belongs to.
-        """
-        batch, batched = self._batch(obs)
-        B = batch["state"].shape[0]
-        batch["instruction"] = self._instructions(B, instruction)
-        gen = torch.Generator().manual_seed(self.seed) if deterministic else self.generator
+    def _plan(self, obs: dict[str, torch.Tensor], texts: list[str], deterministic: bool,
+              env_indices: Sequence[int]) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Sample and refine chunks for a batch of tensors: ``(actions (B, H, A), plan (B, H, 7) | None)``."""
+        gen = torch.Generator(device=self.device).manual_seed(self.seed) if deterministic else self.generator
+        views = self.embodiment.image_keys
         t0 = time.perf_counter()
-        actions, traj = self.model.sample(self._fit(batch, self.config.image_size), num_steps=self.num_inference_steps,
-                                          generator=gen)
+        batch = {k: resize_images(v, self.config.image_size) if k in views else v for k, v in obs.items()}
+        batch["instruction"] = texts
+        actions, traj = self.model.sample(batch, num_steps=self.num_inference_steps, generator=gen)
         actions = actions.clamp(-1.0, 1.0)
-        t1 = time.perf_counter()
-        timing = {"policy_ms": 1e3 * (t1 - t0), "world_model_ms": 0.0, "refiner_ms": 0.0}
-        diag = None
+        timing = {"policy_ms": 1e3 * (time.perf_counter() - t0), "world_model_ms": 0.0, "refiner_ms": 0.0}
+        self.last_refine = self.last_diagnostics = None
         if self.refiner_config.selection != "original":
-            oracle = None
-            if self.refiner_config.selection == "oracle":
-                if self.oracle is None:
-                    raise ValueError("selection='oracle' needs DreamTrajectoryPolicy(oracle=...)")
-                idx = list(env_indices) if env_indices is not None else list(range(B))
-                oracle = lambda c: torch.as_tensor(np.stack([self.oracle(i, c[k].numpy()) for k, i in enumerate(idx)]))  # noqa: E731
-            prev = None if prev_action is None else torch.as_tensor(np.asarray(prev_action), dtype=torch.float32)
-            obs_wm = {k: batch[k] for k in _OBS_KEYS}
-            wm_size = getattr(getattr(self.world_model, "config", None), "image_size", None)
-            if wm_size is not None:
-                obs_wm = self._fit(obs_wm, wm_size)
-            res = self.refiner.refine(obs_wm, actions, traj, prev_action=prev, oracle=oracle)
+            proposal = actions
+            res = self.context.refine(self.context.model_observation(obs), actions, traj, env_indices)
             actions = res.actions
-            diag = res
+            self.last_refine = res
+            self.last_diagnostics = res.diagnostics(plan=traj, proposal=proposal)
             timing["world_model_ms"] = res.timing_ms["predict"]
             timing["refiner_ms"] = res.timing_ms["total"] - res.timing_ms["predict"]
         self.last_timing = timing
-        self.last_refine = diag
-        a = actions.numpy()
-        tr = None if traj is None else traj.numpy()
+        return actions, traj
+
+    def predict_chunk(self, obs: dict, instruction=None, deterministic: bool = False,
+                      env_indices: Sequence[int] | None = None):
+        """Sample (and refine) chunks: ``(actions (B, H, A), trajectory (B, H, 7) | None)`` as numpy.
+
+        Unbatched observations give unbatched outputs. ``env_indices`` say which env each row belongs to (the
+        previous action joined by ``S_smooth``, the oracle's simulator); default ``0 .. B - 1``.
+        """
+        tensors, batched = self._tensors(obs)
+        B = tensors["state"].shape[0]
+        idx = list(range(B)) if env_indices is None else list(env_indices)
+        actions, traj = self._plan(tensors, self._instructions(B, instruction), deterministic, idx)
+        a = actions.cpu().numpy()
+        tr = None if traj is None else traj.cpu().numpy()
         if not batched:
             return a[0], None if tr is None else tr[0]
         return a, tr
@@ -208,28 +267,29 @@ class DreamTrajectoryPolicy:
                 instruction=None):
         """SB3 ``predict``: ``(n_envs, A)`` actions for a batched observation, ``(A,)`` for an unbatched one.
 
-        Envs whose queue is empty replan together in ONE batched policy (and refiner) call. ``state`` is passed
-        through unchanged (the queues live in the policy, keyed by env index).
+        Envs whose queue is empty replan together in ONE batched policy (and refiner) call; which ones did is in
+        :attr:`last_replanned`. ``state`` is passed through unchanged (the queues live in the policy, keyed by env
+        index).
         """
-        batch, batched = self._batch(observation)
-        n = batch["state"].shape[0]
+        tensors, batched = self._tensors(observation)
+        n = tensors["state"].shape[0]
         if episode_start is not None:
             for i, start in enumerate(np.asarray(episode_start, dtype=bool).reshape(-1)):
                 if start:
                     self.reset(i)
-        need = [i for i in range(n) if not self._queues.get(i)]
+        need = [i for i in range(n) if self.needs_replan(i)]
         texts = self._instructions(n, instruction)
         self.last_plan = {}
+        self.last_replanned = tuple(need)
         if need:
-            sub = {k: batch[k][need].numpy() for k in _OBS_KEYS}
-            prev = np.stack([self._prev.get(i, np.zeros(self.embodiment.action_dim)) for i in need])
-            has_prev = all(i in self._prev for i in need)
-            chunks, trajs = self.predict_chunk(sub, [texts[i] for i in need], deterministic,
-                                               prev_action=prev if has_prev else None, env_indices=need)
+            rows = torch.as_tensor(need, device=self.device)
+            sub = {k: v.index_select(0, rows) for k, v in tensors.items()}
+            actions, trajs = self._plan(sub, [texts[i] for i in need], deterministic, need)
+            chunks = actions.cpu().numpy()
+            trajs = None if trajs is None else trajs.cpu().numpy()
             for k, i in enumerate(need):
                 self._queues[i] = deque(chunks[k, :self.execute])
                 self.last_plan[i] = {"actions": chunks[k], "trajectory": None if trajs is None else trajs[k]}
         out = np.stack([self._queues[i].popleft() for i in range(n)]).astype(np.float32)
-        for i in range(n):
-            self._prev[i] = out[i]
+        self.context.record_executed(range(n), out)
         return (out if batched else out[0]), state

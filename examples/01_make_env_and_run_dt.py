@@ -8,7 +8,7 @@ import argparse
 import gymnasium as gym
 
 import dt_gym  # noqa: F401  (registers the dt_gym/* ids)
-from dt_gym.evaluation.variants import build_variant, resolve_checkpoints
+from dt_gym.policy import DreamTrajectoryPolicy
 
 
 def main(argv=None):
@@ -19,7 +19,7 @@ def main(argv=None):
     p.add_argument("--max-steps", type=int, default=None)
     args = p.parse_args(argv)
 
-    policy = build_variant("dt", resolve_checkpoints(args.checkpoints))  # trajectory-guided + refiner
+    policy = DreamTrajectoryPolicy.from_bundle(args.checkpoints, "dt")  # trajectory-guided + refiner
     env = gym.make(args.env, max_episode_steps=args.max_steps) if args.max_steps else gym.make(args.env)
     successes = 0
     for ep in range(args.episodes):

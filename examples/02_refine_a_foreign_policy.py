@@ -13,7 +13,7 @@ import argparse
 import gymnasium as gym
 
 import dt_gym  # noqa: F401
-from dt_gym.evaluation.variants import resolve_checkpoints
+from dt_gym.bundle import resolve_bundle
 from dt_gym.models.world_models import load_world_model
 from dt_gym.policy import DreamTrajectoryPolicy
 from dt_gym.refine import RefinerConfig
@@ -27,7 +27,7 @@ def main(argv=None):
     p.add_argument("--checkpoints", default=None)
     p.add_argument("--max-chunks", type=int, default=25)
     args = p.parse_args(argv)
-    ckpt = resolve_checkpoints(args.checkpoints)
+    ckpt = resolve_bundle(args.checkpoints)
 
     foreign = DreamTrajectoryPolicy.from_pretrained(ckpt.policy_action_only)  # "someone else's" chunked policy
     world_model = load_world_model(ckpt.world_model).eval()

@@ -11,8 +11,9 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
 import dt_gym  # noqa: F401
-from dt_gym.evaluation.variants import build_variant, resolve_checkpoints
+from dt_gym.bundle import resolve_bundle
 from dt_gym.models.world_models import load_world_model
+from dt_gym.policy import DreamTrajectoryPolicy
 from dt_gym.refine import RefinerConfig
 from dt_gym.wrappers import ChunkedActionWrapper, DTRefineWrapper
 
@@ -30,10 +31,10 @@ def main(argv=None):
     p.add_argument("--checkpoints", default=None)
     p.add_argument("--max-steps", type=int, default=200)
     args = p.parse_args(argv)
-    ckpt = resolve_checkpoints(args.checkpoints)
+    ckpt = resolve_bundle(args.checkpoints)
 
     # 1. evaluate_policy: DreamTrajectoryPolicy implements SB3's predict(obs, state, episode_start, deterministic)
-    policy = build_variant("dt", ckpt)
+    policy = DreamTrajectoryPolicy.from_bundle(ckpt, "dt")
     venv = make_vec_env(args.env, n_envs=2, env_kwargs={"max_episode_steps": args.max_steps})
     venv.reset()
     policy.instruction = venv.get_attr("instruction")  # SB3 passes only observations: one instruction per env

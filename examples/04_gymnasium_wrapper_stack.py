@@ -9,8 +9,9 @@ import argparse
 import gymnasium as gym
 
 import dt_gym  # noqa: F401
-from dt_gym.evaluation.variants import build_variant, resolve_checkpoints
+from dt_gym.bundle import resolve_bundle
 from dt_gym.models.world_models import load_world_model
+from dt_gym.policy import DreamTrajectoryPolicy
 from dt_gym.refine import RefinerConfig
 from dt_gym.wrappers import ChunkedActionWrapper, DTRefineWrapper
 
@@ -22,8 +23,8 @@ def main(argv=None):
     p.add_argument("--video-dir", default="runs/example_videos")
     p.add_argument("--max-chunks", type=int, default=30)
     args = p.parse_args(argv)
-    ckpt = resolve_checkpoints(args.checkpoints)
-    policy = build_variant("traj", ckpt)  # plans (actions, trajectory); the wrapper refines
+    ckpt = resolve_bundle(args.checkpoints)
+    policy = DreamTrajectoryPolicy.from_bundle(ckpt, "traj")  # plans (actions, trajectory); the wrapper refines
     wm = load_world_model(ckpt.world_model).eval()
 
     env = gym.make(args.env, render_mode="rgb_array")

@@ -47,6 +47,7 @@ def ci_run(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_reproduce_ci_scale_writes_every_stage(ci_run):
     summary = json.loads((ci_run / "reproduce_summary.json").read_text())
     assert len(summary["demos"]) == 3 and len(summary["wm_data"]) == 9 and len(summary["heldout"]) == 9
@@ -56,6 +57,7 @@ def test_reproduce_ci_scale_writes_every_stage(ci_run):
     assert side["episodes"][0]["noise"]["action_std"] > 0
 
 
+@pytest.mark.slow
 def test_eval_wm_and_closed_loop_eval_on_the_ci_checkpoints(ci_run, tmp_path):
     data = sorted(str(p) for p in (ci_run / "data").glob("heldout_*.h5"))
     proc = dt_gym("eval-wm", "--data", *data, "--models", "fk", ci_run / "world_model", "--windows", "64",
@@ -76,6 +78,7 @@ def test_eval_wm_and_closed_loop_eval_on_the_ci_checkpoints(ci_run, tmp_path):
     assert "DT (trajectory-guided + world-model refiner)" in (tmp_path / "eval" / "results.md").read_text()
 
 
+@pytest.mark.slow
 def test_demo_on_the_ci_checkpoints(ci_run, tmp_path):
     proc = dt_gym("demo", "--checkpoints", ci_run, "--episodes", "1", "--num-envs", "1", "--out", tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -84,6 +87,7 @@ def test_demo_on_the_ci_checkpoints(ci_run, tmp_path):
     assert Path(tmp_path / "results.json").is_file()
 
 
+@pytest.mark.slow
 def test_collect_policy_rollouts_for_stage_two(ci_run, tmp_path):
     out = tmp_path / "rollouts.h5"
     proc = dt_gym("collect", "--env", "dt_gym/ArxLift-OpenDrawer-v0", "--episodes", "2", "--out", out, "--policy",
@@ -99,6 +103,7 @@ def test_collect_policy_rollouts_for_stage_two(ci_run, tmp_path):
         assert ep.head_rgb.shape == (13, 64, 64, 3) and abs(ep.actions).max() <= 1.0
 
 
+@pytest.mark.slow
 def test_eval_policy_offline_metrics_on_the_ci_checkpoints(ci_run, tmp_path):
     data = sorted(str(p) for p in (ci_run / "data").glob("heldout_*_low.h5"))
     proc = dt_gym("eval-policy", "--data", *data, "--policies", ci_run / "policy_traj", ci_run / "policy_action_only",
@@ -113,6 +118,7 @@ def test_eval_policy_offline_metrics_on_the_ci_checkpoints(ci_run, tmp_path):
     assert proc.returncode == 2 and "execute must be in [1, 16]" in proc.stderr
 
 
+@pytest.mark.slow
 def test_reproduce_data_only_collects_and_trains_nothing(tmp_path):
     proc = dt_gym("reproduce", "--out", tmp_path, "--scale", "ci", "--tasks", "close_drawer", "--workers", "1",
                   "--data-only")

@@ -34,6 +34,7 @@ def _train(module, data, out, nproc, extra=()):
     return [json.loads(line) for line in (Path(out) / "metrics.jsonl").read_text().splitlines()]
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(TORCHRUN is None, reason="torchrun not found next to the Python interpreter")
 @pytest.mark.parametrize("module,extra", [("dt_gym.training.train_world_model", ()),
                                           ("dt_gym.training.train_policy", ())])

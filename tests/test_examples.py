@@ -21,24 +21,28 @@ def test_every_example_has_a_test():
     assert {p.name for p in EXAMPLES.glob("*.py")} == tested
 
 
+@pytest.mark.slow
 def test_make_env_and_run_dt(capsys):
     load("01_make_env_and_run_dt.py").main(["--episodes", "1", "--max-steps", "16"])
     out = capsys.readouterr().out
     assert "episode 0: success=" in out and "world_model_ms" in out and "/1 successes on" in out
 
 
+@pytest.mark.slow
 def test_refine_a_foreign_policy(capsys):
     load("02_refine_a_foreign_policy.py").main(["--max-chunks", "2"])
     out = capsys.readouterr().out
     assert out.count("chose candidate") == 2 and "/30" in out
 
 
+@pytest.mark.slow
 def test_stable_baselines3(capsys):
     load("03_stable_baselines3.py").main(["--episodes", "2", "--max-steps", "16"])
     out = capsys.readouterr().out
     assert "over 2 episodes" in out and "refined chunk indices" in out
 
 
+@pytest.mark.slow
 def test_gymnasium_wrapper_stack(tmp_path):
     info = load("04_gymnasium_wrapper_stack.py").main(["--max-chunks", "2", "--video-dir", str(tmp_path)])
     assert "is_success" in info

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import dt_gym  # noqa: F401
-from dt_gym.experts import ExpertNoise, ScriptedExpert
 from dt_gym.envs.maniskill.device import render_device_unavailable
+from dt_gym.experts import ExpertNoise, ScriptedExpert
 
 pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore:__array_wrap__:DeprecationWarning"),
               pytest.mark.skipif(render_device_unavailable() is not None, reason=str(render_device_unavailable()))]

@@ -10,9 +10,9 @@ pytest.importorskip("pinocchio", reason="the experts' IK uses Pinocchio")
 import gymnasium as gym  # noqa: E402
 
 import dt_gym  # noqa: E402,F401
-from dt_gym.experts import ExpertNoise, ScriptedExpert  # noqa: E402
 from dt_gym.envs.pybullet.env import ArxLiftEnv  # noqa: E402
 from dt_gym.experiments.expert_success import run_expert_episodes, success_table  # noqa: E402
+from dt_gym.experts import ExpertNoise, ScriptedExpert  # noqa: E402
 
 TASK_IDS = ["dt_gym/ArxLift-PickPlace-v0", "dt_gym/ArxLift-OpenDrawer-v0", "dt_gym/ArxLift-CloseDrawer-v0"]
 

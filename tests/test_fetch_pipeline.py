@@ -10,7 +10,7 @@ import pytest
 
 from dt_gym.envs.maniskill.device import render_device_unavailable
 
-pytestmark = [pytest.mark.maniskill, pytest.mark.skipif(render_device_unavailable() is not None,
+pytestmark = [pytest.mark.slow, pytest.mark.maniskill, pytest.mark.skipif(render_device_unavailable() is not None,
                                                         reason=str(render_device_unavailable()))]
 
 

@@ -4,8 +4,8 @@ input and round-trips its state."""
 import numpy as np
 import pytest
 
-from dt_gym.geometry import integrate_planar_twist, wrap_angle
 from dt_gym.envs.pybullet.odometry import OdometryFilterConfig, PlanarOdometryFilter
+from dt_gym.geometry import integrate_planar_twist, wrap_angle
 
 pytest.importorskip("filterpy", reason="filterpy is the filter's backend")
 

@@ -7,6 +7,7 @@ import torch
 
 from dt_gym.refine import RefinerConfig, TrajectoryRefiner
 from dt_gym.refine.perturb import ar1_noise, make_candidates
+from dt_gym.refine.refiner import unbatch_diagnostics
 from dt_gym.refine.score import combined_score, smoothness, trajectory_agreement
 
 
@@ -87,7 +88,7 @@ def test_world_model_selection_improves_agreement_with_one_batched_call():
     assert torch.all(chosen >= res.scores[:, 0])
     assert torch.all(res.s_traj[torch.arange(3), res.index] > res.s_traj[:, 0])  # strictly better here
     assert torch.equal(res.actions, res.candidates[torch.arange(3), res.index])
-    d = res.diagnostics(1)
+    d = unbatch_diagnostics(res.diagnostics(), 1)
     assert d["gain"] >= 0 and d["scores"].shape == (30,)
     # deterministic given the seed
     again = TrajectoryRefiner(wm, RefinerConfig(num_candidates=30, seed=0)).refine(obs, proposal, plan)

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from dt_gym import geometry as G
-from dt_gym.models import trajectory_metrics as TM
+from dt_gym.evaluation import trajectory_metrics as TM
 
 H = 16
 

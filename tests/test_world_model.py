@@ -8,8 +8,6 @@ from dt_gym import geometry as G
 from dt_gym.checkpoint import CheckpointError
 from dt_gym.embodiment import ARX_LIFT, FETCH, EmbodimentMismatchError
 from dt_gym.models.encoders import ImageEncoderConfig
-from dt_gym.models.world_models.gru import GRUWorldModel
-from dt_gym.models.world_models.targets import target_to_trajectory, trajectory_to_target
 from dt_gym.models.world_models import (
     ARCHS,
     WorldModelConfig,
@@ -17,6 +15,8 @@ from dt_gym.models.world_models import (
     compute_world_model_stats,
     load_world_model,
 )
+from dt_gym.models.world_models.gru import GRUWorldModel
+from dt_gym.models.world_models.targets import target_to_trajectory, trajectory_to_target
 from dt_gym.normalize import Normalizer
 
 H, IMG = 16, 32

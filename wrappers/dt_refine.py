@@ -12,63 +12,82 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from dt_gym.models.encoders import resize_images
+from dt_gym.embodiment import DEFAULT_IMAGE_KEYS
 from dt_gym.refine import RefinerConfig, TrajectoryRefiner
-from dt_gym.refine.oracle import make_oracle
+from dt_gym.refine.context import RefinementContext
+from dt_gym.refine.refiner import unbatch_diagnostics
 
-__all__ = ["DTRefineWrapper", "batch_observation", "fit_to_model", "resolve_planner", "check_world_model_fits"]
+__all__ = ["DTRefineWrapper", "resolve_planner", "check_world_model_fits", "model_image_keys", "parse_action"]
 
 TRAJ_BOUND = 50.0  # metres: finite bounds for the planned-trajectory Box (quaternion entries stay in [-1, 1])
 
 
-def batch_observation(obs: dict, keys=("head_rgb", "wrist_rgb", "state")) -> dict:
-    """Unbatched numpy observation -> ``(1, ...)`` torch tensors (only the keys the models read)."""
-    return {k: torch.as_tensor(np.asarray(obs[k]))[None] for k in keys if k in obs}
-
-
-def fit_to_model(obs_b: dict, world_model) -> dict:
-    """Resize camera images to the world model's input resolution (area interpolation) if they differ."""
-    size = getattr(getattr(world_model, "config", None), "image_size", None)
-    if size is None:
-        return obs_b
-    return {k: resize_images(v, size) if k in ("head_rgb", "wrist_rgb") else v for k, v in obs_b.items()}
-
-
-def resolve_planner(planner, env: gym.Env, horizon: int) -> Callable | None:
+def resolve_planner(planner, embodiment, horizon: int) -> Callable | None:
     """``None`` | ``"fk"`` | callable ``(obs_batch, actions (B, H, A)) -> (B, H, 7)`` | object with ``predict``.
 
     ``"fk"`` plans the open-loop kinematic trajectory of the proposed chunk (Pinocchio FK of the integrated
-    commands, :class:`dt_gym.models.fk.AnalyticalFKModel`): for a policy that plans no trajectory, the intended
-    motion is what its commands would do on an ideal robot; the world model then predicts what really happens.
+    commands, :class:`dt_gym.models.fk.AnalyticalFKModel`) for ``embodiment``: for a policy that plans no
+    trajectory, the intended motion is what its commands would do on an ideal robot; the world model then
+    predicts what really happens.
     """
     if planner is None or callable(planner):
         return planner
     if planner == "fk":
         from dt_gym.models.fk import AnalyticalFKConfig, AnalyticalFKModel
 
-        emb = getattr(env.unwrapped, "embodiment", None)
-        if emb is None:
-            raise ValueError("planner='fk' needs an env whose unwrapped env exposes `embodiment`")
-        return AnalyticalFKModel(AnalyticalFKConfig(embodiment=emb.name, horizon=horizon), emb).predict
+        if embodiment is None:
+            raise ValueError("planner='fk' needs the embodiment: an env whose unwrapped env exposes `embodiment`, "
+                             "or a world model with one")
+        return AnalyticalFKModel(AnalyticalFKConfig(embodiment=embodiment.name, horizon=horizon), embodiment).predict
     if hasattr(planner, "predict"):
         return planner.predict
     raise TypeError(f"planner must be None, 'fk', a callable or an object with predict(), got {type(planner)}")
 
 
-def check_world_model_fits(world_model, env: gym.Env, horizon: int, action_dim: int) -> None:
-    """Fail before anything runs if the world model was made for another action layout or horizon."""
+def check_world_model_fits(world_model, horizon: int, action_dim: int, env_embodiment=None,
+                           observation_space: gym.Space | None = None) -> None:
+    """Fail before anything runs if the world model was made for another embodiment, horizon, action width or
+    state width (read from the env's ``embodiment`` if it has one, else from its spaces)."""
     if world_model is None:
         return
-    emb_env = getattr(env.unwrapped, "embodiment", None)
     emb_wm = getattr(world_model, "embodiment", None)
-    if emb_env is not None and emb_wm is not None:
-        emb_env.check_layout(emb_wm.layout(), what="world model")
+    if env_embodiment is not None and emb_wm is not None:
+        env_embodiment.check_layout(emb_wm.layout(), what="world model")
     wm_h = getattr(getattr(world_model, "config", None), "horizon", None)
     if wm_h is not None and wm_h != horizon:
         raise ValueError(f"world model predicts horizon {wm_h}, the chunked env uses horizon {horizon}")
     wm_a = getattr(emb_wm, "action_dim", None)
     if wm_a is not None and wm_a != action_dim:
         raise ValueError(f"world model expects {wm_a}-D actions, the env's actions are {action_dim}-D")
+    state = observation_space.spaces.get("state") if isinstance(observation_space, gym.spaces.Dict) else None
+    wm_s = getattr(emb_wm, "state_dim", None)
+    if wm_s is not None and state is not None and state.shape[-1:] != (wm_s,):
+        raise ValueError(f"world model expects a {wm_s}-D state, the env's observation 'state' is "
+                         f"{state.shape[-1] if state.shape else 'scalar'}-D")
+
+
+def model_image_keys(world_model, env_embodiment) -> tuple[str, ...]:
+    """The camera views refinement reads: the world model's embodiment's, else the env's, else dt_gym's two."""
+    for emb in (getattr(world_model, "embodiment", None), env_embodiment):
+        if emb is not None:
+            return tuple(emb.image_keys)
+    return DEFAULT_IMAGE_KEYS
+
+
+def parse_action(action, shape: tuple[int, ...], what: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(actions, plan | None)`` from a ``Box`` chunk or a ``{"actions", "trajectory"}`` dict; checks the chunk's
+    shape and finiteness."""
+    if isinstance(action, dict):
+        if set(action) != {"actions", "trajectory"}:
+            raise ValueError(f"{what}: a Dict action needs keys 'actions' and 'trajectory', got {sorted(action)}")
+        actions, plan = np.asarray(action["actions"]), np.asarray(action["trajectory"])
+    else:
+        actions, plan = np.asarray(action), None
+    if actions.shape != shape:
+        raise ValueError(f"{what}: actions must be {shape}, got {actions.shape}")
+    if not np.issubdtype(actions.dtype, np.number) or not np.all(np.isfinite(actions)):
+        raise ValueError(f"{what}: actions must be finite numbers (got dtype {actions.dtype}, NaN or inf)")
+    return actions, plan
 
 
 class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
@@ -90,8 +109,9 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
             may be ``None`` for the original/random/oracle selections.
         planner: ``None``, ``"fk"`` or a callable ``(obs_batch, actions (1, H, A)) -> (1, H, 7)``.
         config: :class:`dt_gym.refine.RefinerConfig` (N, sigma, rho, lambda, eta, selection).
-        obs_adapter: optional callable mapping the env's observation to the world model's
-            ``{"head_rgb", "wrist_rgb", "state"}`` dict.
+        obs_adapter: optional callable mapping the env's observation to the world model's dict (its
+            embodiment's camera views and ``state``).
+        device: where refinement runs (default: the world model's device).
 
     Example:
         >>> import gymnasium as gym, numpy as np, dt_gym
@@ -112,9 +132,9 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
     """
 
     def __init__(self, env: gym.Env, world_model=None, planner=None, config: RefinerConfig | None = None,
-                 obs_adapter: Callable[[dict], dict] | None = None):
+                 obs_adapter: Callable[[dict], dict] | None = None, device: str | torch.device | None = None):
         gym.utils.RecordConstructorArgs.__init__(self, world_model=world_model, planner=planner, config=config,
-                                                 obs_adapter=obs_adapter, _disable_deepcopy=True)
+                                                 obs_adapter=obs_adapter, device=device, _disable_deepcopy=True)
         gym.ActionWrapper.__init__(self, env)
         space = env.action_space
         if not isinstance(space, gym.spaces.Box):
@@ -124,70 +144,55 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
                              f"{space.shape}; wrap the env with dt_gym.wrappers.ChunkedActionWrapper first")
         self.horizon, self.action_dim = space.shape
         self.config = config or RefinerConfig()
-        check_world_model_fits(world_model, env, self.horizon, self.action_dim)
+        env_emb = getattr(env.unwrapped, "embodiment", None)
+        check_world_model_fits(world_model, self.horizon, self.action_dim, env_emb,
+                               None if obs_adapter is not None else env.observation_space)
         self.world_model = world_model
-        self.planner = resolve_planner(planner, env, self.horizon)
+        self.planner = resolve_planner(planner, env_emb or getattr(world_model, "embodiment", None), self.horizon)
         self.obs_adapter = obs_adapter
-        self.refiner = TrajectoryRefiner(world_model, self.config, space.low[0], space.high[0])
-        self._oracle = make_oracle(env) if self.config.selection == "oracle" else None
+        self.refiner = TrajectoryRefiner(world_model, self.config, space.low[0], space.high[0], device=device)
+        self.context = RefinementContext(self.refiner, model_image_keys(world_model, env_emb), self.action_dim,
+                                         oracle=env if self.config.selection == "oracle" else None)
         if self.planner is None:
             self.action_space = gym.spaces.Dict({
                 "actions": space,
                 "trajectory": gym.spaces.Box(-TRAJ_BOUND, TRAJ_BOUND, (self.horizon, 7), np.float32),
             })
-        self._obs, self._info = None, {}
-        self._prev_action = None
+        self._obs = None
         self._last_diag: dict = {}
 
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
-        self._obs, self._info, self._prev_action = obs, info, None
+        self._obs = obs
+        self.context.reset()
         if seed is not None:
             self.refiner.reset(seed)
         return obs, info
 
-    def _model_obs(self) -> dict:
-        obs = self.obs_adapter(self._obs) if self.obs_adapter is not None else self._obs
-        return fit_to_model(batch_observation(obs), self.world_model)
-
     def action(self, action):
         if self._obs is None:
             raise RuntimeError("DTRefineWrapper: call reset() before step()")
-        if isinstance(action, dict):
-            if set(action) != {"actions", "trajectory"}:
-                raise ValueError(f"DTRefineWrapper: a Dict action needs keys 'actions' and 'trajectory', got "
-                                 f"{sorted(action)}")
-            actions, plan = np.asarray(action["actions"]), np.asarray(action["trajectory"])
-        else:
-            actions, plan = np.asarray(action), None
-        if actions.shape != (self.horizon, self.action_dim):
-            raise ValueError(f"DTRefineWrapper: actions must be {(self.horizon, self.action_dim)}, got {actions.shape}")
-        if not np.all(np.isfinite(actions)):
-            raise ValueError("DTRefineWrapper: actions contain NaN or inf")
-        obs_b = self._model_obs()
-        actions_b = torch.as_tensor(actions, dtype=torch.float32)[None]
+        actions, plan = parse_action(action, (self.horizon, self.action_dim), "DTRefineWrapper")
+        obs = self.obs_adapter(self._obs) if self.obs_adapter is not None else self._obs
+        obs_b = self.context.model_observation(obs, batched=False)
+        actions_b = torch.as_tensor(actions, dtype=torch.float32, device=self.refiner.device)[None]
         if plan is None and self.config.selection in ("world_model", "oracle"):
             if self.planner is None:
                 raise ValueError("DTRefineWrapper: got a Box action without a planned trajectory and no planner; "
                                  "send {'actions', 'trajectory'} or construct the wrapper with planner=...")
             plan = self.planner(obs_b, actions_b)
-        plan_b = None if plan is None else torch.as_tensor(np.asarray(plan), dtype=torch.float32).reshape(1, -1, 7)
-        prev = None if self._prev_action is None else torch.as_tensor(self._prev_action, dtype=torch.float32)[None]
-        oracle = None
-        if self._oracle is not None:
-            anchor = np.asarray(self._info["base_pose"])
-            oracle = lambda cand: torch.as_tensor(self._oracle.rollout(cand[0].numpy(), anchor))[None]  # noqa: E731
-        res = self.refiner.refine(obs_b, actions_b, plan_b, prev_action=prev, oracle=oracle)
-        self._last_diag = res.diagnostics(0)
-        self._last_diag["planned"] = None if plan_b is None else plan_b[0].numpy()
-        self._last_diag["proposal"] = actions
-        return res.actions[0].numpy().astype(self.env.action_space.dtype)
+        plan_b = None if plan is None else torch.as_tensor(np.asarray(plan) if not torch.is_tensor(plan) else plan,
+                                                           dtype=torch.float32).reshape(1, -1, 7)
+        res = self.context.refine(obs_b, actions_b, plan_b, [0])
+        self._last_diag = unbatch_diagnostics(res.diagnostics(plan=plan_b, proposal=actions_b))
+        return res.actions[0].cpu().numpy().astype(self.env.action_space.dtype)
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(self.action(action))
         info = dict(info)
         info["dt_refine"] = self._last_diag
-        self._obs, self._info = obs, info
+        self._obs = obs
         executed = info.get("chunk", {}).get("actions")
-        self._prev_action = None if executed is None or len(executed) == 0 else np.asarray(executed[-1])
+        if executed is not None and len(executed):
+            self.context.record_executed([0], executed[-1:], valid=[not (terminated or truncated)])
         return obs, reward, terminated, truncated, info

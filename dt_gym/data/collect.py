@@ -20,8 +20,8 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from dt_gym.data.episode import Episode
-from dt_gym.experts import ExpertNoise
 from dt_gym.data.hdf5 import EpisodeWriter
+from dt_gym.experts import ExpertNoise
 
 __all__ = ["record_episode", "collect_episodes", "CollectSummary", "PolicySource"]
 
@@ -143,8 +143,7 @@ def _policy_episode(env, seed: int, source: PolicySource) -> Episode:
             source.policy_dir, refiner=RefinerConfig(selection=selection, num_candidates=source.num_candidates,
                                                      sigma=source.sigma), execute=source.execute)
     policy = _POLICIES[key]
-    policy.reset()
-    policy.refiner.reset(seed)
+    policy.reset(seed=seed)
     holder = {}
 
     def act(obs, info):

@@ -1,4 +1,4 @@
-"""Deprecated alias of :mod:`dt_gym.experts` (moved there; this path goes in the next release)."""
+"""Deprecated alias of :mod:`dt_gym.experts` (this path goes in the next release)."""
 
 from dt_gym._deprecated import warn_moved
 

@@ -19,11 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
+from dt_gym.config_cli import add_config_arguments, config_from_args
 from dt_gym.evaluation.stats import format_rate, wilson_interval
+from dt_gym.policy import VARIANTS
+from dt_gym.refine import RefinerConfig
 
-__all__ = ["VARIANTS", "EpisodeResult", "evaluate_variant", "add_arguments", "run", "ablation_markdown"]
+__all__ = ["VARIANTS", "EpisodeResult", "evaluate_variant", "add_arguments", "add_refiner_arguments",
+           "refiner_from_args", "run", "ablation_markdown"]
 
-VARIANTS = ("action_only", "traj", "dt", "random", "oracle")
 VARIANT_LABELS = {
     "action_only": "DT w/o trajectory guidance (action-only)",
     "traj": "DT w/o refiner (trajectory-guided)",
@@ -95,13 +98,11 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
                      env_kwargs: dict | None = None, progress: bool = True, recorder=None) -> VariantResult:
     """Run ``episodes`` episodes (seeds ``seed .. seed + episodes - 1``) of ``policy`` on ``env_id``.
 
-    ``policy`` is a :class:`dt_gym.policy.DreamTrajectoryPolicy`; for the oracle variant its ``oracle`` is
-    bound to the vector env's sub-envs here. ``recorder`` (optional, e.g.
+    ``policy`` is a :class:`dt_gym.policy.DreamTrajectoryPolicy`, reset with ``seed`` first; for the oracle
+    variant its oracle is bound to the vector env's sub-envs here. ``recorder`` (optional, e.g.
     :class:`dt_gym.evaluation.video.EpisodeVideoRecorder`) gets every step of sub-env 0.
     """
     from tqdm.auto import tqdm
-
-    from dt_gym.refine.oracle import SimulatorOracle
 
     oracle_mode = policy.refiner_config.selection == "oracle"
     num_envs = max(1, min(num_envs, episodes))
@@ -112,25 +113,20 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
     active = [next(next_seed) for _ in range(num_envs)]  # seed of each sub-env's running episode (None: idle)
     steps = np.zeros(num_envs, int)
     replans = np.zeros(num_envs, int)
-    anchors: list = [None] * num_envs
     timing = {"policy": [], "world_model": [], "refiner": [], "env": []}
     if oracle_mode:
-        oracles = [SimulatorOracle(e) for e in venv.envs]
-        policy.oracle = lambda i, cand: oracles[i].rollout(cand, anchors[i])
+        policy.set_oracle(venv.envs)  # B_t of a replayed chunk: each sub-env's current base pose
     t_start = time.perf_counter()
     obs, info = venv.reset(seed=active)
     texts = _instructions(info, num_envs)
-    anchors = [np.asarray(b) for b in info["base_pose"]]
-    policy.reset()
-    policy.refiner.reset(seed)
+    policy.reset(seed=seed)
     episode_start = np.ones(num_envs, bool)
     bar = tqdm(total=episodes, desc=f"{policy.variant} {env_id.split('/')[-1]}", disable=not progress, unit="ep")
     try:
         while any(s is not None for s in active):
             live = np.array([s is not None for s in active])
-            before = {i: len(policy._queues.get(i, ())) for i in range(num_envs)}
             actions, _ = policy.predict(obs, episode_start=episode_start, instruction=texts)
-            replanned = [i for i in range(num_envs) if live[i] and (before[i] == 0 or episode_start[i])]
+            replanned = [i for i in policy.last_replanned if live[i]]
             if replanned:
                 for k in ("policy", "world_model", "refiner"):
                     timing[k].append(policy.last_timing.get(f"{k}_ms", 0.0))
@@ -151,8 +147,6 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
                 bar.set_postfix(success=f"{result.successes}/{len(result.episodes)}")
                 active[i] = next(next_seed, None)
                 steps[i] = replans[i] = 0
-            # anchors of B_t for the oracle: the base pose at each env's latest observation
-            anchors = [np.asarray(b) for b in info["base_pose"]]
             if done.any():
                 mask = np.array([d and a is not None for d, a in zip(done, active)])
                 if mask.any():
@@ -160,7 +154,6 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
                                             options={"reset_mask": mask})
                     for i in np.flatnonzero(mask):
                         texts[i] = str(rinfo["instruction"][i])
-                        anchors[i] = np.asarray(rinfo["base_pose"][i])
                     episode_start = mask
     finally:
         bar.close()
@@ -194,27 +187,41 @@ def ablation_markdown(results: list[dict], task_names: dict[str, str] | None = N
     return "\n".join(lines)
 
 
+def add_refiner_arguments(p: argparse.ArgumentParser) -> None:
+    """One flag per :class:`RefinerConfig` field (``--num-candidates`` / ``--candidates``, ``--sigma``, ``--rho``,
+    ``--lam``, ``--eta``, ..., ``--refiner-seed``); the variant sets ``selection``."""
+    group = add_config_arguments(p, RefinerConfig, exclude=("selection",), rename={"seed": "refiner_seed"},
+                                 title="refiner (RefinerConfig; defaults are the paper's)")
+    group.add_argument("--candidates", dest="num_candidates", type=int, help="alias of --num-candidates")
+
+
+def refiner_from_args(args: argparse.Namespace) -> RefinerConfig:
+    """The :class:`RefinerConfig` of the given flags (the others keep the dataclass defaults)."""
+    return config_from_args(args, RefinerConfig)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--env", nargs="+", required=True, help="registered env id(s)")
-    p.add_argument("--policy", default=None, help="trajectory-guided policy checkpoint (default: the shipped one)")
-    p.add_argument("--action-only-policy", default=None, help="action-only checkpoint for the action_only variant")
-    p.add_argument("--world-model", default=None, help="world-model checkpoint for the dt variant")
-    p.add_argument("--variants", default="action_only,traj,dt", help=f"comma-separated subset of {VARIANTS}")
+    p.add_argument("--policy", default=None, help="trajectory-guided policy checkpoint or bundle (default: the "
+                   "shipped one)")
+    p.add_argument("--action-only-policy", default=None, help="action-only checkpoint (default: the shipped one)")
+    p.add_argument("--world-model", default=None, help="world-model checkpoint (default: the shipped one)")
+    p.add_argument("--variants", default="action_only,traj,dt", help=f"comma-separated subset of {tuple(VARIANTS)}")
     p.add_argument("--episodes", type=int, default=100, help="episodes per task and variant")
     p.add_argument("--num-envs", type=int, default=2, help="parallel envs (AsyncVectorEnv)")
     p.add_argument("--execute", type=int, default=8, help="actions executed per chunk before replanning")
-    p.add_argument("--candidates", type=int, default=30, help="refiner N")
-    p.add_argument("--sigma", type=float, default=0.05, help="refiner perturbation sigma")
     p.add_argument("--seed", type=int, default=1000, help="first evaluation seed (held out from training seeds)")
     p.add_argument("--env-kwargs", default="{}", help="JSON kwargs for gym.make")
     p.add_argument("--out", default="runs/eval", help="output directory (results.json, results.md, videos)")
     p.add_argument("--video", type=int, default=0, help="record this many episodes per task and variant")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (1 when other jobs share the CPU)")
+    add_refiner_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
-    from dt_gym.evaluation.variants import build_variant, resolve_checkpoints
+    from dt_gym.bundle import resolve_bundle
     from dt_gym.evaluation.video import EpisodeVideoRecorder
+    from dt_gym.policy import DreamTrajectoryPolicy
 
     if args.threads:
         import torch
@@ -223,15 +230,16 @@ def run(args: argparse.Namespace) -> int:
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
     bad = [v for v in variants if v not in VARIANTS]
     if bad:
-        raise ValueError(f"unknown variants {bad}; choose from {VARIANTS}")
-    ckpt = resolve_checkpoints(args.policy, args.action_only_policy, args.world_model)
+        raise ValueError(f"unknown variants {bad}; choose from {tuple(VARIANTS)}")
+    bundle = resolve_bundle(args.policy, args.action_only_policy, args.world_model)
+    refiner = refiner_from_args(args)
     env_kwargs = json.loads(args.env_kwargs)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results = []
     for env_id in args.env:
         for v in variants:
-            policy = build_variant(v, ckpt, execute=args.execute, num_candidates=args.candidates, sigma=args.sigma)
+            policy = DreamTrajectoryPolicy.from_bundle(bundle, v, refiner=refiner, execute=args.execute)
             rec = None
             if args.video:
                 rec = EpisodeVideoRecorder(out / "videos" / f"{env_id.split('/')[-1]}_{v}", args.video)
@@ -241,8 +249,8 @@ def run(args: argparse.Namespace) -> int:
                 rec.close()
             results.append(r.to_dict())
             print(f"{env_id} {v}: {format_rate(r.successes, len(r.episodes))}  timing/replan {r.timing_ms}")
-            (out / "results.json").write_text(json.dumps({"results": results, "args": vars(args)}, indent=1,
-                                                         default=str))
+            (out / "results.json").write_text(json.dumps({"results": results, "args": vars(args),
+                                                          "refiner": refiner.to_dict()}, indent=1, default=str))
     md = ablation_markdown(results)
     (out / "results.md").write_text(md + "\n")
     print(md)

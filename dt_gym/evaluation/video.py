@@ -101,14 +101,15 @@ class EpisodeVideoRecorder:
             self._anchor = np.asarray(prev["base_pose"], np.float64)
             plan = policy.last_plan.get(0, {})
             self._plan = plan.get("trajectory")
-            res = getattr(policy, "last_refine", None)
+            diag, rows = policy.last_diagnostics, policy.last_replanned
             self._pred = None
-            if res is not None and res.predicted is not None:
-                self._pred = res.predicted[0, int(res.index[0])].numpy()
+            if diag is not None and diag["predicted"] is not None and 0 in rows:
+                k = rows.index(0)
+                self._pred = diag["predicted"][k, int(diag["index"][k])]
             self._executed = []
         ee = base_to_world(np.asarray(info["ee_pose_base"], np.float64), np.asarray(info["base_pose"], np.float64))
         self._executed.append(to_chunk_local(ee[None], self._anchor)[0])
-        cams = [_upscale(np.asarray(obs[k]), 192) for k in ("head_rgb", "wrist_rgb") if k in obs]
+        cams = [_upscale(np.asarray(obs[k]), 192) for k in policy.embodiment.image_keys if k in obs]
         panel = trajectory_panel(self._plan, self._pred, np.stack(self._executed), size=(384, 192),
                                  title=f"{policy.variant}  success={bool(info.get('is_success', False))}")
         h = panel.shape[0]

@@ -63,11 +63,14 @@ def _plot(results: list[dict], names: dict, path: Path) -> None:
 
 def run_ablation(bundle: str | None, tasks: dict, variants: list[str], episodes: int, oracle_episodes: int,
                  out: Path, seed: int = 100_000, num_envs: int = 2, env_kwargs: dict | None = None,
-                 **refiner) -> list[dict]:
+                 refiner=None) -> list[dict]:
+    """Every variant on every task (same seeds), resuming from ``out/ablation.json``; ``refiner`` is the
+    :class:`~dt_gym.refine.RefinerConfig` of the refined variants (default: the paper's)."""
+    from dt_gym.bundle import resolve_bundle
     from dt_gym.evaluation.closed_loop import ablation_markdown, evaluate_variant
-    from dt_gym.evaluation.variants import build_variant, resolve_checkpoints
+    from dt_gym.policy import DreamTrajectoryPolicy
 
-    ckpt = resolve_checkpoints(bundle)
+    ckpt = resolve_bundle(bundle)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "ablation.json"
     results = json.loads(path.read_text())["results"] if path.is_file() else []  # resume a partial run
@@ -75,7 +78,7 @@ def run_ablation(bundle: str | None, tasks: dict, variants: list[str], episodes:
         for v in variants:
             if any(r["env_id"] == env_id and r["variant"] == v for r in results):
                 continue
-            policy = build_variant(v, ckpt, **refiner)
+            policy = DreamTrajectoryPolicy.from_bundle(ckpt, v, refiner=refiner)
             size = policy.config.image_size[0]
             n = oracle_episodes if v == "oracle" else episodes
             t = time.time()
@@ -108,6 +111,8 @@ def merge(out: Path, parts: list[str], tasks: dict) -> list[dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from dt_gym.evaluation.closed_loop import add_refiner_arguments, refiner_from_args
+
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--bundle", default=None, help="checkpoint bundle (default: the shipped ARX LIFT one)")
     p.add_argument("--variants", default="action_only,traj,dt,random,oracle")
@@ -119,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="docs/results/ablation_arx")
     p.add_argument("--merge", nargs="+", default=None, help="only merge these finished output directories into --out")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (1 when other jobs share the CPU)")
+    add_refiner_arguments(p)
     args = p.parse_args(argv)
     if args.threads:
         import torch
@@ -129,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
         merge(Path(args.out), args.merge, tasks)
         return 0
     run_ablation(args.bundle, tasks, [v.strip() for v in args.variants.split(",")], args.episodes,
-                 args.oracle_episodes, Path(args.out), args.seed, args.num_envs)
+                 args.oracle_episodes, Path(args.out), args.seed, args.num_envs, refiner=refiner_from_args(args))
     return 0
 
 

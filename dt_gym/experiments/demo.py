@@ -30,16 +30,16 @@ def refinement_figure(env_id: str, policy, seed: int, path: Path, image_size: in
     env = ChunkedActionWrapper(gym.make(env_id, image_size=image_size), policy.config.horizon, policy.config.horizon)
     obs, info = env.reset(seed=seed)
     actions, plan = policy.predict_chunk(obs, instruction=info["instruction"], deterministic=True)
-    res = policy.last_refine
+    diag = policy.last_diagnostics
     _, _, _, _, step_info = env.step(actions)
     executed = step_info["chunk"]["ee_pose_chunk_local"]
-    chosen = int(res.index[0])
-    pred = res.predicted[0].numpy()
+    chosen = int(diag["index"][0])
+    pred = diag["predicted"][0]
     plot_trajectories(path, planned=plan, predicted=pred[chosen], executed=executed, candidates=pred,
                       title=f"{env_id.split('/')[-1]}: {pred.shape[0]} candidates, chose #{chosen}")
     env.close()
     err = np.linalg.norm(pred[chosen, :len(executed), :3] - executed[:, :3], axis=-1).mean()
-    return {"chosen": chosen, "score_gain": float(res.scores[0, chosen] - res.scores[0, 0]),
+    return {"chosen": chosen, "score_gain": float(diag["gain"][0]),
             "prediction_vs_executed_mean_m": float(err)}
 
 
@@ -53,17 +53,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from dt_gym.bundle import resolve_bundle
     from dt_gym.evaluation.closed_loop import ablation_markdown, evaluate_variant
     from dt_gym.evaluation.stats import format_rate
-    from dt_gym.evaluation.variants import build_variant, resolve_checkpoints
     from dt_gym.evaluation.video import EpisodeVideoRecorder
+    from dt_gym.policy import DreamTrajectoryPolicy
 
-    ckpt = resolve_checkpoints(args.checkpoints)
+    ckpt = resolve_bundle(args.checkpoints)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results = []
     for variant in ("traj", "dt"):
-        policy = build_variant(variant, ckpt)
+        policy = DreamTrajectoryPolicy.from_bundle(ckpt, variant)
         size = policy.config.image_size[0]
         rec = EpisodeVideoRecorder(out / f"{variant}_episode", 1) if variant == "dt" else None
         r = evaluate_variant(policy, args.env, args.episodes, args.seed, args.num_envs,

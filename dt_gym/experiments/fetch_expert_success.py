@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from dt_gym.experts import ExpertNoise
 from dt_gym.evaluation.stats import format_rate, wilson_interval
+from dt_gym.experts import ExpertNoise
 
 __all__ = ["SubtaskResult", "run_subtask", "results_table", "main"]
 

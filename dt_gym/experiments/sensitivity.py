@@ -23,9 +23,11 @@ def main(argv: list[str] | None = None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from dt_gym.bundle import resolve_bundle
     from dt_gym.evaluation.closed_loop import evaluate_variant
     from dt_gym.evaluation.stats import format_rate
-    from dt_gym.evaluation.variants import build_variant, resolve_checkpoints
+    from dt_gym.policy import DreamTrajectoryPolicy
+    from dt_gym.refine import RefinerConfig
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--bundle", default=None)
@@ -42,17 +44,19 @@ def main(argv: list[str] | None = None) -> int:
         import torch
 
         torch.set_num_threads(args.threads)
-    ckpt = resolve_checkpoints(args.bundle)
+    ckpt = resolve_bundle(args.bundle)
+    paper = RefinerConfig()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "sensitivity.json"
     rows = json.loads(path.read_text())["rows"] if path.is_file() else []
-    settings = [(n, 0.05) for n in args.candidates] + [(30, s) for s in args.sigmas if s != 0.05]
+    settings = [(n, paper.sigma) for n in args.candidates]
+    settings += [(paper.num_candidates, s) for s in args.sigmas if s != paper.sigma]
     for task in args.task:
         for n, sigma in settings:
             if any(r["task"] == task and r["N"] == n and r["sigma"] == sigma for r in rows):
                 continue
-            policy = build_variant("dt", ckpt, num_candidates=n, sigma=sigma)
+            policy = DreamTrajectoryPolicy.from_bundle(ckpt, "dt", refiner=RefinerConfig(num_candidates=n, sigma=sigma))
             r = evaluate_variant(policy, task, args.episodes, args.seed, args.num_envs,
                                  {"image_size": policy.config.image_size[0]})
             rows.append({"task": task, "N": n, "sigma": sigma, "successes": r.successes, "episodes": len(r.episodes),
@@ -69,8 +73,9 @@ def main(argv: list[str] | None = None) -> int:
     (out / "sensitivity.md").write_text("\n".join(lines) + "\n")
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
     for task in args.task:
-        ns = sorted((r for r in rows if r["task"] == task and r["sigma"] == 0.05), key=lambda r: r["N"])
-        ss = sorted((r for r in rows if r["task"] == task and r["N"] == 30), key=lambda r: r["sigma"])
+        ns = sorted((r for r in rows if r["task"] == task and r["sigma"] == paper.sigma), key=lambda r: r["N"])
+        ss = sorted((r for r in rows if r["task"] == task and r["N"] == paper.num_candidates),
+                    key=lambda r: r["sigma"])
         lab = task.split("/")[-1]
         axes[0].plot([r["N"] for r in ns], [100 * r["success_rate"] for r in ns], "o-", label=lab)
         axes[1].plot([r["N"] for r in ns], [r["refine_ms"] for r in ns], "o-", label=lab)

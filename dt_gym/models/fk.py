@@ -113,7 +113,7 @@ class AnalyticalFKModel:
 
     def encode(self, obs: dict) -> AnalyticalFKContext:
         """Read the measured joints from ``obs["state"]`` ``(B, S)`` (cameras are not needed and not read)."""
-        state = check_obs(obs, None, self.embodiment.state_dim)["state"].double().numpy()
+        state = check_obs(obs, None, self.embodiment.state_dim)["state"].double().cpu().numpy()
         joints = np.concatenate([state[:, self._state_index], np.broadcast_to(self._fixed, (len(state),
                                                                                             len(self._fixed)))], 1)
         return AnalyticalFKContext(joints, state[:, list(self.embodiment.ee_state)])

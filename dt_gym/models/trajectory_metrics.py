@@ -1,4 +1,4 @@
-"""Deprecated alias of :mod:`dt_gym.evaluation.trajectory_metrics` (moved there; this path goes in the next release)."""
+"""Deprecated alias of :mod:`dt_gym.evaluation.trajectory_metrics` (this path goes in the next release)."""
 
 from dt_gym._deprecated import warn_moved
 

@@ -1,4 +1,4 @@
-"""Deprecated alias of :mod:`dt_gym.models.world_models.cross_attention` (moved there; this path goes in the next release)."""
+"""Deprecated alias of :mod:`dt_gym.models.world_models.cross_attention` (this path goes in the next release)."""
 
 from dt_gym._deprecated import warn_moved
 

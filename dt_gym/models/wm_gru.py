@@ -1,4 +1,4 @@
-"""Deprecated alias of :mod:`dt_gym.models.world_models.gru` (moved there; this path goes in the next release)."""
+"""Deprecated alias of :mod:`dt_gym.models.world_models.gru` (this path goes in the next release)."""
 
 from dt_gym._deprecated import warn_moved
 

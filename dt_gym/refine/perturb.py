@@ -26,13 +26,14 @@ def ar1_noise(shape: tuple[int, ...], sigma: float, rho: float, generator: torch
         shape: output shape, e.g. ``(B, N - 1, H, A)``.
         sigma: marginal standard deviation (>= 0).
         rho: lag-one correlation in ``[0, 1)``.
-        generator: torch generator for reproducible draws.
+        generator: torch generator for reproducible draws (the noise is drawn on its device).
     """
     if sigma < 0 or not 0.0 <= rho < 1.0:
         raise ValueError(f"ar1_noise: need sigma >= 0 and 0 <= rho < 1, got sigma={sigma}, rho={rho}")
     if len(shape) < 2:
         raise ValueError(f"ar1_noise: shape must be (..., H, A), got {shape}")
-    z = torch.randn(shape, generator=generator, dtype=dtype)
+    device = generator.device if generator is not None else None
+    z = torch.randn(shape, generator=generator, dtype=dtype, device=device)
     out = torch.empty_like(z)
     innov = sigma * math.sqrt(1.0 - rho * rho)
     out[..., 0, :] = sigma * z[..., 0, :]
@@ -61,6 +62,6 @@ def make_candidates(actions: torch.Tensor, num_candidates: int, sigma: float, rh
     base = actions[:, None]
     if num_candidates == 1:
         return base.clone()
-    noise = ar1_noise((B, num_candidates - 1, H, A), sigma, rho, generator, actions.dtype)
+    noise = ar1_noise((B, num_candidates - 1, H, A), sigma, rho, generator, actions.dtype).to(actions.device)
     perturbed = torch.maximum(torch.minimum(base + noise, high.to(actions)), low.to(actions))
     return torch.cat([base, perturbed], dim=1)

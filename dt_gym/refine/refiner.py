@@ -26,7 +26,8 @@ import torch
 from dt_gym.refine.perturb import make_candidates
 from dt_gym.refine.score import combined_score, smoothness, trajectory_agreement
 
-__all__ = ["RefinerConfig", "RefineResult", "TrajectoryRefiner", "check_plan"]
+__all__ = ["RefinerConfig", "RefineResult", "TrajectoryRefiner", "check_plan", "DIAGNOSTIC_KEYS",
+           "unbatch_diagnostics"]
 
 SELECTIONS = ("world_model", "original", "random", "oracle")
 
@@ -72,16 +73,45 @@ class RefineResult:
     predicted: torch.Tensor | None  # (B, N, H, 7) predicted trajectories in B_t
     timing_ms: dict  # {"predict": ..., "total": ...}
 
-    def diagnostics(self, i: int = 0) -> dict:
-        """Numpy diagnostics of env ``i`` (what the wrappers put in ``info["dt_refine"]``)."""
-        d = {"index": int(self.index[i]), "timing_ms": dict(self.timing_ms)}
-        for k in ("scores", "s_traj", "s_smooth"):
-            v = getattr(self, k)
-            d[k] = None if v is None else v[i].detach().cpu().numpy()
-        d["predicted"] = None if self.predicted is None else self.predicted[i].detach().cpu().numpy()
+    def diagnostics(self, plan: torch.Tensor | None = None, proposal: torch.Tensor | None = None) -> dict:
+        """The diagnostics schema every dt_gym refinement reports, as numpy arrays batched over the ``B`` envs.
+
+        Keys (see :data:`DIAGNOSTIC_KEYS`): ``index`` ``(B,)``; ``scores``, ``s_traj``, ``s_smooth`` ``(B, N)`` and
+        ``gain`` ``(B,)`` (chosen score minus the proposal's; all ``None`` for selections that score nothing);
+        ``predicted`` ``(B, N, H, 7)`` trajectories in ``B_t`` (``None`` unless predicted); ``planned``
+        ``(B, H, 7)`` (the plan scored against, or ``None``); ``proposal`` ``(B, H, A)`` (the chunk before
+        refinement, or ``None``); ``timing_ms`` ``{"predict", "total"}``. This is the one conversion of
+        refinement tensors to numpy (the Gymnasium border).
+        """
+        def np_(t):
+            return None if t is None else t.detach().cpu().numpy()
+
+        gain = None
         if self.scores is not None:
-            d["gain"] = float(self.scores[i, self.index[i]] - self.scores[i, 0])
-        return d
+            rows = torch.arange(self.index.shape[0], device=self.scores.device)
+            gain = self.scores[rows, self.index] - self.scores[:, 0]
+        return {"index": np_(self.index), "scores": np_(self.scores), "s_traj": np_(self.s_traj),
+                "s_smooth": np_(self.s_smooth), "gain": np_(gain), "predicted": np_(self.predicted),
+                "planned": np_(plan), "proposal": np_(proposal), "timing_ms": dict(self.timing_ms)}
+
+
+DIAGNOSTIC_KEYS = ("index", "scores", "s_traj", "s_smooth", "gain", "predicted", "planned", "proposal", "timing_ms")
+
+
+def unbatch_diagnostics(diagnostics: dict, i: int = 0) -> dict:
+    """Env ``i``'s entries of batched diagnostics (what the single-env wrapper puts in ``info["dt_refine"]``):
+    same keys, ``index`` an int, ``gain`` a float, arrays without their batch axis."""
+    out = {}
+    for k, v in diagnostics.items():
+        if k == "timing_ms" or v is None:
+            out[k] = v
+        elif k == "index":
+            out[k] = int(v[i])
+        elif k == "gain":
+            out[k] = float(v[i])
+        else:
+            out[k] = v[i]
+    return out
 
 
 def check_plan(plan: torch.Tensor, batch: int, horizon: int, tol: float) -> torch.Tensor:
@@ -97,9 +127,9 @@ def check_plan(plan: torch.Tensor, batch: int, horizon: int, tol: float) -> torc
     return torch.cat([plan[..., :3], plan[..., 3:] / norm[..., None]], dim=-1)
 
 
-def _as_tensor(x, dtype=None) -> torch.Tensor:
+def _as_tensor(x, dtype=None, device=None) -> torch.Tensor:
     t = x if torch.is_tensor(x) else torch.as_tensor(np.asarray(x))
-    return t if dtype is None else t.to(dtype)
+    return t.to(device=device, dtype=dtype)
 
 
 class TrajectoryRefiner:
@@ -110,16 +140,22 @@ class TrajectoryRefiner:
             ``None`` is allowed for the ``original`` / ``random`` / ``oracle`` selections.
         config: :class:`RefinerConfig`.
         action_low, action_high: bounds perturbed candidates are clipped to (scalars or ``(A,)``).
+        device: where candidates are drawn, scored and returned (default: the world model's ``device``, else CPU).
+            Inputs on other devices are moved here; outputs stay here until :meth:`RefineResult.diagnostics`.
     """
 
-    def __init__(self, world_model, config: RefinerConfig | None = None, action_low=-1.0, action_high=1.0):
+    def __init__(self, world_model, config: RefinerConfig | None = None, action_low=-1.0, action_high=1.0,
+                 device: str | torch.device | None = None):
         self.world_model = world_model
         self.config = config or RefinerConfig()
         if self.config.selection == "world_model" and world_model is None:
             raise ValueError("TrajectoryRefiner: selection='world_model' needs a world model")
-        self.low = _as_tensor(action_low, torch.float32)
-        self.high = _as_tensor(action_high, torch.float32)
-        self.generator = torch.Generator()
+        if device is None:
+            device = getattr(world_model, "device", None) or "cpu"
+        self.device = torch.device(device)
+        self.low = _as_tensor(action_low, torch.float32, self.device)
+        self.high = _as_tensor(action_high, torch.float32, self.device)
+        self.generator = torch.Generator(device=self.device)
         if self.config.seed is not None:
             self.generator.manual_seed(self.config.seed)
         else:
@@ -142,10 +178,13 @@ class TrajectoryRefiner:
             prev_action: ``(B, A)`` last executed actions for the smoothness join, or None.
             prev_valid: ``(B,)`` bool, which envs have a previous action (default: all, if prev_action is given).
             oracle: for selection="oracle": ``candidates (B, N, H, A) -> true trajectories (B, N, H, 7)``.
+
+        Returns:
+            a :class:`RefineResult` with every tensor on :attr:`device`.
         """
-        cfg = self.config
+        cfg, dev = self.config, self.device
         t0 = time.perf_counter()
-        actions = _as_tensor(actions, torch.float32)
+        actions = _as_tensor(actions, torch.float32, dev)
         if actions.dim() != 3:
             raise ValueError(f"refine: actions must be (B, H, A), got {tuple(actions.shape)}")
         if not torch.isfinite(actions).all():
@@ -160,33 +199,33 @@ class TrajectoryRefiner:
         cand = make_candidates(actions, cfg.num_candidates, cfg.sigma, cfg.rho, low, high, self.generator)
         N = cand.shape[1]
         if cfg.selection == "original" or N == 1:
-            idx = torch.zeros(B, dtype=torch.long)
+            idx = torch.zeros(B, dtype=torch.long, device=dev)
             return RefineResult(actions, idx, cand, None, None, None, None,
                                 {"predict": 0.0, "total": 1e3 * (time.perf_counter() - t0)})
         if cfg.selection == "random":
-            idx = torch.randint(1, N, (B,), generator=self.generator)
-            return RefineResult(cand[torch.arange(B), idx], idx, cand, None, None, None, None,
+            idx = torch.randint(1, N, (B,), generator=self.generator, device=dev)
+            return RefineResult(cand[torch.arange(B, device=dev), idx], idx, cand, None, None, None, None,
                                 {"predict": 0.0, "total": 1e3 * (time.perf_counter() - t0)})
         if plan is None:
             raise ValueError(f"refine: selection={cfg.selection!r} needs a planned trajectory")
-        plan = check_plan(_as_tensor(plan, torch.float32), B, H, cfg.quat_tolerance)
+        plan = check_plan(_as_tensor(plan, torch.float32, dev), B, H, cfg.quat_tolerance)
         t1 = time.perf_counter()
         if cfg.selection == "oracle":
             if oracle is None:
                 raise ValueError("refine: selection='oracle' needs an oracle callable (simulator rollouts)")
-            pred = _as_tensor(oracle(cand), torch.float32)
+            pred = _as_tensor(oracle(cand), torch.float32, dev)
         else:
             ctx = self.world_model.encode(obs)
-            pred = self.world_model.rollout(ctx, cand)
+            pred = _as_tensor(self.world_model.rollout(ctx, cand), torch.float32, dev)
         if pred.shape != (B, N, H, 7):
             raise ValueError(f"refine: trajectory predictor returned {tuple(pred.shape)}, expected {(B, N, H, 7)}")
         t_pred = time.perf_counter() - t1
         s_traj = trajectory_agreement(pred, plan, cfg.rot_weight)
-        prev = None if prev_action is None else _as_tensor(prev_action, torch.float32)
-        valid = None if prev_valid is None else _as_tensor(prev_valid, torch.bool)
+        prev = None if prev_action is None else _as_tensor(prev_action, torch.float32, dev)
+        valid = None if prev_valid is None else _as_tensor(prev_valid, torch.bool, dev)
         s_smooth = smoothness(cand, prev, valid)
         scores = combined_score(s_traj, s_smooth, cfg.lam, cfg.eta)
         idx = scores.argmax(dim=1)
-        chosen = cand[torch.arange(B), idx]
+        chosen = cand[torch.arange(B, device=dev), idx]
         return RefineResult(chosen, idx, cand, scores, s_traj, s_smooth, pred,
                             {"predict": 1e3 * t_pred, "total": 1e3 * (time.perf_counter() - t0)})

@@ -8,12 +8,16 @@ noise injected by :class:`dt_gym.experts.ExpertNoise`. World frame as in :mod:`d
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from dt_gym.envs.maniskill.experts import ARM_REST, REVERSE_RANGE, Command, FetchSetTableExpert, rotation
+from dt_gym.envs.maniskill.motion import ARM_REST, REVERSE_RANGE, Command, rotation
 from dt_gym.envs.maniskill.spawn import base_clearance, folded_arm_clearance
 from dt_gym.geometry import wrap_angle
+
+if TYPE_CHECKING:  # the expert calls these scripts; they only use its primitives
+    from dt_gym.envs.maniskill.experts import FetchSetTableExpert
 
 __all__ = ["SCRIPTS"]
 

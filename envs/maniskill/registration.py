@@ -11,8 +11,6 @@
 
 from __future__ import annotations
 
-import gymnasium as gym
-
 from dt_gym.envs.maniskill.tasks import SUBTASKS
 
 __all__ = ["MANISKILL_ENV_IDS", "MSHAB_ENV_IDS", "FETCH_SET_TABLE_ENV_IDS", "register_maniskill_envs"]
@@ -30,6 +28,8 @@ _ENTRY_POINTS = {
 
 def register_maniskill_envs() -> None:
     """Register the twelve ids with gymnasium (idempotent). String entry points, JSON-only kwargs."""
+    import gymnasium as gym
+
     for env_id in MANISKILL_ENV_IDS:
         if env_id in gym.registry:
             continue

@@ -212,6 +212,12 @@ class ArxLiftEnv(gym.Env):
         }
 
     # ------------------------------------------------------------------ snapshots and experts
+    def base_pose(self) -> np.ndarray:
+        """``(3,)`` odometry estimate ``(x, y, yaw)`` of the current state (what ``info["base_pose"]`` reports):
+        the anchor ``B_t`` of a chunk started now."""
+        self._require_open()
+        return np.array(self.robot.base_pose_estimate, dtype=np.float64)
+
     def save_state(self) -> Snapshot:
         """Snapshot of physics, controller targets, odometry filter, noise RNG and step count (this episode)."""
         self._require_open()

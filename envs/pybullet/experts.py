@@ -27,10 +27,10 @@ from collections.abc import Callable, Generator
 
 import numpy as np
 
-from dt_gym.experts import ExpertNoise, ScriptedExpert
 from dt_gym.embodiment import ARX_ARM_JOINTS, ARX_LIFT
 from dt_gym.envs.pybullet.robot import BASE_JOINTS
 from dt_gym.envs.pybullet.urdf_builder import ARM_MOUNT
+from dt_gym.experts import ExpertNoise, ScriptedExpert
 from dt_gym.geometry import matrix_to_quat, wrap_angle
 from dt_gym.kinematics import RobotKinematics
 

@@ -8,9 +8,10 @@ being teleported. When something blocks it, the integrated command is held withi
 pose (anti-windup), so it does not run ahead and snap the base forward once the obstacle is gone.
 
 Realism knobs (:class:`RealismConfig`, on by default): first-order base-velocity lag, multiplicative wheel
-slip, soft arm PD tracking, noisy odometry filtered by :class:`dt_gym.envs.pybullet.odometry.PlanarOdometryFilter`, and the
-drawer friction range the tasks draw from. With them on, an action chunk no longer maps onto an EE trajectory by
-pure kinematics, which is what gives the trajectory world model something to learn.
+slip, soft arm PD tracking, noisy odometry filtered by
+:class:`dt_gym.envs.pybullet.odometry.PlanarOdometryFilter`, and the drawer friction range the tasks draw from.
+With them on, an action chunk no longer maps onto an EE trajectory by pure kinematics, which is what gives the
+trajectory world model something to learn.
 """
 
 from __future__ import annotations
@@ -23,9 +24,9 @@ import pybullet
 
 from dt_gym.embodiment import ARX_ARM_JOINTS, ARX_LIFT
 from dt_gym.envs.pybullet.client import CameraSpec, SimClient
+from dt_gym.envs.pybullet.odometry import OdometryFilterConfig, PlanarOdometryFilter
 from dt_gym.envs.pybullet.urdf_builder import FINGER_STROKE, LIFT_RANGE
 from dt_gym.geometry import pose_compose, pose_inverse
-from dt_gym.envs.pybullet.odometry import OdometryFilterConfig, PlanarOdometryFilter
 
 __all__ = ["RealismConfig", "ArxLiftRobot", "BASE_JOINTS", "FINGER_JOINTS", "HEAD_CAMERA", "WRIST_CAMERA"]
 

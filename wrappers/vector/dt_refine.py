@@ -9,15 +9,16 @@ import numpy as np
 import torch
 
 from dt_gym.refine import RefinerConfig, TrajectoryRefiner
-from dt_gym.refine.oracle import make_oracle
-from dt_gym.wrappers.dt_refine import TRAJ_BOUND, check_world_model_fits, fit_to_model, resolve_planner
+from dt_gym.refine.context import RefinementContext
+from dt_gym.wrappers.dt_refine import (
+    TRAJ_BOUND,
+    check_world_model_fits,
+    model_image_keys,
+    parse_action,
+    resolve_planner,
+)
 
 __all__ = ["DTRefineWrapper"]
-
-
-def _stack(x) -> np.ndarray:
-    """Vector-env infos hold per-env arrays in object arrays; stack them into one float array."""
-    return np.stack([np.asarray(v, dtype=np.float64) for v in x])
 
 
 class DTRefineWrapper(gym.vector.VectorActionWrapper):
@@ -49,7 +50,8 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
     """
 
     def __init__(self, env: gym.vector.VectorEnv, world_model=None, planner=None,
-                 config: RefinerConfig | None = None, obs_adapter: Callable[[dict], dict] | None = None):
+                 config: RefinerConfig | None = None, obs_adapter: Callable[[dict], dict] | None = None,
+                 device: str | torch.device | None = None):
         super().__init__(env)
         space = env.single_action_space
         if not isinstance(space, gym.spaces.Box) or len(space.shape) != 2:
@@ -57,20 +59,22 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
                              f"ChunkedActionWrapper), got {space}")
         self.horizon, self.action_dim = space.shape
         self.config = config or RefinerConfig()
+        # an AsyncVectorEnv has no sub-env here: check from the spaces (and the embodiment when we can see it)
         probe = env.envs[0] if hasattr(env, "envs") else None
-        if probe is not None:
-            check_world_model_fits(world_model, probe, self.horizon, self.action_dim)
+        env_emb = getattr(probe.unwrapped, "embodiment", None) if probe is not None else None
+        check_world_model_fits(world_model, self.horizon, self.action_dim, env_emb,
+                               None if obs_adapter is not None else env.single_observation_space)
         self.world_model = world_model
-        if planner == "fk" and probe is None:
-            raise ValueError("planner='fk' on an AsyncVectorEnv: build AnalyticalFKModel(embodiment).predict yourself")
-        self.planner = resolve_planner(planner, probe, self.horizon) if probe is not None else planner
+        self.planner = resolve_planner(planner, env_emb or getattr(world_model, "embodiment", None), self.horizon)
         self.obs_adapter = obs_adapter
-        self.refiner = TrajectoryRefiner(world_model, self.config, space.low[0], space.high[0])
-        self._oracles = None
+        self.refiner = TrajectoryRefiner(world_model, self.config, space.low[0], space.high[0], device=device)
+        oracle = None
         if self.config.selection == "oracle":
             if probe is None:
                 raise ValueError("selection='oracle' needs a SyncVectorEnv (candidates are replayed in each sub-env)")
-            self._oracles = [make_oracle(e) for e in env.envs]
+            oracle = list(env.envs)
+        self.context = RefinementContext(self.refiner, model_image_keys(world_model, env_emb), self.action_dim,
+                                         oracle=oracle)
         if self.planner is None:
             n = env.num_envs
             self.single_action_space = gym.spaces.Dict({
@@ -80,15 +84,12 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
                 "actions": env.action_space,
                 "trajectory": gym.spaces.Box(-TRAJ_BOUND, TRAJ_BOUND, (n, self.horizon, 7), np.float32)})
         self._obs = None
-        self._base_pose = None
-        self._prev = None  # (n, A) last executed action per env
-        self._prev_valid = None  # (n,) bool: env has a previous action in its current episode
         self._diag: dict = {}
 
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
-        self._obs, self._prev, self._prev_valid = obs, None, None
-        self._base_pose = _stack(info["base_pose"]) if "base_pose" in info else None
+        self._obs = obs
+        self.context.reset()
         if isinstance(seed, int):
             self.refiner.reset(seed)
         return obs, info
@@ -97,52 +98,31 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
         if self._obs is None:
             raise RuntimeError("vector DTRefineWrapper: call reset() before step()")
         n = self.env.num_envs
-        if isinstance(actions, dict):
-            chunk, plan = np.asarray(actions["actions"]), np.asarray(actions["trajectory"])
-        else:
-            chunk, plan = np.asarray(actions), None
-        if chunk.shape != (n, self.horizon, self.action_dim):
-            raise ValueError(f"vector DTRefineWrapper: actions must be {(n, self.horizon, self.action_dim)}, "
-                             f"got {chunk.shape}")
+        chunk, plan = parse_action(actions, (n, self.horizon, self.action_dim), "vector DTRefineWrapper")
         obs = self.obs_adapter(self._obs) if self.obs_adapter is not None else self._obs
-        obs_b = fit_to_model({k: torch.as_tensor(np.asarray(obs[k])) for k in ("head_rgb", "wrist_rgb", "state")
-                              if k in obs}, self.world_model)
-        chunk_t = torch.as_tensor(chunk, dtype=torch.float32)
+        obs_b = self.context.model_observation(obs, batched=True)
+        chunk_t = torch.as_tensor(chunk, dtype=torch.float32, device=self.refiner.device)
         if plan is None and self.config.selection in ("world_model", "oracle"):
             if self.planner is None:
                 raise ValueError("vector DTRefineWrapper: Box actions without planned trajectories and no planner")
             plan = self.planner(obs_b, chunk_t)
-        plan_t = None if plan is None else torch.as_tensor(np.asarray(plan), dtype=torch.float32)
-        prev = None if self._prev is None else torch.as_tensor(self._prev, dtype=torch.float32)
-        valid = None if self._prev_valid is None else torch.as_tensor(self._prev_valid)
-        oracle = None
-        if self._oracles is not None:
-            def oracle(cand):
-                return torch.as_tensor(np.stack([o.rollout(c.numpy(), bp) for o, c, bp in
-                                                 zip(self._oracles, cand, self._base_pose)]))
-        res = self.refiner.refine(obs_b, chunk_t, plan_t, prev_action=prev, prev_valid=valid, oracle=oracle)
-        self._diag = {
-            "index": res.index.numpy(), "timing_ms": res.timing_ms,
-            "scores": None if res.scores is None else res.scores.numpy(),
-            "predicted": None if res.predicted is None else res.predicted.numpy(),
-            "planned": None if plan_t is None else plan_t.numpy(), "proposal": chunk,
-        }
-        return res.actions.numpy().astype(self.env.single_action_space.dtype)
+        plan_t = None if plan is None else torch.as_tensor(np.asarray(plan) if not torch.is_tensor(plan) else plan,
+                                                           dtype=torch.float32)
+        res = self.context.refine(obs_b, chunk_t, plan_t, range(n))
+        self._diag = res.diagnostics(plan=plan_t, proposal=chunk_t)
+        return res.actions.cpu().numpy().astype(self.env.single_action_space.dtype)
 
     def step(self, actions):
         obs, rew, term, trunc, info = self.env.step(self.actions(actions))
         info = dict(info)
         info["dt_refine"] = self._diag
         self._obs = obs
-        if "base_pose" in info:
-            self._base_pose = _stack(info["base_pose"])
         chunk_info = info.get("chunk")
         if isinstance(chunk_info, dict) and "actions" in chunk_info:
-            # per-env executed actions (object array of (n_i, A)); keep each env's last one for the smoothness join
+            # per-env executed actions (object array of (n_i, A)); keep each env's last one for the smoothness join;
+            # an env that just ended is reset on the next step (autoreset): its next chunk has no predecessor
             acts = list(chunk_info["actions"])
             has = np.array([a is not None and len(a) > 0 for a in acts])
-            self._prev = np.stack([np.asarray(a)[-1] if h else np.zeros(self.action_dim)
-                                   for a, h in zip(acts, has)]).astype(np.float32)
-            # an env that just ended is reset on the next step (autoreset): its next chunk has no predecessor
-            self._prev_valid = has & ~np.logical_or(term, trunc)
+            last = np.stack([np.asarray(a)[-1] if h else np.zeros(self.action_dim) for a, h in zip(acts, has)])
+            self.context.record_executed(range(len(acts)), last, valid=has & ~np.logical_or(term, trunc))
         return obs, rew, term, trunc, info

@@ -1,0 +1,141 @@
+"""``RefinementContext``: the per-env state of refining a stream of chunks, in one place.
+
+The policy object (:class:`dt_gym.policy.DreamTrajectoryPolicy`) and both refine wrappers
+(:class:`dt_gym.wrappers.DTRefineWrapper`, :class:`dt_gym.wrappers.vector.DTRefineWrapper`) refine through this
+class, so they agree on:
+
+* which observation entries the world model reads (the embodiment's ``image_keys`` + ``state``) and resizing the
+  cameras to the world model's resolution;
+* the previous executed action of every env and whether it belongs to the current episode (the smoothness join
+  of ``S_smooth``);
+* the oracle binding (``selection="oracle"``; the anchor ``B_t`` is the env's current base pose);
+* ONE diagnostics schema (:data:`dt_gym.refine.refiner.DIAGNOSTIC_KEYS`), batched over the refined envs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import torch
+
+from dt_gym.models.encoders import image_hw, resize_images
+from dt_gym.refine.oracle import bind_oracle
+from dt_gym.refine.refiner import RefineResult, TrajectoryRefiner
+
+__all__ = ["RefinementContext", "batch_observation"]
+
+
+def batch_observation(obs: Mapping, keys: Sequence[str], batched: bool, device: torch.device | None = None,
+                      optional: Sequence[str] = ()) -> dict[str, torch.Tensor]:
+    """The entries ``keys`` (and those of ``optional`` that are present) of an env observation as ``(B, ...)``
+    tensors on ``device`` (``batched=False`` adds the batch axis); a missing key raises ``ValueError`` naming it."""
+    if not isinstance(obs, Mapping):
+        raise TypeError(f"observation must be a dict, got {type(obs).__name__}")
+    missing = [k for k in keys if k not in obs]
+    if missing:
+        raise ValueError(f"observation is missing {missing} (has {sorted(obs)})")
+    out = {}
+    for k in (*keys, *(k for k in optional if k in obs and k not in keys)):
+        t = obs[k] if torch.is_tensor(obs[k]) else torch.as_tensor(np.asarray(obs[k]))
+        out[k] = (t if batched else t[None]).to(device)
+    return out
+
+
+class RefinementContext:
+    """Per-env refinement state for a growing set of env indices ``0 .. n - 1``.
+
+    Args:
+        refiner: the :class:`TrajectoryRefiner` (its ``device`` is where observations and chunks go).
+        image_keys: camera views the world model reads (``Embodiment.image_keys``).
+        action_dim: ``A``, for the previous-action buffer.
+        oracle: anything :func:`dt_gym.refine.oracle.bind_oracle` accepts (needed for ``selection="oracle"``).
+    """
+
+    def __init__(self, refiner: TrajectoryRefiner, image_keys: Sequence[str], action_dim: int, oracle=None):
+        self.refiner = refiner
+        self.image_keys = tuple(image_keys)
+        self.action_dim = int(action_dim)
+        self.oracle = bind_oracle(oracle)
+        size = getattr(getattr(refiner.world_model, "config", None), "image_size", None)
+        self.image_size = None if size is None else image_hw(size)
+        # a world model with an image resolution reads the cameras; others (FK, the oracle) get them if present
+        self.keys = (*self.image_keys, "state") if self.image_size is not None else ("state",)
+        self._prev = np.zeros((0, self.action_dim), np.float32)
+        self._valid = np.zeros(0, bool)
+
+    @property
+    def device(self) -> torch.device:
+        return self.refiner.device
+
+    def set_oracle(self, oracle) -> None:
+        """(Re)bind the oracle, e.g. to the sub-envs of a vector env built after the policy."""
+        self.oracle = bind_oracle(oracle)
+
+    def _grow(self, n: int) -> None:
+        if n > len(self._valid):
+            extra = n - len(self._valid)
+            self._prev = np.concatenate([self._prev, np.zeros((extra, self.action_dim), np.float32)])
+            self._valid = np.concatenate([self._valid, np.zeros(extra, bool)])
+
+    # ------------------------------------------------------------------ per-env state
+    def reset(self, env_index: int | Sequence[int] | None = None) -> None:
+        """Forget the previous action of every env, or of the given env(s) (a new episode has no predecessor)."""
+        if env_index is None:
+            self._valid[:] = False
+        else:
+            idx = np.atleast_1d(np.asarray(env_index, dtype=int))
+            self._grow(int(idx.max()) + 1 if idx.size else 0)
+            self._valid[idx] = False
+
+    def record_executed(self, env_indices: Sequence[int], last_actions, valid=None) -> None:
+        """Remember each env's last executed action ``(len(env_indices), A)``; ``valid`` ``(n,)`` bool marks envs
+        whose episode goes on (default: all), the others get no smoothness join at their next chunk."""
+        idx = np.asarray(env_indices, dtype=int)
+        if idx.size == 0:
+            return
+        self._grow(int(idx.max()) + 1)
+        acts = np.asarray(last_actions, np.float32).reshape(len(idx), self.action_dim)
+        self._prev[idx] = acts
+        self._valid[idx] = True if valid is None else np.asarray(valid, bool).reshape(len(idx))
+
+    def previous(self, env_indices: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+        """``(prev_action (n, A), prev_valid (n,))`` of the given envs."""
+        idx = np.asarray(env_indices, dtype=int)
+        self._grow(int(idx.max()) + 1 if idx.size else 0)
+        return self._prev[idx], self._valid[idx]
+
+    # ------------------------------------------------------------------ refinement
+    def model_observation(self, obs: Mapping, batched: bool = True) -> dict[str, torch.Tensor]:
+        """The world model's view of an observation: its keys as ``(B, ...)`` tensors on :attr:`device`, camera
+        images resized to its resolution (area interpolation) when the env renders another one."""
+        out = batch_observation(obs, self.keys, batched, self.device, optional=self.image_keys)
+        if self.image_size is not None:
+            for k in self.image_keys:
+                out[k] = resize_images(out[k], self.image_size)
+        return out
+
+    def refine(self, obs: Mapping, actions, plan=None, env_indices: Sequence[int] | None = None
+               ) -> RefineResult:
+        """Refine ``(B, H, A)`` chunks of the envs ``env_indices`` (default ``0 .. B - 1``).
+
+        ``obs`` is the batched world-model observation (:meth:`model_observation`), ``plan`` ``(B, H, 7)`` in
+        ``B_t`` or ``None``. The previous actions and the oracle of those envs are looked up here.
+        """
+        actions = torch.as_tensor(np.asarray(actions) if not torch.is_tensor(actions) else actions)
+        B = actions.shape[0]
+        idx = list(range(B)) if env_indices is None else [int(i) for i in env_indices]
+        if len(idx) != B:
+            raise ValueError(f"refine: {len(idx)} env indices for a batch of {B} chunks")
+        prev, valid = self.previous(idx)
+        oracle = None
+        if self.refiner.config.selection == "oracle":
+            if self.oracle is None:
+                raise ValueError("selection='oracle' needs an oracle: pass oracle=env (or a list of envs, one per "
+                                 "env index) to the policy or wrapper")
+
+            def oracle(cand: torch.Tensor) -> torch.Tensor:
+                c = cand.detach().cpu().numpy()
+                return torch.as_tensor(np.stack([self.oracle(i, c[k]) for k, i in enumerate(idx)]))
+
+        return self.refiner.refine(obs, actions, plan, prev_action=prev, prev_valid=valid, oracle=oracle)

@@ -1,0 +1,189 @@
+"""One refinement path (dt_gym.refine.context) under the policy and both wrappers: one diagnostics schema, the
+previous action per env, the device of every tensor, the public replan hooks, bundles and generated CLI flags."""
+
+import argparse
+import re
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import dt_gym  # noqa: F401
+from dt_gym.bundle import resolve_bundle
+from dt_gym.checkpoint import SCHEMA_VERSION, migrate
+from dt_gym.config_cli import add_config_arguments, config_from_args
+from dt_gym.embodiment import ARX_LIFT
+from dt_gym.models.fk import AnalyticalFKModel
+from dt_gym.models.policy_config import PolicyModelConfig
+from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
+from dt_gym.models.text import TextConfig
+from dt_gym.policy import DreamTrajectoryPolicy
+from dt_gym.refine import RefinerConfig, TrajectoryRefiner
+from dt_gym.refine.refiner import DIAGNOSTIC_KEYS
+from dt_gym.refine.score import smoothness
+from dt_gym.wrappers import ChunkedActionWrapper, DTRefineWrapper
+from dt_gym.wrappers import vector as vwrap
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+ENV, IMG = "dt_gym/ArxLift-OpenDrawer-v0", 32
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def tiny_policy_model():
+    torch.manual_seed(0)
+    cfg = PolicyModelConfig(image_size=IMG, d_model=32, num_layers=1, num_heads=2, num_inference_steps=2,
+                            image_encoder={"channels": [8, 16], "out_dim": 32, "token_grid": 2, "num_keypoints": 4},
+                            text=TextConfig(vocabulary=("open", "the", "drawer")))
+    S, A = ARX_LIFT.state_dim, ARX_LIFT.action_dim
+    stats = {"state": {"mean": [0.0] * S, "std": [1.0] * S}, "actions": {"mean": [0.0] * A, "std": [0.3] * A},
+             "trajectory": {"mean": [0.4, 0.0, 0.7, 0.5, 0.0, 0.5, 0.0], "std": [0.1] * 7}}
+    return TrajectoryGuidedPolicyModel(cfg, stats)
+
+
+class DeviceCheckingFK(AnalyticalFKModel):
+    """FK world model that records the device of every tensor the refiner hands it."""
+
+    def __init__(self, device):
+        super().__init__(embodiment=ARX_LIFT)
+        self.device, self.seen = torch.device(device), []
+
+    def encode(self, obs):
+        self.seen += [v.device for v in obs.values()]
+        return super().encode(obs)
+
+    def rollout(self, ctx, actions):
+        self.seen.append(actions.device)
+        return super().rollout(ctx, actions).to(self.device)
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = gym.make(ENV, image_size=IMG)
+    yield e
+    e.close()
+
+
+def test_policy_and_both_wrappers_report_one_diagnostics_schema(env):
+    obs, _ = env.reset(seed=1)
+    cfg = RefinerConfig(num_candidates=4, seed=0)
+    policy = DreamTrajectoryPolicy(tiny_policy_model(), AnalyticalFKModel(embodiment=ARX_LIFT), cfg,
+                                   instruction="open the drawer")
+    policy.predict_chunk(obs)
+    single = DTRefineWrapper(ChunkedActionWrapper(gym.make(ENV, image_size=IMG), 16, 8),
+                             AnalyticalFKModel(embodiment=ARX_LIFT), planner="fk", config=cfg)
+    single.reset(seed=1)
+    _, _, _, _, info_single = single.step(np.zeros((16, 11), np.float32))
+    venv = vwrap.DTRefineWrapper(gym.vector.SyncVectorEnv(
+        [lambda: ChunkedActionWrapper(gym.make(ENV, image_size=IMG), 16, 8)] * 2),
+        AnalyticalFKModel(embodiment=ARX_LIFT), planner="fk", config=cfg)
+    venv.reset(seed=1)
+    _, _, _, _, info_vec = venv.step(np.zeros((2, 16, 11), np.float32))
+    d_pol, d_single, d_vec = policy.last_diagnostics, info_single["dt_refine"], info_vec["dt_refine"]
+    assert set(d_pol) == set(d_single) == set(d_vec) == set(DIAGNOSTIC_KEYS)
+    # batched (policy, vector) vs unbatched (single env): same entries, one batch axis apart
+    assert d_pol["scores"].shape == (1, 4) and d_vec["scores"].shape == (2, 4) and d_single["scores"].shape == (4,)
+    assert d_vec["s_traj"].shape == (2, 4) and d_vec["gain"].shape == (2,) and isinstance(d_single["gain"], float)
+    assert d_vec["planned"].shape == (2, 16, 7) and d_vec["proposal"].shape == (2, 16, 11)
+    np.testing.assert_allclose(d_single["gain"], d_single["scores"][d_single["index"]] - d_single["scores"][0])
+    single.close()
+    venv.close()
+
+
+def test_policy_keeps_each_envs_previous_action_when_another_env_restarts(env):
+    """A reset of env 1 must not drop env 0's smoothness join (the policy used to drop the whole batch's)."""
+    obs, _ = env.reset(seed=0)
+    batch = {k: np.stack([v, v]) for k, v in obs.items()}
+    policy = DreamTrajectoryPolicy(tiny_policy_model(), AnalyticalFKModel(embodiment=ARX_LIFT),
+                                   RefinerConfig(num_candidates=3, seed=0), execute=1, instruction="open the drawer")
+    first, _ = policy.predict(batch)  # both envs replan and execute one action
+    policy.predict(batch, episode_start=np.array([False, True]))  # env 1 starts a new episode
+    res = policy.last_refine
+    prev = torch.as_tensor(first)
+    expected_env0 = smoothness(res.candidates[:1], prev[:1])
+    expected_env1 = smoothness(res.candidates[1:2])  # no predecessor: no join term
+    torch.testing.assert_close(res.s_smooth[:1], expected_env0)
+    torch.testing.assert_close(res.s_smooth[1:2], expected_env1)
+    assert not torch.allclose(res.s_smooth[:1], smoothness(res.candidates[:1]))
+
+
+def test_inference_path_keeps_every_tensor_on_the_given_device(env):
+    obs, _ = env.reset(seed=2)
+    wm = DeviceCheckingFK("cpu")
+    policy = DreamTrajectoryPolicy(tiny_policy_model(), wm, RefinerConfig(num_candidates=4, seed=0),
+                                   instruction="open the drawer", device="cpu")
+    assert policy.device == torch.device("cpu") and policy.refiner.device == torch.device("cpu")
+    assert policy.generator.device == policy.device and policy.refiner.generator.device == policy.device
+    action, _ = policy.predict(obs)
+    assert isinstance(action, np.ndarray) and action.shape == (11,)
+    res = policy.last_refine
+    tensors = [res.actions, res.index, res.candidates, res.scores, res.s_traj, res.s_smooth, res.predicted]
+    assert {t.device for t in tensors} == {torch.device("cpu")} and set(wm.seen) == {torch.device("cpu")}
+    # a refiner builds its generator, bounds and outputs on its own device, whatever device its inputs came from
+    ref = TrajectoryRefiner(wm, RefinerConfig(num_candidates=3, seed=0), device=torch.device("cpu"))
+    assert ref.low.device == ref.high.device == ref.device == ref.generator.device
+
+
+def test_public_replan_hooks_and_reseeding(env):
+    obs, _ = env.reset(seed=0)
+    policy = DreamTrajectoryPolicy(tiny_policy_model(), execute=3, instruction="open the drawer")
+    assert policy.needs_replan(0) and policy.last_replanned == () and policy.last_diagnostics is None
+    a0, _ = policy.predict(obs)
+    assert policy.last_replanned == (0,) and not policy.needs_replan(0)
+    policy.predict(obs)
+    assert policy.last_replanned == ()
+    policy.drop_queued_actions()
+    policy.predict(obs)
+    assert policy.last_replanned == (0,)
+    policy.reset(seed=7)
+    b0, _ = policy.predict(obs)
+    policy.reset(seed=7)
+    b1, _ = policy.predict(obs)
+    np.testing.assert_array_equal(b0, b1)
+    with pytest.raises(ValueError, match="without env_index"):
+        policy.reset(0, seed=1)
+
+
+def test_evaluation_touches_no_private_policy_attribute():
+    pattern = re.compile(r"\bpolicy\._[a-z]")
+    users = [*ROOT.glob("dt_gym/evaluation/*.py"), *ROOT.glob("dt_gym/experiments/*.py"), ROOT / "dt_gym/data/collect.py"]
+    offenders = [f"{p.name}:{i}" for p in users for i, line in enumerate(p.read_text().splitlines(), 1)
+                 if pattern.search(line)]
+    assert offenders == []
+
+
+def test_bundles_fall_back_to_the_shipped_checkpoints_one_by_one(tmp_path):
+    shipped = resolve_bundle()
+    assert all(p is not None and (p / "config.json").is_file() for p in
+               (shipped.policy_traj, shipped.policy_action_only, shipped.world_model))
+    only_wm = resolve_bundle(world_model=tmp_path)
+    assert only_wm.world_model == tmp_path and only_wm.policy_traj == shipped.policy_traj
+    assert only_wm.policy_action_only == shipped.policy_action_only
+    ckpt = resolve_bundle(policy=shipped.policy_traj)  # a single checkpoint: only that component
+    assert ckpt.policy_traj == shipped.policy_traj and ckpt.world_model is None
+    with pytest.raises(FileNotFoundError, match="world_model"):
+        ckpt.require("world_model", "variant 'dt'")
+
+
+def test_shipped_version_1_checkpoints_load_through_the_migration():
+    import json
+
+    shipped = resolve_bundle()
+    meta = json.loads((shipped.world_model / "config.json").read_text())
+    assert meta["schema_version"] == 1 and isinstance(meta["config"]["image_size"], int)  # files unchanged
+    new = migrate(meta)
+    assert new["schema_version"] == SCHEMA_VERSION and new["config"]["image_size"] == [meta["config"]["image_size"]] * 2
+    policy = DreamTrajectoryPolicy.from_bundle(shipped, "dt")
+    assert policy.world_model.config.image_size == policy.config.image_size == (64, 64)
+
+
+def test_refiner_flags_come_from_the_config_fields():
+    p = argparse.ArgumentParser()
+    add_config_arguments(p, RefinerConfig, exclude=("selection",), rename={"seed": "refiner_seed"})
+    flags = {a.option_strings[0] for a in p._actions if a.option_strings} - {"-h"}
+    assert flags == {"--num-candidates", "--sigma", "--rho", "--lam", "--eta", "--rot-weight", "--refiner-seed",
+                     "--quat-tolerance"}
+    cfg = config_from_args(p.parse_args(["--rho", "0.5", "--lam", "0.25", "--refiner-seed", "3"]), RefinerConfig)
+    assert (cfg.rho, cfg.lam, cfg.seed) == (0.5, 0.25, 3)
+    assert (cfg.sigma, cfg.num_candidates) == (RefinerConfig().sigma, RefinerConfig().num_candidates)
