@@ -37,6 +37,7 @@ import numpy as np
 import torch
 
 from dt_gym.bundle import CheckpointBundle, read_bundle, resolve_bundle
+from dt_gym.instructions import INSTRUCTION_KEY, decode_instruction
 from dt_gym.models.encoders import resize_images
 from dt_gym.refine import RefinerConfig, TrajectoryRefiner
 from dt_gym.refine.context import RefinementContext, batch_observation
@@ -61,7 +62,9 @@ class DreamTrajectoryPolicy:
         world_model: a trajectory world model (``encode``/``rollout``) for the ``dt`` variant, or ``None``.
         refiner: refinement settings (used when ``world_model`` is given or for the oracle/random baselines).
         execute: actions executed from each chunk before replanning (``1 <= execute <= H``).
-        instruction: default language instruction (str, or one per env); ``predict_chunk`` can override it.
+        instruction: default language instruction (str, or one per env). An observation's ``"instruction"``
+            entry (:class:`dt_gym.wrappers.InstructionObservation`) overrides it, an ``instruction=`` argument of
+            ``predict`` / ``predict_chunk`` overrides both.
         num_inference_steps: Euler steps ``K`` (default: the model's config).
         seed: seed of the sampling generator.
         oracle: for ``RefinerConfig(selection="oracle")``: the env (or one env per env index, e.g. a
@@ -191,10 +194,17 @@ class DreamTrajectoryPolicy:
         """Whether env ``env_index``'s queue is empty, i.e. its next ``predict`` samples a new chunk."""
         return not self._queues.get(env_index)
 
-    def _instructions(self, B: int, instruction) -> list[str]:
-        text = self.instruction if instruction is None else instruction
+    def _instructions(self, B: int, instruction, obs: Mapping | None = None) -> list[str]:
+        """One instruction per row: the ``instruction`` argument, else the observation's ``"instruction"`` entry
+        (:class:`dt_gym.wrappers.InstructionObservation`), else the policy's default."""
+        text = instruction
+        if text is None and obs is not None and INSTRUCTION_KEY in obs:
+            text = decode_instruction(obs[INSTRUCTION_KEY])
         if text is None:
-            raise ValueError("DreamTrajectoryPolicy: no instruction; pass instruction=... (e.g. info['instruction'])")
+            text = self.instruction
+        if text is None:
+            raise ValueError("DreamTrajectoryPolicy: no instruction; pass instruction=... (e.g. info['instruction']) "
+                             "or wrap the env with dt_gym.wrappers.InstructionObservation")
         texts = [text] * B if isinstance(text, str) else list(text)
         if len(texts) != B:
             raise ValueError(f"DreamTrajectoryPolicy: {len(texts)} instructions for a batch of {B}")
@@ -246,7 +256,7 @@ class DreamTrajectoryPolicy:
         tensors, batched = self._tensors(obs)
         B = tensors["state"].shape[0]
         idx = list(range(B)) if env_indices is None else list(env_indices)
-        actions, traj = self._plan(tensors, self._instructions(B, instruction), deterministic, idx)
+        actions, traj = self._plan(tensors, self._instructions(B, instruction, obs), deterministic, idx)
         a = actions.cpu().numpy()
         tr = None if traj is None else traj.cpu().numpy()
         if not batched:
@@ -278,7 +288,7 @@ class DreamTrajectoryPolicy:
                 if start:
                     self.reset(i)
         need = [i for i in range(n) if self.needs_replan(i)]
-        texts = self._instructions(n, instruction)
+        texts = self._instructions(n, instruction, observation)
         self.last_plan = {}
         self.last_replanned = tuple(need)
         if need:

@@ -15,7 +15,7 @@ from dt_gym.bundle import resolve_bundle
 from dt_gym.models.world_models import load_world_model
 from dt_gym.policy import DreamTrajectoryPolicy
 from dt_gym.refine import RefinerConfig
-from dt_gym.wrappers import ChunkedActionWrapper, DTRefineWrapper
+from dt_gym.wrappers import ChunkedActionWrapper, DTRefineWrapper, InstructionObservation
 
 
 def chunked_dt_refine(env, world_model=None, num_candidates=30):
@@ -34,10 +34,10 @@ def main(argv=None):
     ckpt = resolve_bundle(args.checkpoints)
 
     # 1. evaluate_policy: DreamTrajectoryPolicy implements SB3's predict(obs, state, episode_start, deterministic)
+    # SB3 passes only observations: InstructionObservation puts each episode's instruction into them
     policy = DreamTrajectoryPolicy.from_bundle(ckpt, "dt")
-    venv = make_vec_env(args.env, n_envs=2, env_kwargs={"max_episode_steps": args.max_steps})
-    venv.reset()
-    policy.instruction = venv.get_attr("instruction")  # SB3 passes only observations: one instruction per env
+    venv = make_vec_env(args.env, n_envs=2, wrapper_class=InstructionObservation,
+                        env_kwargs={"max_episode_steps": args.max_steps})
     rewards, lengths = evaluate_policy(policy, venv, n_eval_episodes=args.episodes, return_episode_rewards=True)
     print(f"evaluate_policy: success {np.mean(np.asarray(rewards) > 0):.2f} over {len(rewards)} episodes, "
           f"lengths {lengths}")

@@ -153,6 +153,54 @@ def test_sb3_evaluate_policy_on_a_vecenv():
     venv.close()
 
 
+def test_sb3_evaluate_policy_reads_each_episodes_instruction_from_the_observation():
+    """Run verbatim, evaluate_policy passes only observations; with InstructionObservation every replan of every
+    env is conditioned on its own episode's instruction, across auto-resets that draw a new fruit."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    from dt_gym.wrappers import InstructionObservation
+
+    venv = make_vec_env("dt_gym/ArxLift-PickPlace-v0", n_envs=2, wrapper_class=InstructionObservation, seed=0,
+                        env_kwargs={"image_size": IMG, "max_episode_steps": 4})
+    checks = []
+
+    class Spy(DreamTrajectoryPolicy):
+        def _plan(self, obs, texts, deterministic, env_indices):
+            checks.extend((t, venv.envs[i].unwrapped.instruction) for t, i in zip(texts, env_indices))
+            return super()._plan(obs, texts, deterministic, env_indices)
+
+    policy = Spy(tiny_model(), execute=2)  # no default instruction: only the observation carries it
+    rewards, lengths = evaluate_policy(policy, venv, n_eval_episodes=8, return_episode_rewards=True)
+    assert len(rewards) == 8 and all(n == 4 for n in lengths)
+    assert len(checks) >= 16 and all(used == actual for used, actual in checks)
+    assert len({actual for _, actual in checks}) > 1  # the fruit (and instruction) changed between episodes
+    venv.close()
+
+
+def test_instruction_encoding_round_trips_and_rejects_bad_input():
+    from dt_gym.instructions import decode_instruction, encode_instruction
+
+    enc = encode_instruction("put the pear in the bowl", 32)
+    assert enc.dtype == np.uint8 and enc.shape == (32,) and decode_instruction(enc) == "put the pear in the bowl"
+    assert decode_instruction(np.stack([enc, encode_instruction("ö", 32)])) == ["put the pear in the bowl", "ö"]
+    with pytest.raises(ValueError, match="more than max_bytes=4"):
+        encode_instruction("open the drawer", 4)
+    with pytest.raises(ValueError, match="not UTF-8"):
+        decode_instruction(np.array([0xFF, 0xFE, 0], np.uint8))
+    import warnings
+
+    from stable_baselines3.common.env_checker import check_env
+
+    from dt_gym.wrappers import InstructionObservation
+
+    env = InstructionObservation(gym.make(ENV, obs_mode="state"), max_bytes=16)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # SB3 accepts the space without complaint
+        check_env(env, warn=True)
+    env.close()
+
+
 def test_other_camera_resolution_is_resized_to_the_model():
     from dt_gym.models.encoders import resize_images
 

@@ -147,7 +147,8 @@ def test_public_replan_hooks_and_reseeding(env):
 
 def test_evaluation_touches_no_private_policy_attribute():
     pattern = re.compile(r"\bpolicy\._[a-z]")
-    users = [*ROOT.glob("dt_gym/evaluation/*.py"), *ROOT.glob("dt_gym/experiments/*.py"), ROOT / "dt_gym/data/collect.py"]
+    users = [*ROOT.glob("dt_gym/evaluation/*.py"), *ROOT.glob("dt_gym/experiments/*.py"),
+             ROOT / "dt_gym/data/collect.py"]
     offenders = [f"{p.name}:{i}" for p in users for i, line in enumerate(p.read_text().splitlines(), 1)
                  if pattern.search(line)]
     assert offenders == []

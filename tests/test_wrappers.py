@@ -32,7 +32,7 @@ class CountingFK(AnalyticalFKModel):
 
 
 @pytest.mark.parametrize("module", ["dt_gym.wrappers.chunked_action", "dt_gym.wrappers.dt_refine",
-                                    "dt_gym.wrappers.vector.dt_refine"])
+                                    "dt_gym.wrappers.vector.dt_refine", "dt_gym.wrappers.instruction_observation"])
 def test_doctests(module):
     res = doctest.testmod(importlib.import_module(module), optionflags=doctest.ELLIPSIS)
     assert res.attempted > 0 and res.failed == 0

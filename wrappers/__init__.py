@@ -1,9 +1,11 @@
-"""Gymnasium wrappers, installed as ``dt_gym.wrappers``: chunked execution and DreamTrajectory refinement.
+"""Gymnasium wrappers, installed as ``dt_gym.wrappers``: chunked execution, DreamTrajectory refinement, and the
+instruction as an observation entry (for observation-only loops such as stable-baselines3).
 
 Vector twins with the same names live in :mod:`dt_gym.wrappers.vector`.
 """
 
 from dt_gym.wrappers.chunked_action import ChunkedActionWrapper
 from dt_gym.wrappers.dt_refine import DTRefineWrapper
+from dt_gym.wrappers.instruction_observation import InstructionObservation
 
-__all__ = ["ChunkedActionWrapper", "DTRefineWrapper"]
+__all__ = ["ChunkedActionWrapper", "DTRefineWrapper", "InstructionObservation"]
