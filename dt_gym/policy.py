@@ -54,6 +54,31 @@ VARIANTS: dict[str, tuple[str, str]] = {
 }
 
 
+class _PolicySampler:
+    """The policy's own :class:`~dt_gym.refine.sampler.ChunkSampler` for one replan batch: more samples of the
+    same observations (encoded once, the prefix shared by all samples), or re-samples near given chunks."""
+
+    def __init__(self, model, batch: dict, generator: torch.Generator, num_steps: int | None):
+        self.model, self.batch, self.generator, self.num_steps = model, batch, generator, num_steps
+
+    def _shape(self, actions, traj, n):
+        if n == 1:  # sample() drops the sample axis for one sample
+            actions, traj = actions[:, None], None if traj is None else traj[:, None]
+        return actions.clamp(-1.0, 1.0), traj
+
+    def sample(self, n: int):
+        a, t = self.model.sample(self.batch, num_steps=self.num_steps, generator=self.generator, num_samples=n)
+        return self._shape(a, t, n)
+
+    def renoise(self, actions: torch.Tensor, plan: torch.Tensor | None, n: int, time: float):
+        init = {"actions": actions.repeat_interleave(n, 0)}
+        if plan is not None:
+            init["trajectory"] = plan.repeat_interleave(n, 0)
+        a, t = self.model.sample(self.batch, num_steps=self.num_steps, generator=self.generator, num_samples=n,
+                                 init=init, start_time=time)
+        return self._shape(a, t, n)
+
+
 class DreamTrajectoryPolicy:
     """A trajectory-guided (or action-only) flow-matching policy, optionally refined by a world model.
 
@@ -237,7 +262,11 @@ class DreamTrajectoryPolicy:
         self.last_refine = self.last_diagnostics = None
         if self.refiner_config.selection != "original":
             proposal = actions
-            res = self.context.refine(self.context.model_observation(obs), actions, traj, env_indices)
+            sampler = None
+            if self.refiner_config.needs_sampler:
+                steps = self.refiner_config.sample_steps or self.num_inference_steps
+                sampler = _PolicySampler(self.model, batch, gen, steps)
+            res = self.context.refine(self.context.model_observation(obs), actions, traj, env_indices, sampler)
             actions = res.actions
             self.last_refine = res
             self.last_diagnostics = res.diagnostics(plan=traj, proposal=proposal)
@@ -300,6 +329,7 @@ class DreamTrajectoryPolicy:
             for k, i in enumerate(need):
                 self._queues[i] = deque(chunks[k, :self.execute])
                 self.last_plan[i] = {"actions": chunks[k], "trajectory": None if trajs is None else trajs[k]}
+            self.context.record_chunk(need, chunks, self.execute)  # what the next chunk should cohere with
         out = np.stack([self._queues[i].popleft() for i in range(n)]).astype(np.float32)
         self.context.record_executed(range(n), out)
         return (out if batched else out[0]), state

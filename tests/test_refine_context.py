@@ -2,6 +2,7 @@
 previous action per env, the device of every tensor, the public replan hooks, bundles and generated CLI flags."""
 
 import argparse
+import dataclasses
 import re
 from pathlib import Path
 
@@ -183,8 +184,32 @@ def test_refiner_flags_come_from_the_config_fields():
     p = argparse.ArgumentParser()
     add_config_arguments(p, RefinerConfig, exclude=("selection",), rename={"seed": "refiner_seed"})
     flags = {a.option_strings[0] for a in p._actions if a.option_strings} - {"-h"}
-    assert flags == {"--num-candidates", "--sigma", "--rho", "--lam", "--eta", "--rot-weight", "--refiner-seed",
-                     "--quat-tolerance"}
-    cfg = config_from_args(p.parse_args(["--rho", "0.5", "--lam", "0.25", "--refiner-seed", "3"]), RefinerConfig)
-    assert (cfg.rho, cfg.lam, cfg.seed) == (0.5, 0.25, 3)
+    fields = {f.name for f in dataclasses.fields(RefinerConfig)} - {"selection", "seed"}
+    assert flags == {"--" + f.replace("_", "-") for f in fields} | {"--refiner-seed"}
+    assert {"--num-candidates", "--sigma", "--rho", "--lam", "--eta", "--source", "--rule"} <= flags
+    cfg = config_from_args(p.parse_args(["--rho", "0.5", "--lam", "0.25", "--refiner-seed", "3", "--perturb-dims",
+                                         "0", "1", "--rule", "margin"]), RefinerConfig)
+    assert (cfg.rho, cfg.lam, cfg.seed, cfg.perturb_dims, cfg.rule) == (0.5, 0.25, 3, (0, 1), "margin")
     assert (cfg.sigma, cfg.num_candidates) == (RefinerConfig().sigma, RefinerConfig().num_candidates)
+
+
+def test_policy_samples_its_own_candidates_and_coheres_with_its_previous_chunk(env):
+    obs, _ = env.reset(seed=4)
+    cfg = RefinerConfig(source="policy", num_candidates=5, lam=0.0, eta=0.0, w_consensus=1.0, w_coherence=0.5,
+                        sample_steps=2, seed=0)
+    policy = DreamTrajectoryPolicy(tiny_policy_model(), AnalyticalFKModel(embodiment=ARX_LIFT), cfg, execute=4,
+                                   instruction="open the drawer")
+    policy.predict(obs)
+    first = policy.last_refine
+    assert first.candidates.shape == (1, 5, 16, 11) and first.s_consensus is not None
+    assert not torch.equal(first.candidates[:, 1], first.candidates[:, 0])  # fresh samples, not the proposal
+    assert torch.equal(first.s_coherence, torch.zeros(1, 5))  # no previous chunk yet
+    chosen = first.actions[0]
+    for _ in range(4):  # the next replan comes after `execute` steps
+        policy.predict(obs)
+    second = policy.last_refine
+    rest = chosen[4:]  # what the first chunk left unexecuted, aligned with the new chunk's first 12 steps
+    expected = -(second.candidates[0, :, :12] - rest).pow(2).sum(-1).mean(-1)
+    torch.testing.assert_close(second.s_coherence[0], expected)
+    scores = second.s_consensus + 0.5 * second.s_coherence
+    torch.testing.assert_close(second.scores, scores)

@@ -16,6 +16,7 @@ from dt_gym.embodiment import DEFAULT_IMAGE_KEYS
 from dt_gym.refine import RefinerConfig, TrajectoryRefiner
 from dt_gym.refine.context import RefinementContext
 from dt_gym.refine.refiner import unbatch_diagnostics
+from dt_gym.refine.sampler import CallableSampler
 
 __all__ = ["DTRefineWrapper", "resolve_planner", "check_world_model_fits", "model_image_keys", "parse_action"]
 
@@ -112,6 +113,9 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         obs_adapter: optional callable mapping the env's observation to the world model's dict (its
             embodiment's camera views and ``state``).
         device: where refinement runs (default: the world model's device).
+        sampler: for candidates drawn from the upstream policy itself (``RefinerConfig(source="policy")``):
+            ``fn(obs, n) -> (n, H, A)``, ``n`` more chunks for this observation. Any stochastic chunked policy
+            plugs in this way; the refiner never needs its class.
 
     Example:
         >>> import gymnasium as gym, numpy as np, dt_gym
@@ -132,9 +136,11 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
     """
 
     def __init__(self, env: gym.Env, world_model=None, planner=None, config: RefinerConfig | None = None,
-                 obs_adapter: Callable[[dict], dict] | None = None, device: str | torch.device | None = None):
+                 obs_adapter: Callable[[dict], dict] | None = None, device: str | torch.device | None = None,
+                 sampler: Callable[[dict, int], np.ndarray] | None = None):
         gym.utils.RecordConstructorArgs.__init__(self, world_model=world_model, planner=planner, config=config,
-                                                 obs_adapter=obs_adapter, device=device, _disable_deepcopy=True)
+                                                 obs_adapter=obs_adapter, device=device, sampler=sampler,
+                                                 _disable_deepcopy=True)
         gym.ActionWrapper.__init__(self, env)
         space = env.action_space
         if not isinstance(space, gym.spaces.Box):
@@ -150,6 +156,10 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         self.world_model = world_model
         self.planner = resolve_planner(planner, env_emb or getattr(world_model, "embodiment", None), self.horizon)
         self.obs_adapter = obs_adapter
+        if self.config.needs_sampler and sampler is None:
+            raise ValueError(f"DTRefineWrapper: RefinerConfig(source={self.config.source!r}) draws candidates from "
+                             f"the policy: pass sampler=fn(obs, n) -> (n, H, A) (n more chunks of your policy)")
+        self.sampler = sampler
         self.refiner = TrajectoryRefiner(world_model, self.config, space.low[0], space.high[0], device=device)
         self.context = RefinementContext(self.refiner, model_image_keys(world_model, env_emb), self.action_dim,
                                          oracle=env if self.config.selection == "oracle" else None)
@@ -160,6 +170,7 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
             })
         self._obs = None
         self._last_diag: dict = {}
+        self._last_chunk: torch.Tensor | None = None  # (1, H, A) the refined chunk sent to the env
 
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
@@ -183,8 +194,10 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
             plan = self.planner(obs_b, actions_b)
         plan_b = None if plan is None else torch.as_tensor(np.asarray(plan) if not torch.is_tensor(plan) else plan,
                                                            dtype=torch.float32).reshape(1, -1, 7)
-        res = self.context.refine(obs_b, actions_b, plan_b, [0])
+        sampler = None if self.sampler is None else CallableSampler(self.sampler, [self._obs], self.refiner.device)
+        res = self.context.refine(obs_b, actions_b, plan_b, [0], sampler)
         self._last_diag = unbatch_diagnostics(res.diagnostics(plan=plan_b, proposal=actions_b))
+        self._last_chunk = res.actions
         return res.actions[0].cpu().numpy().astype(self.env.action_space.dtype)
 
     def step(self, action):
@@ -194,5 +207,7 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         self._obs = obs
         executed = info.get("chunk", {}).get("actions")
         if executed is not None and len(executed):
-            self.context.record_executed([0], executed[-1:], valid=[not (terminated or truncated)])
+            going_on = [not (terminated or truncated)]
+            self.context.record_executed([0], executed[-1:], valid=going_on)
+            self.context.record_chunk([0], self._last_chunk, len(executed), valid=going_on)
         return obs, reward, terminated, truncated, info

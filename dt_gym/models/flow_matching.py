@@ -159,30 +159,37 @@ def interpolate(x: Tree, noise: Tree, t: torch.Tensor) -> tuple[Tree, Tree]:
     return x_t, u_t
 
 
-def euler_integrate(velocity_fn: Callable[[Tree, torch.Tensor], Tree], x1: Tree, num_steps: int) -> Tree:
-    """Integrate ``dx/dt = velocity_fn(x_t, t)`` from ``t = 1`` (noise ``x1``) to ``t = 0`` with Euler steps.
+def euler_integrate(velocity_fn: Callable[[Tree, torch.Tensor], Tree], x1: Tree, num_steps: int,
+                    start_time: float = 1.0) -> Tree:
+    """Integrate ``dx/dt = velocity_fn(x_t, t)`` from ``t = start_time`` (noise ``x1`` at 1) to ``t = 0`` with
+    Euler steps.
 
     Follows openpi's ``sample_actions`` loop (``dt = -1 / K``, ``x <- x + dt * v``) but counts integer steps and
-    computes ``t_k = 1 - k / K`` exactly, so the loop always runs exactly ``K`` times regardless of
+    computes ``t_k = start_time * (1 - k / K)`` exactly, so the loop always runs exactly ``K`` times regardless of
     floating-point accumulation (openpi guards the same issue with ``time >= -dt / 2``).
 
     Args:
         velocity_fn: ``(x_t, t) -> v`` with ``x_t`` shaped like ``x1`` and ``t`` a ``(B,)`` tensor; returns the
             same structure as ``x1``. All streams are integrated together with the same time.
-        x1: the starting noise at ``t = 1``: a tensor ``(B, ...)`` or a tuple / dict of them.
+        x1: the starting point at ``t = start_time`` (noise at ``t = 1``): a tensor ``(B, ...)`` or a tuple /
+            dict of them.
         num_steps: ``K >= 1``.
+        start_time: where the integration starts, in ``(0, 1]``; below 1 it continues a partly noised sample
+            (``x_s = s * eps + (1 - s) * x``), e.g. to re-sample near a given chunk.
 
     Returns:
         ``x_0`` with the structure of ``x1``.
     """
     if int(num_steps) != num_steps or num_steps < 1:
         raise ValueError(f"euler_integrate: num_steps must be a positive integer, got {num_steps}")
+    if not 0.0 < start_time <= 1.0:
+        raise ValueError(f"euler_integrate: start_time must be in (0, 1], got {start_time}")
     K = int(num_steps)
     B, ref = _batch_size(x1)
-    dt = -1.0 / K
+    dt = -start_time / K
     x = x1
     for k in range(K):
-        t = torch.full((B,), 1.0 - k / K, dtype=ref.dtype, device=ref.device)
+        t = torch.full((B,), start_time * (1.0 - k / K), dtype=ref.dtype, device=ref.device)
         v = velocity_fn(x, t)
         x = tree_map(lambda xi, vi: xi + dt * vi, x, v)
     return x

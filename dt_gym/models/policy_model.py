@@ -266,8 +266,9 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
 
     @torch.no_grad()
     def sample(self, obs: Mapping, num_steps: int | None = None, generator: torch.Generator | None = None,
-               noise: Mapping | None = None, use_cache: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Generate an action chunk and (with guidance) the planned EE trajectory.
+               noise: Mapping | None = None, use_cache: bool = True, num_samples: int = 1,
+               init: Mapping | None = None, start_time: float = 1.0) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Generate action chunks and (with guidance) planned EE trajectories.
 
         Both streams start from independent ``N(0, I)`` noise at ``t = 1`` and are integrated together with
         ``K`` Euler steps to ``t = 0`` (paper: "jointly integrates the learned velocity fields").
@@ -276,41 +277,67 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
             obs: observation batch (``head_rgb``, ``wrist_rgb``, ``state``, ``instruction``).
             num_steps: ``K`` (default ``config.num_inference_steps``).
             generator: randomness for the noise (drawn trajectory first, then actions); deterministic if seeded.
-            noise: explicit standardized-space noise ``{"trajectory": (B, H, 7), "actions": (B, H, A)}``.
+            noise: explicit standardized-space noise ``{"trajectory": (M, H, 7), "actions": (M, H, A)}``,
+                ``M = B * num_samples``.
             use_cache: True encodes the prefix through the Transformer once and reuses its keys/values at every
                 step; False runs the full Transformer over prefix + suffix every step (same result to float
                 tolerance; the image/text encoders run once either way).
+            num_samples: samples per observation; the prefix is encoded once per observation and shared.
+            init: re-sample near given chunks: ``{"actions": (M, H, A)[, "trajectory": (M, H, 7)]}`` in env units /
+                ``B_t``, noised to ``x_s = s * eps + (1 - s) * x`` at ``s = start_time`` and integrated from there
+                (``K * start_time`` steps, at least one).
+            start_time: flow time of ``init`` in ``(0, 1]``.
 
         Returns:
             ``actions`` ``(B, H, A)`` in the env's normalized action space (not clipped to ``[-1, 1]``; clip in
             the env wrapper if needed) and ``trajectory`` ``(B, H, 7)`` EE poses in ``B_t`` with unit
-            quaternions, or ``None`` without trajectory guidance. Call ``.eval()`` first if ``dropout > 0``.
+            quaternions, or ``None`` without trajectory guidance; ``(B, n, H, ...)`` for ``num_samples = n > 1``.
+            Call ``.eval()`` first if ``dropout > 0``.
         """
         cfg = self.config
         B, inputs = check_observation(obs, self.embodiment, cfg.image_size, self.device)
+        n = int(num_samples)
+        if n < 1:
+            raise ValueError(f"sample: num_samples must be >= 1, got {num_samples}")
+        M = B * n
         if noise is None:
             dims = self._stream_dims()
-            noise = {s: torch.randn(B, cfg.horizon, dims[s], generator=generator, device=self.device)
+            noise = {s: torch.randn(M, cfg.horizon, dims[s], generator=generator, device=self.device)
                      for s in self.streams}
-        x1 = self._check_streams(noise, B, "noise")
+        x1 = self._check_streams(noise, M, "noise")
+        K = cfg.num_inference_steps if num_steps is None else num_steps
+        if init is not None:
+            if "trajectory" not in init and cfg.trajectory_guidance:
+                raise ValueError("sample: init needs 'trajectory' (the plan) for a trajectory-guided policy")
+            x_init = self._check_streams({s: init[s] for s in self.streams}, M, "init")
+            x1 = {s: start_time * x1[s] + (1.0 - start_time) * self.normalizer.normalize(s, x_init[s])
+                  for s in self.streams}
+            K = max(1, round(K * start_time))
         prefix, pad = self.embed_prefix(inputs)
         mask = self._attention_mask(pad)
         Np = prefix.shape[1]
         if use_cache:
             cache = self.expert.prefill(prefix, mask[:, :Np, :Np])
+            if n > 1:  # the prefix is encoded once per observation; its keys/values serve all n samples
+                cache = [(k.repeat_interleave(n, 0), v.repeat_interleave(n, 0)) for k, v in cache]
+                mask = mask.repeat_interleave(n, 0)
 
             def velocity(x, t):
                 return self._heads(self.expert.forward_suffix(self.embed_suffix(x, t), cache, mask[:, Np:]))
         else:
+            prefix, mask = prefix.repeat_interleave(n, 0), mask.repeat_interleave(n, 0)
+
             def velocity(x, t):
                 return self._heads(self.expert(torch.cat([prefix, self.embed_suffix(x, t)], 1), mask)[:, Np:])
 
-        x0 = euler_integrate(velocity, x1, cfg.num_inference_steps if num_steps is None else num_steps)
-        actions = self.normalizer.unnormalize("actions", x0["actions"])
+        x0 = euler_integrate(velocity, x1, K, start_time=start_time if init is not None else 1.0)
+        shape = (B, n) if n > 1 else (B,)
+        actions = self.normalizer.unnormalize("actions", x0["actions"]).reshape(*shape, cfg.horizon, -1)
         if not cfg.trajectory_guidance:
             return actions, None
         traj = self.normalizer.unnormalize("trajectory", x0["trajectory"])
-        return actions, torch.cat([traj[..., :3], quat_normalize(traj[..., 3:])], -1)
+        traj = torch.cat([traj[..., :3], quat_normalize(traj[..., 3:])], -1)
+        return actions, traj.reshape(*shape, cfg.horizon, 7)
 
     # ------------------------------------------------------------------------------------------ checkpoints
     # save_pretrained / from_pretrained(directory, embodiment=None, map_location="cpu", text_encoder=None) /

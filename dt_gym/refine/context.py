@@ -63,6 +63,7 @@ class RefinementContext:
         self.keys = (*self.image_keys, "state") if self.image_size is not None else ("state",)
         self._prev = np.zeros((0, self.action_dim), np.float32)
         self._valid = np.zeros(0, bool)
+        self._remainder: dict[int, np.ndarray] = {}  # env -> the previous chunk's unexecuted actions (R, A)
 
     @property
     def device(self) -> torch.device:
@@ -83,10 +84,13 @@ class RefinementContext:
         """Forget the previous action of every env, or of the given env(s) (a new episode has no predecessor)."""
         if env_index is None:
             self._valid[:] = False
+            self._remainder.clear()
         else:
             idx = np.atleast_1d(np.asarray(env_index, dtype=int))
             self._grow(int(idx.max()) + 1 if idx.size else 0)
             self._valid[idx] = False
+            for i in idx.tolist():
+                self._remainder.pop(i, None)
 
     def record_executed(self, env_indices: Sequence[int], last_actions, valid=None) -> None:
         """Remember each env's last executed action ``(len(env_indices), A)``; ``valid`` ``(n,)`` bool marks envs
@@ -98,6 +102,30 @@ class RefinementContext:
         acts = np.asarray(last_actions, np.float32).reshape(len(idx), self.action_dim)
         self._prev[idx] = acts
         self._valid[idx] = True if valid is None else np.asarray(valid, bool).reshape(len(idx))
+
+    def record_chunk(self, env_indices: Sequence[int], chunks, executed, valid=None) -> None:
+        """Remember what each env's chunk ``(n, H, A)`` leaves unexecuted after ``executed`` ``(n,)`` steps (the
+        coherence score compares the next chunk with it); ``valid=False`` rows (an episode that ended) forget it."""
+        chunks = chunks.detach().cpu().numpy() if torch.is_tensor(chunks) else np.asarray(chunks)
+        executed = np.broadcast_to(np.asarray(executed, int), (len(env_indices),))
+        ok = np.ones(len(env_indices), bool) if valid is None else np.asarray(valid, bool).reshape(-1)
+        for k, i in enumerate(env_indices):
+            rest = chunks[k, int(executed[k]):]
+            if ok[k] and len(rest):
+                self._remainder[int(i)] = rest.astype(np.float32)
+            else:
+                self._remainder.pop(int(i), None)
+
+    def remainders(self, env_indices: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+        """``(remainder (n, R, A), mask (n, R))`` of the given envs, padded to the longest one (R may be 0)."""
+        rests = [self._remainder.get(int(i)) for i in env_indices]
+        R = max((len(r) for r in rests if r is not None), default=0)
+        out = np.zeros((len(rests), R, self.action_dim), np.float32)
+        mask = np.zeros((len(rests), R), bool)
+        for k, r in enumerate(rests):
+            if r is not None:
+                out[k, :len(r)], mask[k, :len(r)] = r, True
+        return out, mask
 
     def previous(self, env_indices: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
         """``(prev_action (n, A), prev_valid (n,))`` of the given envs."""
@@ -115,12 +143,14 @@ class RefinementContext:
                 out[k] = resize_images(out[k], self.image_size)
         return out
 
-    def refine(self, obs: Mapping, actions, plan=None, env_indices: Sequence[int] | None = None
+    def refine(self, obs: Mapping, actions, plan=None, env_indices: Sequence[int] | None = None, sampler=None
                ) -> RefineResult:
         """Refine ``(B, H, A)`` chunks of the envs ``env_indices`` (default ``0 .. B - 1``).
 
         ``obs`` is the batched world-model observation (:meth:`model_observation`), ``plan`` ``(B, H, 7)`` in
-        ``B_t`` or ``None``. The previous actions and the oracle of those envs are looked up here.
+        ``B_t`` or ``None``, ``sampler`` a :class:`~dt_gym.refine.sampler.ChunkSampler` bound to this batch (for
+        policy-drawn candidates). The previous actions, chunk remainders and the oracle of those envs are looked
+        up here.
         """
         actions = torch.as_tensor(np.asarray(actions) if not torch.is_tensor(actions) else actions)
         B = actions.shape[0]
@@ -138,4 +168,6 @@ class RefinementContext:
                 c = cand.detach().cpu().numpy()
                 return torch.as_tensor(np.stack([self.oracle(i, c[k]) for k, i in enumerate(idx)]))
 
-        return self.refiner.refine(obs, actions, plan, prev_action=prev, prev_valid=valid, oracle=oracle)
+        rest, rest_mask = self.remainders(idx) if self.refiner.config.w_coherence > 0 else (None, None)
+        return self.refiner.refine(obs, actions, plan, prev_action=prev, prev_valid=valid, oracle=oracle,
+                                   sampler=sampler, remainder=rest, remainder_mask=rest_mask)

@@ -43,13 +43,17 @@ def ar1_noise(shape: tuple[int, ...], sigma: float, rho: float, generator: torch
 
 
 def make_candidates(actions: torch.Tensor, num_candidates: int, sigma: float, rho: float, low: torch.Tensor,
-                    high: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+                    high: torch.Tensor, generator: torch.Generator | None = None, dims: tuple[int, ...] = (),
+                    scale: torch.Tensor | None = None) -> torch.Tensor:
     """The candidate set ``{a} U {clip(a + e_i), i = 1..N-1}`` of the paper, in the env's action space.
 
     Args:
         actions: ``(B, H, A)`` proposed chunks.
         num_candidates: ``N`` (candidate 0 is always the unperturbed chunk).
         low, high: ``(A,)`` or ``(H, A)`` action bounds; perturbed candidates are clipped to them.
+        dims: action channels to perturb (empty: all), e.g. every channel but the gripper.
+        scale: optional ``(B, H, A)`` per-step, per-channel multiplier of ``sigma`` (e.g. the policy's own sample
+            spread), broadcast over candidates.
 
     Returns:
         ``(B, N, H, A)`` candidates.
@@ -63,5 +67,16 @@ def make_candidates(actions: torch.Tensor, num_candidates: int, sigma: float, rh
     if num_candidates == 1:
         return base.clone()
     noise = ar1_noise((B, num_candidates - 1, H, A), sigma, rho, generator, actions.dtype).to(actions.device)
+    if scale is not None:
+        if scale.shape != (B, H, A):
+            raise ValueError(f"make_candidates: scale must be (B, H, A) = {(B, H, A)}, got {tuple(scale.shape)}")
+        noise = noise * scale[:, None].to(noise)
+    if dims:
+        bad = [d for d in dims if not 0 <= d < A]
+        if bad:
+            raise ValueError(f"make_candidates: perturb dims {bad} are not action channels of A={A}")
+        mask = torch.zeros(A, dtype=noise.dtype, device=noise.device)
+        mask[list(dims)] = 1.0
+        noise = noise * mask
     perturbed = torch.maximum(torch.minimum(base + noise, high.to(actions)), low.to(actions))
     return torch.cat([base, perturbed], dim=1)

@@ -1,15 +1,15 @@
-"""Search-predict-score refinement of an action chunk against a planned trajectory (paper, Sec. "Action
-Refinement with a Trajectory World Model").
+"""Search-predict-score refinement of action chunks (paper, Sec. "Action Refinement with a Trajectory World
+Model"), with dt_gym's candidate sources, scores and acceptance rules (:class:`~dt_gym.refine.config.RefinerConfig`).
 
-1. Search: the proposed chunk plus ``N - 1`` AR(1) perturbations, clipped to the action bounds
-   (:func:`dt_gym.refine.perturb.make_candidates`); candidate 0 is the proposal itself.
-2. Predict: ONE batched world-model call for every candidate of every env: ``encode`` once per observation,
-   ``rollout`` on ``(B, N, H, A)``.
-3. Score: ``lambda * S_traj + (1 - lambda) * eta * S_smooth`` (:mod:`dt_gym.refine.score`) and take the argmax.
-   Because the proposal is candidate 0, the chosen chunk never scores worse than it.
+1. Search: the proposal (candidate 0) plus ``N - 1`` candidates from the configured source
+   (:mod:`dt_gym.refine.perturb`, or a :mod:`~dt_gym.refine.sampler` of the policy itself), clipped to the bounds.
+2. Predict: ONE batched world-model call for every candidate of every env (``encode`` once per observation,
+   ``rollout`` on ``(B, N, H, A)``); ``cem`` repeats it once per round.
+3. Score: the weighted sum of :mod:`dt_gym.refine.score`'s terms; accept with :func:`dt_gym.refine.select.select`.
+   Under ``argmax`` the chosen chunk never scores worse than the proposal.
 
 Selection baselines (``RefinerConfig.selection``): ``"world_model"`` (DT), ``"original"`` (no refinement),
-``"random"`` (a uniformly random *perturbed* candidate: shows whether noise injection alone helps) and
+``"random"`` (a uniformly random non-proposal candidate: shows whether the candidate source alone helps) and
 ``"oracle"`` (candidates scored by true simulator rollouts from a saved state: an upper bound on what a perfect
 world model could give; needs an ``oracle`` callable, see :mod:`dt_gym.refine.oracle`).
 """
@@ -17,71 +17,52 @@ world model could give; needs an ``oracle`` callable, see :mod:`dt_gym.refine.or
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
-from dt_gym.refine.perturb import make_candidates
-from dt_gym.refine.score import combined_score, smoothness, trajectory_agreement
+from dt_gym.refine.config import RefinerConfig
+from dt_gym.refine.perturb import ar1_noise, make_candidates
+from dt_gym.refine.sampler import ChunkSampler
+from dt_gym.refine.score import coherence, consensus, smoothness, trajectory_agreement
+from dt_gym.refine.select import select
 
 __all__ = ["RefinerConfig", "RefineResult", "TrajectoryRefiner", "check_plan", "DIAGNOSTIC_KEYS",
            "unbatch_diagnostics"]
 
-SELECTIONS = ("world_model", "original", "random", "oracle")
-
-
-@dataclass
-class RefinerConfig:
-    num_candidates: int = 30  # N, including the unperturbed proposal (paper: 30)
-    sigma: float = 0.05  # marginal std of the AR(1) perturbations, normalized action units (paper: 0.05)
-    rho: float = 0.9  # lag-one correlation of the perturbations along the horizon (paper: 0.9)
-    lam: float = 0.5  # lambda: weight of trajectory agreement vs smoothness (paper: 0.5)
-    eta: float = 1e-3  # eta: scale of the smoothness term (paper: 1e-3)
-    rot_weight: float = 0.1  # metres per radian of orientation error inside S_traj
-    selection: str = "world_model"  # world_model | original | random | oracle
-    seed: int | None = 0  # seed of the perturbation generator (None: nondeterministic)
-    quat_tolerance: float = 0.1  # plan quaternions with | |q| - 1 | <= tol are normalized, others rejected
-
-    def __post_init__(self):
-        if self.num_candidates < 1:
-            raise ValueError(f"RefinerConfig.num_candidates must be >= 1, got {self.num_candidates}")
-        if self.sigma < 0 or not 0 <= self.rho < 1:
-            raise ValueError(f"RefinerConfig: need sigma >= 0 and 0 <= rho < 1, got {self.sigma}, {self.rho}")
-        if not 0 <= self.lam <= 1 or self.eta < 0 or self.rot_weight < 0:
-            raise ValueError("RefinerConfig: need 0 <= lam <= 1, eta >= 0, rot_weight >= 0")
-        if self.selection not in SELECTIONS:
-            raise ValueError(f"RefinerConfig.selection must be one of {SELECTIONS}, got {self.selection!r}")
-        if self.selection == "random" and self.num_candidates < 2:
-            raise ValueError("RefinerConfig: selection='random' needs num_candidates >= 2")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
+SCORE_TERMS = ("s_traj", "s_smooth", "s_consensus", "s_coherence", "s_value")
 
 
 @dataclass
 class RefineResult:
-    """Output of :meth:`TrajectoryRefiner.refine` (``B`` envs, ``N`` candidates)."""
+    """Output of :meth:`TrajectoryRefiner.refine` (``B`` envs, ``N`` candidates), every tensor on one device."""
 
     actions: torch.Tensor  # (B, H, A) chosen chunks
     index: torch.Tensor  # (B,) chosen candidate (0 = the proposal)
     candidates: torch.Tensor  # (B, N, H, A)
-    scores: torch.Tensor | None  # (B, N) combined scores (None for "original" / "random")
-    s_traj: torch.Tensor | None  # (B, N)
+    scores: torch.Tensor | None  # (B, N) total scores (None when nothing was scored)
+    s_traj: torch.Tensor | None  # (B, N) plan agreement
     s_smooth: torch.Tensor | None  # (B, N)
     predicted: torch.Tensor | None  # (B, N, H, 7) predicted trajectories in B_t
     timing_ms: dict  # {"predict": ..., "total": ...}
+    s_consensus: torch.Tensor | None = None  # (B, N)
+    s_coherence: torch.Tensor | None = None  # (B, N)
+    s_value: torch.Tensor | None = None  # (B, N) success-to-go estimates
+    nonfinite: torch.Tensor | None = None  # (B,) candidates with non-finite predictions (fallback mode)
+    extra: dict = field(default_factory=dict)
 
     def diagnostics(self, plan: torch.Tensor | None = None, proposal: torch.Tensor | None = None) -> dict:
         """The diagnostics schema every dt_gym refinement reports, as numpy arrays batched over the ``B`` envs.
 
-        Keys (see :data:`DIAGNOSTIC_KEYS`): ``index`` ``(B,)``; ``scores``, ``s_traj``, ``s_smooth`` ``(B, N)`` and
-        ``gain`` ``(B,)`` (chosen score minus the proposal's; all ``None`` for selections that score nothing);
-        ``predicted`` ``(B, N, H, 7)`` trajectories in ``B_t`` (``None`` unless predicted); ``planned``
-        ``(B, H, 7)`` (the plan scored against, or ``None``); ``proposal`` ``(B, H, A)`` (the chunk before
-        refinement, or ``None``); ``timing_ms`` ``{"predict", "total"}``. This is the one conversion of
-        refinement tensors to numpy (the Gymnasium border).
+        Keys (:data:`DIAGNOSTIC_KEYS`): ``index`` ``(B,)``; ``scores`` and each score term (``s_traj``,
+        ``s_smooth``, ``s_consensus``, ``s_coherence``, ``s_value``) ``(B, N)``, ``gain`` ``(B,)`` (chosen score
+        minus the proposal's; ``None`` for selections that score nothing or terms that are off); ``predicted``
+        ``(B, N, H, 7)`` trajectories in ``B_t``; ``planned`` ``(B, H, 7)`` (the plan scored against, or ``None``);
+        ``proposal`` ``(B, H, A)``; ``nonfinite`` ``(B,)``; ``timing_ms`` ``{"predict", "total"}``. This is the
+        one conversion of refinement tensors to numpy (the Gymnasium border).
         """
         def np_(t):
             return None if t is None else t.detach().cpu().numpy()
@@ -90,22 +71,25 @@ class RefineResult:
         if self.scores is not None:
             rows = torch.arange(self.index.shape[0], device=self.scores.device)
             gain = self.scores[rows, self.index] - self.scores[:, 0]
-        return {"index": np_(self.index), "scores": np_(self.scores), "s_traj": np_(self.s_traj),
-                "s_smooth": np_(self.s_smooth), "gain": np_(gain), "predicted": np_(self.predicted),
-                "planned": np_(plan), "proposal": np_(proposal), "timing_ms": dict(self.timing_ms)}
+        out = {"index": np_(self.index), "scores": np_(self.scores), "gain": np_(gain)}
+        out.update({k: np_(getattr(self, k)) for k in SCORE_TERMS})
+        out.update(predicted=np_(self.predicted), planned=np_(plan), proposal=np_(proposal),
+                   nonfinite=np_(self.nonfinite), timing_ms=dict(self.timing_ms))
+        return out
 
 
-DIAGNOSTIC_KEYS = ("index", "scores", "s_traj", "s_smooth", "gain", "predicted", "planned", "proposal", "timing_ms")
+DIAGNOSTIC_KEYS = ("index", "scores", "gain", *SCORE_TERMS, "predicted", "planned", "proposal", "nonfinite",
+                   "timing_ms")
 
 
 def unbatch_diagnostics(diagnostics: dict, i: int = 0) -> dict:
     """Env ``i``'s entries of batched diagnostics (what the single-env wrapper puts in ``info["dt_refine"]``):
-    same keys, ``index`` an int, ``gain`` a float, arrays without their batch axis."""
+    same keys, ``index`` / ``nonfinite`` ints, ``gain`` a float, arrays without their batch axis."""
     out = {}
     for k, v in diagnostics.items():
         if k == "timing_ms" or v is None:
             out[k] = v
-        elif k == "index":
+        elif k in ("index", "nonfinite"):
             out[k] = int(v[i])
         elif k == "gain":
             out[k] = float(v[i])
@@ -136,10 +120,10 @@ class TrajectoryRefiner:
     """Refine ``(B, H, A)`` chunks with a trajectory world model (anything with ``encode`` / ``rollout``).
 
     Args:
-        world_model: e.g. :class:`dt_gym.models.world_models.TrajectoryWorldModel` or the analytical FK model;
+        world_model: e.g. a :class:`dt_gym.models.world_models.TrajectoryWorldModel` or the analytical FK model;
             ``None`` is allowed for the ``original`` / ``random`` / ``oracle`` selections.
         config: :class:`RefinerConfig`.
-        action_low, action_high: bounds perturbed candidates are clipped to (scalars or ``(A,)``).
+        action_low, action_high: bounds candidates are clipped to (scalars or ``(A,)``).
         device: where candidates are drawn, scored and returned (default: the world model's ``device``, else CPU).
             Inputs on other devices are moved here; outputs stay here until :meth:`RefineResult.diagnostics`.
     """
@@ -147,37 +131,159 @@ class TrajectoryRefiner:
     def __init__(self, world_model, config: RefinerConfig | None = None, action_low=-1.0, action_high=1.0,
                  device: str | torch.device | None = None):
         self.world_model = world_model
-        self.config = config or RefinerConfig()
-        if self.config.selection == "world_model" and world_model is None:
+        self.config = cfg = config or RefinerConfig()
+        if cfg.selection == "world_model" and world_model is None:
             raise ValueError("TrajectoryRefiner: selection='world_model' needs a world model")
+        if cfg.w_value > 0 and cfg.selection == "world_model" and not hasattr(world_model, "value"):
+            raise ValueError("RefinerConfig.w_value > 0 needs a world model with a value head (train-wm --value-head)")
         if device is None:
             device = getattr(world_model, "device", None) or "cpu"
         self.device = torch.device(device)
         self.low = _as_tensor(action_low, torch.float32, self.device)
         self.high = _as_tensor(action_high, torch.float32, self.device)
         self.generator = torch.Generator(device=self.device)
-        if self.config.seed is not None:
-            self.generator.manual_seed(self.config.seed)
+        if cfg.seed is not None:
+            self.generator.manual_seed(cfg.seed)
         else:
             self.generator.seed()
+        self.nonfinite_count = 0  # candidates whose prediction was non-finite (fallback mode), over the lifetime
+        self.margin = self._resolve_margin()
+
+    def _resolve_margin(self) -> float:
+        cfg = self.config
+        if cfg.rule != "margin" or cfg.margin >= 0:
+            return max(cfg.margin, 0.0)
+        if cfg.selection == "oracle":
+            return 0.0  # true rollouts have no prediction error to guard against
+        error = getattr(self.world_model, "checkpoint_extra", {}).get("val_xyz_ade_m")
+        if error is None:
+            raise ValueError("rule='margin' with the default margin needs a world model that recorded its held-out "
+                             "error (val_xyz_ade_m in its checkpoint); set RefinerConfig(margin=...) instead")
+        # a prediction error of e metres moves every metre-valued score term by about e times its weight
+        return float(error) * (cfg.lam + cfg.w_consensus)
 
     def reset(self, seed: int | None = None) -> None:
-        """Reseed the perturbation generator (e.g. per evaluation episode)."""
+        """Reseed the candidate / sampling generator (e.g. per evaluation episode)."""
         self.generator.manual_seed(self.config.seed if seed is None else seed)
 
+    # ------------------------------------------------------------------ search
+    def _clip(self, chunks: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
+        return torch.maximum(torch.minimum(chunks, high), low)
+
+    def _candidates(self, actions, plan, low, high, sampler: ChunkSampler | None) -> torch.Tensor:
+        cfg, N = self.config, self.config.num_candidates
+        if N == 1:
+            return actions[:, None].clone()
+        if cfg.source in ("perturb", "cem"):
+            scale = None
+            if cfg.sigma_from_samples > 1:
+                spread = self._require(sampler).sample(cfg.sigma_from_samples)[0].to(actions)
+                scale = spread.std(dim=1) / max(float(spread.std()), 1e-6)  # unit mean spread: sigma keeps its size
+            return make_candidates(actions, N, cfg.sigma, cfg.rho, low, high, self.generator, cfg.perturb_dims,
+                                   scale)
+        if cfg.source == "policy":
+            extra = self._require(sampler).sample(N - 1)[0]
+        else:  # renoise
+            renoise = getattr(self._require(sampler), "renoise", None)
+            if renoise is None:
+                raise ValueError("RefinerConfig(source='renoise') needs a sampler with renoise() (a dt_gym policy)")
+            extra = renoise(actions, plan, N - 1, cfg.renoise_time)[0]
+        extra = self._clip(_as_tensor(extra, torch.float32, self.device), low, high)
+        return torch.cat([actions[:, None], extra], dim=1)
+
+    @staticmethod
+    def _require(sampler):
+        if sampler is None:
+            raise ValueError("this RefinerConfig draws from the policy itself (source policy / renoise or "
+                             "sigma_from_samples): pass sampler=... (DreamTrajectoryPolicy binds its own; wrappers "
+                             "take sampler=fn(obs, n) -> (n, H, A))")
+        return sampler
+
+    def _cem_round(self, cand, scores, proposal, low, high) -> torch.Tensor:
+        """Refit the search distribution to the elites and draw the next ``N - 1`` candidates (+ the proposal)."""
+        cfg = self.config
+        B, N, H, A = cand.shape
+        top = scores.topk(cfg.cem_elites, dim=1).indices  # (B, k)
+        elites = cand[torch.arange(B, device=cand.device)[:, None], top]  # (B, k, H, A)
+        mean, std = elites.mean(1), elites.std(1).clamp_min(1e-3)
+        noise = ar1_noise((B, N - 1, H, A), 1.0, cfg.rho, self.generator).to(cand) * std[:, None]
+        if cfg.perturb_dims:
+            mask = torch.zeros(A, device=cand.device)
+            mask[list(cfg.perturb_dims)] = 1.0
+            noise = noise * mask
+        new = mean[:, None] + noise
+        lo, hi = proposal[:, None] - cfg.trust_region, proposal[:, None] + cfg.trust_region
+        new = torch.minimum(torch.maximum(new, lo), hi)
+        return torch.cat([proposal[:, None], self._clip(new, low, high)], dim=1)
+
+    # ------------------------------------------------------------------ score
+    def _score(self, cand, pred, plan, prev, valid, remainder, remainder_mask, ctx) -> dict:
+        cfg = self.config
+        k = cfg.score_steps
+        terms = {"s_traj": None, "s_consensus": None, "s_coherence": None, "s_value": None}
+        pred_k, cand_k = (pred[:, :, :k], cand[:, :, :k]) if k else (pred, cand)
+        total = torch.zeros(cand.shape[:2], device=cand.device)
+        if cfg.lam > 0 and plan is not None:
+            terms["s_traj"] = trajectory_agreement(pred_k, plan[:, :k] if k else plan, cfg.rot_weight)
+            total = total + cfg.lam * terms["s_traj"]
+        terms["s_smooth"] = smoothness(cand_k, prev, valid)
+        total = total + (1.0 - cfg.lam) * cfg.eta * terms["s_smooth"]
+        if cfg.w_consensus > 0:
+            terms["s_consensus"] = consensus(pred_k, cfg.rot_weight)
+            total = total + cfg.w_consensus * terms["s_consensus"]
+        if cfg.w_coherence > 0:
+            terms["s_coherence"] = coherence(cand, remainder, remainder_mask)
+            total = total + cfg.w_coherence * terms["s_coherence"]
+        if cfg.w_value > 0:
+            if ctx is None:
+                raise ValueError("RefinerConfig.w_value > 0 needs world-model predictions (not the oracle)")
+            terms["s_value"] = _as_tensor(self.world_model.value(ctx, cand), torch.float32, self.device)
+            total = total + cfg.w_value * terms["s_value"]
+        terms["scores"] = total
+        return terms
+
+    def _predict(self, obs, cand, oracle, ctx):
+        if self.config.selection == "oracle":
+            if oracle is None:
+                raise ValueError("refine: selection='oracle' needs an oracle callable (simulator rollouts)")
+            return _as_tensor(oracle(cand), torch.float32, self.device), None
+        ctx = self.world_model.encode(obs) if ctx is None else ctx
+        return _as_tensor(self.world_model.rollout(ctx, cand), torch.float32, self.device), ctx
+
+    def _finite(self, pred: torch.Tensor) -> torch.Tensor:
+        """``(B,)`` count of candidates with a non-finite prediction; raises unless ``nonfinite="fallback"``."""
+        bad = (~torch.isfinite(pred)).flatten(2).any(-1)  # (B, N)
+        count = bad.sum(1)
+        if bool(bad.any()):
+            total = int(count.sum())
+            where = f"{total} of {bad.numel()} candidates (envs {torch.nonzero(count).flatten().tolist()})"
+            if self.config.nonfinite == "raise":
+                raise ValueError(f"refine: the trajectory predictor returned NaN/inf for {where}; check the world "
+                                 f"model's weights and inputs, or set RefinerConfig(nonfinite='fallback') to execute "
+                                 f"the proposal instead")
+            self.nonfinite_count += total
+            warnings.warn(f"refine: non-finite predictions for {where}; those envs execute their proposal "
+                          f"(count so far: {self.nonfinite_count})", RuntimeWarning, stacklevel=3)
+        return count
+
+    # ------------------------------------------------------------------ refine
     @torch.no_grad()
     def refine(self, obs: Mapping, actions, plan=None, prev_action=None, prev_valid=None,
-               oracle: Callable[[torch.Tensor], torch.Tensor] | None = None) -> RefineResult:
-        """Pick the candidate whose predicted trajectory best matches ``plan``.
+               oracle: Callable[[torch.Tensor], torch.Tensor] | None = None, sampler: ChunkSampler | None = None,
+               remainder=None, remainder_mask=None) -> RefineResult:
+        """Pick, per env, the candidate the configured score and rule prefer.
 
         Args:
-            obs: batched observation dict for the world model (``head_rgb``/``wrist_rgb`` ``(B, Hi, Wi, 3)``
-                uint8, ``state`` ``(B, S)``); numpy or torch.
+            obs: batched observation dict for the world model (its camera views ``(B, Hi, Wi, 3)`` uint8 and
+                ``state`` ``(B, S)``); numpy or torch.
             actions: ``(B, H, A)`` proposed chunks in the env's action space.
-            plan: ``(B, H, 7)`` planned trajectories in ``B_t`` (required unless selection is original/random).
+            plan: ``(B, H, 7)`` planned trajectories in ``B_t`` (required when the score uses the plan).
             prev_action: ``(B, A)`` last executed actions for the smoothness join, or None.
             prev_valid: ``(B,)`` bool, which envs have a previous action (default: all, if prev_action is given).
             oracle: for selection="oracle": ``candidates (B, N, H, A) -> true trajectories (B, N, H, 7)``.
+            sampler: a :class:`~dt_gym.refine.sampler.ChunkSampler` bound to ``obs`` (policy-drawn candidates).
+            remainder: ``(B, R, A)`` the previous chunks' unexecuted actions (coherence), with ``remainder_mask``
+                ``(B, R)`` marking the steps that exist.
 
         Returns:
             a :class:`RefineResult` with every tensor on :attr:`device`.
@@ -196,36 +302,41 @@ class TrajectoryRefiner:
             raise ValueError(f"refine: action bounds have width {low.shape[-1]}, chunks have A={A}")
         if ((actions < low - 1e-5) | (actions > high + 1e-5)).any():
             raise ValueError("refine: actions lie outside the action bounds")
-        cand = make_candidates(actions, cfg.num_candidates, cfg.sigma, cfg.rho, low, high, self.generator)
+
+        def done(idx, cand, terms=None, pred=None, t_pred=0.0, nonfinite=None):
+            chosen = cand[torch.arange(B, device=dev), idx]
+            terms = terms or {}
+            return RefineResult(chosen, idx, cand, terms.get("scores"), terms.get("s_traj"), terms.get("s_smooth"),
+                                pred, {"predict": 1e3 * t_pred, "total": 1e3 * (time.perf_counter() - t0)},
+                                terms.get("s_consensus"), terms.get("s_coherence"), terms.get("s_value"), nonfinite)
+
+        if cfg.selection == "original" or cfg.num_candidates == 1:
+            return done(torch.zeros(B, dtype=torch.long, device=dev), actions[:, None])
+        if plan is not None:
+            plan = check_plan(_as_tensor(plan, torch.float32, dev), B, H, cfg.quat_tolerance)
+        elif cfg.needs_plan:
+            raise ValueError(f"refine: selection={cfg.selection!r} scores plan agreement (lam={cfg.lam}) and needs a "
+                             f"planned trajectory")
+        cand = self._candidates(actions, plan, low, high, sampler)
         N = cand.shape[1]
-        if cfg.selection == "original" or N == 1:
-            idx = torch.zeros(B, dtype=torch.long, device=dev)
-            return RefineResult(actions, idx, cand, None, None, None, None,
-                                {"predict": 0.0, "total": 1e3 * (time.perf_counter() - t0)})
         if cfg.selection == "random":
-            idx = torch.randint(1, N, (B,), generator=self.generator, device=dev)
-            return RefineResult(cand[torch.arange(B, device=dev), idx], idx, cand, None, None, None, None,
-                                {"predict": 0.0, "total": 1e3 * (time.perf_counter() - t0)})
-        if plan is None:
-            raise ValueError(f"refine: selection={cfg.selection!r} needs a planned trajectory")
-        plan = check_plan(_as_tensor(plan, torch.float32, dev), B, H, cfg.quat_tolerance)
-        t1 = time.perf_counter()
-        if cfg.selection == "oracle":
-            if oracle is None:
-                raise ValueError("refine: selection='oracle' needs an oracle callable (simulator rollouts)")
-            pred = _as_tensor(oracle(cand), torch.float32, dev)
-        else:
-            ctx = self.world_model.encode(obs)
-            pred = _as_tensor(self.world_model.rollout(ctx, cand), torch.float32, dev)
-        if pred.shape != (B, N, H, 7):
-            raise ValueError(f"refine: trajectory predictor returned {tuple(pred.shape)}, expected {(B, N, H, 7)}")
-        t_pred = time.perf_counter() - t1
-        s_traj = trajectory_agreement(pred, plan, cfg.rot_weight)
+            return done(torch.randint(1, N, (B,), generator=self.generator, device=dev), cand)
         prev = None if prev_action is None else _as_tensor(prev_action, torch.float32, dev)
         valid = None if prev_valid is None else _as_tensor(prev_valid, torch.bool, dev)
-        s_smooth = smoothness(cand, prev, valid)
-        scores = combined_score(s_traj, s_smooth, cfg.lam, cfg.eta)
-        idx = scores.argmax(dim=1)
-        chosen = cand[torch.arange(B, device=dev), idx]
-        return RefineResult(chosen, idx, cand, scores, s_traj, s_smooth, pred,
-                            {"predict": 1e3 * t_pred, "total": 1e3 * (time.perf_counter() - t0)})
+        rem = None if remainder is None else _as_tensor(remainder, torch.float32, dev)
+        rem_mask = None if remainder_mask is None else _as_tensor(remainder_mask, torch.bool, dev)
+        t_pred, ctx = 0.0, None
+        rounds = cfg.cem_iterations if cfg.source == "cem" else 1
+        for r in range(rounds):
+            t1 = time.perf_counter()
+            pred, ctx = self._predict(obs, cand, oracle, ctx)
+            t_pred += time.perf_counter() - t1
+            if pred.shape != (B, N, H, 7):
+                raise ValueError(f"refine: trajectory predictor returned {tuple(pred.shape)}, expected {(B, N, H, 7)}")
+            nonfinite = self._finite(pred)
+            terms = self._score(cand, torch.nan_to_num(pred), plan, prev, valid, rem, rem_mask, ctx)
+            if r + 1 < rounds:
+                cand = self._cem_round(cand, terms["scores"], actions, low, high)
+        idx = select(terms["scores"], cfg.rule, self.margin, cfg.temperature, self.generator)
+        idx = torch.where(nonfinite > 0, torch.zeros_like(idx), idx)  # an unreliable prediction: keep the proposal
+        return done(idx, cand, terms, pred, t_pred, nonfinite)

@@ -1,4 +1,5 @@
-"""Candidate scores: planned-vs-predicted trajectory agreement and action smoothness.
+"""Candidate scores (all ``(B, N)``, higher is better): the paper's plan agreement and smoothness, and dt_gym's
+world-model consensus and chunk coherence (the value score is the world model's own head).
 
 The paper's refinement objective (Eq. refinement_objective) is
 
@@ -15,6 +16,15 @@ where ``p~, q~`` is the world model's predicted trajectory of candidate ``a``, `
 (default 0.1 m/rad: a 10-degree error weighs like 17 mm), and ``a_prev`` is the last executed action (the join
 with the previous chunk; the first term is dropped when there is none). Actions are in the env's normalized
 units. S_traj is in metres.
+
+dt_gym adds two scores for candidate sets drawn from the policy itself:
+
+    S_consensus(a_i) = -(1/(N-1)) * sum_{j != i} d(tau~(a_i), tau~(a_j))        (medoid of the predictions)
+    S_coherence(a)   = -(1/R) * sum_{h<R} ||a_h - r_h||_2^2                       (BID-style backward coherence)
+
+with ``d`` the same per-waypoint distance as ``S_traj`` and ``r`` the previous chunk's ``R`` unexecuted actions.
+The consensus candidate is the one whose predicted outcome the others agree with most: with policy samples it
+picks the policy's typical behaviour as the world model sees it, not a sample's noise.
 """
 
 from __future__ import annotations
@@ -23,7 +33,48 @@ import torch
 
 from dt_gym.geometry_torch import quat_angle, quat_normalize
 
-__all__ = ["trajectory_agreement", "smoothness", "combined_score"]
+__all__ = ["trajectory_agreement", "trajectory_distance", "smoothness", "consensus", "coherence", "combined_score"]
+
+
+def trajectory_distance(a: torch.Tensor, b: torch.Tensor, rot_weight: float = 0.1,
+                        steps: int = 0) -> torch.Tensor:
+    """Mean per-waypoint ``||p_a - p_b|| + w_rot * angle(q_a, q_b)`` over the last two axes ``(..., H, 7)``
+    (broadcasting), restricted to the first ``steps`` waypoints when ``steps > 0``."""
+    if steps:
+        a, b = a[..., :steps, :], b[..., :steps, :]
+    pos = (a[..., :3] - b[..., :3]).norm(dim=-1)
+    rot = quat_angle(quat_normalize(a[..., 3:]), quat_normalize(b[..., 3:]))
+    return (pos + rot_weight * rot).mean(-1)
+
+
+def consensus(predicted: torch.Tensor, rot_weight: float = 0.1, steps: int = 0) -> torch.Tensor:
+    """``S_consensus``: ``(B, N, H, 7)`` predictions -> ``(B, N)`` minus the mean distance of each prediction to
+    the others (metres, <= 0; the medoid scores highest). ``N = 1`` gives zeros."""
+    if predicted.dim() != 4 or predicted.shape[-1] != 7:
+        raise ValueError(f"consensus: predicted must be (B, N, H, 7), got {tuple(predicted.shape)}")
+    N = predicted.shape[1]
+    if N < 2:
+        return predicted.new_zeros(predicted.shape[:2])
+    d = trajectory_distance(predicted[:, :, None], predicted[:, None, :], rot_weight, steps)  # (B, N, N)
+    return -d.sum(-1) / (N - 1)
+
+
+def coherence(candidates: torch.Tensor, remainder: torch.Tensor | None, mask: torch.Tensor | None = None
+              ) -> torch.Tensor:
+    """``S_coherence``: ``(B, N, H, A)`` candidates vs the previous chunks' unexecuted actions ``(B, R, A)`` ->
+    ``(B, N)`` (<= 0), the mean over the ``R`` aligned steps (step ``h`` of the remainder is step ``h`` of the new
+    chunk). ``mask`` ``(B, R)`` marks the remainder steps that exist; envs without any score 0."""
+    if candidates.dim() != 4:
+        raise ValueError(f"coherence: candidates must be (B, N, H, A), got {tuple(candidates.shape)}")
+    if remainder is None or remainder.shape[1] == 0:
+        return candidates.new_zeros(candidates.shape[:2])
+    B, R, A = remainder.shape
+    if B != candidates.shape[0] or A != candidates.shape[-1] or R > candidates.shape[2]:
+        raise ValueError(f"coherence: remainder must be (B={candidates.shape[0]}, R <= {candidates.shape[2]}, "
+                         f"A={candidates.shape[-1]}), got {tuple(remainder.shape)}")
+    m = torch.ones(B, R, dtype=candidates.dtype, device=candidates.device) if mask is None else mask.to(candidates)
+    sq = (candidates[:, :, :R] - remainder[:, None]).pow(2).sum(-1)  # (B, N, R)
+    return -(sq * m[:, None]).sum(-1) / m.sum(-1, keepdim=True).clamp_min(1.0)
 
 
 def trajectory_agreement(predicted: torch.Tensor, planned: torch.Tensor, rot_weight: float = 0.1,

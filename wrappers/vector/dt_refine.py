@@ -10,6 +10,7 @@ import torch
 
 from dt_gym.refine import RefinerConfig, TrajectoryRefiner
 from dt_gym.refine.context import RefinementContext
+from dt_gym.refine.sampler import CallableSampler
 from dt_gym.wrappers.dt_refine import (
     TRAJ_BOUND,
     check_world_model_fits,
@@ -51,7 +52,7 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
 
     def __init__(self, env: gym.vector.VectorEnv, world_model=None, planner=None,
                  config: RefinerConfig | None = None, obs_adapter: Callable[[dict], dict] | None = None,
-                 device: str | torch.device | None = None):
+                 device: str | torch.device | None = None, sampler: Callable[[dict, int], np.ndarray] | None = None):
         super().__init__(env)
         space = env.single_action_space
         if not isinstance(space, gym.spaces.Box) or len(space.shape) != 2:
@@ -67,6 +68,10 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
         self.world_model = world_model
         self.planner = resolve_planner(planner, env_emb or getattr(world_model, "embodiment", None), self.horizon)
         self.obs_adapter = obs_adapter
+        if self.config.needs_sampler and sampler is None:
+            raise ValueError(f"vector DTRefineWrapper: RefinerConfig(source={self.config.source!r}) needs "
+                             f"sampler=fn(obs, n) -> (n, H, A) (called per sub-env with its observation)")
+        self.sampler = sampler
         self.refiner = TrajectoryRefiner(world_model, self.config, space.low[0], space.high[0], device=device)
         oracle = None
         if self.config.selection == "oracle":
@@ -85,6 +90,7 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
                 "trajectory": gym.spaces.Box(-TRAJ_BOUND, TRAJ_BOUND, (n, self.horizon, 7), np.float32)})
         self._obs = None
         self._diag: dict = {}
+        self._last_chunks: torch.Tensor | None = None  # (n, H, A) the refined chunks sent to the sub-envs
 
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
@@ -108,8 +114,13 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
             plan = self.planner(obs_b, chunk_t)
         plan_t = None if plan is None else torch.as_tensor(np.asarray(plan) if not torch.is_tensor(plan) else plan,
                                                            dtype=torch.float32)
-        res = self.context.refine(obs_b, chunk_t, plan_t, range(n))
+        sampler = None
+        if self.sampler is not None:
+            rows = [{k: v[i] for k, v in self._obs.items()} for i in range(n)]
+            sampler = CallableSampler(self.sampler, rows, self.refiner.device)
+        res = self.context.refine(obs_b, chunk_t, plan_t, range(n), sampler)
         self._diag = res.diagnostics(plan=plan_t, proposal=chunk_t)
+        self._last_chunks = res.actions
         return res.actions.cpu().numpy().astype(self.env.single_action_space.dtype)
 
     def step(self, actions):
@@ -124,5 +135,8 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
             acts = list(chunk_info["actions"])
             has = np.array([a is not None and len(a) > 0 for a in acts])
             last = np.stack([np.asarray(a)[-1] if h else np.zeros(self.action_dim) for a, h in zip(acts, has)])
-            self.context.record_executed(range(len(acts)), last, valid=has & ~np.logical_or(term, trunc))
+            going_on = has & ~np.logical_or(term, trunc)
+            self.context.record_executed(range(len(acts)), last, valid=going_on)
+            steps = [len(a) if h else 0 for a, h in zip(acts, has)]
+            self.context.record_chunk(range(len(acts)), self._last_chunks, steps, valid=going_on)
         return obs, rew, term, trunc, info

@@ -1,0 +1,132 @@
+"""``RefinerConfig``: every refinement setting in one validated dataclass (the CLI's flags are generated from it).
+
+A refinement is search -> predict -> score -> accept:
+
+* **search** (``source``): the proposal plus ``N - 1`` candidates from ``"perturb"`` (the paper's AR(1) noise,
+  optionally masked per action channel and scaled by the policy's own sample spread), ``"policy"`` (fresh samples
+  of the policy itself), ``"renoise"`` (the proposal re-noised to flow time ``renoise_time`` and re-integrated: a
+  local search on the policy's own manifold) or ``"cem"`` (a few cross-entropy rounds that move the chunk toward a
+  higher score inside a trust region around the proposal);
+* **predict**: one batched world-model call for all candidates;
+* **score**: ``lam * S_plan + (1 - lam) * eta * S_smooth + w_consensus * S_consensus + w_coherence * S_coherence
+  + w_value * S_value`` (:mod:`dt_gym.refine.score`; the paper's objective is the first two terms);
+* **accept** (``rule``): ``"argmax"`` (the paper's), ``"margin"`` (leave the proposal only when the winner beats
+  it by more than ``margin``) or ``"softmax"``.
+
+``RefinerConfig.paper()`` is the paper's rule (perturb, plan + smooth, argmax, N = 30, sigma 0.05, rho 0.9,
+lambda 0.5, eta 1e-3); the dataclass defaults are the same until a measured default replaces them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import asdict, dataclass
+
+__all__ = ["RefinerConfig", "SELECTIONS", "SOURCES", "RULES"]
+
+SELECTIONS = ("world_model", "original", "random", "oracle")
+SOURCES = ("perturb", "policy", "renoise", "cem")
+RULES = ("argmax", "margin", "softmax")
+NONFINITE = ("raise", "fallback")
+
+
+@dataclass
+class RefinerConfig:
+    selection: str = "world_model"  # who scores: world_model | original (no refinement) | random | oracle
+    source: str = "perturb"  # candidates besides the proposal: perturb | policy | renoise | cem
+    num_candidates: int = 30  # N, including the unperturbed proposal (paper: 30)
+    sigma: float = 0.05  # marginal std of the AR(1) perturbations, normalized action units (paper: 0.05)
+    rho: float = 0.9  # lag-one correlation of the perturbations along the horizon (paper: 0.9)
+    perturb_dims: tuple[int, ...] = ()  # action channels perturb / cem may change (empty: all)
+    sigma_from_samples: int = 0  # > 1: sigma times the per-step, per-channel std of this many policy samples
+    renoise_time: float = 0.5  # flow time the proposal is re-noised to for source=renoise (1: a fresh sample)
+    sample_steps: int = 0  # Euler steps of the extra policy samples (0: the policy's own K)
+    cem_iterations: int = 3  # rounds of source=cem (each one world-model call)
+    cem_elites: int = 5  # candidates each cem round refits its mean and std to
+    trust_region: float = 0.2  # cem candidates stay within this of the proposal per channel (normalized units)
+    lam: float = 0.5  # lambda: weight of plan agreement vs smoothness (paper: 0.5)
+    eta: float = 1e-3  # eta: scale of the smoothness term (paper: 1e-3)
+    w_consensus: float = 0.0  # weight of world-model consensus (-mean distance to the other predictions)
+    w_coherence: float = 0.0  # weight of agreement with the previous chunk's unexecuted remainder
+    w_value: float = 0.0  # weight of the world model's success-to-go estimate (needs a value head)
+    rot_weight: float = 0.1  # metres per radian of orientation error inside trajectory distances
+    score_steps: int = 0  # score only the first this many waypoints / actions (0: all H)
+    rule: str = "argmax"  # accept: argmax (paper) | margin | softmax
+    margin: float = -1.0  # rule=margin: score gain needed to leave the proposal (< 0: the world model's error)
+    temperature: float = 0.005  # rule=softmax: temperature in score units
+    nonfinite: str = "raise"  # non-finite predictions: raise | fallback (execute the proposal, warn, count)
+    seed: int | None = 0  # seed of the candidate / softmax generator (None: nondeterministic)
+    quat_tolerance: float = 0.1  # plan quaternions with | |q| - 1 | <= tol are normalized, others rejected
+
+    def __post_init__(self):
+        self.perturb_dims = tuple(int(d) for d in self.perturb_dims)
+        for name, allowed in (("selection", SELECTIONS), ("source", SOURCES), ("rule", RULES),
+                              ("nonfinite", NONFINITE)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"RefinerConfig.{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        for name in ("num_candidates", "cem_iterations", "cem_elites"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"RefinerConfig.{name} must be an int >= 1, got {v!r}")
+        for name in ("sigma_from_samples", "sample_steps", "score_steps"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"RefinerConfig.{name} must be an int >= 0, got {v!r}")
+        if self.sigma < 0 or not 0 <= self.rho < 1:
+            raise ValueError(f"RefinerConfig: need sigma >= 0 and 0 <= rho < 1, got {self.sigma}, {self.rho}")
+        if not 0 <= self.lam <= 1 or self.eta < 0 or self.rot_weight < 0:
+            raise ValueError("RefinerConfig: need 0 <= lam <= 1, eta >= 0, rot_weight >= 0")
+        for name in ("w_consensus", "w_coherence", "w_value", "trust_region"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"RefinerConfig.{name} must be >= 0, got {getattr(self, name)!r}")
+        if not 0 < self.renoise_time <= 1:
+            raise ValueError(f"RefinerConfig.renoise_time must be in (0, 1], got {self.renoise_time}")
+        if not self.temperature > 0:
+            raise ValueError(f"RefinerConfig.temperature must be > 0, got {self.temperature}")
+        if self.sigma_from_samples == 1:
+            raise ValueError("RefinerConfig.sigma_from_samples needs >= 2 samples for a spread (0 disables it)")
+        if self.selection == "random" and self.num_candidates < 2:
+            raise ValueError("RefinerConfig: selection='random' needs num_candidates >= 2")
+        if self.source == "cem" and self.cem_elites >= self.num_candidates:
+            raise ValueError(f"RefinerConfig: cem_elites ({self.cem_elites}) must be < num_candidates "
+                             f"({self.num_candidates})")
+        if any(d < 0 for d in self.perturb_dims):
+            raise ValueError(f"RefinerConfig.perturb_dims must be action channel indices >= 0, got "
+                             f"{self.perturb_dims}")
+
+    @property
+    def needs_sampler(self) -> bool:
+        """Whether refinement draws from the policy itself (a sampler must be bound)."""
+        if self.selection == "original":
+            return False
+        return self.source in ("policy", "renoise") or self.sigma_from_samples > 1
+
+    @property
+    def needs_plan(self) -> bool:
+        """Whether the score compares predictions with a planned trajectory."""
+        return self.selection in ("world_model", "oracle") and self.lam > 0
+
+    def replace(self, **changes) -> RefinerConfig:
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["perturb_dims"] = list(self.perturb_dims)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> RefinerConfig:
+        unknown = sorted(set(d) - {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise ValueError(f"RefinerConfig.from_dict: unknown fields {unknown}")
+        return cls(**d)
+
+    @classmethod
+    def paper(cls, **changes) -> RefinerConfig:
+        """The paper's rule: N = 30 AR(1) perturbations (sigma 0.05, rho 0.9) of the proposal, scored by
+        ``0.5 * S_traj + 0.5 * 1e-3 * S_smooth``, argmax (Sec. "Action Refinement with a Trajectory World
+        Model")."""
+        base = cls(selection="world_model", source="perturb", num_candidates=30, sigma=0.05, rho=0.9, lam=0.5,
+                   eta=1e-3, w_consensus=0.0, w_coherence=0.0, w_value=0.0, score_steps=0, rule="argmax",
+                   perturb_dims=(), sigma_from_samples=0)
+        return base.replace(**changes)
