@@ -201,12 +201,13 @@ class PretrainedModel:
             map_location: device of the returned model.
             **kwargs: passed to the model's constructor (e.g. the policy's ``text_encoder``).
         """
-        _, config, emb = cls._read(directory, embodiment)
+        meta, config, emb = cls._read(directory, embodiment)
         try:
             model = cls._from_checkpoint(config, read_stats(directory), emb, **kwargs)
         except CheckpointError as e:
             raise CheckpointError(f"checkpoint {directory}: {e}") from None
         load_state_dict(directory, model)
+        model.checkpoint_extra = dict(meta.get("extra") or {})  # measurements saved with it (e.g. held-out error)
         return model.to(map_location)
 
     def load_weights(self, directory: str | Path) -> None:

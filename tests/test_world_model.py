@@ -328,3 +328,31 @@ def test_gru_overfits_a_tiny_dataset(data, stats):
         end = float(model.compute_loss(batch)["loss"])
     assert end < 0.1 * start, (start, end)
     assert isinstance(model, GRUWorldModel)
+
+
+def test_value_head_ranks_a_success_above_a_failure_on_a_toy_set(data, stats):
+    """Chunks that push channel 0 forward 'succeed' (in 5 steps), the others fail: after a little training the value
+    head scores an unseen forward chunk above an unseen backward one from the same observation."""
+    torch.manual_seed(0)
+    model = build_world_model(tiny_config("gru", value_head=True, value_weight=5.0), stats).train()
+    batch = {k: torch.as_tensor(v) for k, v in data.items()}
+    forward = batch["actions"][:, :, 0].mean(1) > 0
+    batch["steps_to_success"] = torch.where(forward, 5, -1)
+    assert forward.any() and (~forward).any()
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    for _ in range(120):
+        opt.zero_grad()
+        out = model.compute_loss(batch)
+        out["loss"].backward()
+        opt.step()
+    assert float(out["value_loss"]) < 0.5
+    model.eval()
+    probe = torch.zeros(2, 1, H, ARX_LIFT.action_dim)
+    probe[0, 0, :, 0], probe[1, 0, :, 0] = 0.8, -0.8
+    with torch.no_grad():
+        v = model.value(model.encode(obs_of(data, 1)), probe.reshape(1, 2, H, -1))
+    assert v.shape == (1, 2) and float(v[0, 0]) > float(v[0, 1]) + 0.3
+    with pytest.raises(ValueError, match="steps_to_success"):
+        model.compute_loss({k: v for k, v in batch.items() if k != "steps_to_success"})
+    with pytest.raises(ValueError, match="no value head"):
+        make("gru", stats).value(model.encode(obs_of(data, 1)), probe.reshape(1, 2, H, -1))

@@ -66,7 +66,9 @@ class WindowDataset(Dataset):
 
     Items are dicts: ``head_rgb``, ``wrist_rgb`` ``(Hi, Wi, 3)`` uint8, ``state`` ``(S,)`` float32, ``actions``
     ``(H, A)`` float32, ``trajectory`` ``(H, 7)`` float32 in ``B_t``, ``valid`` ``(H,)`` bool, ``instruction`` str,
-    ``task`` str, ``episode`` int, ``t`` int. The default collate stacks them into ``(B, ...)`` tensors.
+    ``task`` str, ``episode`` int, ``t`` int, ``steps_to_success`` int (actions from ``t`` to the episode's first
+    successful step, -1 if it never succeeds: the value head's target). The default collate stacks them into
+    ``(B, ...)`` tensors.
     """
 
     def __init__(self, episodes: Sequence[Episode], horizon: int = 16, stride: int = 1, pad_end: bool = False,
@@ -76,7 +78,7 @@ class WindowDataset(Dataset):
         if not episodes:
             raise ValueError("WindowDataset: no episodes")
         self.horizon, self.images = horizon, images
-        states, actions, trajs, valid, heads, wrists = [], [], [], [], [], []
+        states, actions, trajs, valid, heads, wrists, to_go = [], [], [], [], [], [], []
         index, self.instructions, self.tasks = [], [], []
         offset = 0
         dims = None
@@ -97,6 +99,9 @@ class WindowDataset(Dataset):
             actions.append(ep.actions[steps].astype(np.float32))
             valid.append(starts[:, None] + np.arange(horizon)[None, :] < T)
             trajs.append(window_trajectories(ep, starts, horizon).astype(np.float32))
+            hits = np.flatnonzero(np.asarray(ep.success, bool))
+            first = int(hits[0]) if hits.size else -1
+            to_go.append(np.where((first >= 0) & (starts <= first), first - starts, -1).astype(np.int64))
             states.append(ep.state.astype(np.float32))
             if images:
                 heads.append(ep.head_rgb)
@@ -112,6 +117,7 @@ class WindowDataset(Dataset):
         self._actions = np.concatenate(actions)
         self._traj = np.concatenate(trajs)
         self._valid = np.concatenate(valid)
+        self._to_go = np.concatenate(to_go)
         self._head = np.concatenate(heads) if images else None
         self._wrist = np.concatenate(wrists) if images else None
         self._episode_slot = {e: k for k, e in enumerate(sorted(set(self.index[:, 0].tolist())))}
@@ -131,6 +137,7 @@ class WindowDataset(Dataset):
             "task": self.tasks[slot],
             "episode": e,
             "t": t,
+            "steps_to_success": int(self._to_go[i]),
         }
         if self.images:
             item["head_rgb"] = torch.from_numpy(self._head[row])

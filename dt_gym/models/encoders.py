@@ -14,6 +14,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from dt_gym.models.precision import FP32GroupNorm
+
 __all__ = ["ImageEncoderConfig", "ImageEncoder", "SpatialSoftmax", "MLP", "images_to_float", "resize_images",
            "image_hw"]
 
@@ -106,7 +108,7 @@ class ImageEncoder(nn.Module):
         layers, c_in = [], 3
         for i, c in enumerate(cfg.channels):
             k = 5 if i == 0 else 3
-            layers += [nn.Conv2d(c_in, c, k, stride=2, padding=k // 2), nn.GroupNorm(_groups(c), c), nn.SiLU()]
+            layers += [nn.Conv2d(c_in, c, k, stride=2, padding=k // 2), FP32GroupNorm(_groups(c), c), nn.SiLU()]
             c_in = c
         self.backbone = nn.Sequential(*layers)
         self.to_token = nn.Linear(c_in, cfg.out_dim)

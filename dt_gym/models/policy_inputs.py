@@ -44,7 +44,8 @@ def to_tensor(x, name: str, device: torch.device | None = None) -> torch.Tensor:
 def _finite(x: torch.Tensor, name: str, shape: str) -> torch.Tensor:
     if not x.dtype.is_floating_point:
         raise ValueError(f"batch[{name!r}] must be floating point {shape}, got {x.dtype}")
-    if not bool(torch.isfinite(x).all()):
+    # a value check is a graph break under torch.compile; compiled training feeds the loop's own checked windows
+    if not torch.compiler.is_compiling() and not bool(torch.isfinite(x).all()):
         raise ValueError(f"batch[{name!r}] {shape} contains NaN or inf")
     return x.float()
 

@@ -201,7 +201,7 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
             if not isinstance(x[s], torch.Tensor) or tuple(x[s].shape) != want:
                 raise ValueError(f"{what}[{s!r}] must be a tensor {want}, got "
                                  f"{tuple(x[s].shape) if isinstance(x[s], torch.Tensor) else type(x[s]).__name__}")
-            if not bool(torch.isfinite(x[s]).all()):
+            if not torch.compiler.is_compiling() and not bool(torch.isfinite(x[s]).all()):
                 raise ValueError(f"{what}[{s!r}] contains NaN or inf")
             out[s] = x[s].to(self.device, torch.float32)
         return out
@@ -251,12 +251,12 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
             time = sample_time_beta(B, generator, cfg.time_beta_alpha, cfg.time_beta_beta, cfg.time_scale,
                                     cfg.time_offset, device=self.device)
         time = torch.as_tensor(time, dtype=torch.float32, device=self.device)
-        if time.shape != (B,) or not bool(((time >= 0) & (time <= 1)).all()):
+        if time.shape != (B,) or (not torch.compiler.is_compiling() and not bool(((time >= 0) & (time <= 1)).all())):
             raise ValueError(f"time must be ({B},) in [0, 1], got shape {tuple(time.shape)}")
         x_t, u_t = interpolate(x, noise, time)
         prefix, pad = self.embed_prefix(inputs)
         h = self.expert(torch.cat([prefix, self.embed_suffix(x_t, time)], 1), self._attention_mask(pad))
-        v = self._heads(h[:, prefix.shape[1]:])
+        v = {k: t.float() for k, t in self._heads(h[:, prefix.shape[1]:]).items()}  # fp32 loss under autocast
         out = {"loss_action": (v["actions"] - u_t["actions"]).pow(2).mean()}
         loss = cfg.lambda_action * out["loss_action"]
         if cfg.trajectory_guidance:

@@ -31,7 +31,8 @@ def _shape(t: torch.Tensor) -> str:
 
 
 def _check_finite(name: str, t: torch.Tensor) -> None:
-    if not bool(torch.isfinite(t).all()):
+    # a value check is a graph break under torch.compile; compiled training feeds the loop's own checked windows
+    if not torch.compiler.is_compiling() and not bool(torch.isfinite(t).all()):
         raise ValueError(f"{name} contains NaN or inf")
 
 

@@ -134,7 +134,7 @@ class TrajectoryRefiner:
         self.config = cfg = config or RefinerConfig()
         if cfg.selection == "world_model" and world_model is None:
             raise ValueError("TrajectoryRefiner: selection='world_model' needs a world model")
-        if cfg.w_value > 0 and cfg.selection == "world_model" and not hasattr(world_model, "value"):
+        if cfg.w_value > 0 and cfg.selection == "world_model" and not getattr(world_model, "has_value_head", False):
             raise ValueError("RefinerConfig.w_value > 0 needs a world model with a value head (train-wm --value-head)")
         if device is None:
             device = getattr(world_model, "device", None) or "cpu"

@@ -23,6 +23,8 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset
 from tqdm.auto import tqdm
 
+from dt_gym.models.precision import PRECISIONS, autocast, check_precision
+
 __all__ = ["TrainConfig", "TrainResult", "train", "seed_everything", "random_shift", "distributed_context",
            "add_train_arguments", "train_config_from_args"]
 
@@ -44,6 +46,9 @@ class TrainConfig:
     num_workers: int = 0  # DataLoader workers (0 is fastest for in-memory windows on 2 cores)
     log_every: int = 20
     threads: int | None = None  # torch intra-op threads; 1 avoids oversubscription when other jobs share the CPU
+    precision: str = "bf16"  # forward-pass precision: bf16 (autocast, fp32 weights and loss) or fp32
+    compile: bool = False  # torch.compile the loss (fuses casts and elementwise ops; compiling takes minutes)
+    save_every: int = 0  # also keep the EMA weights every this many steps in OUT/step_<N>/ (0: only the best)
 
     def __post_init__(self):
         if self.steps < 1 or self.batch_size < 1:
@@ -52,6 +57,9 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.ema_decay must be in [0, 1), got {self.ema_decay}")
         if self.lr <= 0 or self.val_every < 1 or self.image_shift < 0:
             raise ValueError("TrainConfig: lr > 0, val_every >= 1, image_shift >= 0 required")
+        check_precision(self.precision, "TrainConfig.precision")
+        if self.save_every < 0:
+            raise ValueError(f"TrainConfig.save_every must be >= 0, got {self.save_every}")
 
 
 def add_train_arguments(p, steps: int, lr: float, val_every: int, patience: int = 0) -> None:
@@ -68,11 +76,19 @@ def add_train_arguments(p, steps: int, lr: float, val_every: int, patience: int 
                    help="torch CPU threads (use 1 when other jobs share the machine: oversubscription is slow)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--resume", action="store_true", help="continue from OUT/train_state.pt")
+    p.add_argument("--precision", choices=PRECISIONS, default="bf16",
+                   help="forward-pass precision (bf16: autocast with fp32 weights and loss; about 2x faster on CPUs "
+                        "with AMX / AVX-512 BF16, see benchmarks/bench_training.py)")
+    p.add_argument("--compile", action="store_true",
+                   help="torch.compile the loss: faster steps after a few minutes of compiling (long runs only)")
+    p.add_argument("--save-every", type=int, default=0,
+                   help="also keep the EMA weights every this many steps in OUT/step_<N>/ (for a budget curve)")
 
 
 def train_config_from_args(args) -> TrainConfig:
     return TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, val_every=args.val_every,
-                       patience=args.patience, seed=args.seed, threads=args.threads)
+                       patience=args.patience, seed=args.seed, threads=args.threads, precision=args.precision,
+                       save_every=args.save_every, compile=args.compile)
 
 
 @dataclass
@@ -194,13 +210,16 @@ def train(model: nn.Module, train_set: Dataset, val_set: Dataset | None, cfg: Tr
     for p in ema.parameters():
         p.requires_grad_(False)
     wrapped: nn.Module = _LossModule(model)
+    if cfg.compile:
+        wrapped = torch.compile(wrapped)
     if dist_ctx.enabled:
         wrapped = nn.parallel.DistributedDataParallel(wrapped)
     decay, no_decay = [], []
     for name, p in model.named_parameters():
         (no_decay if p.ndim < 2 or "pos" in name or "embed" in name else decay).append(p)
+    # the fused AdamW kernel does the whole update in one pass (measurably cheaper than the per-tensor loop on CPU)
     opt = torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay},
-                             {"params": no_decay, "weight_decay": 0.0}], lr=cfg.lr)
+                             {"params": no_decay, "weight_decay": 0.0}], lr=cfg.lr, fused=True)
     sampler = None
     per_rank = max(1, cfg.batch_size // dist_ctx.world_size)
     if dist_ctx.enabled:
@@ -242,7 +261,8 @@ def train(model: nn.Module, train_set: Dataset, val_set: Dataset | None, cfg: Tr
                         batch[k] = random_shift(batch[k], cfg.image_shift, aug_gen)
             for g in opt.param_groups:
                 g["lr"] = _lr_at(step, cfg)
-            losses = wrapped(_to_device(batch, device))
+            with autocast(cfg.precision, device):
+                losses = wrapped(_to_device(batch, device))
             loss = losses["loss"]
             if not torch.isfinite(loss):
                 raise FloatingPointError(f"train: non-finite loss {float(loss)} at step {step}")
@@ -263,6 +283,8 @@ def train(model: nn.Module, train_set: Dataset, val_set: Dataset | None, cfg: Tr
             bar.update(1)
             if step % cfg.log_every == 0:
                 bar.set_postfix(loss=f"{last_loss:.4f}")
+            if cfg.save_every and step % cfg.save_every == 0 and dist_ctx.is_main:
+                ema.save_pretrained(out / f"step_{step}")  # the budget curve evaluates these snapshots
             if step % cfg.val_every == 0 or step == cfg.steps:
                 val = _validate(ema, val_loader, device) if val_loader is not None else {"loss": last_loss}
                 rec = {"step": step, "train_loss": last_loss, **{f"val_{k}": v for k, v in val.items()},

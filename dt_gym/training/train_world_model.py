@@ -40,6 +40,22 @@ def _fk_rollouts(embodiment, horizon: int, state, actions, chunk: int = 2048):
     return np.concatenate(out)
 
 
+def heldout_xyz_ade(model, dataset, batch_size: int = 256) -> float:
+    """Mean per-waypoint xyz error (m) of ``model``'s predictions of the recorded chunks of ``dataset``."""
+    import torch
+    from torch.utils.data import DataLoader
+
+    total, count = 0.0, 0
+    model.eval()
+    with torch.no_grad():
+        for batch in DataLoader(dataset, batch_size=batch_size):
+            pred = model.predict(batch, batch["actions"])
+            err = (pred[..., :3] - batch["trajectory"][..., :3].to(pred)).norm(dim=-1)
+            valid = batch["valid"].to(err.device)
+            total, count = total + float((err * valid).sum()), count + int(valid.sum())
+    return total / max(count, 1)
+
+
 def train_world_model(data: list[str], out: str | Path, arch: str = "gru", preset: str = "small",
                       train_config: TrainConfig | None = None, val_fraction: float = 0.1,
                       max_episodes: int | None = None, resume: bool = False, device: str = "cpu",
@@ -61,8 +77,18 @@ def train_world_model(data: list[str], out: str | Path, arch: str = "gru", prese
         print(f"world model {arch}/{preset}: {model.num_parameters():,} parameters; "
               f"{len(td.train)} train / {0 if td.val is None else len(td.val)} val windows", file=sys.stderr)
     result = train(model, td.train, td.val, tc, out, resume=resume, device=device, progress=progress)
+    val_ade = None
+    if distributed_context().is_main and td.val is not None:
+        # the refiner's margin rule needs the model's own error: measure the saved (best) weights once, keep it
+        from dt_gym.models.world_models import load_world_model
+
+        best = load_world_model(out, td.embodiment)
+        val_ade = heldout_xyz_ade(best, td.val)
+        best.checkpoint_extra["val_xyz_ade_m"] = round(val_ade, 6)
+        best.save_pretrained(out)
     if distributed_context().is_main:
         summary = {"arch": arch, "preset": preset, "kinematic_prior": cfg.kinematic_prior,
+                   "value_head": cfg.value_head, "val_xyz_ade_m": val_ade,
                    "num_parameters": model.num_parameters(), "data": td.summary(),
                    "train": tc.__dict__, "best_val_loss": result.best_val_loss, "steps": result.steps,
                    "seconds": round(result.seconds, 1), "stopped_early": result.stopped_early}
@@ -76,6 +102,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", default="small", choices=["small", "paper"])
     p.add_argument("--kinematic-prior", action="store_true",
                    help="learn the deviation from the chunk's open-loop FK rollout (a physics prior)")
+    p.add_argument("--value-head", action="store_true",
+                   help="also learn success-to-go from the trials' outcomes (the refiner's value score)")
     p.add_argument("--max-episodes", type=int, default=None, help="use only this many training episodes")
     add_train_arguments(p, steps=4000, lr=1e-3, val_every=500, patience=4)
 
@@ -84,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
     tc = train_config_from_args(args)
     model, result, data = train_world_model(args.data, args.out, args.arch, args.preset, tc, args.val_fraction,
                                             args.max_episodes, args.resume, args.device,
-                                            kinematic_prior=args.kinematic_prior)
+                                            kinematic_prior=args.kinematic_prior, value_head=args.value_head)
     if distributed_context().is_main:
         print(f"saved {args.out}: best val loss {result.best_val_loss:.4f} after {result.steps} steps "
               f"({result.seconds:.0f} s, {data['train_windows']} windows)")

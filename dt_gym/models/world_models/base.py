@@ -34,6 +34,7 @@ from dt_gym.models.encoders import MLP, ImageEncoder
 from dt_gym.models.wm_inputs import check_actions, check_obs, check_trajectory
 from dt_gym.models.world_models.config import ARCHS, WorldModelConfig
 from dt_gym.models.world_models.targets import check_stats, target_to_trajectory, trajectory_to_target
+from dt_gym.models.world_models.value import ValueHead, success_to_go
 from dt_gym.normalize import Normalizer
 
 __all__ = ["CHECKPOINT_KIND", "WorldModelContext", "ObservationEncoder", "TrajectoryWorldModel", "architecture"]
@@ -155,6 +156,8 @@ class TrajectoryWorldModel(nn.Module, PretrainedModel, abc.ABC):
         self.observation = ObservationEncoder(config, emb.state_dim)
         self.register_buffer("_ee_index", torch.tensor(emb.ee_state, dtype=torch.long), persistent=False)
         self._build()
+        self.value_net = ValueHead(config.width, config.horizon, emb.action_dim) if config.value_head else None
+        self.checkpoint_extra: dict = {}  # measurements saved with the weights (train-wm adds val_xyz_ade_m)
 
     @property
     def action_input_dim(self) -> int:
@@ -200,7 +203,7 @@ class TrajectoryWorldModel(nn.Module, PretrainedModel, abc.ABC):
     def _loss(self, context: WorldModelContext, actions_n: torch.Tensor,
               target_n: torch.Tensor) -> dict[str, torch.Tensor]:
         """Supervised regression: MSE on standardized positions + ``1 - <q, q_hat>^2`` on unit quaternions."""
-        pred = self._predict(context, actions_n)
+        pred = self._predict(context, actions_n).float()  # fp32 loss under autocast
         position = (pred[..., :3] - target_n[..., :3]).pow(2).mean()
         q_hat = GT.quat_normalize(self._unstandardize(pred)[..., 3:])
         q = GT.quat_normalize(self._unstandardize(target_n)[..., 3:])
@@ -249,8 +252,23 @@ class TrajectoryWorldModel(nn.Module, PretrainedModel, abc.ABC):
         ctx = context.repeat(N, with_tokens=self.uses_tokens)
         inputs, ref = self._inputs(ctx.state, ctx.ee_pose, a.reshape(B * N, H, A))
         pred_n = self._predict(ctx, inputs, **kwargs)
-        traj = target_to_trajectory(self._unstandardize(pred_n), ref, self._reference_relative())
+        traj = target_to_trajectory(self._unstandardize(pred_n.float()), ref, self._reference_relative())
         return traj.reshape(B, N, H, 7)
+
+    @property
+    def has_value_head(self) -> bool:
+        return self.value_net is not None
+
+    def value(self, context: WorldModelContext, actions) -> torch.Tensor:
+        """Success-to-go estimates in ``[0, 1]`` of all candidates: ``(B, N, H, A)`` -> ``(B, N)``."""
+        if self.value_net is None:
+            raise ValueError("this world model has no value head (train it with --value-head)")
+        a, _ = check_actions(actions, self.config.horizon, self.embodiment.action_dim, batch=context.batch_size,
+                             device=self.device, allow_single=False)
+        B, N = a.shape[:2]
+        vec = context.vector.repeat_interleave(N, dim=0)
+        a_n = self.normalizer.normalize("actions", a.reshape(B * N, *a.shape[2:]))
+        return torch.sigmoid(self.value_net(vec, a_n).float()).reshape(B, N)
 
     def predict(self, obs: dict, actions, **kwargs) -> torch.Tensor:
         """:meth:`encode` + :meth:`rollout`; ``actions`` ``(B, N, H, A)`` -> ``(B, N, H, 7)``, or one chunk per
@@ -284,14 +302,24 @@ class TrajectoryWorldModel(nn.Module, PretrainedModel, abc.ABC):
         traj = check_trajectory(batch["trajectory"], H, batch=B, device=self.device)
         inputs, ref = self._inputs(context.state, context.ee_pose, a[:, 0])
         target = trajectory_to_target(traj, ref, self._reference_relative())
-        return self._loss(context, inputs, self.normalizer.normalize("trajectory", target))
+        out = self._loss(context, inputs, self.normalizer.normalize("trajectory", target))
+        if self.value_net is not None:
+            if "steps_to_success" not in batch:
+                raise ValueError("compute_loss: a value-head world model needs batch['steps_to_success'] (B,)")
+            goal = success_to_go(torch.as_tensor(batch["steps_to_success"], device=self.device),
+                                 self.config.value_discount)
+            v_loss = ValueHead.loss(self.value_net(context.vector, self.normalizer.normalize("actions", a[:, 0])),
+                                    goal)
+            out["loss"] = out["loss"] + self.config.value_weight * v_loss
+            out["value_loss"] = v_loss.detach()
+        return out
 
     def _unstandardize(self, target_n: torch.Tensor) -> torch.Tensor:
         return self.normalizer.unnormalize("trajectory", target_n)
 
     # ------------------------------------------------------------------ checkpoints (dt_gym.checkpoint)
     def _checkpoint_extra(self) -> dict:
-        return {"num_parameters": self.num_parameters()}
+        return {**self.checkpoint_extra, "num_parameters": self.num_parameters()}
 
     @classmethod
     def _from_checkpoint(cls, config: WorldModelConfig, stats: dict, embodiment: Embodiment

@@ -51,6 +51,9 @@ class WorldModelConfig:
     image_size: tuple[int, int] = (96, 96)  # (height, width) of the camera images the model accepts (an int: square)
     relative: bool = True  # predict waypoints as offsets from the current EE pose (see wm_targets)
     kinematic_prior: bool = False  # predict the deviation from the chunk's open-loop FK rollout, also an input
+    value_head: bool = False  # also predict success-to-go (the refiner's value score), trained on the trials
+    value_discount: float = 0.99  # gamma of the success-to-go target gamma ** (steps to success)
+    value_weight: float = 1.0  # weight of the value head's cross-entropy in the training loss
     width: int | None = None  # model width D: context vector, tokens, GRU hidden state
     depth: int | None = None  # GRU layers, or transformer blocks of the attention models
     num_heads: int | None = None  # attention heads (token readout of every arch; transformer blocks)
@@ -107,6 +110,10 @@ class WorldModelConfig:
             raise ValueError("WorldModelConfig.time_beta_alpha and time_beta_beta must be > 0")
         if not isinstance(self.relative, bool):
             raise ValueError(f"WorldModelConfig.relative must be a bool, got {self.relative!r}")
+        if not isinstance(self.value_head, bool):
+            raise ValueError(f"WorldModelConfig.value_head must be a bool, got {self.value_head!r}")
+        if not 0.0 < self.value_discount <= 1.0 or self.value_weight < 0:
+            raise ValueError("WorldModelConfig: need 0 < value_discount <= 1 and value_weight >= 0")
         if not isinstance(self.kinematic_prior, bool):
             raise ValueError(f"WorldModelConfig.kinematic_prior must be a bool, got {self.kinematic_prior!r}")
 

@@ -78,5 +78,5 @@ class DiffusionWorldModel(TrajectoryWorldModel):
         t = sample_time_beta(target_n.shape[0], alpha=c.time_beta_alpha, beta=c.time_beta_beta,
                              device=target_n.device)
         x_t, u_t = interpolate(target_n, torch.randn_like(target_n), t)
-        flow = (self.velocity(context, actions_n, x_t, t) - u_t).pow(2).mean()
+        flow = (self.velocity(context, actions_n, x_t, t).float() - u_t).pow(2).mean()
         return {"loss": flow, "flow_loss": flow.detach()}

@@ -1,0 +1,54 @@
+"""Numeric precision of training and inference: ``"fp32"`` or ``"bf16"`` (autocast), and the pieces that keep bf16
+fast and accurate on CPUs with AMX / AVX-512 BF16.
+
+Measured on this project's Xeon (``benchmarks/bench_training.py``, ``../shared/notes/cpu-training.md``): bf16
+autocast makes matmuls and convolutions 3-5x faster, but PyTorch's CPU flash-attention backward and GroupNorm
+backward are slower in bf16 than in fp32. So under ``"bf16"`` attention runs on the math SDPA backend (plain
+matmuls, which autocast speeds up) and :class:`FP32GroupNorm` normalizes in fp32; weights, optimizer state and
+losses stay fp32 (autocast casts per op), so checkpoints are the same either way.
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import torch
+from torch import nn
+
+__all__ = ["PRECISIONS", "autocast", "FP32GroupNorm", "check_precision"]
+
+PRECISIONS = ("fp32", "bf16")
+
+
+def check_precision(precision: str, what: str = "precision") -> str:
+    if precision not in PRECISIONS:
+        raise ValueError(f"{what} must be one of {PRECISIONS}, got {precision!r}")
+    return precision
+
+
+@contextlib.contextmanager
+def autocast(precision: str, device: torch.device | str = "cpu"):
+    """The forward-pass context of ``precision`` on ``device`` (a no-op for ``"fp32"``)."""
+    check_precision(precision)
+    if precision == "fp32":
+        yield
+        return
+    device = torch.device(device)
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(torch.autocast(device.type, dtype=torch.bfloat16))
+        if device.type == "cpu":  # CPU flash attention's bf16 backward is slower than the math path
+            from torch.nn.attention import SDPBackend, sdpa_kernel
+
+            stack.enter_context(sdpa_kernel([SDPBackend.MATH]))
+        yield
+
+
+class FP32GroupNorm(nn.GroupNorm):
+    """``nn.GroupNorm`` that always normalizes in fp32 (same parameters and state-dict keys): under bf16 autocast
+    the CPU GroupNorm kernels, forward and backward, are several times slower than in fp32."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dtype == torch.float32 and not torch.is_autocast_enabled(x.device.type):
+            return super().forward(x)
+        with torch.autocast(x.device.type, enabled=False):
+            return super().forward(x.float())
