@@ -247,25 +247,38 @@ class DreamTrajectoryPolicy:
         except ValueError as e:
             raise ValueError(f"DreamTrajectoryPolicy: {e}") from None
 
+    def _model_batch(self, obs: dict[str, torch.Tensor], texts: list[str]) -> dict:
+        views = self.embodiment.image_keys
+        batch = {k: resize_images(v, self.config.image_size) if k in views else v for k, v in obs.items()}
+        batch["instruction"] = texts
+        return batch
+
+    def _sampler(self, batch: dict, generator: torch.Generator) -> _PolicySampler:
+        steps = self.refiner_config.sample_steps or self.num_inference_steps
+        return _PolicySampler(self.model, batch, generator, steps)
+
+    def bind_sampler(self, obs: dict, instruction=None) -> _PolicySampler:
+        """This policy as a :class:`~dt_gym.refine.sampler.ChunkSampler` for observation(s) ``obs``: more samples
+        of its chunks (``sample(n)``) or re-samples near given ones (``renoise``), e.g. for diagnostics that
+        compare scorers on one candidate set."""
+        tensors, _ = self._tensors(obs)
+        texts = self._instructions(tensors["state"].shape[0], instruction, obs)
+        return self._sampler(self._model_batch(tensors, texts), self.generator)
+
     @torch.no_grad()
     def _plan(self, obs: dict[str, torch.Tensor], texts: list[str], deterministic: bool,
               env_indices: Sequence[int]) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Sample and refine chunks for a batch of tensors: ``(actions (B, H, A), plan (B, H, 7) | None)``."""
         gen = torch.Generator(device=self.device).manual_seed(self.seed) if deterministic else self.generator
-        views = self.embodiment.image_keys
         t0 = time.perf_counter()
-        batch = {k: resize_images(v, self.config.image_size) if k in views else v for k, v in obs.items()}
-        batch["instruction"] = texts
+        batch = self._model_batch(obs, texts)
         actions, traj = self.model.sample(batch, num_steps=self.num_inference_steps, generator=gen)
         actions = actions.clamp(-1.0, 1.0)
         timing = {"policy_ms": 1e3 * (time.perf_counter() - t0), "world_model_ms": 0.0, "refiner_ms": 0.0}
         self.last_refine = self.last_diagnostics = None
         if self.refiner_config.selection != "original":
             proposal = actions
-            sampler = None
-            if self.refiner_config.needs_sampler:
-                steps = self.refiner_config.sample_steps or self.num_inference_steps
-                sampler = _PolicySampler(self.model, batch, gen, steps)
+            sampler = self._sampler(batch, gen) if self.refiner_config.needs_sampler else None
             res = self.context.refine(self.context.model_observation(obs), actions, traj, env_indices, sampler)
             actions = res.actions
             self.last_refine = res

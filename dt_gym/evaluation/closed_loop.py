@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from dt_gym.config_cli import add_config_arguments, config_from_args
+from dt_gym.evaluation.plan_error import PlanErrorTracker
 from dt_gym.evaluation.stats import format_rate, wilson_interval
 from dt_gym.policy import VARIANTS
 from dt_gym.refine import RefinerConfig
@@ -51,6 +52,7 @@ class VariantResult:
     episodes: list[EpisodeResult] = field(default_factory=list)
     timing_ms: dict = field(default_factory=dict)  # mean per replanning step: policy, world_model, refiner, env
     wall_s: float = 0.0
+    plan_error: dict = field(default_factory=dict)  # executed vs planned EE position per waypoint (PlanErrorTracker)
 
     @property
     def successes(self) -> int:
@@ -63,6 +65,7 @@ class VariantResult:
                 "success_rate": self.successes / max(n, 1), "wilson95": [lo, hi],
                 "mean_steps": float(np.mean([e.steps for e in self.episodes])) if n else None,
                 "timing_ms_per_replan": self.timing_ms, "wall_s": round(self.wall_s, 1),
+                "plan_error": self.plan_error,
                 "per_episode": [e.__dict__ for e in self.episodes]}
 
 
@@ -120,6 +123,8 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
     obs, info = venv.reset(seed=active)
     texts = _instructions(info, num_envs)
     policy.reset(seed=seed)
+    tracker = PlanErrorTracker(policy.config.horizon)
+    anchors = [np.asarray(b) for b in info["base_pose"]]  # base pose at each env's latest observation (B_t)
     episode_start = np.ones(num_envs, bool)
     bar = tqdm(total=episodes, desc=f"{policy.variant} {env_id.split('/')[-1]}", disable=not progress, unit="ep")
     try:
@@ -127,6 +132,8 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
             live = np.array([s is not None for s in active])
             actions, _ = policy.predict(obs, episode_start=episode_start, instruction=texts)
             replanned = [i for i in policy.last_replanned if live[i]]
+            for i in replanned:
+                tracker.start(i, anchors[i], policy.last_plan[i]["trajectory"])
             if replanned:
                 for k in ("policy", "world_model", "refiner"):
                     timing[k].append(policy.last_timing.get(f"{k}_ms", 0.0))
@@ -135,6 +142,9 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
             obs, _, term, trunc, info = venv.step(actions)
             timing["env"].append(1e3 * (time.perf_counter() - t0))
             steps[live] += 1
+            for i in np.flatnonzero(live):
+                tracker.step(i, info["ee_pose_base"][i], info["base_pose"][i])
+            anchors = [np.asarray(b) for b in info["base_pose"]]
             if recorder is not None and live[0]:
                 recorder.step({k: v[0] for k, v in obs.items()}, _env_info(info, 0), policy,
                               replanned=0 in replanned, done=bool(term[0] or trunc[0]))
@@ -147,6 +157,7 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
                 bar.set_postfix(success=f"{result.successes}/{len(result.episodes)}")
                 active[i] = next(next_seed, None)
                 steps[i] = replans[i] = 0
+                tracker.stop(i)
             if done.any():
                 mask = np.array([d and a is not None for d, a in zip(done, active)])
                 if mask.any():
@@ -154,6 +165,7 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
                                             options={"reset_mask": mask})
                     for i in np.flatnonzero(mask):
                         texts[i] = str(rinfo["instruction"][i])
+                        anchors[i] = np.asarray(rinfo["base_pose"][i])
                     episode_start = mask
     finally:
         bar.close()
@@ -163,6 +175,7 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
     result.timing_ms = {k: float(np.mean(v)) if v else 0.0 for k, v in timing.items() if k != "env"}
     result.timing_ms["env_per_chunk"] = float(np.mean(timing["env"])) * policy.execute if timing["env"] else 0.0
     result.episodes.sort(key=lambda e: e.seed)
+    result.plan_error = tracker.summary()
     return result
 
 
@@ -248,7 +261,10 @@ def run(args: argparse.Namespace) -> int:
             if rec is not None:
                 rec.close()
             results.append(r.to_dict())
-            print(f"{env_id} {v}: {format_rate(r.successes, len(r.episodes))}  timing/replan {r.timing_ms}")
+            pe = r.plan_error
+            plan_note = "" if not pe.get("count") else (f"; executed vs plan {pe['mean_mm']:.1f} mm (per waypoint: "
+                                                        f"{', '.join(f'{x:.0f}' for x in pe['per_waypoint_mm'])})")
+            print(f"{env_id} {v}: {format_rate(r.successes, len(r.episodes))}  timing/replan {r.timing_ms}{plan_note}")
             (out / "results.json").write_text(json.dumps({"results": results, "args": vars(args),
                                                           "refiner": refiner.to_dict()}, indent=1, default=str))
     md = ablation_markdown(results)

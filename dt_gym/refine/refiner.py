@@ -167,6 +167,16 @@ class TrajectoryRefiner:
         self.generator.manual_seed(self.config.seed if seed is None else seed)
 
     # ------------------------------------------------------------------ search
+    @torch.no_grad()
+    def candidates(self, actions, plan=None, sampler: ChunkSampler | None = None) -> torch.Tensor:
+        """The search set ``(B, N, H, A)`` this config draws around ``(B, H, A)`` proposals (candidate 0 first)."""
+        actions = _as_tensor(actions, torch.float32, self.device)
+        A = actions.shape[-1]
+        low = self.low.expand(A) if self.low.dim() == 0 else self.low
+        high = self.high.expand(A) if self.high.dim() == 0 else self.high
+        plan = None if plan is None else _as_tensor(plan, torch.float32, self.device)
+        return self._candidates(actions, plan, low, high, sampler)
+
     def _clip(self, chunks: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
         return torch.maximum(torch.minimum(chunks, high), low)
 
@@ -270,7 +280,7 @@ class TrajectoryRefiner:
     @torch.no_grad()
     def refine(self, obs: Mapping, actions, plan=None, prev_action=None, prev_valid=None,
                oracle: Callable[[torch.Tensor], torch.Tensor] | None = None, sampler: ChunkSampler | None = None,
-               remainder=None, remainder_mask=None) -> RefineResult:
+               remainder=None, remainder_mask=None, candidates=None) -> RefineResult:
         """Pick, per env, the candidate the configured score and rule prefer.
 
         Args:
@@ -284,6 +294,8 @@ class TrajectoryRefiner:
             sampler: a :class:`~dt_gym.refine.sampler.ChunkSampler` bound to ``obs`` (policy-drawn candidates).
             remainder: ``(B, R, A)`` the previous chunks' unexecuted actions (coherence), with ``remainder_mask``
                 ``(B, R)`` marking the steps that exist.
+            candidates: ``(B, N, H, A)`` a search set to score instead of drawing one (candidate 0 must be
+                ``actions``), e.g. to compare several scorers on the same candidates (:meth:`candidates`).
 
         Returns:
             a :class:`RefineResult` with every tensor on :attr:`device`.
@@ -317,7 +329,14 @@ class TrajectoryRefiner:
         elif cfg.needs_plan:
             raise ValueError(f"refine: selection={cfg.selection!r} scores plan agreement (lam={cfg.lam}) and needs a "
                              f"planned trajectory")
-        cand = self._candidates(actions, plan, low, high, sampler)
+        if candidates is None:
+            cand = self._candidates(actions, plan, low, high, sampler)
+        else:
+            cand = _as_tensor(candidates, torch.float32, dev)
+            if cand.dim() != 4 or cand.shape[0] != B or cand.shape[2:] != (H, A) or not torch.equal(cand[:, 0],
+                                                                                                       actions):
+                raise ValueError(f"refine: candidates must be (B={B}, N, {H}, {A}) with the proposal first, got "
+                                 f"{tuple(cand.shape)}")
         N = cand.shape[1]
         if cfg.selection == "random":
             return done(torch.randint(1, N, (B,), generator=self.generator, device=dev), cand)

@@ -212,6 +212,11 @@ class ArxLiftEnv(gym.Env):
         }
 
     # ------------------------------------------------------------------ snapshots and experts
+    def observation(self) -> dict:
+        """The observation of the current state, as ``reset`` / ``step`` return it (e.g. after ``restore_state``)."""
+        self._require_open()
+        return self._obs()
+
     def base_pose(self) -> np.ndarray:
         """``(3,)`` odometry estimate ``(x, y, yaw)`` of the current state (what ``info["base_pose"]`` reports):
         the anchor ``B_t`` of a chunk started now."""
