@@ -27,10 +27,9 @@ own output, like SB3's ``predict``). ``deterministic`` draws the flow-matching n
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -41,16 +40,25 @@ from dt_gym.instructions import INSTRUCTION_KEY, decode_instruction
 from dt_gym.models.encoders import resize_images
 from dt_gym.refine import RefinerConfig, TrajectoryRefiner
 from dt_gym.refine.context import RefinementContext, batch_observation
+from dt_gym.refine.presets import SCORERS, preset, scorer_config
 
 __all__ = ["DreamTrajectoryPolicy", "VARIANTS"]
 
-# variant -> (bundle component holding the policy, the refiner's selection)
-VARIANTS: dict[str, tuple[str, str]] = {
-    "action_only": ("policy_action_only", "original"),
-    "traj": ("policy_traj", "original"),
-    "dt": ("policy_traj", "world_model"),
-    "random": ("policy_traj", "random"),
-    "oracle": ("policy_traj", "oracle"),
+def _scored(name: str):
+    return lambda base: scorer_config(name, base)
+
+
+# variant -> (bundle component holding the policy, the refinement it runs given the base RefinerConfig)
+VARIANTS: dict[str, tuple[str, Callable[[RefinerConfig], RefinerConfig]]] = {
+    "action_only": ("policy_action_only", lambda base: base.replace(selection="original")),
+    "traj": ("policy_traj", lambda base: base.replace(selection="original")),
+    "dt": ("policy_traj", lambda base: base.replace(selection="world_model")),  # the base refiner (dt_gym's default)
+    "dt_paper": ("policy_traj", lambda base: RefinerConfig.paper(seed=base.seed)),  # the paper's rule
+    "random": ("policy_traj", lambda base: base.replace(selection="random")),  # a random candidate of base's source
+    "oracle": ("policy_traj", lambda base: base.replace(selection="oracle")),  # base's candidates, true rollouts
+    **{f"random_{src}": ("policy_traj", lambda base, src=src: preset(f"random_{src}", seed=base.seed))
+       for src in ("perturb", "policy", "renoise")},
+    **{f"score_{name}": ("policy_traj", _scored(name)) for name in SCORERS},  # base's candidates, one score
 }
 
 
@@ -147,6 +155,7 @@ class DreamTrajectoryPolicy:
         self.last_replanned: tuple[int, ...] = ()  # env indices that replanned in the latest predict()
         self.last_refine = None  # the latest RefineResult (tensors on self.device), None without refinement
         self.last_diagnostics: dict | None = None  # its numpy diagnostics (dt_gym.refine.refiner.DIAGNOSTIC_KEYS)
+        self.variant_name: str | None = None  # set by from_bundle
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -168,21 +177,29 @@ class DreamTrajectoryPolicy:
                     refiner: RefinerConfig | None = None, seed: int = 0, **kwargs) -> DreamTrajectoryPolicy:
         """One ablation variant (:data:`VARIANTS`) from a checkpoint bundle (default: the shipped one).
 
-        ``refiner`` sets the refinement (N, sigma, ...; default :class:`RefinerConfig` with ``seed=seed``); its
-        ``selection`` is the variant's. Other keyword arguments go to the constructor (``execute``, ``oracle``...).
+        ``refiner`` is the base refinement (default :class:`RefinerConfig` with ``seed=seed``, dt_gym's default);
+        each variant derives its own from it (``traj``: none, ``dt_paper``: the paper's rule, ``score_consensus``:
+        the base's candidates scored by consensus alone, ...). Other keyword arguments go to the constructor
+        (``execute``, ``oracle``, ``device``...).
         """
         if variant not in VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; choose from {tuple(VARIANTS)}")
         if bundle is None or not isinstance(bundle, CheckpointBundle):
             bundle = resolve_bundle() if bundle is None else read_bundle(bundle) or CheckpointBundle(Path(bundle))
-        component, selection = VARIANTS[variant]
-        rc = dataclasses.replace(refiner or RefinerConfig(seed=seed), selection=selection)
+        component, make = VARIANTS[variant]
+        rc = make(refiner or RefinerConfig(seed=seed))
         what = f"variant {variant!r}"
-        wm_dir = bundle.require("world_model", what) if selection == "world_model" else None
-        return cls.from_pretrained(bundle.require(component, what), wm_dir, refiner=rc, seed=seed, **kwargs)
+        needs_wm = rc.selection == "world_model"
+        wm_dir = bundle.require("world_model", what) if needs_wm else None
+        policy = cls.from_pretrained(bundle.require(component, what), wm_dir, refiner=rc, seed=seed, **kwargs)
+        policy.variant_name = variant
+        return policy
 
     @property
     def variant(self) -> str:
+        """The :data:`VARIANTS` name this policy was built as (``from_bundle``), else the one its setup matches."""
+        if self.variant_name is not None:
+            return self.variant_name
         if not self.config.trajectory_guidance:
             return "action_only"
         return "traj" if self.refiner_config.selection == "original" else (

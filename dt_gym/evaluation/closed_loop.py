@@ -32,8 +32,14 @@ VARIANT_LABELS = {
     "action_only": "DT w/o trajectory guidance (action-only)",
     "traj": "DT w/o refiner (trajectory-guided)",
     "dt": "DT (trajectory-guided + world-model refiner)",
-    "random": "traj + random candidate (noise-injection control)",
+    "dt_paper": "DT, the paper's refiner (AR(1) perturbations, plan agreement, argmax)",
+    "random": "traj + random candidate of the default's source",
     "oracle": "traj + oracle selection (true simulator rollouts)",
+    "random_perturb": "traj + random AR(1)-perturbed candidate",
+    "random_policy": "traj + random policy sample",
+    "random_renoise": "traj + random re-noised chunk",
+    **{f"score_{n}": f"traj + default candidates, {n} score alone" for n in
+       ("paper", "plan", "smooth", "consensus", "coherence", "value")},
 }
 
 
