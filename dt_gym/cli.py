@@ -9,15 +9,33 @@
     dt-gym demo          DT with the shipped checkpoints on an ARX LIFT task: table, video, trajectory plot
     dt-gym reproduce     regenerate the shipped checkpoints from scratch
     dt-gym envs          list the registered environment ids
+
+A user error (a bad flag, a missing or damaged file, an unknown env id) prints one line,
+``dt-gym CMD: error: ...``, and exits with 2; ``dt-gym --debug CMD ...`` (or ``DT_GYM_DEBUG=1``) shows the
+traceback instead. Ctrl-C prints one line and exits with 130. The error types are listed in docs/errors.md.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
-__all__ = ["main", "build_parser"]
+from dt_gym.cli_args import UsageError
+from dt_gym.data.episode import DataFormatError
+from dt_gym.embodiment import EmbodimentMismatchError
+from dt_gym.envs.errors import EnvError
+
+__all__ = ["main", "build_parser", "USER_ERRORS"]
+
+# What a user can cause, one type per layer, each naming the file / field / value and the fix: UsageError (flags),
+# DataFormatError (episode files), CheckpointError (checkpoint directories; a ValueError, defined in
+# dt_gym.checkpoint, which imports torch), EnvError (env ids, kwargs, backends), EmbodimentMismatchError (a model
+# or dataset made for another robot); ValueError is the library's bad-input convention, and the OSError subclasses
+# are paths. Anything else is a bug and keeps its traceback.
+USER_ERRORS = (UsageError, DataFormatError, EnvError, EmbodimentMismatchError, ValueError, FileNotFoundError,
+               FileExistsError, IsADirectoryError, NotADirectoryError, PermissionError)
 
 # subcommand -> (module with add_arguments(parser) and run(args), one-line help)
 COMMANDS = {
@@ -33,9 +51,18 @@ COMMANDS = {
 }
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a bad flag is one line: the usage block of a command with 30 flags buries the error."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The full parser; only ``command``'s module is imported (each subcommand's module loads on use)."""
-    parser = argparse.ArgumentParser(prog="dt-gym", description="DreamTrajectory for Gymnasium")
+    parser = _Parser(prog="dt-gym", description="DreamTrajectory for Gymnasium")
+    parser.add_argument("--debug", action="store_true",
+                        help="show the full traceback of an error instead of one line (also: DT_GYM_DEBUG=1)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
@@ -49,16 +76,27 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     command = next((a for a in argv if not a.startswith("-")), None)
     args = build_parser(command if command in COMMANDS else None).parse_args(argv)
+    debug = args.debug or bool(os.environ.get("DT_GYM_DEBUG"))
     try:
         return int(importlib.import_module(args._module).run(args) or 0)
-    except (ValueError, FileNotFoundError, FileExistsError, KeyError, TypeError) as e:
-        # user errors get one clear line, not a traceback; DT_GYM_DEBUG=1 shows the traceback
-        import os
-
-        if os.environ.get("DT_GYM_DEBUG"):
+    except USER_ERRORS as e:
+        if debug:
             raise
-        print(f"dt-gym {args.command}: error: {e}", file=sys.stderr)
+        print(f"dt-gym {args.command}: error: {_first_line(e)}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as e:
+        if debug:
+            raise
+        # a command that knows what Ctrl-C left behind says so (collect: how many episodes the file holds)
+        print(str(e) or f"dt-gym {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+def _first_line(error: BaseException) -> str:
+    """The message's first line; longer messages (an install recipe) are for --debug."""
+    lines = str(error).strip().splitlines() or [type(error).__name__]
+    more = f" ({len(lines) - 1} more lines: rerun with dt-gym --debug)" if len(lines) > 1 else ""
+    return lines[0] + more
 
 
 if __name__ == "__main__":

@@ -25,9 +25,10 @@ def test_help_lists_every_command(capsys):
 
 
 def test_user_errors_are_one_clear_line(tmp_path, capsys):
-    assert main(["collect", "--env", "dt_gym/ArxLift-OpenDrawer-v0", "--episodes", "1", "--out",
-                 str(tmp_path / "x.h5"), "--env-kwargs", "{not json"]) == 2
-    assert "--env-kwargs is not valid JSON" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:  # a bad flag value fails while parsing, before any work
+        main(["collect", "--env", "dt_gym/ArxLift-OpenDrawer-v0", "--episodes", "1", "--out",
+              str(tmp_path / "x.h5"), "--env-kwargs", "{not json"])
+    assert exit_.value.code == 2 and "argument --env-kwargs: is not valid JSON" in capsys.readouterr().err
     assert main(["train-wm", "--data", str(tmp_path / "missing.h5"), "--out", str(tmp_path / "wm")]) == 2
     assert "missing.h5" in capsys.readouterr().err
     assert main(["eval", "--env", "dt_gym/ArxLift-OpenDrawer-v0", "--variants", "best"]) == 2

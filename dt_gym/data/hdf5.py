@@ -16,12 +16,16 @@ Layout (``T`` actions, ``T + 1`` observations)::
                 "instruction", "task", ...}]}
 
 Files recorded in MS-HAB's own layout (``traj_<i>/obs/agent/...``) are read through
-:mod:`dt_gym.data.mshab_format` by :func:`open_episodes`.
+:mod:`dt_gym.data.mshab_format` by :func:`open_episodes`. Every dataset is written with HDF5's Fletcher-32
+checksum, so a flipped byte anywhere in the data fails the read instead of returning wrong numbers; every read
+goes through :mod:`dt_gym.data.h5read`, so a damaged file raises :class:`DataFormatError` naming the file, the
+episode group and the dataset.
 """
 
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -29,8 +33,11 @@ import h5py
 import numpy as np
 
 from dt_gym.data.episode import DataFormatError, Episode
+from dt_gym.data.h5read import episode_keys, group, has, open_h5, read_array, read_attr, read_json_attr
+from dt_gym.embodiment import EMBODIMENTS, Embodiment, get_embodiment
 
-__all__ = ["FORMAT", "SCHEMA_VERSION", "EpisodeWriter", "EpisodeFile", "open_episodes", "sidecar_path"]
+__all__ = ["FORMAT", "SCHEMA_VERSION", "EpisodeWriter", "EpisodeFile", "open_episodes", "sidecar_path",
+           "check_output_file", "file_layout", "file_embodiment"]
 
 FORMAT = "dt_gym.episodes"
 SCHEMA_VERSION = 1
@@ -41,6 +48,29 @@ _POSE_ARRAYS = ("ee_pose_base", "base_pose")
 
 def sidecar_path(path: str | Path) -> Path:
     return Path(path).with_suffix(".json")
+
+
+def check_output_file(path: str | Path, overwrite: bool = False) -> Path:
+    """Check that an episode file can be written at ``path`` (an existing file only with ``overwrite``), before
+    any work: ``FileExistsError``, ``IsADirectoryError``, ``NotADirectoryError`` or ``PermissionError`` naming it."""
+    path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path} is a directory; give the path of the .h5 file to write")
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path} exists; pass overwrite=True (--overwrite) to replace it")
+    parent = path.parent
+    while not parent.exists():  # the writer creates missing folders: the first existing one must be writable
+        parent = parent.parent
+    if not parent.is_dir():
+        raise NotADirectoryError(f"cannot write {path}: {parent} is a file, not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise PermissionError(f"cannot write {path}: no write permission for {path if path.exists() else parent}")
+    return path
+
+
+def _checked(data: np.ndarray) -> dict:
+    """Dataset options: a Fletcher-32 checksum on every non-empty dataset (detects flipped bytes on read)."""
+    return {"data": data, "fletcher32": True} if data.size else {"data": data}
 
 
 class EpisodeWriter:
@@ -58,9 +88,7 @@ class EpisodeWriter:
 
     def __init__(self, path: str | Path, env_info: dict, embodiment: dict, overwrite: bool = False,
                  compression: int = 4):
-        self.path = Path(path)
-        if self.path.exists() and not overwrite:
-            raise FileExistsError(f"{self.path} exists; pass overwrite=True (--overwrite) to replace it")
+        self.path = check_output_file(path, overwrite)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = h5py.File(self.path, "w")
         self._file.attrs["format"] = FORMAT
@@ -70,37 +98,49 @@ class EpisodeWriter:
         self._sidecar = {"format": FORMAT, "schema_version": SCHEMA_VERSION, "env_info": env_info,
                          "embodiment": embodiment, "episodes": []}
 
+    def __len__(self) -> int:
+        """Episodes written so far."""
+        return len(self._sidecar["episodes"])
+
     def add(self, episode: Episode) -> int:
-        """Validate and write one episode; returns its index."""
-        i = len(self._sidecar["episodes"])
+        """Validate and write one episode; returns its index. All or nothing: an error or Ctrl-C while writing
+        removes the half-written group, so the file never holds a partial episode."""
+        i = len(self)
         episode.validate(where=f"{self.path} episode {i}")
         g = self._file.create_group(f"traj_{i}")
-        obs = g.create_group("obs")
-        obs.create_dataset("state", data=episode.state.astype(np.float32))
-        for name in ("head_rgb", "wrist_rgb"):
-            img = getattr(episode, name)
-            if img is not None:
-                obs.create_dataset(name, data=img, compression="gzip", compression_opts=self._compression,
-                                   chunks=(1, *img.shape[1:]))
-        T = episode.num_steps
-        g.create_dataset("actions", data=episode.actions.astype(np.float32))
-        g.create_dataset("success", data=np.asarray(episode.success, dtype=bool))
-        for name, dtype in (("terminated", bool), ("truncated", bool), ("rewards", np.float32)):
-            val = getattr(episode, name)
-            g.create_dataset(name, data=np.zeros(T, dtype) if val is None else np.asarray(val, dtype))
-        g.create_dataset("ee_pose_base", data=episode.ee_pose_base.astype(np.float64))
-        g.create_dataset("base_pose", data=episode.base_pose.astype(np.float64))
-        g.attrs["instruction"] = episode.instruction
-        g.attrs["task"] = episode.task
-        g.attrs["meta"] = json.dumps(episode.meta)
+        try:
+            self._write(g, episode)
+        except BaseException:
+            del self._file[f"traj_{i}"]
+            raise
         self._file.flush()
         self._sidecar["episodes"].append({
             "episode_id": i, "episode_seed": episode.meta.get("seed"), "success": episode.is_success,
-            "elapsed_steps": T, "instruction": episode.instruction, "task": episode.task,
+            "elapsed_steps": episode.num_steps, "instruction": episode.instruction, "task": episode.task,
             **{k: v for k, v in episode.meta.items() if k != "seed"},
         })
         sidecar_path(self.path).write_text(json.dumps(self._sidecar, indent=1))
         return i
+
+    def _write(self, g: h5py.Group, episode: Episode) -> None:
+        obs = g.create_group("obs")
+        obs.create_dataset("state", **_checked(episode.state.astype(np.float32)))
+        for name in ("head_rgb", "wrist_rgb"):
+            img = getattr(episode, name)
+            if img is not None:
+                obs.create_dataset(name, **_checked(img), compression="gzip", compression_opts=self._compression,
+                                   chunks=(1, *img.shape[1:]))
+        T = episode.num_steps
+        g.create_dataset("actions", **_checked(episode.actions.astype(np.float32)))
+        g.create_dataset("success", **_checked(np.asarray(episode.success, dtype=bool)))
+        for name, dtype in (("terminated", bool), ("truncated", bool), ("rewards", np.float32)):
+            val = getattr(episode, name)
+            g.create_dataset(name, **_checked(np.zeros(T, dtype) if val is None else np.asarray(val, dtype)))
+        g.create_dataset("ee_pose_base", **_checked(episode.ee_pose_base.astype(np.float64)))
+        g.create_dataset("base_pose", **_checked(episode.base_pose.astype(np.float64)))
+        g.attrs["instruction"] = episode.instruction
+        g.attrs["task"] = episode.task
+        g.attrs["meta"] = json.dumps(episode.meta)
 
     def close(self) -> None:
         if self._file.id.valid:
@@ -122,50 +162,51 @@ class EpisodeFile:
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
-        if not self.path.is_file():
-            raise FileNotFoundError(f"episode file not found: {self.path}")
+        self._file = open_h5(self.path)
         try:
-            self._file = h5py.File(self.path, "r")
-        except OSError as e:
-            raise DataFormatError(f"{self.path}: not a readable HDF5 file ({e})") from None
-        fmt = self._file.attrs.get("format")
-        if fmt != FORMAT:
+            self._check_header()
+        except BaseException:
             self._file.close()
+            raise
+        self._keys = episode_keys(self._file, self.path)
+        self.meta = _read_sidecar(self.path)
+
+    def _check_header(self) -> None:
+        fmt = read_attr(self._file, "format", self.path, None)
+        if fmt != FORMAT:
             raise DataFormatError(f"{self.path}: attribute 'format' is {fmt!r}, expected {FORMAT!r} (an MS-HAB "
                                   f"file? use dt_gym.data.hdf5.open_episodes)")
-        if int(self._file.attrs.get("schema_version", -1)) != SCHEMA_VERSION:
-            raise DataFormatError(f"{self.path}: schema_version {self._file.attrs.get('schema_version')} is not "
+        version = read_attr(self._file, "schema_version", self.path, None)
+        if version is None or not np.isscalar(version) or str(version) != str(SCHEMA_VERSION):
+            raise DataFormatError(f"{self.path}: attribute 'schema_version' is {version!r}, this dt_gym reads "
                                   f"{SCHEMA_VERSION}")
-        self.embodiment = json.loads(self._file.attrs["embodiment"])
-        side = sidecar_path(self.path)
-        self.meta = json.loads(side.read_text()) if side.is_file() else {}
-        self._keys = sorted((k for k in self._file if k.startswith("traj_")), key=lambda k: int(k[5:]))
+        self.embodiment = read_json_attr(self._file, "embodiment", self.path)
+        if not isinstance(self.embodiment, dict):
+            raise DataFormatError(f"{self.path}: attribute 'embodiment' must be a JSON object (the embodiment "
+                                  f"layout), got a {type(self.embodiment).__name__}")
 
     def __len__(self) -> int:
         return len(self._keys)
-
-    def _read(self, g: h5py.Group, name: str, where: str) -> np.ndarray:
-        if name not in g:
-            raise DataFormatError(f"{self.path}: {where} has no dataset {name!r}")
-        return g[name][()]
 
     def episode(self, i: int, images: bool = True) -> Episode:
         """Episode ``i``; ``images=False`` skips decoding the camera frames."""
         if not 0 <= i < len(self):
             raise IndexError(f"{self.path}: episode {i} out of range ({len(self)} episodes)")
         key = self._keys[i]
-        g = self._file[key]
-        if "obs" not in g:
-            raise DataFormatError(f"{self.path}: {key} has no 'obs' group")
-        obs = g["obs"]
-        arrays = {name: self._read(g, name, key) for name in _STEP_ARRAYS + _POSE_ARRAYS}
+        g = group(self._file, key, self.path)
+        obs = group(g, "obs", self.path)
+        arrays = {name: read_array(g, name, self.path) for name in _STEP_ARRAYS + _POSE_ARRAYS}
+        cams = {name: read_array(obs, name, self.path) if images and has(obs, name, self.path) else None
+                for name in ("head_rgb", "wrist_rgb")}
+        meta = read_json_attr(g, "meta", self.path, {})
+        if not isinstance(meta, dict):
+            raise DataFormatError(f"{self.path}: attribute 'meta' of {key} must be a JSON object, got "
+                                  f"{type(meta).__name__}")
         ep = Episode(
-            state=self._read(obs, "state", f"{key}/obs"),
-            head_rgb=obs["head_rgb"][()] if images and "head_rgb" in obs else None,
-            wrist_rgb=obs["wrist_rgb"][()] if images and "wrist_rgb" in obs else None,
-            instruction=str(g.attrs.get("instruction", "")),
-            task=str(g.attrs.get("task", "")),
-            meta=json.loads(g.attrs.get("meta", "{}")),
+            state=read_array(obs, "state", self.path), **cams,
+            instruction=str(read_attr(g, "instruction", self.path, "")),
+            task=str(read_attr(g, "task", self.path, "")),
+            meta=meta,
             **arrays,
         )
         return ep.validate(where=f"{self.path}:{key}")
@@ -184,14 +225,72 @@ class EpisodeFile:
         self.close()
 
 
+def _read_sidecar(path: Path) -> dict:
+    """The JSON sidecar of ``path`` (``{}`` when there is none); broken JSON names the sidecar."""
+    side = sidecar_path(path)
+    if not side.is_file():
+        return {}
+    try:
+        meta = json.loads(side.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise DataFormatError(f"{side}: the sidecar of {path.name} is not valid JSON ({e}); delete it (the .h5 file "
+                              f"does not need it) or record the file again") from None
+    if not isinstance(meta, dict):
+        raise DataFormatError(f"{side}: the sidecar of {path.name} must hold a JSON object, got "
+                              f"{type(meta).__name__}")
+    return meta
+
+
+def file_layout(f: h5py.File, path: str | Path) -> str:
+    """``"dt_gym"`` (attribute ``format``) or ``"mshab"`` (``traj_<i>/obs/agent/...``); anything else, e.g. our
+    layout without its ``format`` attribute, is a :class:`DataFormatError` saying what the file looks like."""
+    path = Path(path)
+    fmt = read_attr(f, "format", path, None)
+    if fmt == FORMAT:
+        return "dt_gym"
+    if fmt is not None:
+        raise DataFormatError(f"{path}: attribute 'format' is {fmt!r}; dt_gym reads {FORMAT!r} files and MS-HAB demo "
+                              f"files (which have no 'format' attribute)")
+    keys = episode_keys(f, path)
+    if not keys:
+        raise DataFormatError(f"{path}: neither a dt_gym episode file (no 'format' attribute) nor an MS-HAB demo "
+                              f"file (no traj_<i> groups)")
+    obs = group(group(f, keys[0], path), "obs", path)
+    if has(obs, "agent", path):
+        return "mshab"
+    if has(obs, "state", path):
+        raise DataFormatError(f"{path}: has dt_gym's episode layout ({keys[0]}/obs/state) but no 'format' attribute "
+                              f"(expected {FORMAT!r}): not written by dt_gym's EpisodeWriter, or its file attributes "
+                              f"were lost; record it again with dt-gym collect")
+    raise DataFormatError(f"{path}: neither a dt_gym episode file (no 'format' attribute) nor an MS-HAB demo file "
+                          f"(no {keys[0]}/obs/agent)")
+
+
+def file_embodiment(path: str | Path) -> Embodiment:
+    """The embodiment an episode file was recorded with, checked against the layout it stores (MS-HAB files are
+    Fetch by construction)."""
+    path = Path(path)
+    with open_h5(path) as f:
+        layout = file_layout(f, path)
+    if layout == "mshab":
+        return get_embodiment("fetch_mshab")
+    with EpisodeFile(path) as ef:
+        stored = ef.embodiment
+    name = stored.get("name")
+    if not isinstance(name, str) or name not in EMBODIMENTS:
+        raise DataFormatError(f"{path}: attribute 'embodiment' names {name!r}, which this dt_gym does not know "
+                              f"(known: {sorted(EMBODIMENTS)})")
+    emb = get_embodiment(name)
+    emb.check_layout(stored, what=f"dataset {path}")
+    return emb
+
+
 def open_episodes(path: str | Path, images: bool = True) -> list[Episode]:
     """Load every episode of a dt_gym file or of an MS-HAB demo file (detected by its layout)."""
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"episode file not found: {path}")
-    with h5py.File(path, "r") as f:
-        is_ours = f.attrs.get("format") == FORMAT
-    if not is_ours:
+    with open_h5(path) as f:
+        layout = file_layout(f, path)
+    if layout == "mshab":
         from dt_gym.data import mshab_format
 
         return list(mshab_format.read_mshab_h5(path, images=images))

@@ -37,6 +37,8 @@ import h5py
 import numpy as np
 
 from dt_gym.data.episode import DataFormatError, Episode
+from dt_gym.data.h5read import episode_keys, has, open_h5, read_array, read_attr, read_json_attr
+from dt_gym.data.h5read import group as h5_group
 from dt_gym.embodiment import FETCH
 from dt_gym.geometry import integrate_planar_twist
 
@@ -155,11 +157,22 @@ def write_mshab_h5(path: str | Path, episodes: Iterable[Episode], env_info: dict
     return Path(path)
 
 
+def _has(f: h5py.File, path: Path, key: str) -> bool:
+    """Whether the slash-separated ``key`` exists (every level looked up through the guarded reader)."""
+    node = f
+    for part in key.split("/"):
+        if not has(node, part, path):
+            return False
+        node = node[part]
+    return True
+
+
 def _dataset(f: h5py.File, path: Path, key: str, shape: tuple, kind: str) -> np.ndarray:
     """``f[key]`` checked against ``shape`` (``None`` = any) and a dtype kind ('f' float, 'b' bool, 'u' uint8)."""
-    if key not in f:
+    parent, _, name = key.rpartition("/")
+    if not _has(f, path, key):
         raise DataFormatError(f"{path}: missing dataset {key}")
-    arr = f[key][()]
+    arr = read_array(f[parent] if parent else f, name, path)
     if arr.ndim != len(shape) or any(s is not None and a != s for a, s in zip(arr.shape, shape)):
         raise DataFormatError(f"{path}: {key} has shape {arr.shape}, expected {shape}")
     ok = {"f": arr.dtype.kind == "f", "b": arr.dtype.kind in "bui", "u": arr.dtype == np.uint8}[kind]
@@ -171,9 +184,11 @@ def _dataset(f: h5py.File, path: Path, key: str, shape: tuple, kind: str) -> np.
 
 def _read_episode(f: h5py.File, path: Path, key: str, images: bool, side: dict | None, task: str | None,
                   instruction: str | None) -> Episode:
-    if "actions" not in f[key]:
-        raise DataFormatError(f"{path}: missing dataset {key}/actions")
-    T = f[f"{key}/actions"].shape[0]
+    g = h5_group(f, key, path)
+    raw = read_array(g, "actions", path)
+    if raw.ndim != 2:
+        raise DataFormatError(f"{path}: {key}/actions has shape {raw.shape}, expected (T, {FETCH.action_dim})")
+    T = raw.shape[0]
     actions = _dataset(f, path, f"{key}/actions", (T, FETCH.action_dim), "f").astype(np.float32)
     parts = []
     for group, name, width in MSHAB_STATE_FIELDS:
@@ -182,13 +197,16 @@ def _read_episode(f: h5py.File, path: Path, key: str, images: bool, side: dict |
         parts.append(arr.reshape(T + 1, width).astype(np.float32))
     state = np.concatenate(parts, axis=1)
     flags = {name: _dataset(f, path, f"{key}/{name}", (T,), "b").astype(bool) for name in _STEP_FLAGS}
-    rewards = _dataset(f, path, f"{key}/rewards", (T,), "f").astype(np.float32) if f"{key}/rewards" in f else None
+    rewards = (_dataset(f, path, f"{key}/rewards", (T,), "f").astype(np.float32) if _has(f, path, f"{key}/rewards")
+               else None)
     cams = {}
     for attr, cam in _CAMERAS:
         k = f"{key}/obs/sensor_data/{cam}/rgb"
-        cams[attr] = _dataset(f, path, k, (T + 1, None, None, 3), "u") if images and k in f else None
-    meta = json.loads(f[key].attrs.get("meta", "{}"))
-    if f"{key}/obs/extra/base_pose" in f:
+        cams[attr] = _dataset(f, path, k, (T + 1, None, None, 3), "u") if images and _has(f, path, k) else None
+    meta = read_json_attr(g, "meta", path, {})
+    if not isinstance(meta, dict):
+        raise DataFormatError(f"{path}: attribute 'meta' of {key} must be a JSON object, got {type(meta).__name__}")
+    if _has(f, path, f"{key}/obs/extra/base_pose"):
         base_pose = _dataset(f, path, f"{key}/obs/extra/base_pose", (T + 1, 3), "f").astype(np.float64)
         meta["base_pose_source"] = "recorded"
     else:
@@ -205,8 +223,8 @@ def _read_episode(f: h5py.File, path: Path, key: str, images: bool, side: dict |
         state=state, actions=actions, ee_pose_base=state[:, 24:31].astype(np.float64), base_pose=base_pose,
         success=flags["success"], terminated=flags["terminated"], truncated=flags["truncated"], rewards=rewards,
         head_rgb=cams["head_rgb"], wrist_rgb=cams["wrist_rgb"],
-        instruction=instruction if instruction is not None else str(f[key].attrs.get("instruction", "")),
-        task=task if task is not None else str(f[key].attrs.get("task", "")),
+        instruction=instruction if instruction is not None else str(read_attr(g, "instruction", path, "")),
+        task=task if task is not None else str(read_attr(g, "task", path, "")),
         meta=meta,
     )
     return ep.validate(where=f"{path}:{key}")
@@ -234,18 +252,12 @@ def read_mshab_h5(path: str | Path, images: bool = True, task: str | None = None
     if _sidecar(path).is_file():
         try:
             side_eps = json.loads(_sidecar(path).read_text())["episodes"]
-        except (json.JSONDecodeError, KeyError, TypeError) as e:
+            if not isinstance(side_eps, list):
+                raise TypeError(f"'episodes' is a {type(side_eps).__name__}, not a list")
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as e:
             raise DataFormatError(f"{_sidecar(path)}: not an MS-HAB sidecar ({type(e).__name__}: {e})") from None
-    try:
-        f = h5py.File(path, "r")
-    except OSError as e:
-        raise DataFormatError(f"{path}: not a readable HDF5 file ({e})") from None
-    with f:
-        keys = [k for k in f if k.startswith("traj_")]
-        try:
-            keys.sort(key=lambda k: int(k[5:]))
-        except ValueError:
-            raise DataFormatError(f"{path}: group names must be traj_<int>, got {keys}") from None
+    with open_h5(path) as f:
+        keys = episode_keys(f, path)
         if not keys:
             raise DataFormatError(f"{path}: no traj_<i> groups")
         if side_eps is not None and len(side_eps) != len(keys):

@@ -91,7 +91,10 @@ class WindowDataset(Dataset):
             if last < 0:
                 continue
             if images and (ep.head_rgb is None or ep.wrist_rgb is None):
-                raise DataFormatError(f"episode {e} has no camera images; pass images=False for state-only data")
+                missing = [k for k in ("head_rgb", "wrist_rgb") if getattr(ep, k) is None]
+                raise DataFormatError(
+                    f"episode {e} has no camera images ({', '.join(missing)}): it was recorded with obs_mode='state'; "
+                    f"record it again without obs_mode='state' (state-only models: WindowDataset(..., images=False))")
             starts = np.arange(0, last + 1, stride)
             steps = np.minimum(starts[:, None] + np.arange(horizon)[None, :], T - 1)
             actions.append(ep.actions[steps].astype(np.float32))

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from dt_gym.cli_args import nonnegative_int, positive_int
 from dt_gym.evaluation.trajectory_metrics import trajectory_errors
 
 __all__ = ["add_arguments", "run", "evaluate_policy_offline"]
@@ -70,18 +71,18 @@ def markdown_table(rows: dict[str, dict]) -> str:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", nargs="+", required=True, help="held-out demonstration files (never used in training)")
     p.add_argument("--policies", nargs="+", required=True, help="policy checkpoint directories")
-    p.add_argument("--windows", type=int, default=1024, help="held-out windows to evaluate (random subset)")
-    p.add_argument("--execute", type=int, default=8, help="steps of a chunk executed before replanning")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--windows", type=positive_int, default=1024, help="held-out windows to evaluate (random subset)")
+    p.add_argument("--execute", type=positive_int, default=8, help="steps of a chunk executed before replanning")
+    p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--out", required=True, help="output directory (policy_offline.md / .json)")
 
 
 def run(args: argparse.Namespace) -> int:
+    from dt_gym.data.hdf5 import file_embodiment
     from dt_gym.evaluation.world_model_accuracy import heldout_windows
     from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
-    from dt_gym.training.datasets import _embodiment_of
 
-    emb = _embodiment_of(Path(args.data[0]))
+    emb = file_embodiment(Path(args.data[0]))
     ds, idx, n_eps = heldout_windows(args.data, max_windows=args.windows, seed=args.seed, command="eval-policy")
     rows = {}
     for d in args.policies:

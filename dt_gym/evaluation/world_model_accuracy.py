@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from dt_gym.cli_args import nonnegative_int, positive_int
 from dt_gym.evaluation.trajectory_metrics import METRIC_NAMES, trajectory_errors
 
 __all__ = ["add_arguments", "run", "evaluate_models", "load_predictor", "heldout_windows", "markdown_table"]
@@ -32,10 +33,13 @@ ROW_LABELS = {"fk": "Analytical FK (open-loop)", "diffusion": "Diffusion", "tran
 def heldout_windows(paths: list[str], horizon: int = 16, max_windows: int | None = 4096, seed: int = 0,
                     command: str = "eval-wm"):
     """A window dataset over every episode of ``paths`` (evaluation data), subsampled to ``max_windows``."""
-    from dt_gym.data.hdf5 import open_episodes
     from dt_gym.data.windows import WindowDataset
+    from dt_gym.training.datasets import read_episodes
 
-    episodes = [ep for p in paths for ep in open_episodes(p)]
+    if max_windows is not None and (isinstance(max_windows, bool) or not isinstance(max_windows, int)
+                                    or max_windows < 1):
+        raise ValueError(f"{command}: the number of windows must be an int >= 1 (or None: all), got {max_windows!r}")
+    episodes = [ep for p in paths for ep in read_episodes(p)]
     ds = WindowDataset(episodes, horizon)
     idx = np.arange(len(ds))
     if max_windows is not None and len(ds) > max_windows:
@@ -116,15 +120,15 @@ def _plot(path: Path, preds: dict, targets: np.ndarray, n: int = 4, seed: int = 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", nargs="+", required=True, help="held-out episode files (never used in training)")
     p.add_argument("--models", nargs="+", required=True, help="'fk' and/or world-model checkpoint directories")
-    p.add_argument("--windows", type=int, default=4096, help="held-out windows to evaluate (random subset)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--windows", type=positive_int, default=4096, help="held-out windows to evaluate (random subset)")
+    p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--out", required=True, help="output directory (table.md, table.json, trajectories.png)")
 
 
 def run(args: argparse.Namespace) -> int:
-    from dt_gym.training.datasets import _embodiment_of
+    from dt_gym.data.hdf5 import file_embodiment
 
-    emb = _embodiment_of(Path(args.data[0]))
+    emb = file_embodiment(Path(args.data[0]))
     ds, idx, n_eps = heldout_windows(args.data, max_windows=args.windows, seed=args.seed)
     models = dict(load_predictor(spec, emb) for spec in args.models)
     errors, preds, targets = evaluate_models(models, ds, idx)

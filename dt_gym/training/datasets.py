@@ -5,14 +5,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import h5py
-
-from dt_gym.data.episode import DataFormatError
-from dt_gym.data.hdf5 import FORMAT, EpisodeFile, open_episodes
+from dt_gym.data.episode import DataFormatError, Episode
+from dt_gym.data.hdf5 import file_embodiment, open_episodes
 from dt_gym.data.windows import WindowDataset, split_episodes
-from dt_gym.embodiment import Embodiment, get_embodiment
+from dt_gym.embodiment import Embodiment
 
-__all__ = ["TrainingData", "load_training_data"]
+__all__ = ["TrainingData", "load_training_data", "read_episodes"]
 
 
 @dataclass
@@ -33,16 +31,15 @@ class TrainingData:
                 "val_windows": 0 if self.val is None else len(self.val)}
 
 
-def _embodiment_of(path: Path) -> Embodiment:
-    with h5py.File(path, "r") as f:
-        ours = f.attrs.get("format") == FORMAT
-    if ours:
-        with EpisodeFile(path) as ef:
-            layout = ef.embodiment
-        emb = get_embodiment(layout.get("name", ""))
-        emb.check_layout(layout, what=f"dataset {path}")
-        return emb
-    return get_embodiment("fetch_mshab")  # MS-HAB demo files are Fetch by construction
+def read_episodes(path: str | Path, images: bool = True) -> list[Episode]:
+    """Every episode of ``path``; with ``images``, one that has no camera frames is an error naming the file."""
+    episodes = open_episodes(path, images=images)
+    bare = [i for i, ep in enumerate(episodes) if images and (ep.head_rgb is None or ep.wrist_rgb is None)]
+    if bare:
+        raise DataFormatError(f"{path}: episodes {bare[:8]}{' ...' if len(bare) > 8 else ''} have no camera images "
+                              f"(head_rgb / wrist_rgb): the file was recorded with obs_mode='state', and training "
+                              f"needs images; record it again without \"obs_mode\": \"state\" in --env-kwargs")
+    return episodes
 
 
 def load_training_data(paths: list[str | Path], horizon: int = 16, val_fraction: float = 0.1, seed: int = 0,
@@ -55,12 +52,12 @@ def load_training_data(paths: list[str | Path], horizon: int = 16, val_fraction:
     if not paths:
         raise ValueError("load_training_data: no data files given")
     paths = [Path(p) for p in paths]
-    embs = {p: _embodiment_of(p) for p in paths}
+    embs = {p: file_embodiment(p) for p in paths}
     names = {e.name for e in embs.values()}
     if len(names) != 1:
         raise DataFormatError(f"data files mix embodiments {sorted(names)}: " +
                               ", ".join(f"{p.name}={e.name}" for p, e in embs.items()))
-    episodes = [ep for p in paths for ep in open_episodes(p, images=images)]
+    episodes = [ep for p in paths for ep in read_episodes(p, images)]
     sizes = {ep.head_rgb.shape[1:3] for ep in episodes if ep.head_rgb is not None}
     if len(sizes) > 1:
         raise DataFormatError(f"data files mix image sizes {sorted(sizes)}; record them with one image_size")

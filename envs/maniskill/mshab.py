@@ -18,14 +18,17 @@ import importlib.util
 import os
 from pathlib import Path
 
+from dt_gym.envs.errors import EnvError
 from dt_gym.envs.maniskill.tasks import SetTableSubtask, get_subtask
 
 __all__ = ["MSHABUnavailableError", "mshab_data_dir", "required_files", "missing_requirements",
            "check_mshab_available", "make_mshab_env", "SPLITS"]
 
 SPLITS = ("train", "val")
+# the first line is a summary on its own (the command line prints only that line), the rest is the recipe
 _INSTALL_HINT = """\
-MS-HAB set_table needs software and data that are not on this machine. On a machine with internet access:
+MS-HAB set_table {subtask} is not available here (missing: {summary}); dt_gym/FetchSetTable-* runs offline
+On a machine with internet access:
   pip install 'mani-skill==3.0.1'
   pip install git+https://github.com/arth-shukla/mshab  # MS-HAB is not on PyPI
   export MS_ASSET_DIR={root}  # where the data goes (ManiSkill's default: ~/.maniskill)
@@ -34,7 +37,7 @@ then copy $MS_ASSET_DIR to this machine (offline machines cannot download). Miss
 {items}"""
 
 
-class MSHABUnavailableError(RuntimeError):
+class MSHABUnavailableError(EnvError):
     """MS-HAB's packages or data are missing; the message lists every missing item and how to get it."""
 
 
@@ -85,7 +88,12 @@ def check_mshab_available(subtask: SetTableSubtask | str, split: str = "train") 
     """Raise :class:`MSHABUnavailableError` naming every missing package / file, with the commands to get them."""
     missing = missing_requirements(subtask, split)
     if missing:
-        raise MSHABUnavailableError(_INSTALL_HINT.format(root=mshab_data_dir().parent,
+        packages = [m.split()[2] for m in missing if m.startswith("python package")]
+        files = len(missing) - len(packages)
+        summary = ", ".join(packages + ([f"{files} data items under {mshab_data_dir()}"] if files else []))
+        name = subtask if isinstance(subtask, str) else subtask.name
+        raise MSHABUnavailableError(_INSTALL_HINT.format(subtask=name, summary=summary,
+                                                         root=mshab_data_dir().parent,
                                                          items="\n".join(f"  - {m}" for m in missing)))
 
 
