@@ -29,6 +29,8 @@ from dataclasses import asdict, dataclass
 from importlib import resources
 from pathlib import Path
 
+from dt_gym.cli_args import UsageError, positive_int
+
 __all__ = ["Scale", "SCALES", "TASKS", "reproduce", "add_arguments", "run", "ship"]
 
 SUITES = {
@@ -127,13 +129,14 @@ def reproduce(out: str | Path, scale: str = "full", workers: int = 1, progress: 
                       threads=threads)
     for name, guided in (("policy_traj", True), ("policy_action_only", False)):
         if not data_only and not _done(ckpts[name]):
+            # no train_summary.json: a run that was interrupted; start it again (what "resumable" means here)
             train_policy([str(p) for p in demos], ckpts[name], trajectory_guidance=guided, train_config=ptc,
-                         progress=progress)
+                         progress=progress, overwrite=True)
     if not data_only and not _done(ckpts["world_model"]):
         wtc = TrainConfig(steps=sc.wm_steps, batch_size=sc.wm_batch, lr=1e-3, val_every=sc.val_every, patience=4,
                           threads=threads)
         train_world_model([str(p) for p in wm_data + demos], ckpts["world_model"], "gru", "small", wtc,
-                          progress=progress, kinematic_prior=True)
+                          progress=progress, overwrite=True, kinematic_prior=True)
     summary = {"suite": suite, "tasks": suite_tasks, "scale": asdict(sc), "image_size": IMAGE_SIZE,
                "demos": [str(p) for p in demos],
                "wm_data": [str(p) for p in wm_data], "heldout": [str(p) for p in heldout],
@@ -166,15 +169,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--suite", default="arx_lift", choices=sorted(SUITES))
     p.add_argument("--scale", default="full", choices=["full", "ci"])
     p.add_argument("--tasks", nargs="+", default=None, help="only these tasks of the suite")
-    p.add_argument("--workers", type=int, default=2, help="parallel collection processes")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads for training")
+    p.add_argument("--workers", type=positive_int, default=2, help="parallel collection processes")
+    p.add_argument("--threads", type=positive_int, default=None, help="torch CPU threads for training")
     p.add_argument("--ship", action="store_true", help="copy the checkpoints into dt_gym/assets/checkpoints")
     p.add_argument("--data-only", action="store_true", help="collect the datasets, train nothing")
 
 
 def run(args: argparse.Namespace) -> int:
     if args.ship and args.data_only:
-        raise ValueError("--ship needs trained checkpoints; drop --data-only")
+        raise UsageError("--ship needs trained checkpoints; drop --data-only")
     summary = reproduce(args.out, args.scale, args.workers, threads=args.threads, suite=args.suite, tasks=args.tasks,
                         data_only=args.data_only)
     print(json.dumps(summary["checkpoints"], indent=2))

@@ -52,7 +52,7 @@ def architectures(run: Path, out: Path, steps: int | None = None, windows: int =
     for arch in ("diffusion", "transformer", "cross_attention", "gru"):
         ck = out / f"wm_{arch}"
         if not (ck / "train_summary.json").is_file():
-            train_world_model(train, ck, arch, "small", _train_cfg(summary, steps))
+            train_world_model(train, ck, arch, "small", _train_cfg(summary, steps), overwrite=True)  # unfinished
         models.append(str(ck))
     if (run / "world_model" / "model.safetensors").is_file():  # the run's own (kinematic-prior) model, if trained
         models.append(str(run / "world_model"))
@@ -76,7 +76,7 @@ def scaling(run: Path, out: Path, fractions=(0.125, 0.25, 0.5, 1.0), steps: int 
             from dt_gym.data.hdf5 import EpisodeFile
 
             total = sum(len(EpisodeFile(p)) for p in train)
-            train_world_model(train, ck, "gru", "small", _train_cfg(summary, steps),
+            train_world_model(train, ck, "gru", "small", _train_cfg(summary, steps), overwrite=True,
                               max_episodes=max(1, int(round(frac * total * 0.9))))
         ts = json.loads((ck / "train_summary.json").read_text())
         table = _evaluate([str(ck)], heldout, windows, out / f"eval_{frac:g}")["summary"]["gru"]

@@ -23,8 +23,11 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset
 from tqdm.auto import tqdm
 
+from dt_gym.cli_args import device as device_arg
+from dt_gym.cli_args import nonnegative_int, positive_int
+
 __all__ = ["TrainConfig", "TrainResult", "train", "seed_everything", "random_shift", "distributed_context",
-           "add_train_arguments", "train_config_from_args"]
+           "add_train_arguments", "train_config_from_args", "check_output_dir"]
 
 
 @dataclass
@@ -52,21 +55,65 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.ema_decay must be in [0, 1), got {self.ema_decay}")
         if self.lr <= 0 or self.val_every < 1 or self.image_shift < 0:
             raise ValueError("TrainConfig: lr > 0, val_every >= 1, image_shift >= 0 required")
+        if self.threads is not None and (isinstance(self.threads, bool) or not isinstance(self.threads, int)
+                                         or self.threads < 1):
+            raise ValueError(f"TrainConfig.threads must be None (torch's default) or an int >= 1, got "
+                             f"{self.threads!r}")
+        if self.patience < 0 or self.num_workers < 0:
+            raise ValueError(f"TrainConfig: patience and num_workers must be >= 0, got {self.patience}, "
+                             f"{self.num_workers}")
+
+
+# what a training run writes into its --out directory
+_RUN_FILES = ("config.json", "model.safetensors", "stats.json", "train_state.pt", "metrics.jsonl",
+              "train_summary.json")
+
+
+def check_output_dir(out: str | Path, overwrite: bool = False, resume: bool = False) -> Path:
+    """Check ``out`` before any work: a file is an error, and so is a directory that already holds a checkpoint
+    or a run, unless ``overwrite`` (replace it) or ``resume`` (continue it from ``train_state.pt``).
+
+    Without this, a run into the shipped checkpoint directory would silently replace the shipped model, and a
+    run into a file would train for its whole budget and then fail at the first save.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"--out {out} is a file; a checkpoint is a directory: give a new directory path")
+    parent = out
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise NotADirectoryError(f"--out {out}: {parent} is a file, not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise PermissionError(f"--out {out}: no write permission for {parent}")
+    if resume:
+        if not (out / "train_state.pt").is_file():
+            raise FileNotFoundError(f"--resume: {out / 'train_state.pt'} does not exist (nothing to continue); "
+                                    f"drop --resume to start a new run")
+        return out
+    present = [f for f in _RUN_FILES if (out / f).exists()]
+    if present and not overwrite:
+        raise FileExistsError(f"--out {out} already holds a run ({', '.join(present)}); pass --overwrite to replace "
+                              f"it, --resume to continue it, or choose another directory")
+    return out
 
 
 def add_train_arguments(p, steps: int, lr: float, val_every: int, patience: int = 0) -> None:
     """The command-line flags both training commands share (defaults per stage)."""
-    p.add_argument("--out", required=True, help="checkpoint directory")
-    p.add_argument("--steps", type=int, default=steps, help="optimizer steps")
-    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--out", required=True, help="checkpoint directory (new, or an existing run with --overwrite / "
+                   "--resume)")
+    p.add_argument("--overwrite", action="store_true", help="replace the checkpoint and logs already in --out")
+    p.add_argument("--steps", type=positive_int, default=steps, help="optimizer steps")
+    p.add_argument("--batch-size", type=positive_int, default=64)
     p.add_argument("--lr", type=float, default=lr, help="peak learning rate")
     p.add_argument("--val-fraction", type=float, default=0.1, help="episodes held out for validation")
-    p.add_argument("--val-every", type=int, default=val_every)
-    p.add_argument("--patience", type=int, default=patience, help="early stopping after this many flat validations")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=None,
+    p.add_argument("--val-every", type=positive_int, default=val_every)
+    p.add_argument("--patience", type=nonnegative_int, default=patience,
+                   help="early stopping after this many flat validations (0: never)")
+    p.add_argument("--seed", type=nonnegative_int, default=0)
+    p.add_argument("--threads", type=positive_int, default=None,
                    help="torch CPU threads (use 1 when other jobs share the machine: oversubscription is slow)")
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--device", type=device_arg, default="cpu", help="cpu, cuda, cuda:N or mps")
     p.add_argument("--resume", action="store_true", help="continue from OUT/train_state.pt")
 
 
@@ -183,10 +230,12 @@ def train(model: nn.Module, train_set: Dataset, val_set: Dataset | None, cfg: Tr
     ``out_dir/train_state.pt`` holds optimizer, schedule, EMA and RNG state; ``resume=True`` continues from it.
     ``out_dir/metrics.jsonl`` logs every validation. Under ``torchrun`` only rank 0 writes.
     """
+    from dt_gym.cli_args import check_device
+
     dist_ctx = distributed_context()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
-    device = torch.device(device)
+    device = check_device(device)
     out = Path(out_dir)
     seed_everything(cfg.seed + dist_ctx.rank)
     model.to(device).train()
@@ -213,6 +262,8 @@ def train(model: nn.Module, train_set: Dataset, val_set: Dataset | None, cfg: Tr
     val_loader = DataLoader(val_set, batch_size=per_rank, shuffle=False) if val_set is not None else None
     step, best, bad_vals, history = 0, math.inf, 0, []
     state_path = out / "train_state.pt"
+    if not resume and dist_ctx.is_main and (out / "metrics.jsonl").is_file():
+        (out / "metrics.jsonl").unlink()  # a new run into an --overwrite directory: do not append to the old log
     if resume and state_path.is_file():
         st = torch.load(state_path, weights_only=False)
         model.load_state_dict(st["model"])

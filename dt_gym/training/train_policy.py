@@ -20,6 +20,7 @@ from dt_gym.training.datasets import load_training_data
 from dt_gym.training.loop import (
     TrainConfig,
     add_train_arguments,
+    check_output_dir,
     distributed_context,
     seed_everything,
     train,
@@ -31,13 +32,20 @@ __all__ = ["add_arguments", "run", "train_policy"]
 
 def train_policy(data: list[str], out: str | Path, trajectory_guidance: bool = True, preset: str = "small",
                  train_config: TrainConfig | None = None, val_fraction: float = 0.1, resume: bool = False,
-                 device: str = "cpu", progress: bool = True, **config_overrides):
-    """Train and save a policy; returns ``(model, TrainResult, data_summary)``."""
+                 device: str = "cpu", progress: bool = True, overwrite: bool = False, **config_overrides):
+    """Train and save a policy; returns ``(model, TrainResult, data_summary)``.
+
+    ``out`` is checked first (:func:`~dt_gym.training.loop.check_output_dir`): an existing run there is replaced
+    only with ``overwrite`` or continued with ``resume``.
+    """
+    from dt_gym.cli_args import check_device
     from dt_gym.models.policy_config import PolicyModelConfig
     from dt_gym.models.policy_inputs import policy_stats
     from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
     from dt_gym.models.text import TextConfig, build_vocabulary
 
+    check_output_dir(out, overwrite=overwrite, resume=resume)
+    check_device(device)
     tc = train_config or TrainConfig()
     seed_everything(tc.seed)
     horizon = config_overrides.get("horizon", 16)
@@ -78,7 +86,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     tc = train_config_from_args(args)
     model, result, data = train_policy(args.data, args.out, not args.no_trajectory_guidance, args.preset, tc,
-                                       args.val_fraction, args.resume, args.device)
+                                       args.val_fraction, args.resume, args.device, overwrite=args.overwrite)
     if distributed_context().is_main:
         print(f"saved {args.out}: best val loss {result.best_val_loss:.4f} after {result.steps} steps "
               f"({result.seconds:.0f} s)")

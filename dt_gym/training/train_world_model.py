@@ -11,10 +11,12 @@ import json
 import sys
 from pathlib import Path
 
+from dt_gym.cli_args import positive_int
 from dt_gym.training.datasets import load_training_data
 from dt_gym.training.loop import (
     TrainConfig,
     add_train_arguments,
+    check_output_dir,
     distributed_context,
     seed_everything,
     train,
@@ -43,10 +45,17 @@ def _fk_rollouts(embodiment, horizon: int, state, actions, chunk: int = 2048):
 def train_world_model(data: list[str], out: str | Path, arch: str = "gru", preset: str = "small",
                       train_config: TrainConfig | None = None, val_fraction: float = 0.1,
                       max_episodes: int | None = None, resume: bool = False, device: str = "cpu",
-                      progress: bool = True, **config_overrides):
-    """Train and save a world model; returns ``(model, TrainResult, data_summary)``."""
+                      progress: bool = True, overwrite: bool = False, **config_overrides):
+    """Train and save a world model; returns ``(model, TrainResult, data_summary)``.
+
+    ``out`` is checked first (:func:`~dt_gym.training.loop.check_output_dir`): an existing run there is replaced
+    only with ``overwrite`` or continued with ``resume``.
+    """
+    from dt_gym.cli_args import check_device
     from dt_gym.models.world_models import WorldModelConfig, build_world_model, compute_world_model_stats
 
+    check_output_dir(out, overwrite=overwrite, resume=resume)
+    check_device(device)
     tc = train_config or TrainConfig()
     seed_everything(tc.seed)
     td = load_training_data(data, horizon=config_overrides.get("horizon", 16), val_fraction=val_fraction,
@@ -76,7 +85,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", default="small", choices=["small", "paper"])
     p.add_argument("--kinematic-prior", action="store_true",
                    help="learn the deviation from the chunk's open-loop FK rollout (a physics prior)")
-    p.add_argument("--max-episodes", type=int, default=None, help="use only this many training episodes")
+    p.add_argument("--max-episodes", type=positive_int, default=None, help="use only this many training episodes")
     add_train_arguments(p, steps=4000, lr=1e-3, val_every=500, patience=4)
 
 
@@ -84,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     tc = train_config_from_args(args)
     model, result, data = train_world_model(args.data, args.out, args.arch, args.preset, tc, args.val_fraction,
                                             args.max_episodes, args.resume, args.device,
-                                            kinematic_prior=args.kinematic_prior)
+                                            overwrite=args.overwrite, kinematic_prior=args.kinematic_prior)
     if distributed_context().is_main:
         print(f"saved {args.out}: best val loss {result.best_val_loss:.4f} after {result.steps} steps "
               f"({result.seconds:.0f} s, {data['train_windows']} windows)")
