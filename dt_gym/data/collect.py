@@ -2,7 +2,9 @@
 
 Observations are recorded exactly as a learned policy sees them (through ``env.step``), together with the
 ``info`` fields the labels need (``ee_pose_base``, ``base_pose``). Episodes are written as they finish, so an
-interrupted run keeps its work. ``workers > 1`` runs seeds in parallel processes (one env each).
+interrupted run keeps its work: Ctrl-C stops the workers at once (the pool is terminated, not joined), closes the
+file with every finished episode and raises :class:`CollectionInterrupted`. ``workers > 1`` runs seeds in parallel
+processes (one env each).
 
 Sources: :class:`~dt_gym.experts.ExpertNoise` (the scripted expert, clean or noise-injected) or
 :class:`PolicySource` (rollouts of a trained policy, e.g. with the refiner's ``random`` selection so chunks are
@@ -12,18 +14,35 @@ perturbed like refinement candidates): Stage II's "policy rollouts" with their s
 from __future__ import annotations
 
 import multiprocessing as mp
-from collections.abc import Callable
+import signal
+import threading
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
 
-from dt_gym.data.episode import Episode
-from dt_gym.data.hdf5 import EpisodeWriter
+from dt_gym.cli_args import UsageError
+from dt_gym.data.episode import DataFormatError, Episode
+from dt_gym.data.hdf5 import EpisodeFile, EpisodeWriter, check_output_file
+from dt_gym.envs.errors import make_env
 from dt_gym.experts import ExpertNoise
 
-__all__ = ["record_episode", "collect_episodes", "CollectSummary", "PolicySource"]
+__all__ = ["record_episode", "collect_episodes", "CollectSummary", "PolicySource", "CollectionInterrupted"]
+
+
+class CollectionInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped :func:`collect_episodes`; the file is closed and holds every episode finished before it."""
+
+    def __init__(self, episodes: int, path: Path):
+        self.episodes, self.path = episodes, Path(path)
+        try:
+            with EpisodeFile(self.path) as f:  # what a reader will find, not just what was sent to the file
+                held = f"holds {len(f)}"
+        except (DataFormatError, OSError) as e:
+            held = f"cannot be read back ({e})"
+        super().__init__(f"interrupted after {episodes} episodes, {self.path} {held}")
 
 
 @dataclass
@@ -105,11 +124,9 @@ def record_episode(env, act: Callable[[dict, dict], np.ndarray], seed: int, done
 
 
 def _make_env(env_id: str, env_kwargs: dict):
-    import gymnasium as gym
-
     import dt_gym  # noqa: F401  (registers the ids in a fresh worker process)
 
-    return gym.make(env_id, **env_kwargs)
+    return make_env(env_id, env_kwargs)
 
 
 def _expert_episode(env, seed: int, noise: ExpertNoise) -> Episode:
@@ -162,6 +179,49 @@ def _episode(env, seed: int, source) -> Episode:
 _WORKER_ENV = {}
 
 
+class _CtrlC:
+    """Remember a Ctrl-C as well as raising ``KeyboardInterrupt``: Python drops an exception raised while a finalizer
+    or a C callback runs ("Exception ignored in ..."), and a dropped Ctrl-C must not let the collection run on."""
+
+    def __init__(self):
+        self.requested, self._previous = False, None
+
+    def __enter__(self) -> _CtrlC:
+        if (threading.current_thread() is threading.main_thread()
+                and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        self.requested = True
+        raise KeyboardInterrupt
+
+    def check(self) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+
+    def __exit__(self, *exc) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+
+
+def _poll(results, ctrl_c: _CtrlC) -> Iterator[Episode]:
+    """The pool's results in order, waking up every 0.25 s to notice a Ctrl-C."""
+    while True:
+        try:
+            yield results.next(timeout=0.25)
+        except mp.TimeoutError:
+            ctrl_c.check()
+        except StopIteration:
+            return
+
+
+def _ignore_sigint() -> None:
+    """Pool initializer: Ctrl-C reaches the whole process group; only the parent handles it (it terminates the
+    pool), so workers do not print a KeyboardInterrupt traceback each."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _worker(args) -> Episode:
     env_id, env_kwargs, seed, source = args
     key = (env_id, repr(sorted(env_kwargs.items())))
@@ -175,13 +235,21 @@ def collect_episodes(env_id: str, num_episodes: int, out: str | Path, noise: Exp
                      progress: bool = True, policy: PolicySource | None = None) -> CollectSummary:
     """Record ``num_episodes`` episodes with seeds ``seed, seed + 1, ...`` into ``out`` (HDF5 + JSON), driven by
     the env's expert (with ``noise``) or, if ``policy`` is given, by that policy."""
-    if num_episodes < 1:
-        raise ValueError(f"collect_episodes: num_episodes must be >= 1, got {num_episodes}")
+    for name, value in (("num_episodes", num_episodes), ("workers", workers)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"collect_episodes: {name} must be an int >= 1, got {value!r}")
     if policy is not None and noise is not None and not noise.is_clean:
         raise ValueError("collect_episodes: give either expert noise or a policy source, not both")
     source = policy if policy is not None else (noise or ExpertNoise())
     env_kwargs = dict(env_kwargs or {})
+    check_output_file(out, overwrite)  # before the env is built: a bad --out must not cost an env and a bar
+    if policy is not None:
+        _check_policy(policy)
     probe = _make_env(env_id, env_kwargs)
+    if policy is None and not hasattr(probe.unwrapped, "make_expert"):
+        probe.close()
+        raise UsageError(f"{env_id} has no scripted expert (make_expert); record rollouts of a policy instead "
+                         f"(--policy DIR)")
     spec = probe.spec
     embodiment = getattr(probe.unwrapped, "embodiment", None)
     env_info = {"env_id": env_id, "env_kwargs": env_kwargs,
@@ -190,26 +258,43 @@ def collect_episodes(env_id: str, num_episodes: int, out: str | Path, noise: Exp
     seeds = [seed + i for i in range(num_episodes)]
     successes = steps = 0
     bar = tqdm(total=num_episodes, desc=f"collect {env_id}", disable=not progress, unit="ep")
-    with EpisodeWriter(out, env_info, layout, overwrite=overwrite) as writer:
-        if workers <= 1:
-            episodes = (_episode(probe, s, source) for s in seeds)
-            pool = None
-        else:
-            probe.close()
-            pool = mp.get_context("spawn").Pool(workers)
-            episodes = pool.imap(_worker, [(env_id, env_kwargs, s, source) for s in seeds])
-        try:
-            for ep in episodes:
-                writer.add(ep)
-                successes += ep.is_success
-                steps += ep.num_steps
-                bar.update(1)
-                bar.set_postfix(success=f"{successes}/{bar.n}")
-        finally:
-            if pool is not None:
-                pool.close()
-                pool.join()
-            bar.close()
-    if workers <= 1:
-        probe.close()
+    pool, finished, interrupted = None, False, False
+    try:
+        with EpisodeWriter(out, env_info, layout, overwrite=overwrite) as writer, _CtrlC() as ctrl_c:
+            try:
+                if workers <= 1:
+                    episodes = (_episode(probe, s, source) for s in seeds)
+                else:
+                    probe.close()
+                    pool = mp.get_context("spawn").Pool(workers, initializer=_ignore_sigint)
+                    episodes = _poll(pool.imap(_worker, [(env_id, env_kwargs, s, source) for s in seeds]), ctrl_c)
+                for ep in episodes:
+                    writer.add(ep)
+                    successes += ep.is_success
+                    steps += ep.num_steps
+                    bar.update(1)
+                    bar.set_postfix(success=f"{successes}/{bar.n}")
+                    ctrl_c.check()
+                finished = True
+            except KeyboardInterrupt:
+                interrupted = True
+            finally:
+                if pool is not None:
+                    # join() alone would wait for every queued episode: on Ctrl-C or an error, stop the workers
+                    pool.close() if finished else pool.terminate()
+                    pool.join()
+                bar.close()
+            written = len(writer)
+    finally:
+        probe.close()  # idempotent: already closed when workers ran the episodes
+    if interrupted:
+        raise CollectionInterrupted(written, Path(out))
     return CollectSummary(Path(out), num_episodes, successes, steps)
+
+
+def _check_policy(policy: PolicySource) -> None:
+    """Read the policy checkpoint's config now, so a wrong --policy fails before any env or worker starts."""
+    from dt_gym.checkpoint import read_checkpoint_config
+    from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
+
+    read_checkpoint_config(policy.policy_dir, TrajectoryGuidedPolicyModel.checkpoint_kind)

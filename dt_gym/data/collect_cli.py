@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import json
 
+from dt_gym.cli_args import json_object, nonnegative_int, positive_int
 from dt_gym.data.collect import PolicySource, collect_episodes
 from dt_gym.experts import ExpertNoise
 
@@ -13,7 +13,7 @@ __all__ = ["add_arguments", "run"]
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--env", required=True, help="registered env id, e.g. dt_gym/ArxLift-PickPlace-v0")
-    p.add_argument("--episodes", type=int, required=True, help="number of episodes")
+    p.add_argument("--episodes", type=positive_int, required=True, help="number of episodes")
     p.add_argument("--out", required=True, help="output .h5 file (a .json sidecar is written next to it)")
     p.add_argument("--noise", default="none", choices=["none", "low", "medium", "high"],
                    help="expert noise preset (noisy experts also fail: Stage II data)")
@@ -21,22 +21,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--selection", default="random", choices=["random", "original"],
                    help="with --policy: perturb each chunk like a refinement candidate (random) or not")
     p.add_argument("--sigma", type=float, default=0.05, help="with --policy: perturbation scale")
-    p.add_argument("--seed", type=int, default=0, help="seed of the first episode (episode i uses seed + i)")
-    p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
-    p.add_argument("--env-kwargs", default="{}", help='JSON kwargs for gym.make, e.g. \'{"image_size": 64}\'')
+    p.add_argument("--seed", type=nonnegative_int, default=0,
+                   help="seed of the first episode (episode i uses seed + i)")
+    p.add_argument("--workers", type=positive_int, default=1, help="parallel worker processes")
+    p.add_argument("--env-kwargs", type=json_object, default="{}",
+                   help='JSON kwargs for gym.make, e.g. \'{"image_size": 64}\'')
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
 
 
 def run(args: argparse.Namespace) -> int:
     import dt_gym  # noqa: F401  (registers the env ids)
 
-    try:
-        env_kwargs = json.loads(args.env_kwargs)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"--env-kwargs is not valid JSON: {e}") from None
     source = PolicySource(args.policy, args.selection, sigma=args.sigma) if args.policy else None
     noise = None if source is not None else ExpertNoise.preset(args.noise)
-    summary = collect_episodes(args.env, args.episodes, args.out, noise, seed=args.seed, env_kwargs=env_kwargs,
+    summary = collect_episodes(args.env, args.episodes, args.out, noise, seed=args.seed, env_kwargs=args.env_kwargs,
                                workers=args.workers, overwrite=args.overwrite, policy=source)
     print(f"wrote {summary.episodes} episodes ({summary.steps} steps, {summary.successes} successes, "
           f"{100 * summary.success_rate:.1f}%) to {summary.path}")
