@@ -19,13 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
+from dt_gym.cli_args import UsageError, json_object, nonnegative_int, positive_int
 from dt_gym.config_cli import add_config_arguments, config_from_args
 from dt_gym.evaluation.stats import format_rate, wilson_interval
 from dt_gym.policy import VARIANTS
 from dt_gym.refine import RefinerConfig
 
 __all__ = ["VARIANTS", "EpisodeResult", "evaluate_variant", "add_arguments", "add_refiner_arguments",
-           "refiner_from_args", "run", "ablation_markdown"]
+           "refiner_from_args", "parse_variants", "run", "ablation_markdown"]
 
 VARIANT_LABELS = {
     "action_only": "DT w/o trajectory guidance (action-only)",
@@ -71,8 +72,9 @@ def _make_vec_env(env_id: str, num_envs: int, env_kwargs: dict, sync: bool):
 
     def factory():
         import dt_gym  # noqa: F401  (registers ids in async workers)
+        from dt_gym.envs.errors import make_env
 
-        return gym.make(env_id, **env_kwargs)
+        return make_env(env_id, env_kwargs)
 
     cls = gym.vector.SyncVectorEnv if sync or num_envs == 1 else gym.vector.AsyncVectorEnv
     kwargs = {"autoreset_mode": gym.vector.AutoresetMode.DISABLED}
@@ -104,6 +106,12 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
     """
     from tqdm.auto import tqdm
 
+    from dt_gym.envs.errors import check_env_id
+
+    for name, value in (("episodes", episodes), ("num_envs", num_envs)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"evaluate_variant: {name} must be an int >= 1, got {value!r}")
+    check_env_id(env_id)  # here, not in a vector env's worker process, where it would fail with a traceback
     oracle_mode = policy.refiner_config.selection == "oracle"
     num_envs = max(1, min(num_envs, episodes))
     venv = _make_vec_env(env_id, num_envs, dict(env_kwargs or {}), sync=oracle_mode)
@@ -200,6 +208,17 @@ def refiner_from_args(args: argparse.Namespace) -> RefinerConfig:
     return config_from_args(args, RefinerConfig)
 
 
+def parse_variants(text: str) -> list[str]:
+    """``"action_only,traj,dt"`` -> the list; :class:`UsageError` for an empty list or an unknown name."""
+    variants = [v.strip() for v in text.split(",") if v.strip()]
+    if not variants:
+        raise UsageError(f"--variants {text!r} names no variant; give a comma-separated subset of {tuple(VARIANTS)}")
+    bad = [v for v in variants if v not in VARIANTS]
+    if bad:
+        raise UsageError(f"--variants: unknown variants {bad}; choose from {tuple(VARIANTS)}")
+    return variants
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--env", nargs="+", required=True, help="registered env id(s)")
     p.add_argument("--policy", default=None, help="trajectory-guided policy checkpoint or bundle (default: the "
@@ -207,19 +226,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--action-only-policy", default=None, help="action-only checkpoint (default: the shipped one)")
     p.add_argument("--world-model", default=None, help="world-model checkpoint (default: the shipped one)")
     p.add_argument("--variants", default="action_only,traj,dt", help=f"comma-separated subset of {tuple(VARIANTS)}")
-    p.add_argument("--episodes", type=int, default=100, help="episodes per task and variant")
-    p.add_argument("--num-envs", type=int, default=2, help="parallel envs (AsyncVectorEnv)")
-    p.add_argument("--execute", type=int, default=8, help="actions executed per chunk before replanning")
-    p.add_argument("--seed", type=int, default=1000, help="first evaluation seed (held out from training seeds)")
-    p.add_argument("--env-kwargs", default="{}", help="JSON kwargs for gym.make")
+    p.add_argument("--episodes", type=positive_int, default=100, help="episodes per task and variant")
+    p.add_argument("--num-envs", type=positive_int, default=2, help="parallel envs (AsyncVectorEnv)")
+    p.add_argument("--execute", type=positive_int, default=8, help="actions executed per chunk before replanning")
+    p.add_argument("--seed", type=nonnegative_int, default=1000,
+                   help="first evaluation seed (held out from training seeds)")
+    p.add_argument("--env-kwargs", type=json_object, default="{}", help="JSON kwargs for gym.make")
     p.add_argument("--out", default="runs/eval", help="output directory (results.json, results.md, videos)")
-    p.add_argument("--video", type=int, default=0, help="record this many episodes per task and variant")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (1 when other jobs share the CPU)")
+    p.add_argument("--video", type=nonnegative_int, default=0, help="record this many episodes per task and variant")
+    p.add_argument("--threads", type=positive_int, default=None,
+                   help="torch CPU threads (1 when other jobs share the CPU)")
     add_refiner_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
     from dt_gym.bundle import resolve_bundle
+    from dt_gym.envs.errors import check_env
     from dt_gym.evaluation.video import EpisodeVideoRecorder
     from dt_gym.policy import DreamTrajectoryPolicy
 
@@ -227,13 +249,12 @@ def run(args: argparse.Namespace) -> int:
         import torch
 
         torch.set_num_threads(args.threads)
-    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
-    bad = [v for v in variants if v not in VARIANTS]
-    if bad:
-        raise ValueError(f"unknown variants {bad}; choose from {tuple(VARIANTS)}")
-    bundle = resolve_bundle(args.policy, args.action_only_policy, args.world_model)
+    variants = parse_variants(args.variants)
     refiner = refiner_from_args(args)
-    env_kwargs = json.loads(args.env_kwargs)
+    env_kwargs = args.env_kwargs
+    for env_id in args.env:  # an unknown id, bad kwargs or a missing backend: before any checkpoint is loaded
+        check_env(env_id, env_kwargs)
+    bundle = resolve_bundle(args.policy, args.action_only_policy, args.world_model)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results = []

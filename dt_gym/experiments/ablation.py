@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dt_gym.cli_args import nonnegative_int, positive_int
+
 __all__ = ["ARX_TASKS", "run_ablation", "main"]
 
 ARX_TASKS = {"dt_gym/ArxLift-PickPlace-v0": "Fruit pick-and-place", "dt_gym/ArxLift-OpenDrawer-v0": "Open drawer",
@@ -111,19 +113,21 @@ def merge(out: Path, parts: list[str], tasks: dict) -> list[dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from dt_gym.evaluation.closed_loop import add_refiner_arguments, refiner_from_args
+    from dt_gym.evaluation.closed_loop import add_refiner_arguments, parse_variants, refiner_from_args
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--bundle", default=None, help="checkpoint bundle (default: the shipped ARX LIFT one)")
     p.add_argument("--variants", default="action_only,traj,dt,random,oracle")
-    p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--oracle-episodes", type=int, default=20, help="the oracle costs N x H physics steps per replan")
+    p.add_argument("--episodes", type=positive_int, default=100)
+    p.add_argument("--oracle-episodes", type=positive_int, default=20,
+                   help="the oracle costs N x H physics steps per replan")
     p.add_argument("--tasks", nargs="+", default=list(ARX_TASKS))
-    p.add_argument("--num-envs", type=int, default=2)
-    p.add_argument("--seed", type=int, default=100_000)
+    p.add_argument("--num-envs", type=positive_int, default=2)
+    p.add_argument("--seed", type=nonnegative_int, default=100_000)
     p.add_argument("--out", default="docs/results/ablation_arx")
     p.add_argument("--merge", nargs="+", default=None, help="only merge these finished output directories into --out")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (1 when other jobs share the CPU)")
+    p.add_argument("--threads", type=positive_int, default=None,
+                   help="torch CPU threads (1 when other jobs share the CPU)")
     add_refiner_arguments(p)
     args = p.parse_args(argv)
     if args.threads:
@@ -134,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.merge:
         merge(Path(args.out), args.merge, tasks)
         return 0
-    run_ablation(args.bundle, tasks, [v.strip() for v in args.variants.split(",")], args.episodes,
+    run_ablation(args.bundle, tasks, parse_variants(args.variants), args.episodes,
                  args.oracle_episodes, Path(args.out), args.seed, args.num_envs, refiner=refiner_from_args(args))
     return 0
 

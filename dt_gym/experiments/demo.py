@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dt_gym.cli_args import nonnegative_int, positive_int
+
 __all__ = ["add_arguments", "run", "refinement_figure"]
 
 
@@ -45,20 +47,22 @@ def refinement_figure(env_id: str, policy, seed: int, path: Path, image_size: in
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--env", default="dt_gym/ArxLift-OpenDrawer-v0", help="an ARX LIFT task id")
-    p.add_argument("--episodes", type=int, default=10, help="episodes per variant")
+    p.add_argument("--episodes", type=positive_int, default=10, help="episodes per variant")
     p.add_argument("--checkpoints", default=None, help="checkpoint bundle (default: the shipped one)")
-    p.add_argument("--num-envs", type=int, default=2)
-    p.add_argument("--seed", type=int, default=100_000, help="first episode seed (unseen in training)")
+    p.add_argument("--num-envs", type=positive_int, default=2)
+    p.add_argument("--seed", type=nonnegative_int, default=100_000, help="first episode seed (unseen in training)")
     p.add_argument("--out", default="runs/demo")
 
 
 def run(args: argparse.Namespace) -> int:
     from dt_gym.bundle import resolve_bundle
+    from dt_gym.envs.errors import check_env
     from dt_gym.evaluation.closed_loop import ablation_markdown, evaluate_variant
     from dt_gym.evaluation.stats import format_rate
     from dt_gym.evaluation.video import EpisodeVideoRecorder
     from dt_gym.policy import DreamTrajectoryPolicy
 
+    check_env(args.env)  # an unknown id or a missing backend: before the checkpoints load
     ckpt = resolve_bundle(args.checkpoints)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

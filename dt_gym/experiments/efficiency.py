@@ -21,6 +21,8 @@ from pathlib import Path
 
 import torch
 
+from dt_gym.cli_args import positive_int
+
 __all__ = ["measure", "main"]
 
 
@@ -113,10 +115,10 @@ def _markdown(rows: list[dict]) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--presets", nargs="+", default=["small", "paper"])
-    p.add_argument("--repeats", type=int, default=20)
-    p.add_argument("--candidates", type=int, default=30)
-    p.add_argument("--image-size", type=int, default=None, help="override the presets' camera resolution")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
+    p.add_argument("--repeats", type=positive_int, default=20)
+    p.add_argument("--candidates", type=positive_int, default=30)
+    p.add_argument("--image-size", type=positive_int, default=None, help="override the presets' camera resolution")
+    p.add_argument("--threads", type=positive_int, default=None, help="torch CPU threads (default: torch's)")
     p.add_argument("--out", default="docs/results/efficiency")
     args = p.parse_args(argv)
     if args.threads:

@@ -14,6 +14,8 @@ import argparse
 import json
 from pathlib import Path
 
+from dt_gym.cli_args import nonnegative_int, positive_int
+
 __all__ = ["main"]
 
 
@@ -32,13 +34,14 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--bundle", default=None)
     p.add_argument("--task", nargs="+", default=["dt_gym/ArxLift-PickPlace-v0"])
-    p.add_argument("--episodes", type=int, default=50)
-    p.add_argument("--candidates", type=int, nargs="+", default=[1, 8, 16, 30, 64])
+    p.add_argument("--episodes", type=positive_int, default=50)
+    p.add_argument("--candidates", type=positive_int, nargs="+", default=[1, 8, 16, 30, 64])
     p.add_argument("--sigmas", type=float, nargs="+", default=[0.02, 0.05, 0.1])
-    p.add_argument("--num-envs", type=int, default=2)
-    p.add_argument("--seed", type=int, default=100_000)
+    p.add_argument("--num-envs", type=positive_int, default=2)
+    p.add_argument("--seed", type=nonnegative_int, default=100_000)
     p.add_argument("--out", default="docs/results/sensitivity_arx")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (1 when other jobs share the CPU)")
+    p.add_argument("--threads", type=positive_int, default=None,
+                   help="torch CPU threads (1 when other jobs share the CPU)")
     args = p.parse_args(argv)
     if args.threads:
         import torch
