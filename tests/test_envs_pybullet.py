@@ -267,3 +267,43 @@ def test_blocked_base_does_not_wind_up():
         env.step_physics(ZERO)
     assert robot.base_pose_true()[0] < x_blocked + 0.03
     env.close()
+
+
+@pytest.mark.parametrize("env_id, kwargs", [("dt_gym/ArxLift-OpenDrawer-v0", {"obs_mode": "state"}),
+                                            ("dt_gym/ArxLift-PickPlace-v0", {"image_size": 16})])
+def test_an_env_dropped_without_close_frees_its_physics_server_at_once(env_id, kwargs):
+    """No reference cycle keeps the env (and its PyBullet server) alive until the cyclic GC runs: 20 dropped envs
+    used to hold 20 servers and +330 MB."""
+    import gc
+    import weakref
+
+    import pybullet
+
+    env = gym.make(env_id, **kwargs)
+    env.reset(seed=0)
+    env.step(ZERO)
+    snapshot = env.unwrapped.save_state()
+    env.unwrapped.restore_state(snapshot)
+    client = env.unwrapped.sim.p._client
+    alive = weakref.ref(env.unwrapped)
+    assert pybullet.isConnected(physicsClientId=client)
+    gc.collect()
+    gc.disable()  # refcounting only
+    try:
+        del env, snapshot
+        assert alive() is None
+        assert not pybullet.isConnected(physicsClientId=client)
+    finally:
+        gc.enable()
+
+
+def test_close_is_idempotent_and_the_env_reopens_on_reset():
+    env = gym.make("dt_gym/ArxLift-CloseDrawer-v0", obs_mode="state")
+    env.reset(seed=1)
+    env.close()
+    env.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        env.unwrapped.step_physics(ZERO)
+    env.reset(seed=1)
+    env.step(ZERO)
+    env.close()

@@ -4,7 +4,9 @@ include Python-side controller state.
 PyBullet's ``saveState`` / ``restoreState`` covers the physics (positions, velocities, contacts) but not what a
 controller keeps in Python (integrated base command, arm targets, filter, noise RNG). Components register a
 ``get_state() -> object`` / ``set_state(object)`` pair with :meth:`SimClient.register_state`, and
-:meth:`SimClient.save_state` / :meth:`SimClient.restore_state` handle both halves together.
+:meth:`SimClient.save_state` / :meth:`SimClient.restore_state` handle both halves together. The client holds
+registered bound methods weakly: the components own the client, and a strong reference back would make a cycle
+that keeps the physics server (and its memory) alive until the cyclic garbage collector happens to run.
 
 Poses returned here follow the library's conventions: ``[x, y, z, qw, qx, qy, qz]`` in the world frame.
 """
@@ -13,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import inspect
 import os
 import sys
 import weakref
@@ -74,6 +77,13 @@ def _quiet_c_stdout():
         os.close(saved)
 
 
+def _hold(fn: Callable) -> Callable[[], Callable | None]:
+    """A callable returning ``fn``: weakly for a bound method (``None`` once its object is gone), else strongly."""
+    if inspect.ismethod(fn):
+        return weakref.WeakMethod(fn)
+    return lambda: fn
+
+
 def _remove_state(client_ref, state_id: int, world: int) -> None:
     client = client_ref()
     if client is not None and client.is_connected and client.world == world:
@@ -102,7 +112,8 @@ class SimClient:
         self._connected = True
         self.world = 0
         self._bodies: dict[str, int] = {}
-        self._components: dict[str, tuple[Callable[[], object], Callable[[object], None]]] = {}
+        # name -> (get_state, set_state), each held through _hold (see the module docstring)
+        self._components: dict[str, tuple[Callable[[], Callable | None], Callable[[], Callable | None]]] = {}
         self._configure()
 
     def _configure(self) -> None:
@@ -199,14 +210,25 @@ class SimClient:
 
     # ------------------------------------------------------------------ state snapshots
     def register_state(self, name: str, get_state: Callable[[], object], set_state: Callable[[object], None]) -> None:
-        """Include a Python component's state in every snapshot of this world (re-register after reset_world)."""
-        self._components[name] = (get_state, set_state)
+        """Include a Python component's state in every snapshot of this world (re-register after reset_world).
+
+        Bound methods are held weakly (a component that is gone drops out of later snapshots); plain functions
+        and lambdas strongly, so they must not capture the component (use its bound methods instead)."""
+        self._components[name] = (_hold(get_state), _hold(set_state))
+
+    def _live_components(self) -> dict[str, tuple[Callable, Callable]]:
+        live = {}
+        for name, (get_ref, set_ref) in self._components.items():
+            getter, setter = get_ref(), set_ref()
+            if getter is not None and setter is not None:
+                live[name] = (getter, setter)
+        return live
 
     def save_state(self) -> Snapshot:
         """Snapshot of the physics and every registered component. The physics copy is released when the
         snapshot is garbage-collected (or by :meth:`remove_state`)."""
         self._require_connected()
-        snap = Snapshot(self.p.saveState(), self.world, {k: g() for k, (g, _) in self._components.items()})
+        snap = Snapshot(self.p.saveState(), self.world, {k: g() for k, (g, _) in self._live_components().items()})
         weakref.finalize(snap, _remove_state, weakref.ref(self), snap.state_id, snap.world)
         return snap
 
@@ -218,11 +240,12 @@ class SimClient:
         if snapshot.world != self.world:
             raise ValueError("SimClient.restore_state: the snapshot belongs to an earlier world (the env was reset "
                              "since it was saved); snapshots are valid only within one episode")
-        missing = set(self._components) - set(snapshot.components)
+        live = self._live_components()
+        missing = set(live) - set(snapshot.components)
         if missing:
             raise ValueError(f"SimClient.restore_state: snapshot lacks component states {sorted(missing)}")
         self.p.restoreState(stateId=snapshot.state_id)
-        for name, (_, setter) in self._components.items():
+        for name, (_, setter) in live.items():
             setter(snapshot.components[name])
 
     def remove_state(self, snapshot: Snapshot) -> None:

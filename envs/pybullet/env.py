@@ -24,6 +24,8 @@ Example:
 
 from __future__ import annotations
 
+import weakref
+
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
@@ -128,6 +130,9 @@ class ArxLiftEnv(gym.Env):
     def _build(self, rng: np.random.Generator) -> None:
         if self.sim is None:
             self.sim = SimClient(timestep=ARX_LIFT.control_dt / ARX_LIFT.base_substeps)
+            # an env dropped without close() disconnects its physics server when it is freed (nothing in the env
+            # refers back to it, so refcounting frees it at once; see SimClient.register_state)
+            self._closer = weakref.finalize(self, self.sim.close)
         else:
             self.sim.reset_world()  # reusing the server keeps reset cheap; a fresh world is fully deterministic
         sim = self.sim
@@ -185,7 +190,7 @@ class ArxLiftEnv(gym.Env):
 
     def close(self):
         if self.sim is not None:
-            self.sim.close()
+            self._closer()  # sim.close(), once
             self.sim = None
 
     # ------------------------------------------------------------------ observations

@@ -163,8 +163,15 @@ class _DrawerTask(Task):
         position = (1.45 + rng.uniform(-0.1, 0.1), rng.uniform(-0.25, 0.25), 0.0)
         friction = rng.uniform(self.realism.drawer_friction_min, self.realism.drawer_friction_max)
         self.cabinet = Cabinet(self.sim, position, yaw, rng.uniform(*self.initial_opening), friction)
-        self.sim.register_state(f"task:{self.name}", lambda: None, lambda _: self.cabinet.apply_friction())
+        self.sim.register_state(f"task:{self.name}", self._get_state, self._set_state)
         return self._sample_robot_start(rng, (0.0, 0.2))
+
+    # snapshot hooks (bound methods: the client holds them weakly, a lambda over self would be a reference cycle)
+    def _get_state(self) -> None:
+        return None
+
+    def _set_state(self, _state) -> None:
+        self.cabinet.apply_friction()  # re-apply the velocity motor that models the drawer friction after a restore
 
     def scene_bodies(self) -> list[int]:
         return [self.cabinet.id]
