@@ -172,3 +172,95 @@ def test_random_and_original_selection_need_no_world_model():
         _, _, _, _, info = env.step(np.zeros((16, 11), np.float32))
         assert (info["dt_refine"]["index"] == 0) == (sel == "original")
         env.close()
+
+
+@pytest.mark.parametrize("horizon, execute, error", [(16, 8.5, TypeError), (True, 1, TypeError),
+                                                      ("16", 8, TypeError), (16, np.int64(8), None)])
+def test_chunk_wrapper_arguments_must_be_ints(horizon, execute, error):
+    inner = gym.make(ENV, obs_mode="state")
+    if error is None:
+        assert ChunkedActionWrapper(inner, horizon, execute).execute == 8
+    else:
+        with pytest.raises(error, match="must be an int"):
+            ChunkedActionWrapper(inner, horizon, execute)
+    inner.close()
+
+
+def test_chunk_wrapper_rejects_non_numeric_chunks_by_name():
+    env = chunked()
+    env.reset(seed=0)
+    with pytest.raises(TypeError, match="numeric array of shape"):
+        env.step(np.full((16, 11), "x"))
+    with pytest.raises(TypeError, match="numeric array"):
+        env.step("abc")  # used to be a numpy ufunc error
+    env.close()
+
+
+def test_out_of_bounds_chunks_fail_before_the_first_step():
+    env = chunked()
+    env.reset(seed=0)
+    before = env.unwrapped.base_pose()
+    steps = env.unwrapped.elapsed_steps
+    bad = np.zeros((16, 11), np.float32)
+    bad[5, 3] = 5.0  # row 5 used to run rows 0-4 and then raise in the env
+    with pytest.raises(ValueError, match=r"row 5, channel 3 is 5.0, outside the action space \[-1.0, 1.0\]"):
+        env.step(bad)
+    bad[5, 3] = 0.0
+    bad[12, 0] = -1.5  # not executed (execute=8), still not an action of the space
+    with pytest.raises(ValueError, match="row 12"):
+        env.step(bad)
+    assert env.unwrapped.elapsed_steps == steps
+    np.testing.assert_array_equal(env.unwrapped.base_pose(), before)
+    ok = np.full((16, 11), 1.0 + 5e-7, np.float32)  # float32 round-off is accepted, as the env accepts it
+    assert env.step(ok)[4]["chunk"]["steps"] == 8
+    env.close()
+
+
+def test_an_env_raising_mid_chunk_leaves_the_next_anchor_at_the_true_pose():
+    class FailsOnce(gym.Wrapper):
+        calls = 0
+
+        def step(self, a):
+            FailsOnce.calls += 1
+            if FailsOnce.calls == 4:
+                raise RuntimeError("simulated env failure")
+            return self.env.step(a)
+
+    env = ChunkedActionWrapper(FailsOnce(gym.make(ENV, obs_mode="state")), 16, 8)
+    env.reset(seed=0)
+    drive = np.zeros((16, 11), np.float32)
+    drive[:, 0] = 1.0  # the base moves ~2 cm per step: a stale anchor is off by centimetres
+    with pytest.raises(RuntimeError, match="simulated"):
+        env.step(drive)  # three actions ran, the fourth raised
+    start = env.unwrapped.base_pose()
+    _, _, _, _, info = env.step(drive)
+    np.testing.assert_allclose(info["chunk"]["base_pose_start"], start, atol=1e-12)
+    from dt_gym.geometry import base_to_world, to_chunk_local
+
+    ee = info["chunk"]["ee_pose_base"][0]
+    expected = to_chunk_local(base_to_world(ee[None], info["chunk"]["base_pose"][0]), start)[0]
+    np.testing.assert_allclose(info["chunk"]["ee_pose_chunk_local"][0], expected, atol=1e-12)
+    env.close()
+
+
+def test_vector_wrapper_on_an_async_env_checks_the_world_model_at_construction():
+    """An AsyncVectorEnv has no sub-env in this process: horizon and widths are checked from its single spaces."""
+    import functools
+
+    probe = chunked()
+    spec = probe.spec  # gym.make(spec) rebuilds the env with its ChunkedActionWrapper(16, 8)
+    probe.close()
+    # fork: the workers only build PyBullet envs (no torch), and spawn / forkserver would re-import torch in each
+    # worker (seconds on a shared 2-core machine)
+    venv = gym.vector.AsyncVectorEnv([functools.partial(gym.make, spec)] * 2, context="fork")
+    try:
+        assert venv.single_action_space.shape == (16, 11)
+        with pytest.raises(ValueError, match="world model predicts horizon 8, the chunked env uses horizon 16"):
+            vwrap.DTRefineWrapper(venv, AnalyticalFKModel(AnalyticalFKConfig(horizon=8), ARX_LIFT), planner="fk")
+        fetch = AnalyticalFKModel(AnalyticalFKConfig(embodiment="fetch_mshab"), FETCH)
+        with pytest.raises(ValueError, match="13-D actions, the env's actions are 11-D"):
+            vwrap.DTRefineWrapper(venv, fetch, planner="fk")
+        wm = AnalyticalFKModel(embodiment=ARX_LIFT)
+        assert vwrap.DTRefineWrapper(venv, wm, planner="fk").world_model is wm
+    finally:
+        venv.close()

@@ -12,7 +12,16 @@ import numpy as np
 
 from dt_gym.geometry import base_to_world, to_chunk_local
 
-__all__ = ["ChunkedActionWrapper"]
+__all__ = ["ChunkedActionWrapper", "BOUND_TOLERANCE"]
+
+BOUND_TOLERANCE = 1e-6  # a chunk may exceed the action bounds by float32 round-off (what the dt_gym envs accept)
+
+
+def _count(name: str, value) -> int:
+    # bool is an int subclass and 8.5 or "16" would fail later with a numpy error: reject them here, by name
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"ChunkedActionWrapper: {name} must be an int, got {type(value).__name__} {value!r}")
+    return int(value)
 
 
 class ChunkedActionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -27,7 +36,10 @@ class ChunkedActionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
       (waypoint ``h`` is the pose after action ``h``: the paper's one-step offset)
     * ``base_pose_start`` ``(3,)``: the anchor ``B_t``
 
-    Execution stops early when the inner env terminates or truncates.
+    Execution stops early when the inner env terminates or truncates. The whole chunk (all ``H`` rows, not only
+    the executed ones) is checked against the action space before the first action runs, so a bad chunk changes
+    nothing; if the inner env raises mid-chunk anyway, the next chunk's anchor is the pose after the last action
+    that did run.
 
     Args:
         env: an env with a 1-D ``Box`` action space.
@@ -55,6 +67,7 @@ class ChunkedActionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         space = env.action_space
         if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
             raise TypeError(f"ChunkedActionWrapper needs a 1-D Box action space, got {space}")
+        horizon, execute = _count("horizon", horizon), _count("execute", execute)
         if horizon < 1 or not 1 <= execute <= horizon:
             raise ValueError(f"ChunkedActionWrapper: need horizon >= 1 and 1 <= execute <= horizon, got "
                              f"horizon={horizon}, execute={execute}")
@@ -69,13 +82,28 @@ class ChunkedActionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return obs, info
 
     def _check(self, chunk) -> np.ndarray:
-        chunk = np.asarray(chunk)
+        try:
+            chunk = np.asarray(chunk)
+        except ValueError as e:  # ragged nested lists
+            raise ValueError(f"ChunkedActionWrapper: chunk must be a numeric array of shape "
+                             f"{self.action_space.shape}: {e}") from None
+        if chunk.dtype.kind not in "biuf":
+            raise TypeError(f"ChunkedActionWrapper: chunk must be a numeric array of shape {self.action_space.shape}, "
+                            f"got dtype {chunk.dtype} ({type(chunk.flat[0]).__name__ if chunk.size else 'empty'})")
         if chunk.shape != self.action_space.shape:
             raise ValueError(f"ChunkedActionWrapper: chunk must have shape {self.action_space.shape}, "
                              f"got {chunk.shape}")
         if not np.all(np.isfinite(chunk)):
-            raise ValueError("ChunkedActionWrapper: chunk contains NaN or inf")
-        return chunk.astype(self.action_space.dtype, copy=False)
+            rows = sorted({int(r) for r in np.argwhere(~np.isfinite(chunk))[:, 0]})
+            raise ValueError(f"ChunkedActionWrapper: chunk contains NaN or inf (rows {rows})")
+        low, high = self.action_space.low, self.action_space.high
+        out = (chunk < low - BOUND_TOLERANCE) | (chunk > high + BOUND_TOLERANCE)
+        if np.any(out):
+            r, c = (int(i) for i in np.argwhere(out)[0])
+            raise ValueError(f"ChunkedActionWrapper: chunk row {r}, channel {c} is {float(chunk[r, c])}, outside the "
+                             f"action space [{float(low[r, c])}, {float(high[r, c])}] ({int(out.sum())} entries "
+                             f"out of bounds); nothing was executed: clip the chunk to env.action_space first")
+        return np.clip(chunk, low, high).astype(self.action_space.dtype, copy=False)
 
     def step(self, chunk):
         chunk = self._check(chunk)
@@ -85,6 +113,8 @@ class ChunkedActionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         obs = None
         for i in range(self.execute):
             obs, r, terminated, truncated, info = self.env.step(chunk[i])
+            # per step, so an exception in a later step leaves the next chunk's anchor B_t at the true current pose
+            self._last_info = info
             rewards.append(float(r))
             infos.append(info)
             if terminated or truncated:
@@ -99,5 +129,4 @@ class ChunkedActionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                        ee_pose_chunk_local=to_chunk_local(base_to_world(ee, base), anchor))
         info = dict(infos[-1])
         info["chunk"] = rec
-        self._last_info = infos[-1]
         return obs, float(np.sum(rewards)), terminated, truncated, info
