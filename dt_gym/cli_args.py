@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
-__all__ = ["UsageError", "positive_int", "nonnegative_int", "json_object", "device", "check_device"]
+__all__ = ["UsageError", "positive_int", "nonnegative_int", "json_object", "output_dir", "device", "check_device"]
 
 
 class UsageError(ValueError):
@@ -48,6 +49,17 @@ def json_object(text: str) -> dict:
         raise argparse.ArgumentTypeError(f"must be a JSON object of keyword arguments such as "
                                          f"'{{\"image_size\": 64}}', got a JSON {type(value).__name__}: {text!r}")
     return value
+
+
+def output_dir(text: str) -> str:
+    """argparse type: a directory to write results into (created later); an existing file there is an error now,
+    not after the evaluation ran."""
+    path = Path(text)
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r}: {path} is a file, not a directory")
+    return text
 
 
 def check_device(name) -> object:

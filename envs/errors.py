@@ -45,6 +45,10 @@ def make_env(env_id: str, env_kwargs: dict | None = None):
     except TypeError as e:
         # an unexpected or missing keyword of the env's constructor (the traceback stays on the exception chain)
         raise EnvError(f"{env_id} does not accept env kwargs {sorted(env_kwargs)}: {e}") from e
+    except ImportError as e:  # a simulator backend that is not installed (ManiSkill on a core install)
+        raise EnvError(f"{env_id} needs the python package {e.name or str(e)!r}, which is not installed here (the "
+                       f"ManiSkill envs: pip install 'dt-gym[maniskill]'; `dt-gym envs` lists what each id needs)"
+                       ) from e
 
 
 def check_env(env_id: str, env_kwargs: dict | None = None) -> None:

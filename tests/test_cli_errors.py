@@ -232,3 +232,29 @@ def test_ctrl_c_in_a_serial_collect_keeps_the_finished_episodes(tmp_path, monkey
     out = tmp_path / "demos.h5"
     assert main(["collect", "--env", ENV, "--episodes", "5", "--out", str(out)]) == 130
     assert capsys.readouterr().err.strip().splitlines()[-1] == f"interrupted after 2 episodes, {out} holds 2"
+
+
+def test_a_backend_that_is_not_installed_is_one_env_error(capsys, tmp_path):
+    import gymnasium as gym
+
+    from dt_gym.envs.errors import make_env
+
+    def needs_missing_package(**kwargs):
+        import no_such_simulator_xyz  # noqa: F401
+
+    gym.register(id="dt_gym_test/NeedsMissing-v0", entry_point=needs_missing_package)
+    try:
+        with pytest.raises(EnvError, match="needs the python package 'no_such_simulator_xyz'"):
+            make_env("dt_gym_test/NeedsMissing-v0")
+        line = one_line_error(capsys, ["collect", "--env", "dt_gym_test/NeedsMissing-v0", "--episodes", "1",
+                                       "--out", str(tmp_path / "x.h5")])
+        assert "not installed" in line
+    finally:
+        del gym.registry["dt_gym_test/NeedsMissing-v0"]
+
+
+@pytest.mark.parametrize("command", [["eval", "--env", ENV], ["eval-wm", "--data", "d.h5", "--models", "fk"],
+                                     ["demo"]])
+def test_an_output_directory_that_is_a_file_fails_at_parse_time(capsys, tmp_path, command):
+    (tmp_path / "results").write_text("not a directory")
+    assert "is a file, not a directory" in one_line_error(capsys, [*command, "--out", str(tmp_path / "results")])

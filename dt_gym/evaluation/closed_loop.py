@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dt_gym.cli_args import UsageError, json_object, nonnegative_int, positive_int
+from dt_gym.cli_args import UsageError, json_object, nonnegative_int, output_dir, positive_int
 from dt_gym.config_cli import add_config_arguments, config_from_args
 from dt_gym.evaluation.stats import format_rate, wilson_interval
 from dt_gym.policy import VARIANTS
@@ -232,7 +232,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=nonnegative_int, default=1000,
                    help="first evaluation seed (held out from training seeds)")
     p.add_argument("--env-kwargs", type=json_object, default="{}", help="JSON kwargs for gym.make")
-    p.add_argument("--out", default="runs/eval", help="output directory (results.json, results.md, videos)")
+    p.add_argument("--out", type=output_dir, default="runs/eval",
+                   help="output directory (results.json, results.md, videos)")
     p.add_argument("--video", type=nonnegative_int, default=0, help="record this many episodes per task and variant")
     p.add_argument("--threads", type=positive_int, default=None,
                    help="torch CPU threads (1 when other jobs share the CPU)")

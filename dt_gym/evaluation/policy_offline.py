@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from dt_gym.cli_args import nonnegative_int, positive_int
+from dt_gym.cli_args import nonnegative_int, output_dir, positive_int
 from dt_gym.evaluation.trajectory_metrics import trajectory_errors
 
 __all__ = ["add_arguments", "run", "evaluate_policy_offline"]
@@ -74,7 +74,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--windows", type=positive_int, default=1024, help="held-out windows to evaluate (random subset)")
     p.add_argument("--execute", type=positive_int, default=8, help="steps of a chunk executed before replanning")
     p.add_argument("--seed", type=nonnegative_int, default=0)
-    p.add_argument("--out", required=True, help="output directory (policy_offline.md / .json)")
+    p.add_argument("--out", type=output_dir, required=True, help="output directory (policy_offline.md / .json)")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from dt_gym.cli_args import nonnegative_int, positive_int
+from dt_gym.cli_args import nonnegative_int, output_dir, positive_int
 from dt_gym.evaluation.trajectory_metrics import METRIC_NAMES, trajectory_errors
 
 __all__ = ["add_arguments", "run", "evaluate_models", "load_predictor", "heldout_windows", "markdown_table"]
@@ -122,7 +122,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--models", nargs="+", required=True, help="'fk' and/or world-model checkpoint directories")
     p.add_argument("--windows", type=positive_int, default=4096, help="held-out windows to evaluate (random subset)")
     p.add_argument("--seed", type=nonnegative_int, default=0)
-    p.add_argument("--out", required=True, help="output directory (table.md, table.json, trajectories.png)")
+    p.add_argument("--out", type=output_dir, required=True,
+                   help="output directory (table.md, table.json, trajectories.png)")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dt_gym.cli_args import nonnegative_int, positive_int
+from dt_gym.cli_args import nonnegative_int, output_dir, positive_int
 
 __all__ = ["add_arguments", "run", "refinement_figure"]
 
@@ -51,7 +51,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoints", default=None, help="checkpoint bundle (default: the shipped one)")
     p.add_argument("--num-envs", type=positive_int, default=2)
     p.add_argument("--seed", type=nonnegative_int, default=100_000, help="first episode seed (unseen in training)")
-    p.add_argument("--out", default="runs/demo")
+    p.add_argument("--out", type=output_dir, default="runs/demo")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass
 from importlib import resources
 from pathlib import Path
 
-from dt_gym.cli_args import UsageError, positive_int
+from dt_gym.cli_args import UsageError, output_dir, positive_int
 
 __all__ = ["Scale", "SCALES", "TASKS", "reproduce", "add_arguments", "run", "ship"]
 
@@ -165,7 +165,7 @@ def ship(run_dir: str | Path, name: str = "arx_lift") -> Path:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", default="runs/reproduce", help="run directory (data/ and the checkpoints)")
+    p.add_argument("--out", type=output_dir, default="runs/reproduce", help="run directory (data/ and the checkpoints)")
     p.add_argument("--suite", default="arx_lift", choices=sorted(SUITES))
     p.add_argument("--scale", default="full", choices=["full", "ci"])
     p.add_argument("--tasks", nargs="+", default=None, help="only these tasks of the suite")
