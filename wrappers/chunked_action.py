@@ -101,8 +101,8 @@ class ChunkedActionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if np.any(out):
             r, c = (int(i) for i in np.argwhere(out)[0])
             raise ValueError(f"ChunkedActionWrapper: chunk row {r}, channel {c} is {float(chunk[r, c])}, outside the "
-                             f"action space [{float(low[r, c])}, {float(high[r, c])}] ({int(out.sum())} entries "
-                             f"out of bounds); nothing was executed: clip the chunk to env.action_space first")
+                             f"action space [{float(low[r, c])}, {float(high[r, c])}] (out of bounds: {int(out.sum())} "
+                             f"entries); nothing was executed: clip the chunk to env.action_space first")
         return np.clip(chunk, low, high).astype(self.action_space.dtype, copy=False)
 
     def step(self, chunk):
