@@ -67,6 +67,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
         p.set_defaults(_module=module)
+        # also after the command (dt-gym train-wm ... --debug); SUPPRESS keeps the main parser's value otherwise
+        p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
         if name == command:
             importlib.import_module(module).add_arguments(p)
     return parser

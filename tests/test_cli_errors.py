@@ -42,6 +42,8 @@ def test_debug_flag_and_env_var_show_the_traceback(tmp_path, monkeypatch):
     argv = ["collect", "--env", "dt_gym/Nope-v0", "--episodes", "1", "--out", str(tmp_path / "x.h5")]
     with pytest.raises(EnvError, match="unknown env id"):
         main(["--debug", *argv])
+    with pytest.raises(EnvError):
+        main([*argv, "--debug"])  # after the command, too
     monkeypatch.setenv("DT_GYM_DEBUG", "1")
     with pytest.raises(EnvError):
         main(argv)

@@ -163,3 +163,21 @@ def test_data_commands_print_one_line_for_a_damaged_file(good, tmp_path, capsys,
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"dt-gym {command[0]}: error: {good}")
     assert "traj_0/obs/wrist_rgb" in err[0]
+
+
+def test_a_damaged_mshab_file_names_the_episode_and_dataset(tmp_path):
+    from dt_gym.data.mshab_format import write_mshab_h5
+
+    T, rng = 12, np.random.default_rng(0)
+    state = rng.normal(size=(T + 1, 42)).astype(np.float32)
+    state[:, 27:31] = quat_normalize(rng.normal(size=(T + 1, 4)))  # tcp pose quaternion
+    state[:, 41] = 0.0  # is_grasped
+    ep = Episode(state=state, actions=rng.uniform(-1, 1, (T, 13)).astype(np.float32),
+                 ee_pose_base=state[:, 24:31].astype(np.float64), base_pose=np.zeros((T + 1, 3)),
+                 success=np.zeros(T, bool), head_rgb=rng.integers(0, 255, (T + 1, 8, 8, 3), dtype=np.uint8),
+                 wrist_rgb=rng.integers(0, 255, (T + 1, 8, 8, 3), dtype=np.uint8))
+    path = write_mshab_h5(tmp_path / "mshab.h5", [ep, ep], {"env_id": "x"})
+    assert file_embodiment(path).name == "fetch_mshab" and len(open_episodes(path)) == 2
+    flip(path, "traj_1/obs/sensor_data/fetch_hand/rgb")
+    with pytest.raises(DataFormatError, match=f"{path}: cannot read dataset traj_1/obs/sensor_data/fetch_hand/rgb"):
+        open_episodes(path)

@@ -165,11 +165,11 @@ class EpisodeFile:
         self._file = open_h5(self.path)
         try:
             self._check_header()
+            self._keys = episode_keys(self._file, self.path)
+            self.meta = _read_sidecar(self.path)
         except BaseException:
             self._file.close()
             raise
-        self._keys = episode_keys(self._file, self.path)
-        self.meta = _read_sidecar(self.path)
 
     def _check_header(self) -> None:
         fmt = read_attr(self._file, "format", self.path, None)

@@ -159,12 +159,13 @@ def write_mshab_h5(path: str | Path, episodes: Iterable[Episode], env_info: dict
 
 def _has(f: h5py.File, path: Path, key: str) -> bool:
     """Whether the slash-separated ``key`` exists (every level looked up through the guarded reader)."""
+    *groups, name = key.split("/")
     node = f
-    for part in key.split("/"):
+    for part in groups:
         if not has(node, part, path):
             return False
-        node = node[part]
-    return True
+        node = h5_group(node, part, path)
+    return has(node, name, path)
 
 
 def _dataset(f: h5py.File, path: Path, key: str, shape: tuple, kind: str) -> np.ndarray:
@@ -172,7 +173,10 @@ def _dataset(f: h5py.File, path: Path, key: str, shape: tuple, kind: str) -> np.
     parent, _, name = key.rpartition("/")
     if not _has(f, path, key):
         raise DataFormatError(f"{path}: missing dataset {key}")
-    arr = read_array(f[parent] if parent else f, name, path)
+    node = f
+    for part in parent.split("/") if parent else ():
+        node = h5_group(node, part, path)
+    arr = read_array(node, name, path)
     if arr.ndim != len(shape) or any(s is not None and a != s for a, s in zip(arr.shape, shape)):
         raise DataFormatError(f"{path}: {key} has shape {arr.shape}, expected {shape}")
     ok = {"f": arr.dtype.kind == "f", "b": arr.dtype.kind in "bui", "u": arr.dtype == np.uint8}[kind]
