@@ -37,3 +37,14 @@ def test_ablation_plot_accepts_zero_success_rows(tmp_path):
              "wilson95": list(wilson_interval(35, 100))}]
     _plot(rows, {"t": "task"}, tmp_path / "a.png")
     assert (tmp_path / "a.png").stat().st_size > 5_000
+
+
+def test_exact_mcnemar_on_known_tables():
+    from dt_gym.evaluation.stats import mcnemar_exact, paired_counts
+
+    assert paired_counts([1, 1, 0, 0], [1, 0, 1, 1]) == (1, 2)
+    assert mcnemar_exact([1, 1, 0, 0], [1, 0, 1, 1]) == 1.0  # 1 vs 2 discordant: p = 2 * P(X <= 1 | 3) = 1
+    assert abs(mcnemar_exact([1] * 8 + [0] * 4, [0] * 8 + [1] * 0 + [0] * 4) - 2 / 2**8) < 1e-12
+    assert mcnemar_exact([0, 1], [0, 1]) == 1.0
+    with pytest.raises(ValueError, match="pair them"):
+        mcnemar_exact([1], [1, 0])

@@ -1,11 +1,12 @@
 """Success-rate statistics: Wilson score intervals (well behaved at 0% and 100%, unlike the normal
-approximation) and a one-line formatter used by every table."""
+approximation), a one-line formatter used by every table, and the exact McNemar test for paired comparisons
+(two variants on the same seeds)."""
 
 from __future__ import annotations
 
 import math
 
-__all__ = ["wilson_interval", "format_rate"]
+__all__ = ["wilson_interval", "format_rate", "mcnemar_exact", "paired_counts"]
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
@@ -35,3 +36,27 @@ def format_rate(successes: int, n: int) -> str:
     lo, hi = wilson_interval(successes, n)
     rate = 100.0 * successes / n if n else float("nan")
     return f"{rate:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}] ({successes}/{n})"
+
+
+def paired_counts(a, b) -> tuple[int, int]:
+    """Discordant pairs of two per-episode success lists on the same seeds: ``(a only, b only)``."""
+    a, b = [bool(x) for x in a], [bool(x) for x in b]
+    if len(a) != len(b):
+        raise ValueError(f"paired_counts: {len(a)} vs {len(b)} episodes; pair them by seed first")
+    return sum(x and not y for x, y in zip(a, b)), sum(y and not x for x, y in zip(a, b))
+
+
+def mcnemar_exact(a, b) -> float:
+    """Two-sided exact McNemar p-value for paired successes ``a``, ``b`` (same seeds): the binomial test of the
+    discordant pairs against 1/2.
+
+    Example:
+        >>> round(mcnemar_exact([1] * 10 + [0] * 10, [0] * 10 + [0] * 10), 4)
+        0.002
+    """
+    only_a, only_b = paired_counts(a, b)
+    n, k = only_a + only_b, min(only_a, only_b)
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n
+    return min(1.0, 2.0 * tail)

@@ -177,6 +177,21 @@ class WholeBodyExpert(ScriptedExpert):
         a[10] = grip
         return np.clip(a, -1.0, 1.0)
 
+    def track(self, info: dict, ee_goal, twist, grip: float) -> np.ndarray:
+        """Normalized ``(11,)`` action that moves the TCP toward the world pose ``ee_goal`` (lift and arm by IK,
+        solved for the base pose predicted after this step) while the base follows the physical body ``twist``
+        ``(3,)``: the privileged tracking controller of the plan-execution test
+        (:mod:`dt_gym.experiments.plan_execution`)."""
+        self._info = info
+        b, twist = self.base_pose, np.asarray(twist, dtype=np.float64)
+        values = np.concatenate([self._predict_base(b, twist), [self.robot.lift_target], self.robot.arm_target])
+        sol = self.kin.ik(values, ee_goal, active=("lift", *ARX_ARM_JOINTS), iters=60)[0]
+        dlift = float(np.clip(sol[3] - self.robot.lift_target, -DLIFT_MAX, DLIFT_MAX))
+        dq = np.clip(sol[4:] - self.robot.arm_target, -DQ_MAX, DQ_MAX)
+        a = ARX_LIFT.normalize(np.concatenate([twist, [dlift], dq, [0.0]]))
+        a[10] = grip
+        return np.clip(a, -1.0, 1.0).astype(np.float32)
+
     def _predict_base(self, b: np.ndarray, twist: np.ndarray) -> np.ndarray:
         """Base pose after one step under a first-order velocity lag (the robot's, known to this expert)."""
         tau = self.env.realism.base_tau
