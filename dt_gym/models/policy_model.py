@@ -143,10 +143,13 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
         Order: view tokens (``token_grid**2`` grid tokens + 1 keypoint token per view, embodiment ``image_keys``
         order), state token, words.
         """
-        tokens = []
-        for i, key in enumerate(self.embodiment.image_keys):
-            enc = self.image_encoder if self.config.share_image_encoder else self.image_encoders[key]
-            grid, keypoints = enc(inputs[key])  # (B, g*g, C) tokens, (B, C) spatial-softmax summary
+        tokens, views = [], self.embodiment.image_keys
+        if self.config.share_image_encoder:  # every view through the one CNN in one batch (fewer, larger kernels)
+            grid, keypoints = self.image_encoder(torch.cat([inputs[k] for k in views]))
+            feats = zip(grid.chunk(len(views)), keypoints.chunk(len(views)))
+        else:
+            feats = (self.image_encoders[k](inputs[k]) for k in views)
+        for i, (grid, keypoints) in enumerate(feats):  # (B, g*g, C) tokens, (B, C) spatial-softmax summary
             # the keypoint summary rides along as one more token: precise positions the coarse grid averages out
             tokens.append(self.image_proj(torch.cat([grid, keypoints[:, None]], 1)) + self.view_embed[i])
         tokens.append(self.state_proj(self.normalizer.normalize("state", inputs["state"]))[:, None])
