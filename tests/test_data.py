@@ -140,3 +140,18 @@ def test_yaw_only_base_motion_rotates_labels():
     traj = window_trajectories(ep, np.array([0]), T)[0]
     np.testing.assert_allclose(traj[-1, :3], [0.0, 1.0, 0.5], atol=1e-12)
     assert abs(abs(np.dot(traj[-1, 3:], quat_from_yaw(np.pi / 2))) - 1) < 1e-12
+
+
+def test_expert_demos_recorded_past_success_run_until_the_script_ends(tmp_path):
+    """A drawer counts as open mid-pull; --past-success keeps recording until the expert has let go and backed off."""
+    from dt_gym.data.collect import collect_episodes
+    from dt_gym.data.hdf5 import open_episodes
+
+    kw = {"env_kwargs": {"obs_mode": "state"}, "seed": 3, "progress": False}
+    cut = collect_episodes("dt_gym/ArxLift-OpenDrawer-v0", 1, tmp_path / "cut.h5", **kw)
+    full = collect_episodes("dt_gym/ArxLift-OpenDrawer-v0", 1, tmp_path / "full.h5", past_success=True, **kw)
+    a, b = open_episodes(cut.path, images=False)[0], open_episodes(full.path, images=False)[0]
+    first = int(np.argmax(b.success))
+    assert a.num_steps == first + 1 and b.num_steps > a.num_steps + 5  # same episode, continued after success
+    np.testing.assert_array_equal(a.actions, b.actions[:a.num_steps])
+    assert b.success[first:].all() and b.meta["past_success"] is True

@@ -333,3 +333,26 @@ def test_loading_into_other_config_or_embodiment_raises(tmp_path):
         make_model(batch=batch, d_model=64).load_weights(path)
     with pytest.raises(CheckpointError, match="missing"):
         TrajectoryGuidedPolicyModel.from_pretrained(tmp_path / "nowhere")
+
+
+def test_loss_skips_steps_padded_past_the_episode_end():
+    """Padded steps carry made-up labels; with batch['valid'] the loss averages over the real steps only."""
+    pred, target = torch.zeros(2, 4, 3), torch.zeros(2, 4, 3)
+    target[:, 2:] = 10.0  # large errors on the last two steps
+    w = torch.tensor([[1.0, 1.0, 0.0, 0.0], [1.0, 1.0, 1.0, 0.0]])
+    assert float(TrajectoryGuidedPolicyModel._masked_mse(pred, target, w)) == pytest.approx(100.0 / 5)
+    assert float(TrajectoryGuidedPolicyModel._masked_mse(pred, target, None)) == pytest.approx(50.0)
+    batch = make_batch()
+    model = make_model(batch=batch)
+    B_, H_ = batch["actions"].shape[:2]
+    noise = {s: torch.randn(B_, H_, d, generator=gen(1)) for s, d in (("trajectory", 7), ("actions", 11))}
+    time = torch.full((B_,), 0.5)
+    valid = np.ones((B_, H_), bool)
+    valid[:, H_ // 2:] = False
+    full = model.compute_loss(batch, noise=noise, time=time)
+    half = model.compute_loss({**batch, "valid": valid}, noise=noise, time=time)
+    assert not torch.isclose(full["loss_action"], half["loss_action"])  # the padded half no longer counts
+    all_ones = model.compute_loss({**batch, "valid": np.ones((B_, H_), bool)}, noise=noise, time=time)
+    torch.testing.assert_close(all_ones["loss_action"], full["loss_action"])
+    with pytest.raises(ValueError, match="valid"):
+        model.compute_loss({**batch, "valid": valid[:, :3]})

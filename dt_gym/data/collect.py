@@ -73,10 +73,13 @@ class CollectSummary:
 
 
 def record_episode(env, act: Callable[[dict, dict], np.ndarray], seed: int, done: Callable[[], bool] | None = None,
-                   max_steps: int | None = None, meta: dict | None = None) -> Episode:
+                   max_steps: int | None = None, meta: dict | None = None, past_success: bool = False) -> Episode:
     """Run one episode of ``env`` (a gymnasium env) with ``act(obs, info) -> action`` and record it.
 
     The episode ends on ``terminated`` or ``truncated``, when ``done()`` returns True, or after ``max_steps``.
+    With ``past_success`` a termination by success does not end it: recording goes on until ``done()`` (the
+    expert's script has finished) or truncation, so the last windows before success have real futures instead of
+    padding (a drawer counts as open while the pull is still moving: a demo cut at success ends mid-motion).
     """
     obs, info = env.reset(seed=seed)
     rec = {k: [] for k in ("state", "head_rgb", "wrist_rgb", "ee_pose_base", "base_pose")}
@@ -103,7 +106,8 @@ def record_episode(env, act: Callable[[dict, dict], np.ndarray], seed: int, done
         steps["truncated"].append(bool(truncated))
         steps["rewards"].append(float(reward))
         t += 1
-        if terminated or truncated or (done is not None and done()) or (max_steps is not None and t >= max_steps):
+        ended = terminated and not (past_success and done is not None and info.get("is_success", False))
+        if ended or truncated or (done is not None and done()) or (max_steps is not None and t >= max_steps):
             break
     arrays = {k: np.stack(v) for k, v in rec.items() if v}
     return Episode(
@@ -129,7 +133,16 @@ def _make_env(env_id: str, env_kwargs: dict):
     return make_env(env_id, env_kwargs)
 
 
-def _expert_episode(env, seed: int, noise: ExpertNoise) -> Episode:
+@dataclass(frozen=True)
+class ExpertSource:
+    """The env's scripted expert with ``noise``; ``past_success`` records on after success until its script ends."""
+
+    noise: ExpertNoise
+    past_success: bool = False
+
+
+def _expert_episode(env, seed: int, source: ExpertSource) -> Episode:
+    noise = source.noise
     if not hasattr(env.unwrapped, "make_expert"):
         raise TypeError(f"{env.unwrapped.__class__.__name__} has no scripted expert (make_expert)")
     holder = {}  # the expert is made on the first act(), i.e. after record_episode's reset
@@ -143,7 +156,8 @@ def _expert_episode(env, seed: int, noise: ExpertNoise) -> Episode:
     def done():
         return "expert" in holder and holder["expert"].done
 
-    return record_episode(env, act, seed, done=done, meta={"noise": noise.to_dict(), "source": "expert"})
+    return record_episode(env, act, seed, done=done, past_success=source.past_success,
+                          meta={"noise": noise.to_dict(), "source": "expert", "past_success": source.past_success})
 
 
 _POLICIES: dict = {}
@@ -173,7 +187,7 @@ def _policy_episode(env, seed: int, source: PolicySource) -> Episode:
 def _episode(env, seed: int, source) -> Episode:
     if isinstance(source, PolicySource):
         return _policy_episode(env, seed, source)
-    return _expert_episode(env, seed, source)
+    return _expert_episode(env, seed, source if isinstance(source, ExpertSource) else ExpertSource(source))
 
 
 _WORKER_ENV = {}
@@ -232,15 +246,19 @@ def _worker(args) -> Episode:
 
 def collect_episodes(env_id: str, num_episodes: int, out: str | Path, noise: ExpertNoise | None = None,
                      seed: int = 0, env_kwargs: dict | None = None, workers: int = 1, overwrite: bool = False,
-                     progress: bool = True, policy: PolicySource | None = None) -> CollectSummary:
+                     progress: bool = True, policy: PolicySource | None = None,
+                     past_success: bool = False) -> CollectSummary:
     """Record ``num_episodes`` episodes with seeds ``seed, seed + 1, ...`` into ``out`` (HDF5 + JSON), driven by
-    the env's expert (with ``noise``) or, if ``policy`` is given, by that policy."""
+    the env's expert (with ``noise``; ``past_success``: on until its script ends) or, if ``policy`` is given, by
+    that policy."""
     for name, value in (("num_episodes", num_episodes), ("workers", workers)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"collect_episodes: {name} must be an int >= 1, got {value!r}")
     if policy is not None and noise is not None and not noise.is_clean:
         raise ValueError("collect_episodes: give either expert noise or a policy source, not both")
-    source = policy if policy is not None else (noise or ExpertNoise())
+    if policy is not None and past_success:
+        raise ValueError("collect_episodes: past_success applies to the scripted expert, not to a policy")
+    source = policy if policy is not None else ExpertSource(noise or ExpertNoise(), past_success)
     env_kwargs = dict(env_kwargs or {})
     check_output_file(out, overwrite)  # before the env is built: a bad --out must not cost an env and a bar
     if policy is not None:

@@ -27,6 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--env-kwargs", type=json_object, default="{}",
                    help='JSON kwargs for gym.make, e.g. \'{"image_size": 64}\'')
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    p.add_argument("--past-success", action="store_true",
+                   help="expert only: keep recording after success until the expert's script ends (demos for the "
+                        "policy: the last windows before success get real futures instead of padding)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -35,7 +38,8 @@ def run(args: argparse.Namespace) -> int:
     source = PolicySource(args.policy, args.selection, sigma=args.sigma) if args.policy else None
     noise = None if source is not None else ExpertNoise.preset(args.noise)
     summary = collect_episodes(args.env, args.episodes, args.out, noise, seed=args.seed, env_kwargs=args.env_kwargs,
-                               workers=args.workers, overwrite=args.overwrite, policy=source)
+                               workers=args.workers, overwrite=args.overwrite, policy=source,
+                               past_success=args.past_success)
     print(f"wrote {summary.episodes} episodes ({summary.steps} steps, {summary.successes} successes, "
           f"{100 * summary.success_rate:.1f}%) to {summary.path}")
     return 0

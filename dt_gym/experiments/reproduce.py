@@ -50,7 +50,7 @@ NOISE_LEVELS = ("low", "medium", "high")
 
 @dataclass
 class Scale:
-    demos: dict  # clean expert episodes per task (Stage I)
+    demos: dict  # clean expert episodes per task (Stage I), recorded past success
     wm_per_noise: int  # noisy-expert episodes per task and noise level (Stage II)
     heldout_per_noise: int  # held-out episodes per task and noise level (accuracy table)
     policy_steps: int
@@ -58,27 +58,45 @@ class Scale:
     wm_steps: int
     wm_batch: int
     val_every: int
+    save_every: int = 0  # policy snapshots every this many steps (the budget curve evaluates them)
+    compile: bool = False  # torch.compile the training losses (pays off on long runs)
 
 
 SCALES = {
-    ("arx_lift", "full"): Scale({"pick_place": 240, "open_drawer": 120, "close_drawer": 120}, 40, 8, 6000, 64, 4000,
-                                64, 500),
+    # shipped: 4x the first release's policy budget (24000 x 64 samples, bf16); a snapshot every 3000 steps
+    ("arx_lift", "shipped"): Scale({"pick_place": 240, "open_drawer": 120, "close_drawer": 120}, 40, 8, 24000, 64,
+                                   4000, 64, 1000, save_every=3000, compile=True),
     ("arx_lift", "ci"): Scale({t: 2 for t in SUITES["arx_lift"]}, 1, 1, 4, 8, 4, 8, 2),
+    # what a user with one GPU would run: 4x the demos, 40x the policy samples, 20x the world-model samples
+    # (not run here: no GPU was available to this project; on this CPU it would take ~4 days)
+    ("arx_lift", "gpu"): Scale({"pick_place": 960, "open_drawer": 480, "close_drawer": 480}, 160, 8, 60000, 256,
+                               20000, 256, 2000, save_every=10000, compile=True),
     # Fetch episodes last up to 200 steps at ~10 rendered steps/s on a CPU: a reduced scale (see docs/results.md)
-    ("fetch", "full"): Scale({t: 40 for t in SUITES["fetch"]}, 8, 2, 4000, 64, 3000, 64, 500),
+    ("fetch", "shipped"): Scale({t: 40 for t in SUITES["fetch"]}, 8, 2, 4000, 64, 3000, 64, 500),
     ("fetch", "ci"): Scale({t: 1 for t in SUITES["fetch"]}, 1, 1, 2, 4, 2, 4, 1),
+    ("fetch", "gpu"): Scale({t: 200 for t in SUITES["fetch"]}, 40, 4, 40000, 256, 20000, 256, 2000,
+                            save_every=10000, compile=True),
 }
+BUDGETS = ("ci", "shipped", "gpu")
+_ALIASES = {"full": "shipped"}  # the first release called the shipped scale "full"
 
 
-def _collect(env_id: str, n: int, out: Path, noise: str, seed: int, workers: int) -> Path:
+def _recorded_past_success(path: Path) -> bool:
+    episodes = json.loads(path.with_suffix(".json").read_text()).get("episodes", [])
+    return bool(episodes) and all(e.get("past_success", False) for e in episodes)
+
+
+def _collect(env_id: str, n: int, out: Path, noise: str, seed: int, workers: int, past_success: bool = False) -> Path:
     from dt_gym.data.collect import collect_episodes
     from dt_gym.experts import ExpertNoise
 
     if out.is_file() and out.with_suffix(".json").is_file():
-        return out
+        if _recorded_past_success(out) == past_success:
+            return out
+        print(f"re-recording {out}: it was recorded with past_success={not past_success}")
     tmp = out.with_name(out.stem + ".partial.h5")
     collect_episodes(env_id, n, tmp, ExpertNoise.preset(noise), seed=seed, env_kwargs={"image_size": IMAGE_SIZE},
-                     workers=workers, overwrite=True)
+                     workers=workers, overwrite=True, past_success=past_success)
     tmp.replace(out)
     tmp.with_suffix(".json").replace(out.with_suffix(".json"))
     return out
@@ -88,9 +106,38 @@ def _done(ckpt: Path) -> bool:
     return (ckpt / "train_summary.json").is_file()
 
 
-def reproduce(out: str | Path, scale: str = "full", workers: int = 1, progress: bool = True,
+def _resume_or_overwrite(ckpt: Path) -> dict:
+    """An interrupted run continues from its train_state.pt; a run that never saved one starts over."""
+    return {"resume": True} if (ckpt / "train_state.pt").is_file() else {"overwrite": True}
+
+
+def _train_policies_in_parallel(todo: list[tuple[str, bool]], demos: list[Path], ckpts: dict, tc) -> None:
+    """``dt-gym train-policy`` once per policy, concurrently, each with one torch thread; raises if one fails."""
+    import subprocess
+    import sys
+
+    procs = []
+    for name, guided in todo:
+        cmd = [sys.executable, "-m", "dt_gym.cli", "train-policy", "--data", *map(str, demos), "--out",
+               str(ckpts[name]), "--steps", str(tc.steps), "--batch-size", str(tc.batch_size), "--lr", str(tc.lr),
+               "--val-every", str(tc.val_every), "--save-every", str(tc.save_every), "--threads", "1",
+               "--precision", tc.precision, *(["--compile"] if tc.compile else []),
+               *(["--no-trajectory-guidance"] if not guided else []),
+               *(["--resume"] if _resume_or_overwrite(ckpts[name]).get("resume") else ["--overwrite"])]
+        log = open(ckpts[name].parent / f"{name}.log", "a")
+        procs.append((name, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), log))
+    failed = []
+    for name, proc, log in procs:
+        if proc.wait() != 0:
+            failed.append(name)
+        log.close()
+    if failed:
+        raise RuntimeError(f"training {failed} failed; see {[str(ckpts[n].parent / f'{n}.log') for n in failed]}")
+
+
+def reproduce(out: str | Path, scale: str = "shipped", workers: int = 1, progress: bool = True,
               threads: int | None = None, suite: str = "arx_lift", tasks: list[str] | None = None,
-              data_only: bool = False) -> dict:
+              data_only: bool = False, jobs: int = 1) -> dict:
     """Run every stage; returns ``{"demos": [...], "wm_data": [...], "heldout": [...], checkpoint paths}``.
 
     ``tasks`` restricts the suite to some of its tasks (e.g. one Fetch subtask for a small end-to-end run);
@@ -101,6 +148,7 @@ def reproduce(out: str | Path, scale: str = "full", workers: int = 1, progress: 
     from dt_gym.training.train_policy import train_policy
     from dt_gym.training.train_world_model import train_world_model
 
+    scale = _ALIASES.get(scale, scale)
     if (suite, scale) not in SCALES:
         raise ValueError(f"unknown suite/scale {suite}/{scale}; known: {sorted(SCALES)}")
     sc = SCALES[(suite, scale)]
@@ -111,8 +159,11 @@ def reproduce(out: str | Path, scale: str = "full", workers: int = 1, progress: 
     data = out / "data"
     data.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
-    demos = [_collect(env, sc.demos[task], data / f"demos_{task}.h5", "none", SEEDS["demos"], workers)
-             for task, env in suite_tasks.items()]
+    # Stage I demos run past success until the expert's script ends: a success is declared mid-motion (a drawer is
+    # "open" while the pull goes on), and windows padded past a cut episode teach the plan to stop while the action
+    # labels keep moving (docs/results.md, "Why the plan was off")
+    demos = [_collect(env, sc.demos[task], data / f"demos_{task}.h5", "none", SEEDS["demos"], workers,
+                      past_success=True) for task, env in suite_tasks.items()]
     wm_data, heldout = [], []
     for k, noise in enumerate(NOISE_LEVELS):
         for task, env in sorted(suite_tasks.items()):  # file order fixes the seeded train/val split
@@ -126,17 +177,21 @@ def reproduce(out: str | Path, scale: str = "full", workers: int = 1, progress: 
     if data_only:
         ckpts = {}
     ptc = TrainConfig(steps=sc.policy_steps, batch_size=sc.policy_batch, lr=3e-4, val_every=sc.val_every,
-                      threads=threads)
-    for name, guided in (("policy_traj", True), ("policy_action_only", False)):
-        if not data_only and not _done(ckpts[name]):
-            # no train_summary.json: a run that was interrupted; start it again (what "resumable" means here)
+                      threads=threads, save_every=sc.save_every, compile=sc.compile)
+    todo = [(n, g) for n, g in (("policy_traj", True), ("policy_action_only", False))
+            if not data_only and not _done(ckpts[n])]
+    if jobs > 1 and len(todo) > 1:  # both policies side by side, one thread each (two cores: no oversubscription)
+        _train_policies_in_parallel(todo, demos, ckpts, ptc)
+    for name, guided in todo:
+        if not _done(ckpts[name]):
             train_policy([str(p) for p in demos], ckpts[name], trajectory_guidance=guided, train_config=ptc,
-                         progress=progress, overwrite=True)
+                         progress=progress, **_resume_or_overwrite(ckpts[name]))
     if not data_only and not _done(ckpts["world_model"]):
-        wtc = TrainConfig(steps=sc.wm_steps, batch_size=sc.wm_batch, lr=1e-3, val_every=sc.val_every, patience=4,
-                          threads=threads)
+        wtc = TrainConfig(steps=sc.wm_steps, batch_size=sc.wm_batch, lr=1e-3, val_every=min(sc.val_every, 500),
+                          patience=4, threads=threads)
         train_world_model([str(p) for p in wm_data + demos], ckpts["world_model"], "gru", "small", wtc,
-                          progress=progress, overwrite=True, kinematic_prior=True)
+                          progress=progress, kinematic_prior=True, value_head=True,
+                          **_resume_or_overwrite(ckpts["world_model"]))
     summary = {"suite": suite, "tasks": suite_tasks, "scale": asdict(sc), "image_size": IMAGE_SIZE,
                "demos": [str(p) for p in demos],
                "wm_data": [str(p) for p in wm_data], "heldout": [str(p) for p in heldout],
@@ -167,19 +222,23 @@ def ship(run_dir: str | Path, name: str = "arx_lift") -> Path:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=output_dir, default="runs/reproduce", help="run directory (data/ and the checkpoints)")
     p.add_argument("--suite", default="arx_lift", choices=sorted(SUITES))
-    p.add_argument("--scale", default="full", choices=["full", "ci"])
+    p.add_argument("--budget", "--scale", dest="scale", default="shipped", choices=[*BUDGETS, *_ALIASES],
+                   help="ci: minutes (the pipeline test); shipped: the shipped checkpoints (about 6 h on 2 CPU cores); "
+                        "gpu: what a user with one GPU would run (days on a CPU)")
     p.add_argument("--tasks", nargs="+", default=None, help="only these tasks of the suite")
     p.add_argument("--workers", type=positive_int, default=2, help="parallel collection processes")
     p.add_argument("--threads", type=positive_int, default=None, help="torch CPU threads for training")
     p.add_argument("--ship", action="store_true", help="copy the checkpoints into dt_gym/assets/checkpoints")
     p.add_argument("--data-only", action="store_true", help="collect the datasets, train nothing")
+    p.add_argument("--jobs", type=int, default=1, choices=[1, 2],
+                   help="2: train the two policies at the same time, one torch thread each (for 2 cores)")
 
 
 def run(args: argparse.Namespace) -> int:
     if args.ship and args.data_only:
         raise UsageError("--ship needs trained checkpoints; drop --data-only")
     summary = reproduce(args.out, args.scale, args.workers, threads=args.threads, suite=args.suite, tasks=args.tasks,
-                        data_only=args.data_only)
+                        data_only=args.data_only, jobs=args.jobs)
     print(json.dumps(summary["checkpoints"], indent=2))
     if args.ship:
         print(f"shipped to {ship(args.out, args.suite)}")

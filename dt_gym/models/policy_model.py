@@ -230,7 +230,8 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
 
         Args:
             batch: observation keys plus ``actions`` ``(B, H, A)`` and ``trajectory`` ``(B, H, 7)`` (in ``B_t``;
-                ignored without trajectory guidance).
+                ignored without trajectory guidance), optionally ``valid`` ``(B, H)`` bool: steps that exist (the
+                loss skips padded ones).
             noise: optional standardized-space noise ``{"trajectory": (B, H, 7), "actions": (B, H, A)}``;
                 default independent ``N(0, I)`` per stream from ``generator``.
             time: optional flow times ``(B,)`` shared by both streams; default pi0's Beta sampling.
@@ -260,12 +261,33 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
         prefix, pad = self.embed_prefix(inputs)
         h = self.expert(torch.cat([prefix, self.embed_suffix(x_t, time)], 1), self._attention_mask(pad))
         v = {k: t.float() for k, t in self._heads(h[:, prefix.shape[1]:]).items()}  # fp32 loss under autocast
-        out = {"loss_action": (v["actions"] - u_t["actions"]).pow(2).mean()}
+        # steps a window pads past its episode's end carry made-up labels (the last action, the last pose): the
+        # loss skips them (batch["valid"], (B, H)), so plan and actions never learn to disagree there
+        w = self._step_weights(batch, B)
+        out = {"loss_action": self._masked_mse(v["actions"], u_t["actions"], w)}
         loss = cfg.lambda_action * out["loss_action"]
         if cfg.trajectory_guidance:
-            out["loss_traj"] = (v["trajectory"] - u_t["trajectory"]).pow(2).mean()
+            out["loss_traj"] = self._masked_mse(v["trajectory"], u_t["trajectory"], w)
             loss = loss + cfg.lambda_traj * out["loss_traj"]
         return {"loss": loss, **out}
+
+    def _step_weights(self, batch: Mapping, B: int) -> torch.Tensor | None:
+        """``(B, H)`` float weights of the real (not padded) steps, or ``None`` when the batch has no mask."""
+        if "valid" not in batch:
+            return None
+        valid = torch.as_tensor(batch["valid"], device=self.device)
+        if valid.shape != (B, self.config.horizon) or valid.dtype != torch.bool:
+            raise ValueError(f"batch['valid'] must be bool ({B}, {self.config.horizon}), got {valid.dtype} "
+                             f"{tuple(valid.shape)}")
+        return valid.float()
+
+    @staticmethod
+    def _masked_mse(pred: torch.Tensor, target: torch.Tensor, w: torch.Tensor | None) -> torch.Tensor:
+        """Mean squared error over ``(B, H, D)``, counting only steps with weight 1 when ``w`` is given."""
+        sq = (pred - target).pow(2)
+        if w is None:
+            return sq.mean()
+        return (sq * w[..., None]).sum() / (w.sum() * sq.shape[-1]).clamp_min(1.0)
 
     @torch.no_grad()
     def sample(self, obs: Mapping, num_steps: int | None = None, generator: torch.Generator | None = None,

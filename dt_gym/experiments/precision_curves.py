@@ -1,0 +1,100 @@
+"""fp32 vs bf16 training, same data, seed and budget: do the loss curves agree? (issue: faster training at
+unchanged loss).
+
+    python -m dt_gym.experiments.precision_curves --run runs/reproduce --steps 1000 --out runs/precision_curves
+
+Trains the trajectory-guided policy (Stage I demos) and the kinematic-prior GRU world model (Stage II trials)
+twice each, ``--precision fp32`` and ``bf16``, validating every ``--val-every`` steps on the same held-out
+windows (in fp32), and plots validation and training loss against steps with the wall time of each run. Runs
+that finished are reused, so the command is cheap to rerun; ``--threads 1`` lets both precisions train side by
+side on two cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+__all__ = ["main"]
+
+
+def _history(run: Path) -> list[dict]:
+    path = run / "metrics.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines()] if path.is_file() else []
+
+
+def _train(kind: str, data: list[str], out: Path, precision: str, steps: int, val_every: int, threads: int | None):
+    from dt_gym.training.loop import TrainConfig
+
+    if (out / "train_summary.json").is_file():
+        return
+    tc = TrainConfig(steps=steps, batch_size=64, lr=3e-4 if kind == "policy" else 1e-3, val_every=val_every,
+                     threads=threads, precision=precision)
+    if kind == "policy":
+        from dt_gym.training.train_policy import train_policy
+
+        train_policy(data, out, train_config=tc, overwrite=True)
+    else:
+        from dt_gym.training.train_world_model import train_world_model
+
+        train_world_model(data, out, "gru", "small", tc, overwrite=True, kinematic_prior=True)
+
+
+def plot(runs: dict[str, dict[str, Path]], path: Path) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(runs), figsize=(5.5 * len(runs), 3.6), squeeze=False)
+    summary = {}
+    for ax, (kind, by_prec) in zip(axes[0], runs.items()):
+        for prec, style in (("fp32", "-"), ("bf16", "--")):
+            h = _history(by_prec[prec])
+            if not h:
+                continue
+            ax.plot([r["step"] for r in h], [r["val_loss"] for r in h], style, label=f"{prec} val")
+            ax.plot([r["step"] for r in h], [r["train_loss"] for r in h], style, alpha=0.4, label=f"{prec} train")
+            summary.setdefault(kind, {})[prec] = {"final_val_loss": h[-1]["val_loss"], "best_val_loss":
+                                                  min(r["val_loss"] for r in h), "seconds": h[-1]["seconds"],
+                                                  "steps": h[-1]["step"]}
+        ax.set_title(f"{kind}: fp32 vs bf16 (same seed)")
+        ax.set_xlabel("optimizer step")
+        ax.set_ylabel("flow / regression loss")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--run", default="runs/reproduce", help="a dt-gym reproduce run (its data/ is used)")
+    p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--val-every", type=int, default=100)
+    p.add_argument("--models", nargs="+", default=["policy", "world_model"], choices=["policy", "world_model"])
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--out", default="runs/precision_curves")
+    args = p.parse_args(argv)
+    data = Path(args.run) / "data"
+    demos = sorted(str(f) for f in data.glob("demos_*.h5"))
+    trials = sorted(str(f) for f in data.glob("wm_*.h5")) + demos
+    if not demos:
+        raise FileNotFoundError(f"{data} has no demos_*.h5 (run `dt-gym reproduce --data-only --out {args.run}`)")
+    out = Path(args.out)
+    runs = {kind: {prec: out / f"{kind}_{prec}" for prec in ("fp32", "bf16")} for kind in args.models}
+    for kind, by_prec in runs.items():
+        for prec, run in by_prec.items():
+            _train(kind, demos if kind == "policy" else trials, run, prec, args.steps, args.val_every, args.threads)
+    summary = plot(runs, out / "precision_curves.png")
+    (out / "precision_curves.json").write_text(json.dumps(summary, indent=1))
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
