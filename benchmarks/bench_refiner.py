@@ -1,19 +1,18 @@
-"""Refiner latency against N, its ratio to one world-model call and to one policy call, and batching across envs.
+"""Refiner latency for every candidate source against N, as a ratio to one policy call, and batched across envs.
 
 Uses the shipped ARX LIFT checkpoints (or ``--bundle``) on a real first observation of
-``dt_gym/ArxLift-OpenDrawer-v0``. For N in {1, 8, 30, 64} it times ``TrajectoryRefiner.refine`` (candidates,
-one ``encode``, one batched ``rollout`` of all N, scoring) for one env, and divides by
-
-* one world-model call: ``encode`` + ``rollout`` of the single proposed chunk;
-* one policy call: ``TrajectoryGuidedPolicyModel.sample`` (K = 10 Euler steps, cached prefix).
-
-Then it refines a batch of 8 envs in one call and compares with 8 single-env refinements (what the vector
-wrapper saves). Medians of ``--repeats`` runs after warm-up, one torch thread by default.
+``dt_gym/ArxLift-OpenDrawer-v0``. For each source (``perturb``: the paper's AR(1) noise; ``policy``: fresh policy
+samples, at the policy's K = 10 Euler steps and at ``--sample-steps`` fewer; ``renoise``; ``cem``) and each N it
+times ``TrajectoryRefiner.refine`` (drawing the candidates, one ``encode``, the batched ``rollout`` of all N,
+scoring) for one env and for ``--batch-envs`` envs in one call, and divides by one policy call
+(``TrajectoryGuidedPolicyModel.sample``, K = 10, cached prefix). The "replan" column is what a refined replan costs
+in all (policy call + refinement) over an unrefined one. Medians of ``--repeats`` runs after warm-up, one torch
+thread by default.
 
 Example::
 
     python benchmarks/bench_refiner.py
-    python benchmarks/bench_refiner.py --ns 1 8 30 64 128 --batch-envs 16 --repeats 50
+    python benchmarks/bench_refiner.py --ns 4 8 16 32 --batch-envs 8 --repeats 20
 """
 
 from __future__ import annotations
@@ -23,7 +22,12 @@ import argparse
 import torch
 from bench_world_model import machine_description, time_call  # sibling script
 
-__all__ = ["main"]
+__all__ = ["main", "SOURCES"]
+
+# (label, RefinerConfig fields); the policy source twice: the policy's own K and fewer Euler steps for the extras
+SOURCES = (("perturb", {"source": "perturb"}), ("policy K=10", {"source": "policy"}),
+           ("policy K={k}", {"source": "policy"}), ("renoise s=0.5", {"source": "renoise"}),
+           ("cem x3", {"source": "cem"}))
 
 
 def _observation(size: int) -> tuple[dict, str]:
@@ -39,14 +43,16 @@ def _observation(size: int) -> tuple[dict, str]:
 
 def main(argv: list[str] | None = None) -> dict:
     from dt_gym.bundle import resolve_bundle
-    from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
-    from dt_gym.models.world_models import load_world_model
+    from dt_gym.policy import DreamTrajectoryPolicy
     from dt_gym.refine import RefinerConfig, TrajectoryRefiner
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--bundle", default=None, help="checkpoint bundle (default: the shipped ARX LIFT one)")
-    p.add_argument("--ns", nargs="+", type=int, default=[1, 8, 30, 64], help="candidates per env")
-    p.add_argument("--batch-envs", type=int, default=8, help="envs refined together in the batching comparison")
+    p.add_argument("--ns", nargs="+", type=int, default=[4, 8, 16, 32], help="candidates per env")
+    p.add_argument("--sources", nargs="+", default=[label.split()[0] for label, _ in SOURCES],
+                   help="subset of perturb, policy, renoise, cem")
+    p.add_argument("--sample-steps", type=int, default=4, help="Euler steps of the cheaper policy-sample row")
+    p.add_argument("--batch-envs", type=int, default=8, help="envs refined together in one call")
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (0: torch's default)")
@@ -55,38 +61,51 @@ def main(argv: list[str] | None = None) -> dict:
         torch.set_num_threads(args.threads)
     cpu = torch.device("cpu")
     ckpt = resolve_bundle(args.bundle)
-    policy = TrajectoryGuidedPolicyModel.from_pretrained(ckpt.policy_traj).eval()
+    policy = DreamTrajectoryPolicy.from_bundle(ckpt, "traj")
+    from dt_gym.models.world_models import load_world_model
+
     wm = load_world_model(ckpt.world_model).eval()
     obs, instruction = _observation(wm.config.image_size[0])
     print(f"machine: {machine_description(cpu)}")
-    print(f"policy {policy.num_parameters():,} params, world model {wm.config.arch} {wm.num_parameters():,} params, "
-          f"images {wm.config.image_size}, median of {args.repeats} runs\n")
-    gen = torch.Generator().manual_seed(0)
-    pobs = {**obs, "instruction": [instruction]}
+    print(f"policy {policy.model.num_parameters():,} params, world model {wm.config.arch} {wm.num_parameters():,} "
+          f"params, images {wm.config.image_size}, median of {args.repeats} runs\n")
+    B = args.batch_envs
+    obs_np = {k: v[0].numpy() for k, v in obs.items()}
+    batch_np = {k: v.expand(B, *v.shape[1:]).numpy() for k, v in obs.items()}
+    rows, out = {}, {}
     with torch.inference_mode():
-        actions, plan = policy.sample(pobs, generator=gen)
+        pobs = {**obs, "instruction": [instruction]}
+        gen = torch.Generator().manual_seed(0)
+        actions, plan = policy.model.sample(pobs, generator=gen)
         actions = actions.clamp(-1, 1)
-        policy_ms = time_call(lambda: policy.sample(pobs, generator=gen), args.repeats, args.warmup, cpu)
-        wm_ms = time_call(lambda: wm.rollout(wm.encode(obs), actions[:, None]), args.repeats, args.warmup, cpu)
-        rows = {}
-        for n in args.ns:
-            ref = TrajectoryRefiner(wm, RefinerConfig(num_candidates=n, seed=0))
-            rows[n] = time_call(lambda r=ref: r.refine(obs, actions, plan), args.repeats, args.warmup, cpu)
-        print(f"one policy call (sample, K=10): {policy_ms:.2f} ms; one world-model call (encode + 1 rollout): "
-              f"{wm_ms:.2f} ms\n")
-        print("| N | refine ms (1 env) | / world-model call | / policy call |\n|---|---|---|---|")
-        for n, ms in rows.items():
-            print(f"| {n} | {ms:.2f} | {ms / wm_ms:.2f}x | {ms / policy_ms:.2f}x |")
-        B = args.batch_envs
-        ref = TrajectoryRefiner(wm, RefinerConfig(num_candidates=30, seed=0))
-        bobs = {k: v.expand(B, *v.shape[1:]).contiguous() for k, v in obs.items()}
+        policy_ms = time_call(lambda: policy.model.sample(pobs, generator=gen), args.repeats, args.warmup, cpu)
         bact, bplan = actions.expand(B, -1, -1).contiguous(), plan.expand(B, -1, -1).contiguous()
-        batched = time_call(lambda: ref.refine(bobs, bact, bplan), args.repeats, args.warmup, cpu)
-        single = time_call(lambda: [ref.refine(obs, actions, plan) for _ in range(B)], args.repeats, args.warmup, cpu)
-    print(f"\nN = 30, {B} envs: one batched refine {batched:.2f} ms vs {B} single refines {single:.2f} ms "
-          f"({single / batched:.2f}x faster batched)")
-    return {"policy_ms": policy_ms, "world_model_ms": wm_ms, "refine_ms": rows, "batched_ms": batched,
-            "single_ms": single}
+        bobs = {k: v.expand(B, *v.shape[1:]).contiguous() for k, v in obs.items()}
+        for label, fields in SOURCES:
+            label = label.format(k=args.sample_steps)
+            if label.split()[0] not in args.sources:
+                continue
+            steps = args.sample_steps if "K=" in label and "K=10" not in label else 0
+            for n in args.ns:
+                cfg = RefinerConfig(num_candidates=n, seed=0, sample_steps=steps,
+                                    cem_elites=max(1, min(5, n // 4)), **fields)
+                ref = TrajectoryRefiner(wm, cfg)
+                policy.refiner_config = cfg  # the sampler reads sample_steps from it
+                s1, sB = policy.bind_sampler(obs_np, instruction), policy.bind_sampler(batch_np, instruction)
+                one = time_call(lambda r=ref, s=s1: r.refine(obs, actions, plan, sampler=s), args.repeats,
+                                args.warmup, cpu)
+                many = time_call(lambda r=ref, s=sB: r.refine(bobs, bact, bplan, sampler=s), args.repeats,
+                                 args.warmup, cpu)
+                rows[(label, n)] = (one, many)
+    lines = [f"one policy call (sample, K=10, 1 env): {policy_ms:.2f} ms\n",
+             f"| source | N | refine ms, 1 env | / policy call | replan / unrefined replan | {B} envs in one call, "
+             f"ms | per env |", "|---|---|---|---|---|---|---|"]
+    for (label, n), (one, many) in rows.items():
+        lines.append(f"| {label} | {n} | {one:.1f} | {one / policy_ms:.2f}x | {(policy_ms + one) / policy_ms:.2f}x "
+                     f"| {many:.1f} | {many / B:.1f} |")
+        out[f"{label} N={n}"] = {"one_env_ms": one, "batched_ms": many, "per_policy_call": one / policy_ms}
+    print("\n".join(lines))
+    return {"policy_ms": policy_ms, "rows": out, "markdown": "\n".join(lines)}
 
 
 if __name__ == "__main__":

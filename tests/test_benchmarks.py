@@ -1,4 +1,4 @@
-"""The refiner benchmark runs on the shipped checkpoints and reports every N and the batching comparison.
+"""The refiner benchmark runs on the shipped checkpoints and reports every source and N, one env and batched.
 
 Timings are not asserted (they belong to the benchmark, not to a unit test); the structure is."""
 
@@ -9,12 +9,14 @@ from pathlib import Path
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
-def test_bench_refiner_reports_each_n_and_batching(capsys, monkeypatch):
+def test_bench_refiner_reports_each_source_and_n(capsys, monkeypatch):
     monkeypatch.syspath_prepend(str(BENCH))
     sys.modules.pop("bench_refiner", None)
-    res = importlib.import_module("bench_refiner").main(["--ns", "1", "8", "--batch-envs", "2", "--repeats", "1",
-                                                         "--warmup", "0"])
+    res = importlib.import_module("bench_refiner").main(["--ns", "4", "8", "--batch-envs", "2", "--repeats", "1",
+                                                         "--warmup", "0", "--sample-steps", "2"])
     out = capsys.readouterr().out
-    assert set(res["refine_ms"]) == {1, 8} and all(v > 0 for v in res["refine_ms"].values())
-    assert res["policy_ms"] > 0 and res["world_model_ms"] > 0 and res["batched_ms"] > 0 and res["single_ms"] > 0
-    assert "| 8 |" in out and "2 envs: one batched refine" in out
+    labels = {k.rsplit(" N=", 1)[0] for k in res["rows"]}
+    assert labels == {"perturb", "policy K=10", "policy K=2", "renoise s=0.5", "cem x3"}
+    assert {k.rsplit(" N=", 1)[1] for k in res["rows"]} == {"4", "8"}
+    assert res["policy_ms"] > 0 and all(r["one_env_ms"] > 0 and r["batched_ms"] > 0 for r in res["rows"].values())
+    assert "| policy K=2 | 8 |" in out and "2 envs in one call" in out

@@ -215,7 +215,7 @@ class TrajectoryRefiner:
         B, N, H, A = cand.shape
         top = scores.topk(cfg.cem_elites, dim=1).indices  # (B, k)
         elites = cand[torch.arange(B, device=cand.device)[:, None], top]  # (B, k, H, A)
-        mean, std = elites.mean(1), elites.std(1).clamp_min(1e-3)
+        mean, std = elites.mean(1), elites.std(1, correction=0).clamp_min(1e-3)
         noise = ar1_noise((B, N - 1, H, A), 1.0, cfg.rho, self.generator).to(cand) * std[:, None]
         if cfg.perturb_dims:
             mask = torch.zeros(A, device=cand.device)
