@@ -21,6 +21,7 @@ import numpy as np
 
 from dt_gym.cli_args import UsageError, json_object, nonnegative_int, output_dir, positive_int
 from dt_gym.config_cli import add_config_arguments, config_from_args
+from dt_gym.evaluation.failures import EpisodeTrace, classify_failure
 from dt_gym.evaluation.plan_error import PlanErrorTracker
 from dt_gym.evaluation.stats import format_rate, wilson_interval
 from dt_gym.policy import VARIANTS
@@ -50,6 +51,8 @@ class EpisodeResult:
     success: bool
     steps: int
     replans: int
+    failure: str = ""  # dt_gym.evaluation.failures.classify_failure ("" for a success)
+    collisions: int = 0  # steps with a robot-scene collision
 
 
 @dataclass
@@ -65,6 +68,14 @@ class VariantResult:
     def successes(self) -> int:
         return sum(e.success for e in self.episodes)
 
+    def failure_counts(self) -> dict[str, int]:
+        """How many failed episodes fell into each failure mode."""
+        counts: dict[str, int] = {}
+        for e in self.episodes:
+            if not e.success:
+                counts[e.failure] = counts.get(e.failure, 0) + 1
+        return counts
+
     def to_dict(self) -> dict:
         n = len(self.episodes)
         lo, hi = wilson_interval(self.successes, n)
@@ -72,7 +83,7 @@ class VariantResult:
                 "success_rate": self.successes / max(n, 1), "wilson95": [lo, hi],
                 "mean_steps": float(np.mean([e.steps for e in self.episodes])) if n else None,
                 "timing_ms_per_replan": self.timing_ms, "wall_s": round(self.wall_s, 1),
-                "plan_error": self.plan_error,
+                "plan_error": self.plan_error, "failures": self.failure_counts(),
                 "per_episode": [e.__dict__ for e in self.episodes]}
 
 
@@ -138,6 +149,7 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
     texts = _instructions(info, num_envs)
     policy.reset(seed=seed)
     tracker = PlanErrorTracker(policy.config.horizon)
+    traces = [EpisodeTrace() for _ in range(num_envs)]
     anchors = [np.asarray(b) for b in info["base_pose"]]  # base pose at each env's latest observation (B_t)
     episode_start = np.ones(num_envs, bool)
     bar = tqdm(total=episodes, desc=f"{policy.variant} {env_id.split('/')[-1]}", disable=not progress, unit="ep")
@@ -158,6 +170,7 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
             steps[live] += 1
             for i in np.flatnonzero(live):
                 tracker.step(i, info["ee_pose_base"][i], info["base_pose"][i])
+                traces[i].update(_env_info(info, i))
             anchors = [np.asarray(b) for b in info["base_pose"]]
             if recorder is not None and live[0]:
                 recorder.step({k: v[0] for k, v in obs.items()}, _env_info(info, 0), policy,
@@ -166,7 +179,9 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
             episode_start = np.zeros(num_envs, bool)
             for i in np.flatnonzero(done):
                 success = bool(np.asarray(info["is_success"])[i])
-                result.episodes.append(EpisodeResult(int(active[i]), success, int(steps[i]), int(replans[i])))
+                result.episodes.append(EpisodeResult(int(active[i]), success, int(steps[i]), int(replans[i]),
+                                                     classify_failure(traces[i], success), traces[i].collisions))
+                traces[i] = EpisodeTrace()
                 bar.update(1)
                 bar.set_postfix(success=f"{result.successes}/{len(result.episodes)}")
                 active[i] = next(next_seed, None)

@@ -1,0 +1,28 @@
+"""Failure modes from the per-step info stream."""
+
+from dt_gym.evaluation.failures import EpisodeTrace, classify_failure
+
+
+def trace(task, steps):
+    t = EpisodeTrace()
+    for s in steps:
+        t.update({"task": task, **s})
+    return t
+
+
+def test_failure_modes_per_task():
+    assert classify_failure(trace("pick_place", [{"grasped": False}] * 3), False) == "missed grasp"
+    assert classify_failure(trace("pick_place", [{"grasped": True}, {"grasped": False}]), False) == "dropped"
+    assert classify_failure(trace("pick_place", [{"grasped": False}, {"grasped": True}]), False) == "timeout holding"
+    assert classify_failure(trace("pick_place", [{"grasped": True}]), True) == ""
+    op = [{"grasped": True, "drawer_opening": 0.05}, {"grasped": True, "drawer_opening": 0.12}]
+    assert classify_failure(trace("open_drawer", op), False) == "partial pull"
+    assert classify_failure(trace("open_drawer", [*op, {"grasped": False, "drawer_opening": 0.12}]), False) == \
+        "released early"
+    assert classify_failure(trace("open_drawer", [{"grasped": False, "drawer_opening": 0.0}]), False) == \
+        "missed handle"
+    push = [{"drawer_opening": 0.25}, {"drawer_opening": 0.10}]
+    assert classify_failure(trace("close_drawer", push), False) == "partial push"
+    assert classify_failure(trace("close_drawer", push[:1] * 2), False) == "no push"
+    t = trace("close_drawer", [{"drawer_opening": 0.2, "robot_collision": True}, {"drawer_opening": 0.2}])
+    assert t.collisions == 1 and t.steps == 2
