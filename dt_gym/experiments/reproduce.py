@@ -65,17 +65,17 @@ class Scale:
 SCALES = {
     # shipped: 4x the first release's policy budget (24000 x 64 samples, bf16); a snapshot every 3000 steps
     ("arx_lift", "shipped"): Scale({"pick_place": 240, "open_drawer": 120, "close_drawer": 120}, 40, 8, 24000, 64,
-                                   4000, 64, 1000, save_every=3000, compile=True),
+                                   4000, 64, 1000, save_every=3000),
     ("arx_lift", "ci"): Scale({t: 2 for t in SUITES["arx_lift"]}, 1, 1, 4, 8, 4, 8, 2),
     # what a user with one GPU would run: 4x the demos, 40x the policy samples, 20x the world-model samples
     # (not run here: no GPU was available to this project; on this CPU it would take ~4 days)
     ("arx_lift", "gpu"): Scale({"pick_place": 960, "open_drawer": 480, "close_drawer": 480}, 160, 8, 60000, 256,
-                               20000, 256, 2000, save_every=10000, compile=True),
+                               20000, 256, 2000, save_every=10000),
     # Fetch episodes last up to 200 steps at ~10 rendered steps/s on a CPU: a reduced scale (see docs/results.md)
     ("fetch", "shipped"): Scale({t: 40 for t in SUITES["fetch"]}, 8, 2, 4000, 64, 3000, 64, 500),
     ("fetch", "ci"): Scale({t: 1 for t in SUITES["fetch"]}, 1, 1, 2, 4, 2, 4, 1),
     ("fetch", "gpu"): Scale({t: 200 for t in SUITES["fetch"]}, 40, 4, 40000, 256, 20000, 256, 2000,
-                            save_every=10000, compile=True),
+                            save_every=10000),
 }
 BUDGETS = ("ci", "shipped", "gpu")
 _ALIASES = {"full": "shipped"}  # the first release called the shipped scale "full"

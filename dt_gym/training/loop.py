@@ -126,7 +126,8 @@ def add_train_arguments(p, steps: int, lr: float, val_every: int, patience: int 
                    help="forward-pass precision (bf16: autocast with fp32 weights and loss; about 2x faster on CPUs "
                         "with AMX / AVX-512 BF16, see benchmarks/bench_training.py)")
     p.add_argument("--compile", action="store_true",
-                   help="torch.compile the loss: faster steps after a few minutes of compiling (long runs only)")
+                   help="torch.compile the loss (experimental: ~10%% faster steps on a fixed batch shape, but batches "
+                        "whose instruction lengths differ recompile, which can cost more than it saves)")
     p.add_argument("--save-every", type=int, default=0,
                    help="also keep the EMA weights every this many steps in OUT/step_<N>/ (for a budget curve)")
 

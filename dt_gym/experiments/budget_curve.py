@@ -1,0 +1,139 @@
+"""How much training budget is enough: closed-loop success of policy snapshots along training, per task.
+
+    python -m dt_gym.experiments.budget_curve --run runs/reproduce --policies policy_traj policy_action_only \\
+        --episodes 50 --seed 300000 --out runs/budget_curve
+
+``dt-gym train-policy --save-every N`` (and ``dt-gym reproduce``) keeps the EMA weights every N steps in
+``<policy>/step_<N>/``. Each snapshot is evaluated unrefined on validation seeds (a range disjoint from the
+held-out 100000+ seeds the tables use), ``--episodes`` per task, and the plot shows success (Wilson 95%) against
+training samples (steps x batch) per task and policy, with the failure modes of every evaluation in a table. Every
+(policy, snapshot, task) cell is saved as it finishes, so an interrupted run resumes, and two processes with
+different ``--policies`` can share the work (``--plot-only`` then draws everything found).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["snapshots", "main"]
+
+TASKS = ("dt_gym/ArxLift-PickPlace-v0", "dt_gym/ArxLift-OpenDrawer-v0", "dt_gym/ArxLift-CloseDrawer-v0")
+
+
+def snapshots(policy_dir: Path, steps: list[int] | None = None) -> dict[int, Path]:
+    """``{step: directory}`` of a policy's ``step_<N>/`` snapshots (all, or those in ``steps``)."""
+    found = {int(d.name.removeprefix("step_")): d for d in policy_dir.glob("step_*") if (d / "config.json").is_file()}
+    if steps:
+        missing = sorted(set(steps) - set(found))
+        if missing:
+            raise FileNotFoundError(f"{policy_dir} has no snapshots for steps {missing} (has {sorted(found)})")
+        found = {s: found[s] for s in steps}
+    return dict(sorted(found.items()))
+
+
+def _batch_size(policy_dir: Path, default: int) -> int:
+    """The run's batch size (from its summary once training finished, else ``default``)."""
+    summary = policy_dir / "train_summary.json"
+    return int(json.loads(summary.read_text())["train"]["batch_size"]) if summary.is_file() else default
+
+
+def evaluate_cell(policy_dir: Path, task: str, episodes: int, seed: int) -> dict:
+    from dt_gym.evaluation.closed_loop import evaluate_variant
+    from dt_gym.policy import DreamTrajectoryPolicy
+    from dt_gym.refine import RefinerConfig
+
+    policy = DreamTrajectoryPolicy.from_pretrained(policy_dir, refiner=RefinerConfig(selection="original"))
+    return evaluate_variant(policy, task, episodes, seed, 1, {"image_size": policy.config.image_size[0]}).to_dict()
+
+
+def plot(cells: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from dt_gym.evaluation.stats import wilson_interval
+
+    tasks = sorted({c["env_id"] for c in cells})
+    fig, axes = plt.subplots(1, len(tasks), figsize=(4.6 * len(tasks), 3.4), squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        for pol, style in (("policy_traj", "o-"), ("policy_action_only", "s--")):
+            rows = sorted((c for c in cells if c["env_id"] == task and c["policy"] == pol), key=lambda c: c["samples"])
+            if not rows:
+                continue
+            x = np.array([c["samples"] for c in rows]) / 1e3
+            k, n = np.array([c["successes"] for c in rows]), np.array([c["episodes"] for c in rows])
+            lo, hi = np.array([wilson_interval(a, b) for a, b in zip(k, n)]).T
+            y = 100 * k / n
+            ax.errorbar(x, y, yerr=[y - 100 * lo, 100 * hi - y], fmt=style, capsize=3,
+                        label="trajectory-guided" if pol == "policy_traj" else "action-only")
+        ax.set_title(task.split("/")[-1].removesuffix("-v0"))
+        ax.set_xlabel("training samples (thousands)")
+        ax.set_ylabel("success (%)")
+        ax.set_ylim(-2, 102)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def tables(cells: list[dict]) -> str:
+    from dt_gym.evaluation.stats import format_rate
+
+    lines = ["| policy | task | step | samples | success | failure modes |", "|---|---|---|---|---|---|"]
+    for c in sorted(cells, key=lambda c: (c["policy"], c["env_id"], c["step"])):
+        modes = ", ".join(f"{m} {n}" for m, n in sorted(c["failures"].items(), key=lambda kv: -kv[1])) or "-"
+        lines.append(f"| {c['policy']} | {c['env_id'].split('/')[-1]} | {c['step']} | {c['samples']:,} | "
+                     f"{format_rate(c['successes'], c['episodes'])} | {modes} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--run", default="runs/reproduce", help="directory holding the policies' checkpoint folders")
+    p.add_argument("--policies", nargs="+", default=["policy_traj", "policy_action_only"])
+    p.add_argument("--steps", type=int, nargs="*", default=None, help="only these snapshots (default: all)")
+    p.add_argument("--tasks", nargs="+", default=list(TASKS))
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--seed", type=int, default=300_000, help="validation seeds (never the held-out 100000+)")
+    p.add_argument("--out", default="runs/budget_curve")
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--batch-size", type=int, default=64, help="training batch, while a run has no summary yet")
+    p.add_argument("--plot-only", action="store_true", help="only draw the cells already evaluated")
+    args = p.parse_args(argv)
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    out = Path(args.out)
+    (out / "cells").mkdir(parents=True, exist_ok=True)
+    if not args.plot_only:
+        for pol in args.policies:
+            pdir = Path(args.run) / pol
+            batch = _batch_size(pdir, args.batch_size)
+            for step, sdir in snapshots(pdir, args.steps).items():
+                for task in args.tasks:
+                    cell = out / "cells" / f"{pol}_{step}_{task.split('/')[-1]}.json"
+                    if cell.is_file():
+                        continue
+                    r = evaluate_cell(sdir, task, args.episodes, args.seed)
+                    r.update(policy=pol, step=step, samples=step * batch, snapshot=str(sdir))
+                    cell.write_text(json.dumps(r, indent=1))
+                    print(f"{pol} step {step} {task}: {r['successes']}/{r['episodes']} {r['failures']}", flush=True)
+    cells = [json.loads(f.read_text()) for f in sorted((out / "cells").glob("*.json"))]
+    if not cells:
+        raise FileNotFoundError(f"no evaluated cells under {out / 'cells'}")
+    plot(cells, out / "budget_curve.png")
+    md = tables(cells)
+    (out / "budget_curve.md").write_text(md + "\n")
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
