@@ -23,7 +23,7 @@ import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
-from dt_gym.embodiment import get_embodiment
+from dt_gym.embodiment import get_embodiment, resolve_embodiment
 
 __all__ = ["SCHEMA_VERSION", "CheckpointError", "PretrainedModel", "save_checkpoint", "read_checkpoint_config",
            "read_stats", "load_state_dict", "migrate"]
@@ -122,14 +122,17 @@ def read_stats(directory: str | Path, prefix: str = "normalizer.") -> dict[str, 
     return stats
 
 
-def load_state_dict(directory: str | Path, module: torch.nn.Module) -> None:
-    """Load ``model.safetensors`` into ``module`` strictly, with a readable error on any mismatch."""
+def load_state_dict(directory: str | Path, module: torch.nn.Module, migrate=None, meta: dict | None = None) -> None:
+    """Load ``model.safetensors`` into ``module`` strictly, with a readable error on any mismatch; ``migrate``
+    (``(state_dict, meta) -> state_dict``) renames the tensors of older layouts first."""
     path = Path(directory) / "model.safetensors"
     try:
         sd = load_file(str(path))
     except (SafetensorError, OSError) as e:
         raise CheckpointError(f"checkpoint weights {path} cannot be read ({e}); the file is damaged or not a "
                               f"safetensors file: re-save or re-download the checkpoint") from None
+    if migrate is not None:
+        sd = migrate(sd, meta or {})
     own = module.state_dict()
     missing = sorted(set(own) - set(sd))
     unexpected = sorted(set(sd) - set(own))
@@ -163,10 +166,15 @@ class PretrainedModel:
     def _checkpoint_extra(self) -> dict:
         return {}
 
+    @staticmethod
+    def _migrate_state_dict(state_dict: dict, meta: dict) -> dict:
+        """Rename tensors saved by older layouts of the model (identity unless a subclass knows some)."""
+        return state_dict
+
     def save_pretrained(self, directory: str | Path) -> Path:
         """Write ``config.json`` (config + embodiment layout + schema version), ``model.safetensors`` (weights and
         normalization statistics) and ``stats.json`` (a readable copy of the statistics) to ``directory``."""
-        return save_checkpoint(directory, self.checkpoint_kind, self.config.to_dict(), self.embodiment.layout(),
+        return save_checkpoint(directory, self.checkpoint_kind, self.config.to_dict(), self.embodiment.to_json(),
                                self.state_dict(), stats=self.normalizer.stats_dict(), extra=self._checkpoint_extra())
 
     @classmethod
@@ -183,9 +191,15 @@ class PretrainedModel:
         except (TypeError, ValueError, KeyError) as e:
             raise CheckpointError(f"checkpoint {directory}/config.json has an invalid config: {e}") from None
         emb = get_embodiment(embodiment) if isinstance(embodiment, str) else embodiment
-        if emb is None:
-            emb = get_embodiment(config.embodiment)
+        if emb is None:  # the checkpoint describes its robot (a whole embodiment), or names a shipped one
+            try:
+                emb = resolve_embodiment(meta["embodiment"], config.embodiment)
+            except (ValueError, KeyError) as e:
+                raise CheckpointError(f"checkpoint {directory}/config.json: embodiment: {e}") from None
         emb.check_layout(meta["embodiment"], what=f"checkpoint {directory}")
+        if emb.name != getattr(config, "embodiment", emb.name):
+            raise CheckpointError(f"checkpoint {directory}/config.json: its config names embodiment "
+                                  f"{config.embodiment!r} but it stores {emb.name!r}")
         return meta, config, emb
 
     @classmethod
@@ -206,21 +220,21 @@ class PretrainedModel:
             model = cls._from_checkpoint(config, read_stats(directory), emb, **kwargs)
         except CheckpointError as e:
             raise CheckpointError(f"checkpoint {directory}: {e}") from None
-        load_state_dict(directory, model)
+        load_state_dict(directory, model, model._migrate_state_dict, meta)
         model.checkpoint_extra = dict(meta.get("extra") or {})  # measurements saved with it (e.g. held-out error)
         return model.to(map_location)
 
     def load_weights(self, directory: str | Path) -> None:
         """Load a checkpoint's weights and statistics into this model; raises :class:`CheckpointError` naming the
         differing config fields, or ``EmbodimentMismatchError``, if the checkpoint was made for another model."""
-        _, theirs, _ = type(self)._read(directory, self.embodiment)
+        meta, theirs, _ = type(self)._read(directory, self.embodiment)
         mine, other = self.config.to_dict(), theirs.to_dict()
         fields = self.compatible_fields if self.compatible_fields is not None else tuple(mine)
         diffs = _config_diffs({k: mine[k] for k in fields}, other)
         if diffs:
             raise CheckpointError(f"checkpoint {directory} was made for another model: " + "; ".join(
                 f"{k}: checkpoint {_short(b)}, model {_short(a)}" for k, b, a in diffs))
-        load_state_dict(directory, self)
+        load_state_dict(directory, self, self._migrate_state_dict, meta)
 
 
 def _config_diffs(mine: dict, other: dict, prefix: str = "") -> list[tuple[str, Any, Any]]:

@@ -294,8 +294,9 @@ def test_config_presets_and_round_trip():
         PolicyModelConfig.preset("huge")
     with pytest.raises(ValueError, match="divisible"):
         tiny_config(d_model=30, num_heads=4)
-    with pytest.raises(ValueError, match="embodiment"):
-        tiny_config(embodiment="spot")
+    spot = tiny_config(embodiment="spot")  # a user's robot: the config only names it ...
+    with pytest.raises(KeyError, match="spot.*pass the Embodiment"):  # ... the model needs its Embodiment
+        TrajectoryGuidedPolicyModel(spot, {})
     with pytest.raises(ValueError, match="unknown fields"):
         PolicyModelConfig.from_dict({**cfg.to_dict(), "colour": 1})
     with pytest.raises(ValueError, match="stats do not fit"):

@@ -288,8 +288,8 @@ def test_config_and_stats_validation(stats):
         WorldModelConfig(arch="lstm")
     with pytest.raises(ValueError, match="preset must be one of"):
         WorldModelConfig(preset="huge")
-    with pytest.raises(ValueError, match="embodiment must be one of"):
-        WorldModelConfig(embodiment="spot")
+    with pytest.raises(KeyError, match="spot.*pass the Embodiment"):  # a user's robot needs its Embodiment
+        build_world_model(tiny_config(embodiment="spot"), stats)
     with pytest.raises(ValueError, match="divisible by num_heads"):
         WorldModelConfig(arch="transformer", width=30, num_heads=4)
     with pytest.raises(ValueError, match="image_size .* too small"):

@@ -272,7 +272,7 @@ def collect_episodes(env_id: str, num_episodes: int, out: str | Path, noise: Exp
     embodiment = getattr(probe.unwrapped, "embodiment", None)
     env_info = {"env_id": env_id, "env_kwargs": env_kwargs,
                 "max_episode_steps": getattr(spec, "max_episode_steps", None)}
-    layout = embodiment.layout() if embodiment is not None else {}
+    layout = embodiment.to_json() if embodiment is not None else {}
     seeds = [seed + i for i in range(num_episodes)]
     successes = steps = 0
     bar = tqdm(total=num_episodes, desc=f"collect {env_id}", disable=not progress, unit="ep")

@@ -34,7 +34,7 @@ import numpy as np
 
 from dt_gym.data.episode import DataFormatError, Episode
 from dt_gym.data.h5read import episode_keys, group, has, open_h5, read_array, read_attr, read_json_attr
-from dt_gym.embodiment import EMBODIMENTS, Embodiment, get_embodiment
+from dt_gym.embodiment import EMBODIMENTS, Embodiment, get_embodiment, resolve_embodiment
 
 __all__ = ["FORMAT", "SCHEMA_VERSION", "EpisodeWriter", "EpisodeFile", "open_episodes", "sidecar_path",
            "check_output_file", "file_layout", "file_embodiment"]
@@ -82,7 +82,7 @@ class EpisodeWriter:
     Args:
         path: the ``.h5`` file (created; an existing file is an error unless ``overwrite``).
         env_info: ``{"env_id", "env_kwargs", "max_episode_steps"}`` for the sidecar.
-        embodiment: the embodiment layout (``Embodiment.layout()``).
+        embodiment: the whole embodiment (``Embodiment.to_json()``), so the file describes its robot.
         compression: gzip level for images (4 compresses rendered frames ~10x at little CPU cost).
     """
 
@@ -277,12 +277,13 @@ def file_embodiment(path: str | Path) -> Embodiment:
     with EpisodeFile(path) as ef:
         stored = ef.embodiment
     name = stored.get("name")
-    if not isinstance(name, str) or name not in EMBODIMENTS:
+    if not Embodiment.is_full_json(stored) and (not isinstance(name, str) or name not in EMBODIMENTS):
         raise DataFormatError(f"{path}: attribute 'embodiment' names {name!r}, which this dt_gym does not know "
-                              f"(known: {sorted(EMBODIMENTS)})")
-    emb = get_embodiment(name)
-    emb.check_layout(stored, what=f"dataset {path}")
-    return emb
+                              f"(known: {sorted(EMBODIMENTS)}) and does not describe it in full")
+    try:
+        return resolve_embodiment(stored, name)
+    except (ValueError, KeyError) as e:
+        raise DataFormatError(f"{path}: attribute 'embodiment': {e}") from None
 
 
 def open_episodes(path: str | Path, images: bool = True) -> list[Episode]:

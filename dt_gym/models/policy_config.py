@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields
 
-from dt_gym.embodiment import EMBODIMENTS
 from dt_gym.models.encoders import ImageEncoderConfig, image_hw
 from dt_gym.models.text import TextConfig
 
@@ -18,7 +17,7 @@ __all__ = ["PolicyModelConfig", "PRESETS"]
 
 @dataclass
 class PolicyModelConfig:
-    embodiment: str = "arx_lift_analogue"  # dt_gym.embodiment name: gives the action width A and state width S
+    embodiment: str = "arx_lift_analogue"  # name of the Embodiment (a shipped one, or the user's passed to the model)
     horizon: int = 16  # H: trajectory waypoints and actions per chunk (paper: shared horizon)
     trajectory_guidance: bool = True  # False: no trajectory stream (paper's "DT w/o trajectory guidance")
     num_inference_steps: int = 10  # K Euler steps from t = 1 (noise) to t = 0 (data)
@@ -47,9 +46,8 @@ class PolicyModelConfig:
         if isinstance(self.text, dict):
             self.text = TextConfig(**self.text)
         self.image_size = image_hw(self.image_size, "PolicyModelConfig.image_size")
-        if self.embodiment not in EMBODIMENTS:
-            raise ValueError(f"PolicyModelConfig.embodiment {self.embodiment!r} is unknown; known: "
-                             f"{sorted(EMBODIMENTS)}")
+        if not isinstance(self.embodiment, str) or not self.embodiment:
+            raise ValueError(f"PolicyModelConfig.embodiment must name the embodiment, got {self.embodiment!r}")
         for name in ("horizon", "num_inference_steps", "d_model", "num_layers", "num_heads"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
                 raise ValueError(f"PolicyModelConfig.{name} must be a positive integer, got {getattr(self, name)}")

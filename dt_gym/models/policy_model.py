@@ -55,15 +55,21 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
             each; :func:`dt_gym.models.policy_inputs.policy_stats` computes them). Saved with the weights.
         text_encoder: required when ``config.text.encoder == "external"``: any :class:`TextEncoder`. An
             ``nn.Module`` encoder is registered as a submodule, so its weights are saved and trained too.
+        embodiment: the robot (default: the shipped one named ``config.embodiment``); its ``image_keys`` are the
+            camera views the policy reads, one or more.
     """
 
     checkpoint_kind = CHECKPOINT_KIND
     config_class = PolicyModelConfig
 
-    def __init__(self, config: PolicyModelConfig, stats: Mapping, text_encoder: TextEncoder | None = None):
+    def __init__(self, config: PolicyModelConfig, stats: Mapping, text_encoder: TextEncoder | None = None,
+                 embodiment: Embodiment | None = None):
         super().__init__()
         self.config = cfg = config
-        self.embodiment = emb = get_embodiment(cfg.embodiment)
+        emb = embodiment if embodiment is not None else get_embodiment(cfg.embodiment)
+        if emb.name != cfg.embodiment:
+            raise ValueError(f"embodiment {emb.name!r} does not match config.embodiment {cfg.embodiment!r}")
+        self.embodiment = emb
         A, S, D, H = emb.action_dim, emb.state_dim, cfg.d_model, cfg.horizon
         dims = {"state": S, "actions": A, **({"trajectory": POSE_DIM} if cfg.trajectory_guidance else {})}
         wrong = {k: (len(stats[k]["mean"]) if k in stats else None, d) for k, d in dims.items()
@@ -373,4 +379,4 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
         if embodiment.name != config.embodiment:
             raise CheckpointError(f"the checkpoint's policy was built for embodiment {config.embodiment!r}, "
                                   f"not {embodiment.name!r}")
-        return cls(config, stats, text_encoder)
+        return cls(config, stats, text_encoder, embodiment)

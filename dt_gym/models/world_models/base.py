@@ -81,35 +81,34 @@ class WorldModelContext:
 
 
 class ObservationEncoder(nn.Module):
-    """``head_rgb, wrist_rgb (B, Hi, Wi, 3) uint8`` and standardized ``state (B, S)`` to a context.
+    """The camera views ``(B, Hi, Wi, 3)`` uint8 (one or more, named by the embodiment's ``image_keys``) and the
+    standardized ``state (B, S)`` to a context.
 
-    One :class:`~dt_gym.models.encoders.ImageEncoder` per camera and a two-layer state MLP. The tokens are the
-    two image grids plus the state token; the vector fuses both cameras' keypoint summaries, the state and a
+    One :class:`~dt_gym.models.encoders.ImageEncoder` per view and a two-layer state MLP. The tokens are the views'
+    image grids plus the state token; the vector fuses every view's keypoint summary, the state and a
     learned-query attention readout of the tokens (so every architecture uses the spatial tokens and no
     parameter is left without a gradient, which DDP would reject).
     """
 
-    def __init__(self, config: WorldModelConfig, state_dim: int):
+    def __init__(self, config: WorldModelConfig, state_dim: int, views: tuple[str, ...] = ("head_rgb", "wrist_rgb")):
         super().__init__()
         D, E = config.width, config.image_encoder.out_dim
-        self.head = ImageEncoder(config.image_encoder)
-        self.wrist = ImageEncoder(config.image_encoder)
+        self.views = tuple(views)
+        self.encoders = nn.ModuleDict({v: ImageEncoder(config.image_encoder) for v in self.views})
         self.state_mlp = MLP(state_dim, config.state_hidden, D, depth=2)
         self.token_proj = nn.Linear(E, D)
         self.readout_query = nn.Parameter(torch.randn(1, 1, D) * 0.02)
         self.readout = nn.MultiheadAttention(D, config.num_heads, batch_first=True)
-        self.fuse = nn.Sequential(MLP(2 * E + 2 * D, D, D, depth=1), nn.LayerNorm(D))
+        self.fuse = nn.Sequential(MLP(len(self.views) * E + 2 * D, D, D, depth=1), nn.LayerNorm(D))
 
-    def forward(self, head_rgb: torch.Tensor, wrist_rgb: torch.Tensor,
-                state_n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Returns ``(vector (B, D), tokens (B, 2 * grid**2 + 1, D))``."""
-        head_tok, head_vec = self.head(head_rgb)
-        wrist_tok, wrist_vec = self.wrist(wrist_rgb)
+    def forward(self, images: dict[str, torch.Tensor], state_n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Returns ``(vector (B, D), tokens (B, k * grid**2 + 1, D))`` for ``k`` views."""
+        grids, vecs = zip(*(self.encoders[v](images[v]) for v in self.views))
         s = self.state_mlp(state_n)
-        tokens = torch.cat([self.token_proj(head_tok), self.token_proj(wrist_tok), s.unsqueeze(1)], dim=1)
+        tokens = torch.cat([*(self.token_proj(g) for g in grids), s.unsqueeze(1)], dim=1)
         query = self.readout_query.expand(tokens.shape[0], -1, -1)
         readout = self.readout(query, tokens, tokens, need_weights=False)[0][:, 0]
-        return self.fuse(torch.cat([head_vec, wrist_vec, s, readout], dim=-1)), tokens
+        return self.fuse(torch.cat([*vecs, s, readout], dim=-1)), tokens
 
 
 class TrajectoryWorldModel(nn.Module, PretrainedModel, abc.ABC):
@@ -150,10 +149,7 @@ class TrajectoryWorldModel(nn.Module, PretrainedModel, abc.ABC):
             from dt_gym.models.fk import AnalyticalFKConfig, AnalyticalFKModel
 
             self.kinematics = AnalyticalFKModel(AnalyticalFKConfig(embodiment=emb.name, horizon=config.horizon), emb)
-        if len(emb.image_keys) != 2:
-            raise ValueError(f"the world models read two camera views; embodiment {emb.name!r} has "
-                             f"{list(emb.image_keys)}")
-        self.observation = ObservationEncoder(config, emb.state_dim)
+        self.observation = ObservationEncoder(config, emb.state_dim, emb.image_keys)
         self.register_buffer("_ee_index", torch.tensor(emb.ee_state, dtype=torch.long), persistent=False)
         self._build()
         self.value_net = ValueHead(config.width, config.horizon, emb.action_dim) if config.value_head else None
@@ -233,7 +229,7 @@ class TrajectoryWorldModel(nn.Module, PretrainedModel, abc.ABC):
         """
         views = self.embodiment.image_keys
         o = check_obs(obs, self.config.image_size, self.embodiment.state_dim, device=self.device, image_keys=views)
-        vector, tokens = self.observation(*(o[k] for k in views), self.normalizer.normalize("state", o["state"]))
+        vector, tokens = self.observation(o, self.normalizer.normalize("state", o["state"]))
         return WorldModelContext(vector, tokens, o["state"][:, self._ee_index], o["state"])
 
     def rollout(self, context: WorldModelContext, actions, **kwargs) -> torch.Tensor:
@@ -320,6 +316,20 @@ class TrajectoryWorldModel(nn.Module, PretrainedModel, abc.ABC):
     # ------------------------------------------------------------------ checkpoints (dt_gym.checkpoint)
     def _checkpoint_extra(self) -> dict:
         return {**self.checkpoint_extra, "num_parameters": self.num_parameters()}
+
+    @staticmethod
+    def _migrate_state_dict(state_dict: dict, meta: dict) -> dict:
+        """Schema 1-2 world models named their two image encoders ``observation.head`` / ``observation.wrist``;
+        they are the ``head_rgb`` / ``wrist_rgb`` views of ``observation.encoders`` now."""
+        renames = {"observation.head.": "observation.encoders.head_rgb.",
+                   "observation.wrist.": "observation.encoders.wrist_rgb."}
+        out = {}
+        for k, v in state_dict.items():
+            for old, new in renames.items():
+                if k.startswith(old):
+                    k = new + k[len(old):]
+            out[k] = v
+        return out
 
     @classmethod
     def _from_checkpoint(cls, config: WorldModelConfig, stats: dict, embodiment: Embodiment

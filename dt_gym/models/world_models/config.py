@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from dt_gym.embodiment import EMBODIMENTS
 from dt_gym.models.encoders import ImageEncoderConfig, image_hw
 
 __all__ = ["ARCHS", "PRESETS", "WorldModelConfig"]
@@ -72,8 +71,8 @@ class WorldModelConfig:
             raise ValueError(f"WorldModelConfig.arch must be one of {ARCHS}, got {self.arch!r}")
         if self.preset not in PRESETS:
             raise ValueError(f"WorldModelConfig.preset must be one of {tuple(PRESETS)}, got {self.preset!r}")
-        if self.embodiment not in EMBODIMENTS:
-            raise ValueError(f"WorldModelConfig.embodiment must be one of {sorted(EMBODIMENTS)}, "
+        if not isinstance(self.embodiment, str) or not self.embodiment:
+            raise ValueError(f"WorldModelConfig.embodiment must name the embodiment, "
                              f"got {self.embodiment!r}")
         preset = PRESETS[self.preset][self.arch]
         for k in ("width", "depth", "num_heads", "state_hidden"):
