@@ -224,3 +224,43 @@ def test_fetch_fk_matches_maniskill_tcp_pose(fetch_model):
             assert_poses_close(fetch_model.ee_from_state(state), tcp, pos_tol=1e-4, rot_tol=1e-4)
     finally:
         env.close()
+
+
+def _fixed_arm(**layout):
+    """The ARX analogue's arm as a fixed-base robot with another action layout (same URDF)."""
+    from dt_gym.embodiment import ARX_ARM_JOINTS, Embodiment
+
+    joints = ("lift", *ARX_ARM_JOINTS)
+    base = dict(name="fixed_arm", action_names=tuple(f"c{i}" for i in range(8)), action_scale=(1.0,) * 8,
+                action_offset=(0.0,) * 8, base_model="fixed", base_action=(), joint_delta_action=(),
+                state_names=(*joints, "x", "y", "z", "qw", "qx", "qy", "qz"),
+                joint_state=tuple((j, i) for i, j in enumerate(joints)), ee_state=tuple(range(7, 14)), control_dt=0.1,
+                base_substeps=1, urdf=ARX_LIFT.urdf, ee_frame=ARX_LIFT.ee_frame, fixed_joints=ARX_LIFT.fixed_joints,
+                image_keys=("cam",))
+    return Embodiment(**{**base, **layout})
+
+
+def test_absolute_joint_targets_and_ee_deltas_have_an_intent_model():
+    from dt_gym.embodiment import ARX_ARM_JOINTS
+
+    joints = ("lift", *ARX_ARM_JOINTS)
+    targets = _fixed_arm(joint_target_action=tuple((j, i) for i, j in enumerate(joints)), gripper_action=(7,))
+    fk = AnalyticalFKModel(AnalyticalFKConfig(embodiment="fixed_arm", horizon=4), targets)
+    q = np.array([0.2, 0.1, 1.8, 1.4, -0.3, 0.2, 0.1])
+    state = np.concatenate([q, np.zeros(7)])[None]
+    state[:, 7:] = fk.ee_from_state(torch.as_tensor(state))
+    chunk = np.zeros((1, 1, 4, 8))
+    chunk[..., :7] = q  # hold the joints where they are: the planned EE stays put
+    traj = fk.predict({"state": torch.as_tensor(state)}, torch.as_tensor(chunk))[0, 0].numpy()
+    np.testing.assert_allclose(traj, np.repeat(state[:, 7:], 4, 0), atol=1e-6)
+    ee = _fixed_arm(ee_delta_action=tuple(range(6)), gripper_action=(6,))
+    fk = AnalyticalFKModel(AnalyticalFKConfig(embodiment="fixed_arm", horizon=3), ee)
+    start = np.array([0.4, 0.0, 0.6, 1.0, 0.0, 0.0, 0.0])
+    state = np.concatenate([np.zeros(7), start])[None]
+    chunk = np.zeros((1, 1, 3, 8))
+    chunk[..., 0] = 0.01  # +1 cm along x per step
+    chunk[..., 5] = 0.1  # +0.1 rad about z per step
+    traj = fk.predict({"state": torch.as_tensor(state)}, torch.as_tensor(chunk))[0, 0].numpy()
+    np.testing.assert_allclose(traj[:, 0], [0.41, 0.42, 0.43], atol=1e-6)
+    yaw = 2 * np.arctan2(traj[:, 6], traj[:, 3])
+    np.testing.assert_allclose(yaw, [0.1, 0.2, 0.3], atol=1e-6)
