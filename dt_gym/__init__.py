@@ -36,6 +36,8 @@ _LAZY = {
     "shipped_bundle": "dt_gym.assets",
     "ChunkedActionWrapper": "dt_gym.wrappers",
     "DTRefineWrapper": "dt_gym.wrappers",
+    "InstructionObservation": "dt_gym.wrappers",
+    "ForeignEnvAdapter": "dt_gym.envs.foreign",
 }
 
 __all__ = ["ENV_IDS", "register_envs", "__version__", *_LAZY]

@@ -57,7 +57,7 @@ class Embodiment:
 
     name: str
     action_names: tuple[str, ...]  # one name per action channel
-    action_scale: tuple[float, ...]  # physical units per normalized unit
+    action_scale: tuple[float, ...]  # physical units per normalized unit (negative if the channel acts reversed)
     action_offset: tuple[float, ...]  # physical value at a = 0
     base_model: str  # "holonomic": channels (vx, vy, wz); "unicycle": (v, wz), both in the body frame; "fixed"
     base_action: tuple[int, ...]  # action indices of the base-velocity channels, in the order above
@@ -88,8 +88,8 @@ class Embodiment:
             raise ValueError(f"Embodiment.name must be a non-empty str, got {self.name!r}")
         if len(self.action_scale) != A or len(self.action_offset) != A:
             raise ValueError(f"{where}: action_scale and action_offset need {A} entries (one per action name)")
-        if any(not float(x) > 0 for x in self.action_scale):
-            raise ValueError(f"{where}: action_scale entries must be > 0, got {self.action_scale}")
+        if any(not float(x) != 0 for x in self.action_scale):  # negative: the channel moves the other way
+            raise ValueError(f"{where}: action_scale entries must be non-zero, got {self.action_scale}")
         if self.base_model not in BASE_MODELS:
             raise ValueError(f"{where}: base_model must be one of {sorted(BASE_MODELS)}, got {self.base_model!r}")
         if len(self.base_action) != BASE_MODELS[self.base_model]:

@@ -7,7 +7,7 @@
 from dt_gym.envs.maniskill.registration import MANISKILL_ENV_IDS, register_maniskill_envs
 from dt_gym.envs.pybullet.registration import PYBULLET_ENV_IDS, register_pybullet_envs
 
-__all__ = ["ENV_IDS", "PYBULLET_ENV_IDS", "MANISKILL_ENV_IDS", "register_envs"]
+__all__ = ["ENV_IDS", "PYBULLET_ENV_IDS", "MANISKILL_ENV_IDS", "register_envs", "ForeignEnvAdapter"]
 
 ENV_IDS: list[str] = [*PYBULLET_ENV_IDS, *MANISKILL_ENV_IDS]
 
@@ -17,3 +17,11 @@ def register_envs() -> list[str]:
     register_pybullet_envs()
     register_maniskill_envs()
     return list(ENV_IDS)
+
+
+def __getattr__(name: str):
+    if name == "ForeignEnvAdapter":  # imports gymnasium: loaded on use, so `import dt_gym` stays light
+        from dt_gym.envs.foreign import ForeignEnvAdapter
+
+        return ForeignEnvAdapter
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from dt_gym.embodiment import DEFAULT_IMAGE_KEYS
+from dt_gym.env_attrs import env_attr
 from dt_gym.refine import RefinerConfig, TrajectoryRefiner
 from dt_gym.refine.context import RefinementContext
 from dt_gym.refine.refiner import unbatch_diagnostics
@@ -150,7 +151,7 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
                              f"{space.shape}; wrap the env with dt_gym.wrappers.ChunkedActionWrapper first")
         self.horizon, self.action_dim = space.shape
         self.config = config or RefinerConfig()
-        env_emb = getattr(env.unwrapped, "embodiment", None)
+        env_emb = env_attr(env, "embodiment")
         check_world_model_fits(world_model, self.horizon, self.action_dim, env_emb,
                                None if obs_adapter is not None else env.observation_space)
         self.world_model = world_model

@@ -14,6 +14,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
+from dt_gym.env_attrs import env_attr
 from dt_gym.instructions import INSTRUCTION_KEY, decode_instruction, encode_instruction
 
 __all__ = ["InstructionObservation", "encode_instruction", "decode_instruction", "INSTRUCTION_KEY"]
@@ -58,7 +59,7 @@ class InstructionObservation(gym.ObservationWrapper, gym.utils.RecordConstructor
 
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
-        text = info.get("instruction", getattr(self.env.unwrapped, "instruction", None))
+        text = info.get("instruction", env_attr(self.env, "instruction"))
         if text is None:
             raise ValueError("InstructionObservation: the env reported no info['instruction'] at reset and has no "
                              "env.unwrapped.instruction")

@@ -26,6 +26,7 @@ from tqdm.auto import tqdm
 from dt_gym.cli_args import UsageError
 from dt_gym.data.episode import DataFormatError, Episode
 from dt_gym.data.hdf5 import EpisodeFile, EpisodeWriter, check_output_file
+from dt_gym.env_attrs import env_attr
 from dt_gym.envs.errors import make_env
 from dt_gym.experts import ExpertNoise
 
@@ -93,7 +94,7 @@ def record_episode(env, act: Callable[[dict, dict], np.ndarray], seed: int, done
         rec["base_pose"].append(np.asarray(inf["base_pose"], dtype=np.float64))
 
     observe(obs, info)
-    instruction = str(info.get("instruction", getattr(env.unwrapped, "instruction", "")))
+    instruction = str(info.get("instruction", env_attr(env, "instruction", "")))
     task = str(info.get("task", ""))
     t = 0
     while True:
@@ -143,14 +144,15 @@ class ExpertSource:
 
 def _expert_episode(env, seed: int, source: ExpertSource) -> Episode:
     noise = source.noise
-    if not hasattr(env.unwrapped, "make_expert"):
+    make_expert = env_attr(env, "make_expert")
+    if make_expert is None:
         raise TypeError(f"{env.unwrapped.__class__.__name__} has no scripted expert (make_expert)")
     holder = {}  # the expert is made on the first act(), i.e. after record_episode's reset
 
 
     def act(obs, info):
         if "expert" not in holder:
-            holder["expert"] = env.unwrapped.make_expert(noise=noise, seed=seed)
+            holder["expert"] = make_expert(noise=noise, seed=seed)
         return holder["expert"].act(obs, info)
 
     def done():
@@ -264,12 +266,12 @@ def collect_episodes(env_id: str, num_episodes: int, out: str | Path, noise: Exp
     if policy is not None:
         _check_policy(policy)
     probe = _make_env(env_id, env_kwargs)
-    if policy is None and not hasattr(probe.unwrapped, "make_expert"):
+    if policy is None and env_attr(probe, "make_expert") is None:
         probe.close()
         raise UsageError(f"{env_id} has no scripted expert (make_expert); record rollouts of a policy instead "
                          f"(--policy DIR)")
     spec = probe.spec
-    embodiment = getattr(probe.unwrapped, "embodiment", None)
+    embodiment = env_attr(probe, "embodiment")
     env_info = {"env_id": env_id, "env_kwargs": env_kwargs,
                 "max_episode_steps": getattr(spec, "max_episode_steps", None)}
     layout = embodiment.to_json() if embodiment is not None else {}

@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from dt_gym.env_attrs import env_attr
 from dt_gym.refine import RefinerConfig, TrajectoryRefiner
 from dt_gym.refine.context import RefinementContext
 from dt_gym.refine.sampler import CallableSampler
@@ -62,7 +63,7 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
         self.config = config or RefinerConfig()
         # an AsyncVectorEnv has no sub-env here: check from the spaces (and the embodiment when we can see it)
         probe = env.envs[0] if hasattr(env, "envs") else None
-        env_emb = getattr(probe.unwrapped, "embodiment", None) if probe is not None else None
+        env_emb = env_attr(probe, "embodiment") if probe is not None else None
         check_world_model_fits(world_model, self.horizon, self.action_dim, env_emb,
                                None if obs_adapter is not None else env.single_observation_space)
         self.world_model = world_model

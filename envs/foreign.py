@@ -1,0 +1,178 @@
+"""``ForeignEnvAdapter``: a Gymnasium env that dt_gym did not write, in dt_gym's conventions.
+
+dt_gym's models and wrappers expect (docs/conventions.md) a ``Dict`` observation with one uint8 ``(H, W, 3)``
+entry per camera view of the embodiment and a float32 ``state`` in its ``state_names`` layout, and ``info`` with
+``ee_pose_base`` (EE pose in the base frame), ``base_pose`` (planar base pose) and ``is_success`` every step. The
+adapter builds exactly that from any env:
+
+* camera views under the names the embodiment uses, read from paths into the env's (nested) observation
+  (``"sensor_data/base_camera/rgb"``) or computed by callables;
+* the state assembled from the env's own fields (paths or a callable); the entry ``"ee_pose_base"`` in the list
+  stands for the EE pose, computed by Pinocchio FK from the measured joints when the env does not report it;
+* torch tensors and single-env batches (ManiSkill returns ``(1, ...)`` tensors) as unbatched numpy;
+* ``info["ee_pose_base"]``, ``info["base_pose"]`` (a fixed base sits at the origin unless a callable says where),
+  ``info["is_success"]`` (from the env's success key) and the instruction at reset.
+
+The embodiment (and an optional scripted expert, ``make_expert``) are attributes of the adapter, so
+``dt-gym collect``, the refine wrappers and the ``fk`` planner find them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+
+import gymnasium as gym
+import numpy as np
+
+from dt_gym.embodiment import Embodiment
+from dt_gym.envs.errors import EnvError
+
+__all__ = ["ForeignEnvAdapter", "to_numpy", "lookup"]
+
+EE_POSE = "ee_pose_base"  # the state entry the adapter computes (FK of the measured joints)
+
+
+def to_numpy(x, unbatch: bool = True) -> np.ndarray:
+    """A tensor / array as numpy, with a leading batch axis of size 1 dropped (single-env simulators batch)."""
+    if hasattr(x, "detach"):
+        x = x.detach().cpu().numpy()
+    x = np.asarray(x)
+    return x[0] if unbatch and x.ndim >= 1 and x.shape[:1] == (1,) else x
+
+
+def lookup(tree, path: str):
+    """``tree["a"]["b"]`` for ``path = "a/b"``; a missing key raises ``KeyError`` naming the path."""
+    node = tree
+    for part in path.split("/"):
+        if not isinstance(node, Mapping) or part not in node:
+            have = sorted(node) if isinstance(node, Mapping) else type(node).__name__
+            raise KeyError(f"no {part!r} at {path!r} in the env's observation (found {have})")
+        node = node[part]
+    return node
+
+
+class ForeignEnvAdapter(gym.Wrapper):
+    """Adapt a third-party env to dt_gym's observation and info conventions (module docstring).
+
+    Args:
+        env: the env (single-env; a ``(1, ...)`` batch is unbatched).
+        embodiment: the robot (:class:`~dt_gym.embodiment.Embodiment`); its ``image_keys`` name the views and its
+            ``state_names`` the state entries.
+        views: ``{view name: path in the observation or callable(obs) -> (H, W, 3) uint8}``, one per
+            ``embodiment.image_keys`` entry; ``image_shape`` gives the shape when it cannot be read from the space.
+        state: what to concatenate, in order: paths into the observation, callables ``obs -> array`` and
+            ``"ee_pose_base"`` (the EE pose, 7 entries); or one callable ``(obs, info) -> (S,)``.
+        success: the info key (or a callable ``info -> bool``) that says the task is done.
+        ee_pose: ``"fk"`` (Pinocchio FK of the measured joints), a path into the observation, or a callable
+            ``(obs, state) -> (7,)``; in the base frame, quaternions (w, x, y, z).
+        base_pose: callable ``(obs, info) -> (3,)`` planar base pose; ``None``: a fixed base at the origin.
+        instruction: the language instruction of the task.
+        make_expert: optional ``(adapter, noise, seed) -> ScriptedExpert`` (for ``dt-gym collect``).
+    """
+
+    def __init__(self, env: gym.Env, embodiment: Embodiment, views: Mapping[str, str | Callable],
+                 state: Sequence[str] | Callable, success: str | Callable = "success", ee_pose="fk",
+                 base_pose: Callable | None = None, instruction: str = "", make_expert: Callable | None = None,
+                 image_shape: tuple[int, int] | None = None):
+        super().__init__(env)
+        self.embodiment, self.instruction = embodiment, instruction
+        missing = [v for v in embodiment.image_keys if v not in views]
+        if missing or set(views) - set(embodiment.image_keys):
+            raise EnvError(f"ForeignEnvAdapter: views {sorted(views)} must name exactly the embodiment's camera "
+                           f"views {list(embodiment.image_keys)}")
+        act = env.action_space
+        if not isinstance(act, gym.spaces.Box) or act.shape[-1:] != (embodiment.action_dim,):
+            raise EnvError(f"ForeignEnvAdapter: the env's action space {act} does not fit embodiment "
+                           f"{embodiment.name!r} ({embodiment.action_dim} channels {list(embodiment.action_names)})")
+        self.views, self.state_spec, self.success = dict(views), state, success
+        self._ee_pose, self._base_pose = ee_pose, base_pose
+        if make_expert is not None:  # only then does the adapter have one (dt-gym collect looks for the attribute)
+            self.make_expert = lambda noise=None, seed=None: make_expert(self, noise, seed)
+        self._fk = None
+        if ee_pose == "fk" or (not callable(state) and any(s == EE_POSE for s in state)):
+            from dt_gym.models.fk import AnalyticalFKConfig, AnalyticalFKModel
+
+            self._fk = AnalyticalFKModel(AnalyticalFKConfig(embodiment=embodiment.name), embodiment)
+        spaces = {v: gym.spaces.Box(0, 255, (*self._view_shape(v, image_shape), 3), np.uint8) for v in views}
+        spaces["state"] = gym.spaces.Box(-np.inf, np.inf, (embodiment.state_dim,), np.float32)
+        self.observation_space = gym.spaces.Dict(spaces)
+        self.action_space = gym.spaces.Box(to_numpy(act.low), to_numpy(act.high), (embodiment.action_dim,),
+                                           np.float32)
+        self._last_obs: dict | None = None
+
+    def _view_shape(self, view: str, image_shape) -> tuple[int, int]:
+        spec = self.views[view]
+        if not callable(spec):
+            try:
+                space = lookup(self.env.observation_space, spec)
+                return tuple(int(s) for s in space.shape[-3:-1])
+            except (KeyError, AttributeError):
+                pass
+        if image_shape is None:
+            raise EnvError(f"ForeignEnvAdapter: cannot read the shape of view {view!r} from the env's observation "
+                           f"space; pass image_shape=(H, W)")
+        return tuple(image_shape)
+
+    # ------------------------------------------------------------------ conversion
+    def _ee_from(self, raw, state: np.ndarray) -> np.ndarray:
+        if callable(self._ee_pose):
+            return np.asarray(self._ee_pose(raw, state), np.float64)
+        if self._ee_pose != "fk":
+            return to_numpy(lookup(raw, self._ee_pose)).astype(np.float64)
+        return self._fk.ee_from_state(state[None].astype(np.float64))[0]
+
+    def _state(self, raw, info) -> np.ndarray:
+        emb = self.embodiment
+        if callable(self.state_spec):
+            state = np.asarray(self.state_spec(raw, info), np.float64).reshape(-1)
+        else:
+            parts = []
+            for spec in self.state_spec:
+                if spec == EE_POSE:
+                    parts.append(np.full(7, np.nan))
+                else:
+                    parts.append(to_numpy(spec(raw) if callable(spec) else lookup(raw, spec)).reshape(-1))
+            state = np.concatenate(parts).astype(np.float64)
+            if any(s == EE_POSE for s in self.state_spec):  # the EE slots from the measured joints (in the state)
+                state[list(emb.ee_state)] = 0.0
+                state[list(emb.ee_state)] = self._ee_from(raw, state)
+        if state.shape != (emb.state_dim,):
+            raise EnvError(f"ForeignEnvAdapter: the assembled state has {state.size} entries, embodiment "
+                           f"{emb.name!r} has {emb.state_dim} ({list(emb.state_names)})")
+        return state
+
+    def observation(self, raw) -> dict:
+        obs = {}
+        for view, spec in self.views.items():
+            img = to_numpy(spec(raw) if callable(spec) else lookup(raw, spec))
+            obs[view] = img.astype(np.uint8, copy=False)
+        return obs
+
+    def _convert(self, raw, info) -> tuple[dict, dict]:
+        info = {k: (to_numpy(v) if hasattr(v, "shape") else v) for k, v in dict(info).items()}
+        info = {k: (v.item() if isinstance(v, np.ndarray) and v.size == 1 else v) for k, v in info.items()}
+        state = self._state(raw, info)
+        obs = {**self.observation(raw), "state": state.astype(np.float32)}
+        info["ee_pose_base"] = state[list(self.embodiment.ee_state)].copy()
+        info["base_pose"] = (np.zeros(3) if self._base_pose is None
+                             else np.asarray(self._base_pose(raw, info), np.float64))
+        done = self.success(info) if callable(self.success) else info.get(self.success, False)
+        info["is_success"] = bool(done)
+        self._last_obs = obs
+        return obs, info
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed=None, options=None):
+        raw, info = self.env.reset(seed=seed, options=options)
+        obs, info = self._convert(raw, info)
+        info["instruction"] = self.instruction
+        return obs, info
+
+    def step(self, action):
+        a = np.asarray(action, dtype=np.float32)
+        if a.shape != (self.embodiment.action_dim,):
+            raise ValueError(f"ForeignEnvAdapter: action must have shape ({self.embodiment.action_dim},), got "
+                             f"{a.shape}")
+        raw, reward, terminated, truncated, info = self.env.step(a)
+        obs, info = self._convert(raw, info)
+        return obs, float(to_numpy(reward)), bool(to_numpy(terminated)), bool(to_numpy(truncated)), info
