@@ -44,7 +44,7 @@ def lookup(tree, path: str):
     """``tree["a"]["b"]`` for ``path = "a/b"``; a missing key raises ``KeyError`` naming the path."""
     node = tree
     for part in path.split("/"):
-        if not isinstance(node, Mapping) or part not in node:
+        if not isinstance(node, Mapping) or part not in node.keys():  # (a gym Dict space's `in` tests samples)
             have = sorted(node) if isinstance(node, Mapping) else type(node).__name__
             raise KeyError(f"no {part!r} at {path!r} in the env's observation (found {have})")
         node = node[part]
@@ -133,12 +133,12 @@ class ForeignEnvAdapter(gym.Wrapper):
                 else:
                     parts.append(to_numpy(spec(raw) if callable(spec) else lookup(raw, spec)).reshape(-1))
             state = np.concatenate(parts).astype(np.float64)
-            if any(s == EE_POSE for s in self.state_spec):  # the EE slots from the measured joints (in the state)
-                state[list(emb.ee_state)] = 0.0
-                state[list(emb.ee_state)] = self._ee_from(raw, state)
         if state.shape != (emb.state_dim,):
             raise EnvError(f"ForeignEnvAdapter: the assembled state has {state.size} entries, embodiment "
                            f"{emb.name!r} has {emb.state_dim} ({list(emb.state_names)})")
+        if not callable(self.state_spec) and any(s == EE_POSE for s in self.state_spec):
+            state[list(emb.ee_state)] = 0.0  # the EE slots from the measured joints (which are in the state)
+            state[list(emb.ee_state)] = self._ee_from(raw, state)
         return state
 
     def observation(self, raw) -> dict:

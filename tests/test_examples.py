@@ -17,7 +17,7 @@ def load(name):
 
 def test_every_example_has_a_test():
     tested = {"01_make_env_and_run_dt.py", "02_refine_a_foreign_policy.py", "03_stable_baselines3.py",
-              "04_gymnasium_wrapper_stack.py"}
+              "04_gymnasium_wrapper_stack.py", "05_bring_your_own_robot.py"}
     assert {p.name for p in EXAMPLES.glob("*.py")} == tested
 
 
@@ -57,3 +57,16 @@ def _small_torch():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+@pytest.mark.slow
+@pytest.mark.maniskill
+def test_bring_your_own_robot(tmp_path, capsys):
+    from dt_gym.envs.maniskill.device import render_device_unavailable
+
+    if render_device_unavailable() is not None:
+        pytest.skip(render_device_unavailable())
+    table = load("05_bring_your_own_robot.py").main(["--episodes", "2", "--steps", "4", "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert set(table) == {"fk", "gru_prior"} and all(v > 0 for v in table.values())
+    assert out.count("refined chunk: chose candidate") >= 1 and (tmp_path / "world_model" / "config.json").is_file()

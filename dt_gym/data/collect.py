@@ -83,13 +83,16 @@ def record_episode(env, act: Callable[[dict, dict], np.ndarray], seed: int, done
     padding (a drawer counts as open while the pull is still moving: a demo cut at success ends mid-motion).
     """
     obs, info = env.reset(seed=seed)
-    rec = {k: [] for k in ("state", "head_rgb", "wrist_rgb", "ee_pose_base", "base_pose")}
+    rec = {k: [] for k in ("state", "ee_pose_base", "base_pose")}
+    views: dict[str, list] = {}
     steps = {k: [] for k in ("actions", "success", "terminated", "truncated", "rewards")}
 
     def observe(o, inf):
-        for k in ("state", "head_rgb", "wrist_rgb"):
-            if k in o:
-                rec[k].append(np.asarray(o[k]))
+        rec["state"].append(np.asarray(o["state"]))
+        for k, v in o.items():  # every camera view: (H, W, 3) uint8 entries of the observation
+            v = np.asarray(v)
+            if k != "state" and v.dtype == np.uint8 and v.ndim == 3 and v.shape[-1] == 3:
+                views.setdefault(k, []).append(v)
         rec["ee_pose_base"].append(np.asarray(inf["ee_pose_base"], dtype=np.float64))
         rec["base_pose"].append(np.asarray(inf["base_pose"], dtype=np.float64))
 
@@ -113,8 +116,7 @@ def record_episode(env, act: Callable[[dict, dict], np.ndarray], seed: int, done
     arrays = {k: np.stack(v) for k, v in rec.items() if v}
     return Episode(
         state=arrays["state"].astype(np.float32),
-        head_rgb=arrays.get("head_rgb"),
-        wrist_rgb=arrays.get("wrist_rgb"),
+        images={k: np.stack(v) for k, v in views.items()},
         ee_pose_base=arrays["ee_pose_base"],
         base_pose=arrays["base_pose"],
         actions=np.stack(steps["actions"]),

@@ -24,8 +24,9 @@ class Episode:
     """One recorded episode (all arrays numpy, first axis time).
 
     Attributes:
-        head_rgb: ``(T + 1, H, W, 3)`` uint8 head-camera images (``None`` for state-only recordings).
-        wrist_rgb: ``(T + 1, H, W, 3)`` uint8 wrist-camera images (``None`` for state-only recordings).
+        images: ``{view: (T + 1, H, W, 3) uint8}``, one entry per camera view (the embodiment's ``image_keys``;
+            empty for state-only recordings). ``head_rgb=`` / ``wrist_rgb=`` are accepted as views of that name
+            and stay readable as attributes (dt_gym's two-view robots).
         state: ``(T + 1, S)`` float32 proprio state (layout: the embodiment's ``state_names``).
         actions: ``(T, A)`` float32 normalized env actions in ``[-1, 1]``.
         ee_pose_base: ``(T + 1, 7)`` EE pose ``[x, y, z, qw, qx, qy, qz]`` in the instantaneous base frame.
@@ -50,6 +51,14 @@ class Episode:
     terminated: np.ndarray | None = None
     truncated: np.ndarray | None = None
     meta: dict = field(default_factory=dict)
+    images: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.images = dict(self.images)
+        for name in ("head_rgb", "wrist_rgb"):  # the named views and ``images`` are one store
+            if getattr(self, name) is not None:
+                self.images.setdefault(name, getattr(self, name))
+            setattr(self, name, self.images.get(name))
 
     @property
     def num_steps(self) -> int:
@@ -75,10 +84,11 @@ class Episode:
             if arr is None or arr.ndim != len(shape) or any(s is not None and a != s for a, s in zip(arr.shape, shape)):
                 got = None if arr is None else arr.shape
                 raise DataFormatError(f"{where}: {name} must have shape {shape} (T={T}), got {got}")
-        for name in ("head_rgb", "wrist_rgb"):
-            arr = getattr(self, name)
-            if arr is None:
-                continue
+        for name, arr in self.images.items():
+            if not isinstance(name, str) or not name or name == "state":
+                raise DataFormatError(f"{where}: camera view names must be non-empty strings other than 'state', "
+                                      f"got {name!r}")
+            arr = np.asarray(arr)
             if arr.dtype != np.uint8 or arr.ndim != 4 or arr.shape[0] != T + 1 or arr.shape[-1] != 3:
                 raise DataFormatError(f"{where}: {name} must be uint8 (T+1, H, W, 3), got {arr.dtype} {arr.shape}")
         for name in ("state", "actions", "ee_pose_base", "base_pose"):

@@ -18,8 +18,8 @@ import numpy as np
 
 from dt_gym.data.episode import DataFormatError
 
-__all__ = ["open_h5", "guard", "has", "group", "read_array", "read_attr", "read_json_attr", "episode_keys",
-           "DAMAGED_HINT"]
+__all__ = ["member_names", "open_h5", "guard", "has", "group",
+           "read_array", "read_attr", "read_json_attr", "episode_keys", "DAMAGED_HINT"]
 
 DAMAGED_HINT = "the file is damaged (truncated or corrupted on disk): record it again or restore a copy"
 _H5_ERRORS = (OSError, RuntimeError, KeyError, ValueError)  # what h5py raises for damaged files and objects
@@ -107,6 +107,12 @@ def read_json_attr(node, name: str, path: Path, default=_MISSING):
         where = node.name.strip("/") or "the file"
         raise DataFormatError(f"{path}: attribute {name!r} of {where} is not valid JSON ({e}): "
                               f"{str(text)[:80]!r}") from None
+
+
+def member_names(node: h5py.Group, path: Path) -> list[str]:
+    """The member names of a group, sorted (a damaged link table is a :class:`DataFormatError`)."""
+    with guard(path, f"the members of {node.name.strip('/') or '/'}"):
+        return sorted(node)
 
 
 def episode_keys(f: h5py.File, path: Path) -> list[str]:

@@ -3,8 +3,8 @@
 Layout (``T`` actions, ``T + 1`` observations)::
 
     FILE.h5  attrs: format="dt_gym.episodes", schema_version, embodiment (JSON layout)
-      traj_<i>/obs/head_rgb      (T+1, H, W, 3) uint8  (gzip; absent for state-only recordings)
-      traj_<i>/obs/wrist_rgb     (T+1, H, W, 3) uint8
+      traj_<i>/obs/<view>        (T+1, H, W, 3) uint8  one per camera view, e.g. head_rgb and wrist_rgb
+                                 (gzip; absent for state-only recordings)
       traj_<i>/obs/state         (T+1, S) float32
       traj_<i>/actions           (T, A) float32   normalized env actions
       traj_<i>/success, terminated, truncated   (T,) bool;  rewards (T,) float32
@@ -33,7 +33,7 @@ import h5py
 import numpy as np
 
 from dt_gym.data.episode import DataFormatError, Episode
-from dt_gym.data.h5read import episode_keys, group, has, open_h5, read_array, read_attr, read_json_attr
+from dt_gym.data.h5read import episode_keys, group, has, member_names, open_h5, read_array, read_attr, read_json_attr
 from dt_gym.embodiment import EMBODIMENTS, Embodiment, get_embodiment, resolve_embodiment
 
 __all__ = ["FORMAT", "SCHEMA_VERSION", "EpisodeWriter", "EpisodeFile", "open_episodes", "sidecar_path",
@@ -125,8 +125,7 @@ class EpisodeWriter:
     def _write(self, g: h5py.Group, episode: Episode) -> None:
         obs = g.create_group("obs")
         obs.create_dataset("state", **_checked(episode.state.astype(np.float32)))
-        for name in ("head_rgb", "wrist_rgb"):
-            img = getattr(episode, name)
+        for name, img in episode.images.items():  # one dataset per camera view, named as the view
             if img is not None:
                 obs.create_dataset(name, **_checked(img), compression="gzip", compression_opts=self._compression,
                                    chunks=(1, *img.shape[1:]))
@@ -196,14 +195,14 @@ class EpisodeFile:
         g = group(self._file, key, self.path)
         obs = group(g, "obs", self.path)
         arrays = {name: read_array(g, name, self.path) for name in _STEP_ARRAYS + _POSE_ARRAYS}
-        cams = {name: read_array(obs, name, self.path) if images and has(obs, name, self.path) else None
-                for name in ("head_rgb", "wrist_rgb")}
+        views = [name for name in member_names(obs, self.path) if name != "state"] if images else []
+        cams = {name: read_array(obs, name, self.path) for name in views}
         meta = read_json_attr(g, "meta", self.path, {})
         if not isinstance(meta, dict):
             raise DataFormatError(f"{self.path}: attribute 'meta' of {key} must be a JSON object, got "
                                   f"{type(meta).__name__}")
         ep = Episode(
-            state=read_array(obs, "state", self.path), **cams,
+            state=read_array(obs, "state", self.path), images=cams,
             instruction=str(read_attr(g, "instruction", self.path, "")),
             task=str(read_attr(g, "task", self.path, "")),
             meta=meta,

@@ -1,6 +1,6 @@
 """Dense sliding windows over recorded episodes: the training samples of both stages.
 
-A window starting at step ``t`` is ``(head_rgb_t, wrist_rgb_t, state_t, instruction, trajectory, actions)``
+A window starting at step ``t`` is ``(camera views_t, state_t, instruction, trajectory, actions)``
 with ``actions = a_{t:t+H}`` and ``trajectory`` the executed EE poses in the chunk-local frame ``B_t`` with the
 paper's one-step offset (waypoint ``h`` is the pose observed after ``a_{t+h}``; :func:`dt_gym.geometry.chunk_targets`).
 Stage I (policy) uses the trajectory as the planning label; Stage II (world model) uses it as the prediction
@@ -62,9 +62,10 @@ class WindowDataset(Dataset):
         stride: step between window starts (1 = dense, as the paper).
         pad_end: also start windows in the last ``H - 1`` steps, padding past the end with the last action and
             pose; ``item["valid"]`` marks the real steps.
-        images: include ``head_rgb`` / ``wrist_rgb``.
+        images: include the camera views (every episode must have the same ones).
 
-    Items are dicts: ``head_rgb``, ``wrist_rgb`` ``(Hi, Wi, 3)`` uint8, ``state`` ``(S,)`` float32, ``actions``
+    Items are dicts: one ``(Hi, Wi, 3)`` uint8 entry per camera view (e.g. ``head_rgb``, ``wrist_rgb``), ``state``
+    ``(S,)`` float32, ``actions``
     ``(H, A)`` float32, ``trajectory`` ``(H, 7)`` float32 in ``B_t``, ``valid`` ``(H,)`` bool, ``instruction`` str,
     ``task`` str, ``episode`` int, ``t`` int, ``steps_to_success`` int (actions from ``t`` to the episode's first
     successful step, -1 if it never succeeds: the value head's target). The default collate stacks them into
@@ -78,7 +79,9 @@ class WindowDataset(Dataset):
         if not episodes:
             raise ValueError("WindowDataset: no episodes")
         self.horizon, self.images = horizon, images
-        states, actions, trajs, valid, heads, wrists, to_go = [], [], [], [], [], [], []
+        states, actions, trajs, valid, to_go = [], [], [], [], []
+        frames: dict[str, list[np.ndarray]] = {}
+        self.views: tuple[str, ...] | None = None
         index, self.instructions, self.tasks = [], [], []
         offset = 0
         dims = None
@@ -92,11 +95,15 @@ class WindowDataset(Dataset):
             last = T - 1 if pad_end else T - horizon
             if last < 0:
                 continue
-            if images and (ep.head_rgb is None or ep.wrist_rgb is None):
-                missing = [k for k in ("head_rgb", "wrist_rgb") if getattr(ep, k) is None]
+            if images and not ep.images:
                 raise DataFormatError(
-                    f"episode {e} has no camera images ({', '.join(missing)}): it was recorded with obs_mode='state'; "
-                    f"record it again without obs_mode='state' (state-only models: WindowDataset(..., images=False))")
+                    f"episode {e} has no camera images: it was recorded with obs_mode='state'; record it again "
+                    f"without obs_mode='state' (state-only models: WindowDataset(..., images=False))")
+            if images and self.views is not None and tuple(sorted(ep.images)) != self.views:
+                raise DataFormatError(f"episode {e} has the camera views {sorted(ep.images)}, the first episode "
+                                      f"{list(self.views)}")
+            if images:
+                self.views = tuple(sorted(ep.images))
             starts = np.arange(0, last + 1, stride)
             steps = np.minimum(starts[:, None] + np.arange(horizon)[None, :], T - 1)
             actions.append(ep.actions[steps].astype(np.float32))
@@ -106,9 +113,8 @@ class WindowDataset(Dataset):
             first = int(hits[0]) if hits.size else -1
             to_go.append(np.where((first >= 0) & (starts <= first), first - starts, -1).astype(np.int64))
             states.append(ep.state.astype(np.float32))
-            if images:
-                heads.append(ep.head_rgb)
-                wrists.append(ep.wrist_rgb)
+            for view, frames_of in ep.images.items() if images else ():
+                frames.setdefault(view, []).append(frames_of)
             index.append(np.stack([np.full_like(starts, e), starts, starts + offset], 1))
             offset += T + 1
             self.instructions.append(ep.instruction)
@@ -121,8 +127,7 @@ class WindowDataset(Dataset):
         self._traj = np.concatenate(trajs)
         self._valid = np.concatenate(valid)
         self._to_go = np.concatenate(to_go)
-        self._head = np.concatenate(heads) if images else None
-        self._wrist = np.concatenate(wrists) if images else None
+        self._frames = {view: np.concatenate(f) for view, f in frames.items()}
         self._episode_slot = {e: k for k, e in enumerate(sorted(set(self.index[:, 0].tolist())))}
 
     def __len__(self) -> int:
@@ -142,9 +147,8 @@ class WindowDataset(Dataset):
             "t": t,
             "steps_to_success": int(self._to_go[i]),
         }
-        if self.images:
-            item["head_rgb"] = torch.from_numpy(self._head[row])
-            item["wrist_rgb"] = torch.from_numpy(self._wrist[row])
+        for view, frames in self._frames.items():
+            item[view] = torch.from_numpy(frames[row])
         return item
 
     def window_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -41,8 +41,8 @@ def evaluate_policy_offline(model, ds, idx: np.ndarray, execute: int = 8, batch_
     sq, sq_exec, traj_err = [], [], {}
     for s in tqdm(range(0, len(idx), batch_size), desc="eval-policy", disable=not progress):
         items = [ds[int(i)] for i in idx[s:s + batch_size]]
-        batch = {k: torch.stack([it[k] for it in items]) for k in ("head_rgb", "wrist_rgb", "state", "actions",
-                                                                    "trajectory", "valid")}
+        batch = {k: torch.stack([it[k] for it in items]) for k in (*ds.views, "state", "actions", "trajectory",
+                                                                    "valid")}
         batch["instruction"] = [it["instruction"] for it in items]
         actions, traj = model.sample(batch, num_steps=num_steps, generator=gen)
         valid = batch["valid"].to(actions.dtype)  # (B, H): windows are dense, so all True unless padded

@@ -71,7 +71,7 @@ def evaluate_models(models: dict, ds, idx: np.ndarray, batch_size: int = 128, pr
         out = []
         for s in tqdm(range(0, len(idx), batch_size), desc=f"eval-wm {name}", disable=not progress):
             items = [ds[int(i)] for i in idx[s:s + batch_size]]
-            batch = {k: torch.stack([it[k] for it in items]) for k in ("head_rgb", "wrist_rgb", "state", "actions",
+            batch = {k: torch.stack([it[k] for it in items]) for k in (*(ds.views or ()), "state", "actions",
                                                                         "trajectory")}
             pred = model.predict(batch, batch["actions"])
             for m, v in trajectory_errors(pred.double(), batch["trajectory"].double()).items():

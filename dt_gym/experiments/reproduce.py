@@ -40,6 +40,9 @@ SUITES = {
     "fetch": {t: f"dt_gym/FetchSetTable-{n}-v0" for t, n in (
         ("pick_apple", "PickApple"), ("pick_bowl", "PickBowl"), ("open_fridge", "OpenFridge"),
         ("close_fridge", "CloseFridge"), ("open_drawer", "OpenDrawer"), ("close_drawer", "CloseDrawer"))},
+    # ManiSkill's own PickCube-v1 through ForeignEnvAdapter, one suite per action layout (an embodiment each)
+    "pick_cube_joint": {"pick_cube": "dt_gym/PickCube-JointDelta-v0"},
+    "pick_cube_ee": {"pick_cube": "dt_gym/PickCube-EEDelta-v0"},
 }
 TASKS = SUITES["arx_lift"]
 IMAGE_SIZE = 64
@@ -74,6 +77,9 @@ SCALES = {
     # Fetch episodes last up to 200 steps at ~10 rendered steps/s on a CPU: a reduced scale (see docs/results.md)
     ("fetch", "shipped"): Scale({t: 40 for t in SUITES["fetch"]}, 8, 2, 4000, 64, 3000, 64, 500),
     ("fetch", "ci"): Scale({t: 1 for t in SUITES["fetch"]}, 1, 1, 2, 4, 2, 4, 1),
+    **{(suite, "shipped"): Scale({"pick_cube": 200}, 30, 4, 8000, 64, 3000, 64, 500, save_every=2000)
+       for suite in ("pick_cube_joint", "pick_cube_ee")},
+    **{(suite, "ci"): Scale({"pick_cube": 2}, 1, 1, 4, 8, 4, 8, 2) for suite in ("pick_cube_joint", "pick_cube_ee")},
     ("fetch", "gpu"): Scale({t: 200 for t in SUITES["fetch"]}, 40, 4, 40000, 256, 20000, 256, 2000,
                             save_every=10000),
 }

@@ -34,10 +34,10 @@ class TrainingData:
 def read_episodes(path: str | Path, images: bool = True) -> list[Episode]:
     """Every episode of ``path``; with ``images``, one that has no camera frames is an error naming the file."""
     episodes = open_episodes(path, images=images)
-    bare = [i for i, ep in enumerate(episodes) if images and (ep.head_rgb is None or ep.wrist_rgb is None)]
+    bare = [i for i, ep in enumerate(episodes) if images and not ep.images]
     if bare:
         raise DataFormatError(f"{path}: episodes {bare[:8]}{' ...' if len(bare) > 8 else ''} have no camera images "
-                              f"(head_rgb / wrist_rgb): the file was recorded with obs_mode='state', and training "
+                              f"(no camera views): the file was recorded with obs_mode='state', and training "
                               f"needs images; record it again without \"obs_mode\": \"state\" in --env-kwargs")
     return episodes
 
@@ -58,7 +58,7 @@ def load_training_data(paths: list[str | Path], horizon: int = 16, val_fraction:
         raise DataFormatError(f"data files mix embodiments {sorted(names)}: " +
                               ", ".join(f"{p.name}={e.name}" for p, e in embs.items()))
     episodes = [ep for p in paths for ep in read_episodes(p, images)]
-    sizes = {ep.head_rgb.shape[1:3] for ep in episodes if ep.head_rgb is not None}
+    sizes = {img.shape[1:3] for ep in episodes for img in ep.images.values()}
     if len(sizes) > 1:
         raise DataFormatError(f"data files mix image sizes {sorted(sizes)}; record them with one image_size")
     train_eps, val_eps = split_episodes(episodes, val_fraction, seed)

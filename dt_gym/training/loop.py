@@ -306,10 +306,10 @@ def train(model: nn.Module, train_set: Dataset, val_set: Dataset | None, cfg: Tr
                 continue
             if step >= cfg.steps:
                 break
-            if cfg.image_shift:
-                for k in ("head_rgb", "wrist_rgb"):
-                    if k in batch:
-                        batch[k] = random_shift(batch[k], cfg.image_shift, aug_gen)
+            if cfg.image_shift:  # every camera view: the (B, H, W, 3) uint8 entries of the batch
+                for k, v in batch.items():
+                    if torch.is_tensor(v) and v.dtype == torch.uint8 and v.dim() == 4 and v.shape[-1] == 3:
+                        batch[k] = random_shift(v, cfg.image_shift, aug_gen)
             for g in opt.param_groups:
                 g["lr"] = _lr_at(step, cfg)
             with autocast(cfg.precision, device):
