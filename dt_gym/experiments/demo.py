@@ -1,7 +1,7 @@
 """``dt-gym demo``: DreamTrajectory with the shipped checkpoints on an ARX LIFT task, on CPU, in minutes.
 
-Prints the success of the trajectory-guided policy with and without the world-model refiner (same seeds, Wilson
-95% intervals) and writes, under ``--out``:
+Prints the success of the trajectory-guided policy unrefined, with the paper's refiner and with dt_gym's default
+refiner (same seeds, Wilson 95% intervals) and writes, under ``--out``:
 
 * ``dt_episode_0.mp4``: one DT episode, cameras next to the planned / predicted / executed trajectories;
 * ``refinement.png``: one replanning step: the plan, the world model's predictions for all N candidates, the
@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results = []
-    for variant in ("traj", "dt"):
+    for variant in ("traj", "dt_paper", "dt"):  # unrefined, the paper's refiner, dt_gym's default refiner
         policy = DreamTrajectoryPolicy.from_bundle(ckpt, variant)
         size = policy.config.image_size[0]
         rec = EpisodeVideoRecorder(out / f"{variant}_episode", 1) if variant == "dt" else None
@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
         if rec is not None:
             rec.close()
         results.append(r.to_dict())
-        print(f"{variant:>4}: {format_rate(r.successes, len(r.episodes))}   per replanning step (ms): "
+        print(f"{variant:>8}: {format_rate(r.successes, len(r.episodes))}   per replanning step (ms): "
               + ", ".join(f"{k} {v:.1f}" for k, v in r.timing_ms.items()))
         if variant == "dt":
             fig = refinement_figure(args.env, policy, args.seed, out / "refinement.png", size)
