@@ -216,7 +216,7 @@ def test_ctrl_c_in_a_serial_collect_keeps_the_finished_episodes(tmp_path, monkey
 
     class FakeEnv:
         spec = None
-        unwrapped = type("U", (), {"embodiment": ARX_LIFT, "make_expert": None})()
+        unwrapped = type("U", (), {"embodiment": ARX_LIFT, "make_expert": lambda self, **kw: None})()
 
         def close(self):
             pass

@@ -24,8 +24,11 @@ pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore:__array_
 
 
 # ---------------------------------------------------------------------------------------------- no simulator
-def test_twelve_ids_registered_with_json_kwargs():
-    assert len(MANISKILL_ENV_IDS) == 12 and set(MANISKILL_ENV_IDS) <= set(dt_gym.ENV_IDS)
+def test_twelve_set_table_ids_and_two_pick_cube_ids_registered_with_json_kwargs():
+    from dt_gym.envs.maniskill.registration import PICK_CUBE_ENV_IDS
+
+    assert len(MANISKILL_ENV_IDS) == 14 and set(MANISKILL_ENV_IDS) <= set(dt_gym.ENV_IDS)
+    assert sorted(PICK_CUBE_ENV_IDS) == ["dt_gym/PickCube-EEDelta-v0", "dt_gym/PickCube-JointDelta-v0"]
     for task in ("PickApple", "PickBowl", "OpenFridge", "CloseFridge", "OpenDrawer", "CloseDrawer"):
         for fam in ("MSHAB-SetTable", "FetchSetTable"):
             spec = gym.spec(f"dt_gym/{fam}-{task}-v0")

@@ -50,9 +50,10 @@ def _continue(env, first: np.ndarray, t0: int, max_steps: int, execute: int, pol
 
 
 def run_headroom(task: str, episodes: int, seed: int, decisions: list[int], source: str, num_candidates: int,
-                 bundle=None, execute: int = 8, scorers: tuple[str, ...] | None = None, progress: bool = True
-                 ) -> tuple[list[dict], dict]:
-    """Returns ``(records, arrays)``: one record per decision reached, and the arrays ``decisions.npz`` holds."""
+                 bundle=None, execute: int = 8, scorers: tuple[str, ...] | None = None, progress: bool = True,
+                 max_steps: int | None = None) -> tuple[list[dict], dict]:
+    """Returns ``(records, arrays)``: one record per decision reached, and the arrays ``decisions.npz`` holds
+    (``max_steps``: a shorter episode limit than the task's, for quick checks)."""
     import gymnasium as gym
     from tqdm.auto import tqdm
 
@@ -71,7 +72,7 @@ def run_headroom(task: str, episodes: int, seed: int, decisions: list[int], sour
     pickers = {n: TrajectoryRefiner(wm, scorer_config(n, src)) for n in names}
     size = policy.config.image_size
     probe = gym.make(task, image_size=size[0])
-    max_steps = probe.spec.max_episode_steps
+    max_steps = probe.spec.max_episode_steps if max_steps is None else max_steps
     env = probe.unwrapped
     records, arrays = [], {k: [] for k in ("candidates", "predicted", "plan", "outcomes", "prev", "prev_valid",
                                             "remainder", "remainder_mask", "value")}

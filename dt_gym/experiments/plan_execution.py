@@ -30,8 +30,9 @@ __all__ = ["run_controller", "main"]
 
 
 def run_controller(task: str, controller: str, episodes: int, seed: int, bundle=None, execute: int = 8,
-                   progress: bool = True) -> dict:
-    """Success and plan-following error of ``controller`` ("chunk" or "plan") over seeds ``seed + i``."""
+                   progress: bool = True, max_steps: int | None = None) -> dict:
+    """Success and plan-following error of ``controller`` ("chunk" or "plan") over seeds ``seed + i``
+    (``max_steps``: a shorter episode limit than the task's, for quick checks)."""
     import gymnasium as gym
     from tqdm.auto import tqdm
 
@@ -43,7 +44,8 @@ def run_controller(task: str, controller: str, episodes: int, seed: int, bundle=
     if controller not in ("chunk", "plan"):
         raise ValueError(f"controller must be 'chunk' or 'plan', got {controller!r}")
     policy = DreamTrajectoryPolicy.from_bundle(bundle, "traj", execute=execute)
-    env = gym.make(task, image_size=policy.config.image_size[0])
+    env = gym.make(task, image_size=policy.config.image_size[0],
+                   **({} if max_steps is None else {"max_episode_steps": max_steps}))
     base = env.unwrapped
     if not hasattr(base, "make_expert") or not hasattr(base.make_expert(), "track"):
         raise ValueError(f"{task}: the plan-execution test needs an ARX LIFT env (its expert's tracking controller)")

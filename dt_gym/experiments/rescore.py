@@ -20,68 +20,98 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["rescore", "grid", "main"]
+__all__ = ["rescore", "grid", "config_of", "to_markdown", "main"]
 
 
 def grid() -> list[dict]:
-    """The configurations compared: each score alone, pairs, and the margin rule on the promising ones."""
-    configs = [{"name": "proposal"}, {"name": "paper", "lam": 0.5, "eta": 1e-3}]
+    """The configurations compared: each score alone, weighted sums, executed-steps-only scoring and the margin
+    rule. Each is ``{"name", **RefinerConfig field changes on a base that scores nothing}``."""
+    configs = [{"name": "proposal"}, {"name": "paper", **_PAPER}]
     for w_cons, w_coh, w_val in itertools.product((0.0, 1.0), (0.0, 0.05, 0.2), (0.0, 0.01, 0.05)):
         if w_cons == w_coh == w_val == 0:
             continue
         configs.append({"name": f"cons{w_cons:g}_coh{w_coh:g}_val{w_val:g}", "w_consensus": w_cons,
                         "w_coherence": w_coh, "w_value": w_val})
+    configs.append({"name": "value1", "w_value": 1.0})
+    configs.append({"name": "cons1_exec8", "w_consensus": 1.0, "score_steps": 8})
     for lam in (0.25, 1.0):
-        configs.append({"name": f"plan{lam:g}_cons1", "lam": lam, "eta": 0.0, "w_consensus": 1.0})
+        configs.append({"name": f"plan{lam:g}_cons1", "lam": lam, "w_consensus": 1.0})
     for margin in (0.002, 0.005, 0.01):
         configs.append({"name": f"cons1_margin{margin:g}", "w_consensus": 1.0, "rule": "margin", "margin": margin})
     return configs
 
 
-def _scores(d: dict, cfg: dict) -> torch.Tensor:
-    from dt_gym.refine.score import coherence, consensus, smoothness, trajectory_agreement
+_PAPER = {"lam": 0.5, "eta": 1e-3}
+_NOTHING = {"lam": 0.0, "eta": 0.0, "w_consensus": 0.0, "w_coherence": 0.0, "w_value": 0.0, "score_steps": 0,
+            "rule": "argmax", "margin": 0.0}
 
-    cand, pred = torch.as_tensor(d["candidates"])[None], torch.as_tensor(d["predicted"])[None]
-    total = torch.zeros(cand.shape[:2])
-    lam, eta = cfg.get("lam", 0.0), cfg.get("eta", 0.0)
-    if lam:
-        total += lam * trajectory_agreement(pred, torch.as_tensor(d["plan"])[None])
-    if eta:
-        prev = torch.as_tensor(d["prev"])[None].float()
-        total += (1 - lam) * eta * smoothness(cand, prev, torch.as_tensor(d["prev_valid"])[None])
-    if cfg.get("w_consensus"):
-        total += cfg["w_consensus"] * consensus(pred)
-    if cfg.get("w_coherence"):
-        mask = torch.as_tensor(d["remainder_mask"])[None]
-        total += cfg["w_coherence"] * coherence(cand, torch.as_tensor(d["remainder"])[None], mask)
-    if cfg.get("w_value"):
-        if not np.isfinite(d["value"]).all():
-            return torch.full(cand.shape[:2], float("nan"))
-        total += cfg["w_value"] * torch.as_tensor(d["value"])[None]
-    return total
+
+def config_of(entry: dict):
+    """The :class:`~dt_gym.refine.config.RefinerConfig` a :func:`grid` entry names."""
+    from dt_gym.refine.config import RefinerConfig
+
+    return RefinerConfig.paper().replace(**{**_NOTHING, **{k: v for k, v in entry.items() if k != "name"}})
+
+
+def _pick(d: dict, cfg) -> int:
+    """The candidate ``cfg`` picks at one saved decision (-1: it needs value estimates the run lacks)."""
+    from dt_gym.refine.score import weighted_scores
+    from dt_gym.refine.select import select
+
+    t = {k: torch.as_tensor(d[k])[None] for k in ("candidates", "predicted", "plan", "prev", "prev_valid",
+                                                    "remainder", "remainder_mask", "value")}
+    if cfg.w_value > 0 and not torch.isfinite(t["value"]).all():
+        return -1
+    terms = weighted_scores(cfg, t["candidates"].float(), t["predicted"].float(), t["plan"].float(),
+                            t["prev"].float(), t["prev_valid"].bool(), t["remainder"].float(),
+                            t["remainder_mask"].bool(), t["value"].float())
+    return int(select(terms["scores"], cfg.rule, cfg.margin)[0])
 
 
 def rescore(dirs: list[str], configs: list[dict] | None = None) -> list[dict]:
-    """``[{name, task, decisions, picked_success_rate, proposal_rate, best_rate}]`` per configuration and run."""
-    from dt_gym.refine.select import select
-
+    """``[{name, run, decisions, picked_success_rate, left_proposal, proposal_rate, best_rate}]`` per configuration
+    and run, scoring each saved decision exactly as :class:`~dt_gym.refine.refiner.TrajectoryRefiner` would
+    (:func:`dt_gym.refine.score.weighted_scores`, :func:`dt_gym.refine.select.select`)."""
     rows = []
     for run in dirs:
-        data = np.load(Path(run) / "decisions.npz")
+        path = Path(run) / "decisions.npz"
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: not found (run dt_gym.experiments.headroom with --out {run} first)")
+        data = np.load(path)
         n = len(data["outcomes"])
         decisions = [{k: data[k][i] for k in data.files} for i in range(n)]
         outcomes = data["outcomes"].astype(bool)
-        for cfg in configs or grid():
-            if cfg["name"] == "proposal":
+        for entry in configs or grid():
+            if entry["name"] == "proposal":
                 picks = np.zeros(n, int)
             else:
-                picks = np.array([int(select(_scores(d, cfg), cfg.get("rule", "argmax"), cfg.get("margin", 0.0))[0])
-                                  for d in decisions])
-            rows.append({"name": cfg["name"], "run": str(run), "decisions": n,
+                cfg = config_of(entry)
+                picks = np.array([_pick(d, cfg) for d in decisions])
+                if (picks < 0).any():
+                    continue  # a value-weighted entry on a run without a value head
+            rows.append({"name": entry["name"], "run": str(run), "decisions": n,
                          "picked_success_rate": float(outcomes[np.arange(n), picks].mean()),
                          "left_proposal": float((picks != 0).mean()),
                          "proposal_rate": float(outcomes[:, 0].mean()), "best_rate": float(outcomes.any(1).mean())})
     return rows
+
+
+def to_markdown(rows: list[dict]) -> str:
+    """One row per configuration, one column per run (P(picked succeeds), decisions in the header), the mean over
+    the runs that have the configuration and how often it left the proposal."""
+    names = list(dict.fromkeys(r["name"] for r in rows))
+    runs = list(dict.fromkeys(r["run"] for r in rows))
+    n = {r["run"]: r["decisions"] for r in rows}
+    lines = ["| config | " + " | ".join(f"{Path(r).name} (n={n[r]})" for r in runs) + " | mean | left proposal |",
+             "|" + "---|" * (len(runs) + 3)]
+    for name in names:
+        cells = {r["run"]: r for r in rows if r["name"] == name}
+        have = list(cells.values())
+        lines.append(f"| {name} | " + " | ".join(f"{100 * cells[r]['picked_success_rate']:.0f}%" if r in cells
+                                                 else "-" for r in runs)
+                     + f" | {100 * np.mean([c['picked_success_rate'] for c in have]):.1f}% | "
+                     + f"{100 * np.mean([c['left_proposal'] for c in have]):.0f}% |")
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -93,16 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "rescore.json").write_text(json.dumps(rows, indent=1))
-    names = list(dict.fromkeys(r["name"] for r in rows))
-    runs = list(dict.fromkeys(r["run"] for r in rows))
-    lines = ["| config | " + " | ".join(Path(r).name for r in runs) + " | mean | left proposal |",
-             "|" + "---|" * (len(runs) + 3)]
-    for name in names:
-        cells = [next(r for r in rows if r["name"] == name and r["run"] == run) for run in runs]
-        lines.append(f"| {name} | " + " | ".join(f"{100 * c['picked_success_rate']:.0f}%" for c in cells)
-                     + f" | {100 * np.mean([c['picked_success_rate'] for c in cells]):.1f}% | "
-                     + f"{100 * np.mean([c['left_proposal'] for c in cells]):.0f}% |")
-    md = "\n".join(lines)
+    md = to_markdown(rows)
     (out / "rescore.md").write_text(md + "\n")
     print(md)
     return 0

@@ -27,7 +27,7 @@ import torch
 from dt_gym.refine.config import RefinerConfig
 from dt_gym.refine.perturb import ar1_noise, make_candidates
 from dt_gym.refine.sampler import ChunkSampler
-from dt_gym.refine.score import coherence, consensus, smoothness, trajectory_agreement
+from dt_gym.refine.score import weighted_scores
 from dt_gym.refine.select import select
 
 __all__ = ["RefinerConfig", "RefineResult", "TrajectoryRefiner", "check_plan", "DIAGNOSTIC_KEYS",
@@ -228,29 +228,10 @@ class TrajectoryRefiner:
 
     # ------------------------------------------------------------------ score
     def _score(self, cand, pred, plan, prev, valid, remainder, remainder_mask, ctx) -> dict:
-        cfg = self.config
-        k = cfg.score_steps
-        terms = {"s_traj": None, "s_consensus": None, "s_coherence": None, "s_value": None}
-        pred_k, cand_k = (pred[:, :, :k], cand[:, :, :k]) if k else (pred, cand)
-        total = torch.zeros(cand.shape[:2], device=cand.device)
-        if cfg.lam > 0 and plan is not None:
-            terms["s_traj"] = trajectory_agreement(pred_k, plan[:, :k] if k else plan, cfg.rot_weight)
-            total = total + cfg.lam * terms["s_traj"]
-        terms["s_smooth"] = smoothness(cand_k, prev, valid)
-        total = total + (1.0 - cfg.lam) * cfg.eta * terms["s_smooth"]
-        if cfg.w_consensus > 0:
-            terms["s_consensus"] = consensus(pred_k, cfg.rot_weight)
-            total = total + cfg.w_consensus * terms["s_consensus"]
-        if cfg.w_coherence > 0:
-            terms["s_coherence"] = coherence(cand, remainder, remainder_mask)
-            total = total + cfg.w_coherence * terms["s_coherence"]
-        if cfg.w_value > 0:
-            if ctx is None:
-                raise ValueError("RefinerConfig.w_value > 0 needs world-model predictions (not the oracle)")
-            terms["s_value"] = _as_tensor(self.world_model.value(ctx, cand), torch.float32, self.device)
-            total = total + cfg.w_value * terms["s_value"]
-        terms["scores"] = total
-        return terms
+        if self.config.w_value > 0 and ctx is None:
+            raise ValueError("RefinerConfig.w_value > 0 needs world-model predictions (not the oracle)")
+        return weighted_scores(self.config, cand, pred, plan, prev, valid, remainder, remainder_mask,
+                               value=lambda: self.world_model.value(ctx, cand))
 
     def _predict(self, obs, cand, oracle, ctx):
         if self.config.selection == "oracle":

@@ -29,11 +29,14 @@ picks the policy's typical behaviour as the world model sees it, not a sample's 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 
 from dt_gym.geometry_torch import quat_angle, quat_normalize
 
-__all__ = ["trajectory_agreement", "trajectory_distance", "smoothness", "consensus", "coherence", "combined_score"]
+__all__ = ["trajectory_agreement", "trajectory_distance", "smoothness", "consensus", "coherence", "combined_score",
+           "weighted_scores"]
 
 
 def trajectory_distance(a: torch.Tensor, b: torch.Tensor, rot_weight: float = 0.1,
@@ -122,3 +125,42 @@ def smoothness(candidates: torch.Tensor, prev_action: torch.Tensor | None = None
 def combined_score(s_traj: torch.Tensor, s_smooth: torch.Tensor, lam: float = 0.5, eta: float = 1e-3) -> torch.Tensor:
     """``lambda * S_traj + (1 - lambda) * eta * S_smooth`` (paper Eq. refinement_objective)."""
     return lam * s_traj + (1.0 - lam) * eta * s_smooth
+
+
+def weighted_scores(cfg, cand: torch.Tensor, pred: torch.Tensor, plan: torch.Tensor | None = None,
+                    prev: torch.Tensor | None = None, valid: torch.Tensor | None = None,
+                    remainder: torch.Tensor | None = None, remainder_mask: torch.Tensor | None = None,
+                    value: torch.Tensor | Callable[[], torch.Tensor] | None = None) -> dict:
+    """The refiner's objective for a :class:`~dt_gym.refine.config.RefinerConfig` ``cfg``: ``(B, N, H, A)``
+    candidates and their ``(B, N, H, 7)`` predicted trajectories -> ``{"scores": (B, N), "s_traj", "s_smooth",
+    "s_consensus", "s_coherence", "s_value"}`` (a term is None when its weight is zero).
+
+    ``scores = lam * S_traj + (1 - lam) * eta * S_smooth + w_consensus * S_consensus + w_coherence * S_coherence
+    + w_value * V`` (the first two: paper Eq. refinement_objective), with ``S_traj`` and ``S_consensus`` over the
+    first ``cfg.score_steps`` waypoints (0: all). ``value`` is the world model's ``(B, N)`` success-to-go estimate
+    or a callable computing it, called only when ``w_value > 0``. The refiner and the offline re-scorer
+    (:mod:`dt_gym.experiments.rescore`) both score through here, so they cannot drift apart.
+    """
+    k = cfg.score_steps
+    terms = {"s_traj": None, "s_consensus": None, "s_coherence": None, "s_value": None}
+    pred_k, cand_k = (pred[:, :, :k], cand[:, :, :k]) if k else (pred, cand)
+    total = torch.zeros(cand.shape[:2], device=cand.device)
+    if cfg.lam > 0 and plan is not None:
+        terms["s_traj"] = trajectory_agreement(pred_k, plan[:, :k] if k else plan, cfg.rot_weight)
+        total = total + cfg.lam * terms["s_traj"]
+    terms["s_smooth"] = smoothness(cand_k, prev, valid)
+    total = total + (1.0 - cfg.lam) * cfg.eta * terms["s_smooth"]
+    if cfg.w_consensus > 0:
+        terms["s_consensus"] = consensus(pred_k, cfg.rot_weight)
+        total = total + cfg.w_consensus * terms["s_consensus"]
+    if cfg.w_coherence > 0:
+        terms["s_coherence"] = coherence(cand, remainder, remainder_mask)
+        total = total + cfg.w_coherence * terms["s_coherence"]
+    if cfg.w_value > 0:
+        if value is None:
+            raise ValueError("RefinerConfig.w_value > 0 needs the world model's value estimates")
+        v = value() if callable(value) else value
+        terms["s_value"] = torch.as_tensor(v, dtype=torch.float32, device=cand.device)
+        total = total + cfg.w_value * terms["s_value"]
+    terms["scores"] = total
+    return terms

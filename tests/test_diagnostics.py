@@ -1,0 +1,148 @@
+"""The refinement diagnostics compute what they claim: offline re-scoring, the headroom table, label consistency."""
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+def _decisions(tmp_path):
+    """Two decisions of 3 candidates (H=4, A=2): predictions on a line at x = 0, 0.01, 0.03 m (candidate 1 is the
+    medoid), the plan on candidate 2's prediction, and only candidate 1 succeeding."""
+    H, A, N = 4, 2, 3
+    pred = np.zeros((N, H, 7), np.float32)
+    pred[..., 3] = 1.0
+    for i, x in enumerate((0.0, 0.01, 0.03)):
+        pred[i, :, 0] = x
+    one = {"candidates": np.stack([np.full((H, A), 0.1 * i, np.float32) for i in range(N)]), "predicted": pred,
+           "plan": pred[2].copy(), "outcomes": np.array([False, True, False]), "prev": np.zeros(A, np.float32),
+           "prev_valid": np.array(False), "remainder": np.zeros((H, A), np.float32),
+           "remainder_mask": np.zeros(H, bool), "value": np.array([0.9, 0.1, 0.2], np.float32)}
+    np.savez(tmp_path / "decisions.npz", **{k: np.stack([v, v]) for k, v in one.items()})
+    return str(tmp_path)
+
+
+def test_rescore_scores_saved_decisions_like_the_refiner(tmp_path):
+    from dt_gym.experiments.rescore import rescore
+
+    run = _decisions(tmp_path)
+    configs = [{"name": "proposal"}, {"name": "consensus", "w_consensus": 1.0}, {"name": "plan", "lam": 1.0},
+               {"name": "value", "w_value": 1.0},
+               {"name": "consensus_margin", "w_consensus": 1.0, "rule": "margin", "margin": 0.05}]
+    rows = {r["name"]: r for r in rescore([run], configs)}
+    assert rows["proposal"]["picked_success_rate"] == 0.0 and rows["proposal"]["left_proposal"] == 0.0
+    assert rows["consensus"]["picked_success_rate"] == 1.0  # the medoid is candidate 1, the one that succeeds
+    assert rows["plan"]["picked_success_rate"] == 0.0 and rows["plan"]["left_proposal"] == 1.0  # candidate 2
+    assert rows["value"]["picked_success_rate"] == 0.0 and rows["value"]["left_proposal"] == 0.0  # 0.9 on cand 0
+    # the medoid wins by 0.01 m of mean distance, less than the 0.05 margin: the proposal is kept
+    assert rows["consensus_margin"]["left_proposal"] == 0.0
+    assert {r["best_rate"] for r in rows.values()} == {1.0} and {r["decisions"] for r in rows.values()} == {2}
+
+
+def test_rescore_names_a_missing_run(tmp_path):
+    from dt_gym.experiments.rescore import rescore
+
+    with pytest.raises(FileNotFoundError, match="decisions.npz"):
+        rescore([str(tmp_path)])
+
+
+def test_headroom_table_counts_proposal_any_and_picks():
+    from dt_gym.experiments.headroom import summarize
+
+    records = [{"t": 0, "proposal": True, "any": True, "random": 0.5, "pick_consensus": False},
+               {"t": 0, "proposal": False, "any": True, "random": 0.25, "pick_consensus": True},
+               {"t": 8, "proposal": False, "any": False, "random": 0.0, "pick_consensus": False}]
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
+            for line in summarize(records).splitlines()[2:]}
+    assert rows["0"][0] == "2" and rows["0"][1].endswith("(1/2)") and rows["0"][2].endswith("(2/2)")
+    assert rows["0"][3] == "37.5%" and rows["0"][4].endswith("(1/2)")
+    assert rows["all"][0] == "3" and rows["all"][2].endswith("(2/3)") and rows["8"][2].endswith("(0/1)")
+
+
+def test_padded_action_labels_that_keep_moving_disagree_with_the_frozen_trajectory_label():
+    import gymnasium as gym
+
+    import dt_gym  # noqa: F401
+    from dt_gym.data.episode import Episode
+    from dt_gym.experiments.label_consistency import padded_window_gaps
+
+    env = gym.make("dt_gym/ArxLift-OpenDrawer-v0", obs_mode="state")
+    base, A = env.unwrapped, env.action_space.shape[0]
+
+    def record(stop_at_end: bool):
+        obs, info = env.reset(seed=0)
+        snaps, acts, ee, bp = [], [], [info["ee_pose_base"]], [info["base_pose"]]
+        for t in range(8):
+            snaps.append(base.save_state())
+            a = np.zeros(A, np.float32)
+            if not (stop_at_end and t >= 4):
+                a[3] = 0.5  # d_lift: the lift keeps moving
+            _, _, _, _, info = env.step(a)
+            acts.append(a)
+            ee.append(info["ee_pose_base"])
+            bp.append(info["base_pose"])
+        ep = Episode(state=np.zeros((9, 1), np.float32), actions=np.stack(acts), ee_pose_base=np.asarray(ee),
+                     base_pose=np.asarray(bp), success=np.zeros(8, bool))
+        return padded_window_gaps(env, ep, snaps, horizon=4)
+
+    moving, stopped = record(False), record(True)
+    env.close()
+    assert moving["padded"].tolist() == [1, 2, 3]
+    assert np.all(np.diff(moving["gap_m"]) > 0)  # the more steps padded, the further the labels part
+    assert np.all(moving["gap_m"] > 1.8 * stopped["gap_m"])
+
+
+def test_headroom_branches_every_candidate_from_the_same_saved_state():
+    from dt_gym.experiments.headroom import run_headroom
+
+    def run():
+        return run_headroom("dt_gym/ArxLift-CloseDrawer-v0", episodes=1, seed=300_000, decisions=[0, 8],
+                            source="perturb", num_candidates=3, scorers=("consensus", "plan"), progress=False,
+                            max_steps=20)
+
+    records, arrays = run()
+    assert [r["t"] for r in records] == [0, 8]
+    assert arrays["candidates"].shape[:2] == (2, 3) and arrays["outcomes"].shape == (2, 3)
+    for r, out in zip(records, arrays["outcomes"]):
+        assert r["proposal"] == out[0] and r["any"] == out.any() and r["random"] == out[1:].mean()
+        assert set(r["picks"]) == {"consensus", "plan"} and all(0 <= i < 3 for i in r["picks"].values())
+        assert r[f"pick_consensus"] == out[r["picks"]["consensus"]]
+    # candidates are AR(1) perturbations of the proposal, not copies; a rerun reproduces everything
+    assert not np.allclose(arrays["candidates"][:, 0], arrays["candidates"][:, 1])
+    records2, arrays2 = run()
+    assert records2 == records and all(np.array_equal(arrays[k], arrays2[k], equal_nan=True) for k in arrays)
+
+
+def test_the_plan_tracking_controller_reaches_a_nearby_waypoint():
+    import gymnasium as gym
+
+    import dt_gym  # noqa: F401
+    from dt_gym.geometry import base_to_world
+
+    env = gym.make("dt_gym/ArxLift-OpenDrawer-v0", obs_mode="state")
+    _, info = env.reset(seed=0)
+    expert = env.unwrapped.make_expert()
+    goal = base_to_world(np.asarray(info["ee_pose_base"])[None], np.asarray(info["base_pose"])[None])[0]
+    goal[:3] += [0.04, 0.0, 0.03]  # 5 cm forward and up, orientation kept
+    start = np.linalg.norm(goal[:3] - base_to_world(np.asarray(info["ee_pose_base"])[None],
+                                                     np.asarray(info["base_pose"])[None])[0, :3])
+    for _ in range(30):
+        _, _, _, _, info = env.step(expert.track(info, goal, np.zeros(3), 0.0))
+    end = np.linalg.norm(goal[:3] - base_to_world(np.asarray(info["ee_pose_base"])[None],
+                                                   np.asarray(info["base_pose"])[None])[0, :3])
+    env.close()
+    assert start > 0.049 and end < 0.005
+
+
+def test_plan_execution_runs_both_controllers_on_the_same_seeds():
+    from dt_gym.experiments.plan_execution import run_controller
+
+    res = {c: run_controller("dt_gym/ArxLift-OpenDrawer-v0", c, episodes=1, seed=300_000, progress=False,
+                             max_steps=16) for c in ("chunk", "plan")}
+    for r in res.values():
+        assert r["episodes"][0] == {"seed": 300_000, "success": False, "steps": 16}  # too short to open it
+        assert r["plan_error"]["count"] == 16  # 2 replans x 8 executed waypoints
+    # same plans (same sampling noise), different executions: the errors to the plan differ
+    assert res["plan"]["plan_error"]["mean_mm"] != res["chunk"]["plan_error"]["mean_mm"]
+    with pytest.raises(ValueError, match="controller"):
+        run_controller("dt_gym/ArxLift-OpenDrawer-v0", "ik", 1, 0)
