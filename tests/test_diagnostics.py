@@ -146,3 +146,27 @@ def test_plan_execution_runs_both_controllers_on_the_same_seeds():
     assert res["plan"]["plan_error"]["mean_mm"] != res["chunk"]["plan_error"]["mean_mm"]
     with pytest.raises(ValueError, match="controller"):
         run_controller("dt_gym/ArxLift-OpenDrawer-v0", "ik", 1, 0)
+
+
+def test_refiner_sweep_pairs_each_configuration_with_the_unrefined_policy_by_seed():
+    from dt_gym.experiments.refiner_sweep import refiner_for, sweep_markdown
+    from dt_gym.refine import RefinerConfig
+
+    assert refiner_for("unrefined").selection == "original"
+    assert refiner_for("default") == RefinerConfig()
+    c = refiner_for("policy16_consensus_margin")
+    assert (c.source, c.num_candidates, c.w_consensus, c.lam, c.rule) == ("policy", 16, 1.0, 0.0, "margin")
+    with pytest.raises(ValueError, match="unknown refiner configuration"):
+        refiner_for("nope")
+
+    def cell(config, successes):
+        eps = [{"seed": 100 + i, "success": s} for i, s in enumerate(successes)]
+        return {"env_id": "dt_gym/ArxLift-OpenDrawer-v0", "config": config, "per_episode": eps[::-1],
+                "successes": sum(successes), "episodes": len(successes),
+                "success_rate": sum(successes) / len(successes), "timing_ms_per_replan": {"policy": 10.0}}
+
+    # 10 wins and no losses (stored in another order than the baseline): exact McNemar p = 2 / 2**10
+    md = sweep_markdown([cell("unrefined", [False] * 10 + [True] * 2), cell("paper", [True] * 12)])
+    row = next(line for line in md.splitlines() if "| paper |" in line)
+    assert "+10 / -0" in row and "0.002" in row and "(12/12)" in row
+    assert "| paper | 100.0% | 1 |" in md

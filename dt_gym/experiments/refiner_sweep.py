@@ -1,0 +1,158 @@
+"""Closed-loop comparison of named refiner configurations, paired by seed against the unrefined policy.
+
+    # choose on validation seeds (300000+) ...
+    python -m dt_gym.experiments.refiner_sweep --configs unrefined paper policy16_consensus ... \\
+        --episodes 20 --seed 300000 --out runs/refiner_sweep/validation
+    # ... report on held-out seeds (100000+) that no choice looked at
+    python -m dt_gym.experiments.refiner_sweep --configs unrefined paper default random_policy16 \\
+        --episodes 30 --seed 100000 --out runs/refiner_sweep/heldout
+
+Every (task, configuration) cell runs the same episode seeds with the trajectory-guided policy of ``--bundle``
+(default: the shipped one) and saves per-episode successes to ``cells.json`` as it finishes, so an interrupted
+sweep resumes and two processes with different ``--tasks`` or ``--configs`` can share one ``--out``. The table
+(``sweep.md``) gives success with Wilson 95% intervals, the paired difference to ``unrefined`` and the exact
+McNemar p-value of the discordant pairs, and the mean policy + refiner time per replan.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dt_gym.cli_args import nonnegative_int, positive_int
+
+__all__ = ["CONFIGS", "refiner_for", "sweep_markdown", "main"]
+
+TASKS = ("dt_gym/ArxLift-PickPlace-v0", "dt_gym/ArxLift-OpenDrawer-v0", "dt_gym/ArxLift-CloseDrawer-v0")
+
+_POLICY16 = {"source": "policy", "num_candidates": 16}
+_CONSENSUS = {"lam": 0.0, "eta": 0.0, "w_consensus": 1.0}
+# name -> RefinerConfig field changes on the paper's rule (None: the unrefined policy; "default": RefinerConfig())
+CONFIGS: dict[str, dict | None] = {
+    "unrefined": None,
+    "paper": {},
+    "default": "default",
+    "random_perturb30": {"selection": "random"},
+    "random_policy16": {"selection": "random", **_POLICY16},
+    "perturb30_consensus": {**_CONSENSUS},
+    "policy16_paper": {**_POLICY16},
+    "policy16_consensus": {**_POLICY16, **_CONSENSUS},
+    "policy16_consensus_margin": {**_POLICY16, **_CONSENSUS, "rule": "margin"},
+    "policy8_consensus": {**_CONSENSUS, "source": "policy", "num_candidates": 8},
+    "policy16_coherence": {**_POLICY16, "lam": 0.0, "eta": 0.0, "w_coherence": 1.0},
+    "policy16_consensus_coherence": {**_POLICY16, **_CONSENSUS, "w_coherence": 1.0},
+    "renoise16_consensus": {**_CONSENSUS, "source": "renoise", "num_candidates": 16},
+}
+
+
+def refiner_for(name: str, seed: int = 0):
+    """The :class:`~dt_gym.refine.RefinerConfig` of configuration ``name`` (``selection="original"`` for unrefined)."""
+    from dt_gym.refine import RefinerConfig
+
+    if name not in CONFIGS:
+        raise ValueError(f"unknown refiner configuration {name!r}; choose from {sorted(CONFIGS)}")
+    changes = CONFIGS[name]
+    if changes is None:
+        return RefinerConfig(selection="original", seed=seed)
+    if changes == "default":
+        return RefinerConfig(seed=seed)
+    return RefinerConfig.paper(seed=seed, **changes)
+
+
+def _run_cell(bundle, task: str, name: str, episodes: int, seed: int, num_envs: int) -> dict:
+    from dt_gym.evaluation.closed_loop import evaluate_variant
+    from dt_gym.policy import DreamTrajectoryPolicy
+
+    rc = refiner_for(name)
+    variant = "traj" if rc.selection == "original" else "dt"
+    policy = DreamTrajectoryPolicy.from_bundle(bundle, variant, refiner=rc)
+    t = time.time()
+    r = evaluate_variant(policy, task, episodes, seed, num_envs, {"image_size": policy.config.image_size[0]})
+    rec = r.to_dict()
+    rec.update(config=name, refiner=rc.to_dict(),
+               wall_s=round(time.time() - t, 1), seed=seed)
+    return rec
+
+
+def sweep_markdown(cells: list[dict], configs: list[str] | None = None) -> str:
+    """One row per (task, configuration): success, paired difference and McNemar p against ``unrefined``."""
+    from dt_gym.evaluation.stats import format_rate, mcnemar_exact, paired_counts
+
+    names = configs or list(dict.fromkeys(c["config"] for c in cells))
+    lines = ["| task | refiner | success [Wilson 95%] (k/n) | vs unrefined: +wins / -losses | McNemar p "
+             "| policy + refiner ms / replan |", "|---|---|---|---|---|---|"]
+    for task in dict.fromkeys(c["env_id"] for c in cells):
+        base = next((c for c in cells if c["env_id"] == task and c["config"] == "unrefined"), None)
+        for name in names:
+            c = next((x for x in cells if x["env_id"] == task and x["config"] == name), None)
+            if c is None:
+                continue
+            paired, p = "-", "-"
+            if base is not None and name != "unrefined":
+                a = {e["seed"]: e["success"] for e in c["per_episode"]}
+                b = {e["seed"]: e["success"] for e in base["per_episode"]}
+                seeds = sorted(set(a) & set(b))
+                wins, losses = paired_counts([a[s] for s in seeds], [b[s] for s in seeds])
+                paired = f"+{wins} / -{losses}"
+                p = f"{mcnemar_exact([a[s] for s in seeds], [b[s] for s in seeds]):.3f}"
+            t = c.get("timing_ms_per_replan", {})
+            ms = sum(t.get(k, 0.0) for k in ("policy", "world_model", "refiner"))
+            lines.append(f"| {task.split('/')[-1].removesuffix('-v0')} | {name} | "
+                         f"{format_rate(c['successes'], c['episodes'])} | {paired} | {p} | {ms:.0f} |")
+    # the average over tasks of each configuration
+    lines += ["", "| refiner | mean success over tasks | tasks |", "|---|---|---|"]
+    for name in names:
+        rates = [c["success_rate"] for c in cells if c["config"] == name]
+        if rates:
+            lines.append(f"| {name} | {100 * np.mean(rates):.1f}% | {len(rates)} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--bundle", default=None, help="checkpoint bundle (default: the shipped ARX LIFT one)")
+    p.add_argument("--configs", nargs="+", default=["unrefined", "paper", "default"], choices=sorted(CONFIGS))
+    p.add_argument("--tasks", nargs="+", default=list(TASKS))
+    p.add_argument("--episodes", type=positive_int, default=20)
+    p.add_argument("--seed", type=nonnegative_int, default=300_000,
+                   help="first episode seed: validation 300000+ to choose, held-out 100000+ to report")
+    p.add_argument("--num-envs", type=positive_int, default=1)
+    p.add_argument("--out", default="runs/refiner_sweep/validation")
+    p.add_argument("--threads", type=positive_int, default=None)
+    p.add_argument("--table-only", action="store_true", help="only write the table of the cells already run")
+    args = p.parse_args(argv)
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    from dt_gym.bundle import resolve_bundle
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "cells.json"
+
+    def load() -> list[dict]:
+        return json.loads(path.read_text()) if path.is_file() else []
+
+    if not args.table_only:
+        bundle = resolve_bundle(args.bundle)
+        for task in args.tasks:
+            for name in args.configs:
+                if any(c["env_id"] == task and c["config"] == name and c["seed"] == args.seed for c in load()):
+                    continue
+                rec = _run_cell(bundle, task, name, args.episodes, args.seed, args.num_envs)
+                cells = load() + [rec]  # re-read: another process may have added cells meanwhile
+                path.write_text(json.dumps(cells, indent=1))
+                print(f"{task} {name}: {rec['successes']}/{rec['episodes']}", flush=True)
+    md = sweep_markdown(load())
+    (out / "sweep.md").write_text(md + "\n")
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
