@@ -170,3 +170,36 @@ def test_refiner_sweep_pairs_each_configuration_with_the_unrefined_policy_by_see
     row = next(line for line in md.splitlines() if "| paper |" in line)
     assert "+10 / -0" in row and "0.002" in row and "(12/12)" in row
     assert "| paper | 100.0% | 1 |" in md
+
+
+def test_value_ranking_auc_of_a_head_that_separates_successes_from_failures():
+    import torch
+
+    from dt_gym.evaluation.world_model_accuracy import ranking_auc, value_ranking
+
+    assert ranking_auc([0.9, 0.8, 0.3, 0.1], [1, 0, 1, 0]) == 0.75
+    assert ranking_auc([0.5, 0.5], [1, 0]) == 0.5 and np.isnan(ranking_auc([0.2, 0.4], [1, 1]))
+    with pytest.raises(ValueError, match="matching 1-D"):
+        ranking_auc([0.1, 0.2], [1])
+
+    class Windows:  # 6 windows; the 3 whose chunk pushes channel 0 forward come from episodes that succeed
+        views = ("head",)
+
+        def __getitem__(self, i):
+            return {"head": torch.zeros(3, 4, 4), "state": torch.zeros(5), "actions": torch.full((4, 2), i - 2.5),
+                    "steps_to_success": 7 if i >= 3 else -1}
+
+    class Head:
+        def encode(self, batch):
+            assert set(batch) == {"head", "state", "actions"}
+            return batch
+
+        def value(self, ctx, cand):  # (B, 1, H, A) -> (B, 1)
+            return torch.sigmoid(cand[..., 0].mean(-1) * sign)
+
+    sign = 1.0
+    r = value_ranking(Head(), Windows(), np.arange(6), batch_size=4)
+    assert r["auc"] == 1.0 and r["windows"] == 6 and r["positive_rate"] == 0.5
+    assert r["mean_value_success"] > 0.5 > r["mean_value_failure"]
+    sign = -1.0  # a head that ranks backwards
+    assert value_ranking(Head(), Windows(), np.arange(6))["auc"] == 0.0

@@ -22,7 +22,8 @@ from tqdm.auto import tqdm
 from dt_gym.cli_args import nonnegative_int, output_dir, positive_int
 from dt_gym.evaluation.trajectory_metrics import METRIC_NAMES, trajectory_errors
 
-__all__ = ["add_arguments", "run", "evaluate_models", "load_predictor", "heldout_windows", "markdown_table"]
+__all__ = ["add_arguments", "run", "evaluate_models", "load_predictor", "heldout_windows", "markdown_table",
+           "ranking_auc", "value_ranking"]
 
 ROW_ORDER = ("fk", "diffusion", "transformer", "cross_attention", "gru", "gru_prior")
 ROW_LABELS = {"fk": "Analytical FK (open-loop)", "diffusion": "Diffusion", "transformer": "One-shot Transformer",
@@ -82,6 +83,41 @@ def evaluate_models(models: dict, ds, idx: np.ndarray, batch_size: int = 128, pr
     return errors, preds, ds.window_arrays()[2][idx]
 
 
+def ranking_auc(scores, labels) -> float:
+    """Probability that a random positive scores above a random negative (ties count half): the ROC AUC by the
+    Mann-Whitney statistic. NaN when either class is empty.
+
+    Example:
+        >>> ranking_auc([0.9, 0.8, 0.3, 0.1], [True, False, True, False])
+        0.75
+    """
+    s, y = np.asarray(scores, np.float64), np.asarray(labels, bool)
+    if s.shape != y.shape or s.ndim != 1:
+        raise ValueError(f"ranking_auc: scores {s.shape} and labels {y.shape} must be matching 1-D arrays")
+    pos, neg = s[y], s[~y]
+    if len(pos) == 0 or len(neg) == 0:
+        return float("nan")
+    greater = (pos[:, None] > neg[None, :]).sum() + 0.5 * (pos[:, None] == neg[None, :]).sum()
+    return float(greater / (len(pos) * len(neg)))
+
+
+@torch.no_grad()
+def value_ranking(model, ds, idx: np.ndarray, batch_size: int = 128) -> dict:
+    """How well a value head ranks held-out chunks: AUC of its success-to-go estimate against "the episode
+    succeeds after this window starts" (each window's own recorded chunk), the mean estimate per class, and the
+    base rate."""
+    values, labels = [], []
+    for s in range(0, len(idx), batch_size):
+        items = [ds[int(i)] for i in idx[s:s + batch_size]]
+        batch = {k: torch.stack([it[k] for it in items]) for k in (*(ds.views or ()), "state", "actions")}
+        values.append(model.value(model.encode(batch), batch["actions"][:, None])[:, 0].float().numpy())
+        labels.append(np.array([it["steps_to_success"] >= 0 for it in items]))
+    v, y = np.concatenate(values), np.concatenate(labels)
+    return {"auc": ranking_auc(v, y), "windows": int(len(v)), "positive_rate": float(y.mean()),
+            "mean_value_success": float(v[y].mean()) if y.any() else float("nan"),
+            "mean_value_failure": float(v[~y].mean()) if (~y).any() else float("nan")}
+
+
 def markdown_table(summary: dict) -> str:
     lines = ["| Model | xyz ADE (m) | xyz FDE (m) | Angular ADE (deg) | Geodesic ADE | params |",
              "|---|---|---|---|---|---|"]
@@ -137,11 +173,16 @@ def run(args: argparse.Namespace) -> int:
                       **{f"{m}_median": float(np.median(v)) for m, v in e.items()},
                       "num_parameters": int(models[name].num_parameters()), "windows": int(len(idx))}
                for name, e in errors.items()}
+    values = {name: value_ranking(m, ds, idx) for name, m in models.items() if getattr(m, "has_value_head", False)}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     meta = {"data": args.data, "episodes": n_eps, "windows": int(len(idx)), "models": args.models}
-    (out / "table.json").write_text(json.dumps({"meta": meta, "summary": summary}, indent=2))
+    (out / "table.json").write_text(json.dumps({"meta": meta, "summary": summary, "value_ranking": values}, indent=2))
     md = markdown_table(summary)
+    for name, v in values.items():
+        md += (f"\n\nValue head of {ROW_LABELS.get(name, name)}: AUC {v['auc']:.3f} over {v['windows']} held-out "
+               f"windows ({100 * v['positive_rate']:.0f}% from episodes that succeed later; mean estimate "
+               f"{v['mean_value_success']:.3f} there vs {v['mean_value_failure']:.3f} on failures)")
     (out / "table.md").write_text(md + f"\n\n{len(idx)} held-out windows from {n_eps} episodes.\n")
     _plot(out / "trajectories.png", preds, targets)
     print(md)
