@@ -61,7 +61,7 @@ def plot(cells: list[dict], path: Path) -> None:
     tasks = sorted({c["env_id"] for c in cells})
     fig, axes = plt.subplots(1, len(tasks), figsize=(4.6 * len(tasks), 3.4), squeeze=False)
     for ax, task in zip(axes[0], tasks):
-        for pol, style in (("policy_traj", "o-"), ("policy_action_only", "s--")):
+        for i, pol in enumerate(dict.fromkeys(c["policy"] for c in cells)):  # every policy run found, own colour
             rows = sorted((c for c in cells if c["env_id"] == task and c["policy"] == pol), key=lambda c: c["samples"])
             if not rows:
                 continue
@@ -69,8 +69,9 @@ def plot(cells: list[dict], path: Path) -> None:
             k, n = np.array([c["successes"] for c in rows]), np.array([c["episodes"] for c in rows])
             lo, hi = np.array([wilson_interval(a, b) for a, b in zip(k, n)]).T
             y = 100 * k / n
-            ax.errorbar(x, y, yerr=[y - 100 * lo, 100 * hi - y], fmt=style, capsize=3,
-                        label="trajectory-guided" if pol == "policy_traj" else "action-only")
+            style = "s--" if "action_only" in pol else "o-"
+            ax.errorbar(x + 4 * i, y, yerr=[y - 100 * lo, 100 * hi - y], fmt=style, capsize=3, color=f"C{i}",
+                        label=pol)  # x nudged per run so equal budgets stay readable
         ax.set_title(task.split("/")[-1].removesuffix("-v0"))
         ax.set_xlabel("training samples (thousands)")
         ax.set_ylabel("success (%)")
