@@ -61,12 +61,17 @@ def test_reproduce_ci_scale_writes_every_stage(ci_run):
 @pytest.mark.slow
 def test_eval_wm_and_closed_loop_eval_on_the_ci_checkpoints(ci_run, tmp_path):
     data = sorted(str(p) for p in (ci_run / "data").glob("heldout_*.h5"))
-    proc = dt_gym("eval-wm", "--data", *data, "--models", "fk", ci_run / "world_model", "--windows", "64",
-                  "--out", tmp_path / "wm")
+    wm = ci_run / "world_model"
+    proc = dt_gym("eval-wm", "--data", *data, "--models", "fk", wm, wm, "--windows", "64", "--out", tmp_path / "wm")
     assert proc.returncode == 0, proc.stderr[-3000:]
-    table = json.loads((tmp_path / "wm" / "table.json").read_text())["summary"]
-    # reproduce trains the kinematic-prior GRU (the shipped default), so its row is "gru_prior"
-    assert set(table) == {"fk", "gru_prior"} and table["gru_prior"]["windows"] == 64
+    result = json.loads((tmp_path / "wm" / "table.json").read_text())
+    table = result["summary"]
+    # reproduce trains the kinematic-prior GRU (the shipped default), so its row is "gru_prior"; the same
+    # architecture given twice keeps both rows (the second named by its path) instead of overwriting one
+    assert set(table) == {"fk", "gru_prior", f"gru_prior ({wm})"} and table["gru_prior"]["windows"] == 64
+    assert table["gru_prior"]["xyz_ade"] == table[f"gru_prior ({wm})"]["xyz_ade"]
+    # ... and its value head (reproduce trains one) is ranked on the same windows
+    assert result["value_ranking"]["gru_prior"]["windows"] == 64
     assert (tmp_path / "wm" / "trajectories.png").stat().st_size > 10_000
     proc = dt_gym("eval", "--env", "dt_gym/ArxLift-CloseDrawer-v0", "--policy", ci_run, "--variants",
                   "action_only,traj,dt,random", "--episodes", "1", "--num-envs", "1", "--candidates", "4",

@@ -203,3 +203,22 @@ def test_value_ranking_auc_of_a_head_that_separates_successes_from_failures():
     assert r["mean_value_success"] > 0.5 > r["mean_value_failure"]
     sign = -1.0  # a head that ranks backwards
     assert value_ranking(Head(), Windows(), np.arange(6))["auc"] == 0.0
+
+
+def test_ship_copies_only_the_named_checkpoints(tmp_path, monkeypatch):
+    import dt_gym.experiments.reproduce as reproduce
+
+    run = tmp_path / "run"
+    for ck in ("policy_traj", "world_model"):
+        (run / ck).mkdir(parents=True)
+        for f in ("config.json", "model.safetensors", "train_state.pt"):
+            (run / ck / f).write_text(ck)
+    assets = tmp_path / "assets"
+    monkeypatch.setattr(reproduce.resources, "files", lambda package: assets)
+    dest = reproduce.ship(run, "arx_lift", ("world_model",))
+    assert sorted(p.name for p in (dest / "world_model").iterdir()) == ["config.json", "model.safetensors"]
+    assert not (dest / "policy_traj").exists()  # the shipped policies are left alone
+    with pytest.raises(FileNotFoundError, match="policy_action_only has no trained checkpoint"):
+        reproduce.ship(run, "arx_lift", ("policy_action_only",))
+    with pytest.raises(ValueError, match="non-empty subset"):
+        reproduce.ship(run, "arx_lift", ("wm",))

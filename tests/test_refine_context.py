@@ -168,16 +168,23 @@ def test_bundles_fall_back_to_the_shipped_checkpoints_one_by_one(tmp_path):
         ckpt.require("world_model", "variant 'dt'")
 
 
-def test_shipped_version_1_checkpoints_load_through_the_migration():
+def test_first_release_checkpoints_load_through_the_migration(tmp_path):
     import json
+    import shutil
 
     shipped = resolve_bundle()
-    meta = json.loads((shipped.world_model / "config.json").read_text())
-    assert meta["schema_version"] == 1 and isinstance(meta["config"]["image_size"], int)  # files unchanged
+    assert json.loads((shipped.policy_traj / "config.json").read_text())["schema_version"] == 1  # first-release files
+    # the shipped world model was retrained with schema 2; rewrite a copy the way the first release stored it
+    wm = tmp_path / "world_model"
+    shutil.copytree(shipped.world_model, wm)
+    meta = json.loads((wm / "config.json").read_text())
+    meta["schema_version"], meta["config"]["image_size"] = 1, 64
+    (wm / "config.json").write_text(json.dumps(meta))
     new = migrate(meta)
-    assert new["schema_version"] == SCHEMA_VERSION and new["config"]["image_size"] == [meta["config"]["image_size"]] * 2
-    policy = DreamTrajectoryPolicy.from_bundle(shipped, "dt")
+    assert new["schema_version"] == SCHEMA_VERSION and new["config"]["image_size"] == [64, 64]
+    policy = DreamTrajectoryPolicy.from_pretrained(shipped.policy_traj, wm)
     assert policy.world_model.config.image_size == policy.config.image_size == (64, 64)
+    assert DreamTrajectoryPolicy.from_bundle(shipped, "dt").world_model.has_value_head  # the shipped one has a head
 
 
 def test_refiner_flags_come_from_the_config_fields():

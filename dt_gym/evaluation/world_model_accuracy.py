@@ -167,7 +167,12 @@ def run(args: argparse.Namespace) -> int:
 
     emb = file_embodiment(Path(args.data[0]))
     ds, idx, n_eps = heldout_windows(args.data, max_windows=args.windows, seed=args.seed)
-    models = dict(load_predictor(spec, emb) for spec in args.models)
+    models = {}
+    for spec in args.models:  # two checkpoints of one architecture get their paths as names, not one row
+        name, model = load_predictor(spec, emb)
+        if name in models or any(n.startswith(name + " (") for n in models):
+            name = f"{name} ({spec})"
+        models[name] = model
     errors, preds, targets = evaluate_models(models, ds, idx)
     summary = {name: {**{m: float(v.mean()) for m, v in e.items()},
                       **{f"{m}_median": float(np.median(v)) for m, v in e.items()},

@@ -46,6 +46,9 @@ CONFIGS: dict[str, dict | None] = {
     "policy16_coherence": {**_POLICY16, "lam": 0.0, "eta": 0.0, "w_coherence": 1.0},
     "policy16_consensus_coherence": {**_POLICY16, **_CONSENSUS, "w_coherence": 1.0},
     "renoise16_consensus": {**_CONSENSUS, "source": "renoise", "num_candidates": 16},
+    "policy16_value": {**_POLICY16, "lam": 0.0, "eta": 0.0, "w_value": 1.0},
+    "policy16_consensus_value": {**_POLICY16, **_CONSENSUS, "w_value": 1.0},
+    "perturb30_value": {"lam": 0.0, "eta": 0.0, "w_value": 1.0},
 }
 
 

@@ -210,11 +210,18 @@ def reproduce(out: str | Path, scale: str = "shipped", workers: int = 1, progres
 SHIP_FILES = ("config.json", "model.safetensors", "stats.json", "train_summary.json", "metrics.jsonl")
 
 
-def ship(run_dir: str | Path, name: str = "arx_lift") -> Path:
+SHIPPABLE = ("policy_traj", "policy_action_only", "world_model")
+
+
+def ship(run_dir: str | Path, name: str = "arx_lift", components: tuple[str, ...] = SHIPPABLE) -> Path:
     """Copy a reproduce run's checkpoints (weights + configs + training logs, no optimizer state) into the
-    package's ``dt_gym/assets/checkpoints/<name>``."""
+    package's ``dt_gym/assets/checkpoints/<name>``: all three, or only ``components`` (e.g. a retrained world
+    model next to the policies already shipped)."""
+    bad = sorted(set(components) - set(SHIPPABLE))
+    if bad or not components:
+        raise ValueError(f"ship: components must be a non-empty subset of {SHIPPABLE}, got {list(components)}")
     dest = Path(str(resources.files("dt_gym.assets"))) / "checkpoints" / name
-    for ck in ("policy_traj", "policy_action_only", "world_model"):
+    for ck in components:
         src = Path(run_dir) / ck
         if not (src / "model.safetensors").is_file():
             raise FileNotFoundError(f"{src} has no trained checkpoint; run `dt-gym reproduce` first")
@@ -235,6 +242,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=positive_int, default=2, help="parallel collection processes")
     p.add_argument("--threads", type=positive_int, default=None, help="torch CPU threads for training")
     p.add_argument("--ship", action="store_true", help="copy the checkpoints into dt_gym/assets/checkpoints")
+    p.add_argument("--ship-components", nargs="+", default=list(SHIPPABLE), choices=SHIPPABLE,
+                   help="with --ship: only these checkpoints (default: all three)")
     p.add_argument("--data-only", action="store_true", help="collect the datasets, train nothing")
     p.add_argument("--jobs", type=int, default=1, choices=[1, 2],
                    help="2: train the two policies at the same time, one torch thread each (for 2 cores)")
@@ -247,5 +256,5 @@ def run(args: argparse.Namespace) -> int:
                         data_only=args.data_only, jobs=args.jobs)
     print(json.dumps(summary["checkpoints"], indent=2))
     if args.ship:
-        print(f"shipped to {ship(args.out, args.suite)}")
+        print(f"shipped {', '.join(args.ship_components)} to {ship(args.out, args.suite, tuple(args.ship_components))}")
     return 0
