@@ -222,3 +222,38 @@ def test_ship_copies_only_the_named_checkpoints(tmp_path, monkeypatch):
         reproduce.ship(run, "arx_lift", ("policy_action_only",))
     with pytest.raises(ValueError, match="non-empty subset"):
         reproduce.ship(run, "arx_lift", ("wm",))
+
+
+def test_the_default_refiner_is_the_configuration_chosen_on_validation_seeds():
+    import gymnasium as gym
+
+    import dt_gym  # noqa: F401
+    from dt_gym.embodiment import ARX_LIFT
+    from dt_gym.experiments.refiner_sweep import refiner_for
+    from dt_gym.models.fk import AnalyticalFKModel
+    from dt_gym.refine import RefinerConfig
+    from dt_gym.wrappers import ChunkedActionWrapper, DTRefineWrapper
+
+    # docs/results.md "Making refinement help": policy8_consensus won the OpenDrawer validation sweep
+    assert RefinerConfig() == refiner_for("policy8_consensus") and RefinerConfig().needs_sampler
+    assert not RefinerConfig().needs_plan and RefinerConfig.paper().needs_plan
+    free = RefinerConfig.without_sampler()
+    assert (free.source, free.num_candidates, free.w_consensus, free.lam) == ("perturb", 30, 1.0, 0.0)
+    wm = AnalyticalFKModel(embodiment=ARX_LIFT)
+    base = ChunkedActionWrapper(gym.make("dt_gym/ArxLift-OpenDrawer-v0", obs_mode="state"), 16, 8)
+    assert DTRefineWrapper(base, wm, planner="fk").config == free  # a policy that cannot be sampled again
+    sampled = DTRefineWrapper(base, wm, planner="fk", sampler=lambda obs, n: np.zeros((n, 16, 11), np.float32))
+    assert sampled.config == RefinerConfig()
+
+
+def test_sweep_cells_over_disjoint_seed_ranges_pool_and_a_repeated_seed_is_refused():
+    from dt_gym.experiments.refiner_sweep import merge_cells
+
+    def cell(seed0, successes):
+        return {"env_id": "T", "config": "paper", "successes": sum(successes), "episodes": len(successes),
+                "success_rate": 0.0, "per_episode": [{"seed": seed0 + i, "success": s} for i, s in enumerate(successes)]}
+
+    (m,) = merge_cells([cell(0, [True, False]), cell(2, [True, True, False])])
+    assert (m["successes"], m["episodes"], m["success_rate"]) == (3, 5, 0.6) and len(m["per_episode"]) == 5
+    with pytest.raises(ValueError, match="run twice"):
+        merge_cells([cell(0, [True, False]), cell(1, [True])])

@@ -68,7 +68,7 @@ def env():
 
 def test_policy_and_both_wrappers_report_one_diagnostics_schema(env):
     obs, _ = env.reset(seed=1)
-    cfg = RefinerConfig(num_candidates=4, seed=0)
+    cfg = RefinerConfig.paper(num_candidates=4, seed=0)
     policy = DreamTrajectoryPolicy(tiny_policy_model(), AnalyticalFKModel(embodiment=ARX_LIFT), cfg,
                                    instruction="open the drawer")
     policy.predict_chunk(obs)
@@ -97,7 +97,7 @@ def test_policy_keeps_each_envs_previous_action_when_another_env_restarts(env):
     obs, _ = env.reset(seed=0)
     batch = {k: np.stack([v, v]) for k, v in obs.items()}
     policy = DreamTrajectoryPolicy(tiny_policy_model(), AnalyticalFKModel(embodiment=ARX_LIFT),
-                                   RefinerConfig(num_candidates=3, seed=0), execute=1, instruction="open the drawer")
+                                   RefinerConfig.paper(num_candidates=3, seed=0), execute=1, instruction="open the drawer")
     first, _ = policy.predict(batch)  # both envs replan and execute one action
     policy.predict(batch, episode_start=np.array([False, True]))  # env 1 starts a new episode
     res = policy.last_refine
@@ -112,7 +112,7 @@ def test_policy_keeps_each_envs_previous_action_when_another_env_restarts(env):
 def test_inference_path_keeps_every_tensor_on_the_given_device(env):
     obs, _ = env.reset(seed=2)
     wm = DeviceCheckingFK("cpu")
-    policy = DreamTrajectoryPolicy(tiny_policy_model(), wm, RefinerConfig(num_candidates=4, seed=0),
+    policy = DreamTrajectoryPolicy(tiny_policy_model(), wm, RefinerConfig.paper(num_candidates=4, seed=0),
                                    instruction="open the drawer", device="cpu")
     assert policy.device == torch.device("cpu") and policy.refiner.device == torch.device("cpu")
     assert policy.generator.device == policy.device and policy.refiner.generator.device == policy.device
@@ -122,7 +122,7 @@ def test_inference_path_keeps_every_tensor_on_the_given_device(env):
     tensors = [res.actions, res.index, res.candidates, res.scores, res.s_traj, res.s_smooth, res.predicted]
     assert {t.device for t in tensors} == {torch.device("cpu")} and set(wm.seen) == {torch.device("cpu")}
     # a refiner builds its generator, bounds and outputs on its own device, whatever device its inputs came from
-    ref = TrajectoryRefiner(wm, RefinerConfig(num_candidates=3, seed=0), device=torch.device("cpu"))
+    ref = TrajectoryRefiner(wm, RefinerConfig.paper(num_candidates=3, seed=0), device=torch.device("cpu"))
     assert ref.low.device == ref.high.device == ref.device == ref.generator.device
 
 

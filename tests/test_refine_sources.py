@@ -102,12 +102,12 @@ def test_policy_and_renoise_sources_draw_from_the_sampler():
     wm, obs, plan, proposal, target = problem()
     extra = torch.stack([target + 0.01 * k for k in range(1, 8)], 1).clamp(-1, 1)  # (B, 7, H, A)
     sampler = FixedSampler(extra)
-    res = TrajectoryRefiner(wm, RefinerConfig(source="policy", num_candidates=8, seed=0)).refine(
+    res = TrajectoryRefiner(wm, RefinerConfig.paper(source="policy", num_candidates=8, seed=0)).refine(
         obs, proposal, plan, sampler=sampler)
     assert sampler.calls == [("sample", 7)] and torch.equal(res.candidates[:, 1:], extra)
     assert res.index.tolist() == [1, 1]  # target + 0.01 tracks the plan best
     sampler.calls.clear()
-    res = TrajectoryRefiner(wm, RefinerConfig(source="renoise", num_candidates=8, renoise_time=0.25)).refine(
+    res = TrajectoryRefiner(wm, RefinerConfig.paper(source="renoise", num_candidates=8, renoise_time=0.25)).refine(
         obs, proposal, plan, sampler=sampler)
     assert sampler.calls == [("renoise", 7, 0.25)]
     assert torch.allclose(res.candidates[:, 1:], 0.25 * extra + 0.75 * proposal[:, None])
@@ -126,8 +126,8 @@ def test_callable_sampler_adapts_a_foreign_policy():
 
 def test_cem_moves_toward_a_better_score_inside_the_trust_region():
     wm, obs, plan, proposal, target = problem()
-    perturb = TrajectoryRefiner(wm, RefinerConfig(num_candidates=16, seed=0)).refine(obs, proposal, plan)
-    cem = TrajectoryRefiner(wm, RefinerConfig(source="cem", num_candidates=16, cem_iterations=4, cem_elites=4,
+    perturb = TrajectoryRefiner(wm, RefinerConfig.paper(num_candidates=16, seed=0)).refine(obs, proposal, plan)
+    cem = TrajectoryRefiner(wm, RefinerConfig.paper(source="cem", num_candidates=16, cem_iterations=4, cem_elites=4,
                                               trust_region=0.1, seed=0)).refine(obs, proposal, plan)
     best = lambda r: r.s_traj[torch.arange(2), r.index]  # noqa: E731
     assert torch.all(best(cem) > best(perturb))
@@ -144,8 +144,8 @@ def test_nonfinite_predictions_raise_or_fall_back_to_the_proposal():
             return out
 
     with pytest.raises(ValueError, match="NaN/inf for 1 of 60 candidates"):
-        TrajectoryRefiner(NaNModel(), RefinerConfig()).refine(obs, proposal, plan)
-    ref = TrajectoryRefiner(NaNModel(), RefinerConfig(nonfinite="fallback"))
+        TrajectoryRefiner(NaNModel(), RefinerConfig.paper()).refine(obs, proposal, plan)
+    ref = TrajectoryRefiner(NaNModel(), RefinerConfig.paper(nonfinite="fallback"))
     with pytest.warns(RuntimeWarning, match="execute their proposal"):
         res = ref.refine(obs, proposal, plan)
     assert res.index[0] == 0 and res.index[1] > 0 and res.nonfinite.tolist() == [1, 0]

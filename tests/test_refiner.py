@@ -80,7 +80,7 @@ def make_problem(B=3, H=16, A=11, seed=0):
 
 def test_world_model_selection_improves_agreement_with_one_batched_call():
     wm, obs, plan, proposal = make_problem()
-    ref = TrajectoryRefiner(wm, RefinerConfig(num_candidates=30, seed=0))
+    ref = TrajectoryRefiner(wm, RefinerConfig.paper(num_candidates=30, seed=0))
     res = ref.refine(obs, proposal, plan)
     assert wm.encode_calls == 1 and wm.rollout_shapes == [(3, 30, 16, 11)]
     assert res.scores.shape == (3, 30) and res.predicted.shape == (3, 30, 16, 7)
@@ -91,13 +91,13 @@ def test_world_model_selection_improves_agreement_with_one_batched_call():
     d = unbatch_diagnostics(res.diagnostics(), 1)
     assert d["gain"] >= 0 and d["scores"].shape == (30,)
     # deterministic given the seed
-    again = TrajectoryRefiner(wm, RefinerConfig(num_candidates=30, seed=0)).refine(obs, proposal, plan)
+    again = TrajectoryRefiner(wm, RefinerConfig.paper(num_candidates=30, seed=0)).refine(obs, proposal, plan)
     assert torch.equal(again.actions, res.actions)
 
 
 def test_batched_refinement_matches_per_env_candidates():
     wm, obs, plan, proposal = make_problem(B=4)
-    res = TrajectoryRefiner(wm, RefinerConfig(seed=3)).refine(obs, proposal, plan)
+    res = TrajectoryRefiner(wm, RefinerConfig.paper(seed=3)).refine(obs, proposal, plan)
     for i in range(4):
         pred_i = wm.rollout(wm.encode({"state": obs["state"][i:i + 1]}), res.candidates[i:i + 1])
         assert torch.allclose(pred_i, res.predicted[i:i + 1], atol=1e-6)
@@ -105,9 +105,9 @@ def test_batched_refinement_matches_per_env_candidates():
 
 def test_baseline_selections():
     wm, obs, plan, proposal = make_problem()
-    orig = TrajectoryRefiner(None, RefinerConfig(selection="original")).refine(obs, proposal)
+    orig = TrajectoryRefiner(None, RefinerConfig.paper(selection="original")).refine(obs, proposal)
     assert torch.equal(orig.actions, proposal) and orig.index.tolist() == [0, 0, 0]
-    rnd = TrajectoryRefiner(None, RefinerConfig(selection="random", seed=2)).refine(obs, proposal)
+    rnd = TrajectoryRefiner(None, RefinerConfig.paper(selection="random", seed=2)).refine(obs, proposal)
     assert all(1 <= i < 30 for i in rnd.index.tolist())
     oracle_calls = []
 
@@ -115,22 +115,22 @@ def test_baseline_selections():
         oracle_calls.append(cand.shape)
         return wm.rollout(wm.encode(obs), cand)
 
-    orc = TrajectoryRefiner(None, RefinerConfig(selection="oracle", seed=0)).refine(obs, proposal, plan, oracle=oracle)
+    orc = TrajectoryRefiner(None, RefinerConfig.paper(selection="oracle", seed=0)).refine(obs, proposal, plan, oracle=oracle)
     assert oracle_calls == [(3, 30, 16, 11)]
     assert torch.all(orc.s_traj[torch.arange(3), orc.index] >= orc.s_traj[:, 0])
     with pytest.raises(ValueError, match="oracle callable"):
-        TrajectoryRefiner(None, RefinerConfig(selection="oracle")).refine(obs, proposal, plan)
+        TrajectoryRefiner(None, RefinerConfig.paper(selection="oracle")).refine(obs, proposal, plan)
 
 
 def test_single_candidate_is_the_identity():
     wm, obs, plan, proposal = make_problem()
-    res = TrajectoryRefiner(wm, RefinerConfig(num_candidates=1)).refine(obs, proposal, plan)
+    res = TrajectoryRefiner(wm, RefinerConfig.paper(num_candidates=1)).refine(obs, proposal, plan)
     assert torch.equal(res.actions, proposal) and wm.encode_calls == 0
 
 
 def test_bad_input_is_rejected_before_the_world_model_runs():
     wm, obs, plan, proposal = make_problem()
-    ref = TrajectoryRefiner(wm, RefinerConfig())
+    ref = TrajectoryRefiner(wm, RefinerConfig.paper())
     with pytest.raises(ValueError, match=r"\(B, H, A\)"):
         ref.refine(obs, proposal[0], plan)
     bad = proposal.clone()

@@ -88,7 +88,7 @@ def test_chunk_execution_stops_at_termination():
 
 
 def test_refine_wrapper_with_planned_trajectory_dict_action():
-    env = DTRefineWrapper(chunked(), CountingFK(), config=RefinerConfig(num_candidates=6, seed=0))
+    env = DTRefineWrapper(chunked(), CountingFK(), config=RefinerConfig.paper(num_candidates=6, seed=0))
     assert isinstance(env.action_space, gym.spaces.Dict)
     obs, info = env.reset(seed=1)
     chunk = np.zeros((16, 11), np.float32)
@@ -113,7 +113,7 @@ def test_refine_wrapper_checks_before_running():
     with pytest.raises(ValueError, match="ChunkedActionWrapper first"):
         DTRefineWrapper(gym.make(ENV, obs_mode="state"), AnalyticalFKModel(embodiment=ARX_LIFT))
     with pytest.raises(TypeError, match="Box action space"):
-        DTRefineWrapper(gym.make("CartPole-v1"), None, config=RefinerConfig(selection="original"))
+        DTRefineWrapper(gym.make("CartPole-v1"), None, config=RefinerConfig.paper(selection="original"))
     fetch_fk = AnalyticalFKModel(AnalyticalFKConfig(embodiment="fetch_mshab"), FETCH)
     with pytest.raises(EmbodimentMismatchError, match="arx_lift_analogue"):
         DTRefineWrapper(chunked(), fetch_fk, planner="fk")
@@ -124,7 +124,7 @@ def test_refine_wrapper_checks_before_running():
 
 def test_refine_wrapper_keeps_models_by_reference():
     wm = AnalyticalFKModel(embodiment=ARX_LIFT)
-    env = DTRefineWrapper(chunked(), wm, planner="fk", config=RefinerConfig(num_candidates=4))
+    env = DTRefineWrapper(chunked(), wm, planner="fk", config=RefinerConfig.paper(num_candidates=4))
     assert env.world_model is wm
     assert env._saved_kwargs["world_model"] is wm  # RecordConstructorArgs must not deep-copy the model
     assert env.spec.additional_wrappers[-1].kwargs["world_model"] is wm
@@ -132,7 +132,7 @@ def test_refine_wrapper_keeps_models_by_reference():
 
 
 def test_oracle_selection_restores_the_simulator():
-    cfg = RefinerConfig(num_candidates=4, selection="oracle", seed=0)
+    cfg = RefinerConfig.paper(num_candidates=4, selection="oracle", seed=0)
     env = DTRefineWrapper(chunked(), None, planner="fk", config=cfg)
     twin = chunked()
     env.reset(seed=5)
@@ -154,7 +154,7 @@ def test_oracle_selection_restores_the_simulator():
 def test_vector_wrapper_makes_one_batched_call():
     wm = CountingFK()
     venv = gym.vector.SyncVectorEnv([lambda: chunked()] * 3)
-    venv = vwrap.DTRefineWrapper(venv, wm, planner="fk", config=RefinerConfig(num_candidates=5, seed=0))
+    venv = vwrap.DTRefineWrapper(venv, wm, planner="fk", config=RefinerConfig.paper(num_candidates=5, seed=0))
     obs, info = venv.reset(seed=0)
     wm.encode_batches.clear()
     obs, rew, term, trunc, info = venv.step(np.zeros((3, 16, 11), np.float32))
@@ -167,7 +167,7 @@ def test_vector_wrapper_makes_one_batched_call():
 
 def test_random_and_original_selection_need_no_world_model():
     for sel in ("original", "random"):
-        env = DTRefineWrapper(chunked(), None, planner="fk", config=RefinerConfig(num_candidates=3, selection=sel))
+        env = DTRefineWrapper(chunked(), None, planner="fk", config=RefinerConfig.paper(num_candidates=3, selection=sel))
         env.reset(seed=0)
         _, _, _, _, info = env.step(np.zeros((16, 11), np.float32))
         assert (info["dt_refine"]["index"] == 0) == (sel == "original")

@@ -110,7 +110,10 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         world_model: a trajectory world model (``encode``/``rollout``), e.g. ``TrajectoryWorldModel``;
             may be ``None`` for the original/random/oracle selections.
         planner: ``None``, ``"fk"`` or a callable ``(obs_batch, actions (1, H, A)) -> (1, H, 7)``.
-        config: :class:`dt_gym.refine.RefinerConfig` (N, sigma, rho, lambda, eta, selection).
+        config: :class:`dt_gym.refine.RefinerConfig` (source, N, scores, rule, selection); default: dt_gym's
+            default (policy samples scored by consensus) when a ``sampler`` is given, else
+            ``RefinerConfig.without_sampler()`` (the same scoring over the paper's perturbations).
+            ``RefinerConfig.paper()`` is the paper's rule.
         obs_adapter: optional callable mapping the env's observation to the world model's dict (its
             embodiment's camera views and ``state``).
         device: where refinement runs (default: the world model's device).
@@ -126,7 +129,7 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         >>> from dt_gym.embodiment import ARX_LIFT
         >>> base = ChunkedActionWrapper(gym.make("dt_gym/ArxLift-OpenDrawer-v0", obs_mode="state"), 16, 8)
         >>> wm = AnalyticalFKModel(embodiment=ARX_LIFT)  # any world model; a trained GRU in practice
-        >>> env = DTRefineWrapper(base, wm, planner="fk", config=RefinerConfig(num_candidates=8))
+        >>> env = DTRefineWrapper(base, wm, planner="fk", config=RefinerConfig.without_sampler(num_candidates=8))
         >>> obs, info = env.reset(seed=0)
         >>> obs, reward, terminated, truncated, info = env.step(np.zeros((16, 11), np.float32))
         >>> info["dt_refine"]["scores"].shape
@@ -150,7 +153,8 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
             raise ValueError(f"DTRefineWrapper needs a chunked env with a Box(H, A) action space, got shape "
                              f"{space.shape}; wrap the env with dt_gym.wrappers.ChunkedActionWrapper first")
         self.horizon, self.action_dim = space.shape
-        self.config = config or RefinerConfig()
+        # no config: dt_gym's default, or its sampler-free twin when the upstream policy cannot be sampled
+        self.config = config or (RefinerConfig() if sampler is not None else RefinerConfig.without_sampler())
         env_emb = env_attr(env, "embodiment")
         check_world_model_fits(world_model, self.horizon, self.action_dim, env_emb,
                                None if obs_adapter is not None else env.observation_space)

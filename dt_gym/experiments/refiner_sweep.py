@@ -25,7 +25,7 @@ import numpy as np
 
 from dt_gym.cli_args import nonnegative_int, positive_int
 
-__all__ = ["CONFIGS", "refiner_for", "sweep_markdown", "main"]
+__all__ = ["CONFIGS", "refiner_for", "merge_cells", "sweep_markdown", "main"]
 
 TASKS = ("dt_gym/ArxLift-PickPlace-v0", "dt_gym/ArxLift-OpenDrawer-v0", "dt_gym/ArxLift-CloseDrawer-v0")
 
@@ -38,6 +38,7 @@ CONFIGS: dict[str, dict | None] = {
     "default": "default",
     "random_perturb30": {"selection": "random"},
     "random_policy16": {"selection": "random", **_POLICY16},
+    "random_policy8": {"selection": "random", "source": "policy", "num_candidates": 8},
     "perturb30_consensus": {**_CONSENSUS},
     "policy16_paper": {**_POLICY16},
     "policy16_consensus": {**_POLICY16, **_CONSENSUS},
@@ -81,10 +82,31 @@ def _run_cell(bundle, task: str, name: str, episodes: int, seed: int, num_envs: 
     return rec
 
 
+def merge_cells(cells: list[dict]) -> list[dict]:
+    """One cell per (task, configuration): runs over disjoint seed ranges (``--seed 100000`` and ``--seed 100050``
+    ...) are pooled episode by episode; a seed run twice is an error (it would count twice)."""
+    merged: dict[tuple, dict] = {}
+    for c in cells:
+        key = (c["env_id"], c["config"])
+        if key not in merged:
+            merged[key] = {**c, "per_episode": list(c["per_episode"])}
+            continue
+        m = merged[key]
+        twice = {e["seed"] for e in m["per_episode"]} & {e["seed"] for e in c["per_episode"]}
+        if twice:
+            raise ValueError(f"{key[0]} {key[1]}: seeds {sorted(twice)[:3]}... were run twice; keep one run")
+        m["per_episode"] += c["per_episode"]
+        m["successes"] += c["successes"]
+        m["episodes"] += c["episodes"]
+        m["success_rate"] = m["successes"] / m["episodes"]
+    return list(merged.values())
+
+
 def sweep_markdown(cells: list[dict], configs: list[str] | None = None) -> str:
     """One row per (task, configuration): success, paired difference and McNemar p against ``unrefined``."""
     from dt_gym.evaluation.stats import format_rate, mcnemar_exact, paired_counts
 
+    cells = merge_cells(cells)
     names = configs or list(dict.fromkeys(c["config"] for c in cells))
     lines = ["| task | refiner | success [Wilson 95%] (k/n) | vs unrefined: +wins / -losses | McNemar p "
              "| policy + refiner ms / replan |", "|---|---|---|---|---|---|"]

@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
 
         torch.set_num_threads(args.threads)
     ckpt = resolve_bundle(args.bundle)
-    paper = RefinerConfig()
+    paper = RefinerConfig.paper()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "sensitivity.json"

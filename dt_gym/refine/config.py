@@ -14,7 +14,11 @@ A refinement is search -> predict -> score -> accept:
   it by more than ``margin``) or ``"softmax"``.
 
 ``RefinerConfig.paper()`` is the paper's rule (perturb, plan + smooth, argmax, N = 30, sigma 0.05, rho 0.9,
-lambda 0.5, eta 1e-3); the dataclass defaults are the same until a measured default replaces them.
+lambda 0.5, eta 1e-3). The dataclass defaults are dt_gym's default, chosen on validation seeds 300000+ of the ARX
+LIFT OpenDrawer task (docs/results.md, "Making refinement help"): the proposal plus 7 fresh samples of the policy
+(``source="policy"``, N = 8), scored by world-model consensus alone (the candidate whose predicted trajectory is
+closest to the others'), argmax. It needs a sampler (the policy itself); :meth:`RefinerConfig.without_sampler`
+is the same scoring over the paper's perturbations, for upstream policies that cannot be sampled again.
 """
 
 from __future__ import annotations
@@ -33,8 +37,8 @@ NONFINITE = ("raise", "fallback")
 @dataclass
 class RefinerConfig:
     selection: str = "world_model"  # who scores: world_model | original (no refinement) | random | oracle
-    source: str = "perturb"  # candidates besides the proposal: perturb | policy | renoise | cem
-    num_candidates: int = 30  # N, including the unperturbed proposal (paper: 30)
+    source: str = "policy"  # candidates besides the proposal: perturb (paper) | policy | renoise | cem
+    num_candidates: int = 8  # N, including the proposal (paper: 30)
     sigma: float = 0.05  # marginal std of the AR(1) perturbations, normalized action units (paper: 0.05)
     rho: float = 0.9  # lag-one correlation of the perturbations along the horizon (paper: 0.9)
     perturb_dims: tuple[int, ...] = ()  # action channels perturb / cem may change (empty: all)
@@ -44,9 +48,9 @@ class RefinerConfig:
     cem_iterations: int = 3  # rounds of source=cem (each one world-model call)
     cem_elites: int = 5  # candidates each cem round refits its mean and std to
     trust_region: float = 0.2  # cem candidates stay within this of the proposal per channel (normalized units)
-    lam: float = 0.5  # lambda: weight of plan agreement vs smoothness (paper: 0.5)
-    eta: float = 1e-3  # eta: scale of the smoothness term (paper: 1e-3)
-    w_consensus: float = 0.0  # weight of world-model consensus (-mean distance to the other predictions)
+    lam: float = 0.0  # lambda: weight of plan agreement vs smoothness (paper: 0.5)
+    eta: float = 0.0  # eta: scale of the smoothness term (paper: 1e-3)
+    w_consensus: float = 1.0  # weight of world-model consensus (-mean distance to the other predictions; paper: 0)
     w_coherence: float = 0.0  # weight of agreement with the previous chunk's unexecuted remainder
     w_value: float = 0.0  # weight of the world model's success-to-go estimate (needs a value head)
     rot_weight: float = 0.1  # metres per radian of orientation error inside trajectory distances
@@ -120,6 +124,12 @@ class RefinerConfig:
         if unknown:
             raise ValueError(f"RefinerConfig.from_dict: unknown fields {unknown}")
         return cls(**d)
+
+    @classmethod
+    def without_sampler(cls, **changes) -> RefinerConfig:
+        """The default's consensus scoring over candidates that need no policy call: the proposal plus the
+        paper's 29 AR(1) perturbations (what the wrappers use when given no ``sampler``)."""
+        return cls(**{"source": "perturb", "num_candidates": 30, **changes})
 
     @classmethod
     def paper(cls, **changes) -> RefinerConfig:

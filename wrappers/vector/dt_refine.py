@@ -41,7 +41,7 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
         >>> venv = gym.vector.SyncVectorEnv([lambda: ChunkedActionWrapper(
         ...     gym.make("dt_gym/ArxLift-OpenDrawer-v0", obs_mode="state"), 16, 8)] * 2)
         >>> wm = AnalyticalFKModel(embodiment=ARX_LIFT)
-        >>> venv = DTRefineWrapper(venv, wm, planner="fk", config=RefinerConfig(num_candidates=4))
+        >>> venv = DTRefineWrapper(venv, wm, planner="fk", config=RefinerConfig.without_sampler(num_candidates=4))
         >>> obs, info = venv.reset(seed=0)
         >>> obs, rew, term, trunc, info = venv.step(np.zeros((2, 16, 11), np.float32))
         >>> info["dt_refine"]["index"].shape, info["dt_refine"]["scores"].shape
@@ -60,7 +60,8 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
             raise ValueError(f"vector DTRefineWrapper needs sub-envs with a Box(H, A) action space (wrap them with "
                              f"ChunkedActionWrapper), got {space}")
         self.horizon, self.action_dim = space.shape
-        self.config = config or RefinerConfig()
+        # no config: dt_gym's default, or its sampler-free twin when the upstream policy cannot be sampled
+        self.config = config or (RefinerConfig() if sampler is not None else RefinerConfig.without_sampler())
         # an AsyncVectorEnv has no sub-env here: check from the spaces (and the embodiment when we can see it)
         probe = env.envs[0] if hasattr(env, "envs") else None
         env_emb = env_attr(probe, "embodiment") if probe is not None else None
