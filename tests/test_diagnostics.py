@@ -257,3 +257,13 @@ def test_sweep_cells_over_disjoint_seed_ranges_pool_and_a_repeated_seed_is_refus
     assert (m["successes"], m["episodes"], m["success_rate"]) == (3, 5, 0.6) and len(m["per_episode"]) == 5
     with pytest.raises(ValueError, match="run twice"):
         merge_cells([cell(0, [True, False]), cell(1, [True])])
+
+
+@pytest.mark.parametrize("name", ["unrefined", "paper", "random_policy8", "policy8_consensus"])
+def test_every_sweep_configuration_runs_exactly_as_named(name):
+    from dt_gym.experiments.refiner_sweep import _VARIANT_OF_SELECTION, refiner_for
+    from dt_gym.policy import VARIANTS
+
+    rc = refiner_for(name)
+    component, make = VARIANTS[_VARIANT_OF_SELECTION[rc.selection]]
+    assert component == "policy_traj" and make(rc) == rc  # e.g. "random" is not turned into world-model scoring

@@ -53,6 +53,10 @@ CONFIGS: dict[str, dict | None] = {
 }
 
 
+# the from_bundle variant that runs a RefinerConfig unchanged, by its selection
+_VARIANT_OF_SELECTION = {"original": "traj", "world_model": "dt", "random": "random", "oracle": "oracle"}
+
+
 def refiner_for(name: str, seed: int = 0):
     """The :class:`~dt_gym.refine.RefinerConfig` of configuration ``name`` (``selection="original"`` for unrefined)."""
     from dt_gym.refine import RefinerConfig
@@ -72,8 +76,9 @@ def _run_cell(bundle, task: str, name: str, episodes: int, seed: int, num_envs: 
     from dt_gym.policy import DreamTrajectoryPolicy
 
     rc = refiner_for(name)
-    variant = "traj" if rc.selection == "original" else "dt"
-    policy = DreamTrajectoryPolicy.from_bundle(bundle, variant, refiner=rc)
+    policy = DreamTrajectoryPolicy.from_bundle(bundle, _VARIANT_OF_SELECTION[rc.selection], refiner=rc)
+    if policy.refiner_config != rc:  # the variant must run exactly the configuration named
+        raise RuntimeError(f"{name}: the policy runs {policy.refiner_config}, not {rc}")
     t = time.time()
     r = evaluate_variant(policy, task, episodes, seed, num_envs, {"image_size": policy.config.image_size[0]})
     rec = r.to_dict()
