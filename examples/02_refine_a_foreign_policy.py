@@ -2,8 +2,11 @@
 
 The foreign policy here is any callable ``obs -> (H, A)`` chunk (an ACT / Diffusion Policy stand-in: dt_gym's
 action-only checkpoint). It plans no EE trajectory, so the wrapper takes the intended motion from the ``fk``
-planner (the open-loop kinematics of the proposed chunk) and the trained world model picks, among N
-perturbations, the chunk whose *predicted* execution best matches that intent.
+planner (the open-loop kinematics of the proposed chunk). The policy is stochastic, so the wrapper gets a
+``sampler`` (n more chunks for the same observation) and refines with dt_gym's default: the proposal plus 7 fresh
+samples, of which the world model picks the one whose *predicted* trajectory agrees most with the others'
+(consensus). A policy that cannot be sampled again leaves ``sampler`` out and gets the same scoring over AR(1)
+perturbations of its chunk.
 
     python examples/02_refine_a_foreign_policy.py --episodes 1
 """
@@ -11,6 +14,7 @@ perturbations, the chunk whose *predicted* execution best matches that intent.
 import argparse
 
 import gymnasium as gym
+import numpy as np
 
 import dt_gym  # noqa: F401
 from dt_gym.bundle import resolve_bundle
@@ -34,11 +38,16 @@ def main(argv=None):
 
     env = gym.make(args.env)  # an existing env ...
     env = ChunkedActionWrapper(env, horizon=16, execute=8)  # ... whose action becomes a (16, 11) chunk
-    env = DTRefineWrapper(env, world_model, planner="fk", config=RefinerConfig(num_candidates=30))
+    episode = {}
+
+    def sampler(obs, n):  # n more chunks of the foreign policy for this observation: (n, 16, 11)
+        return np.stack([foreign.predict_action_chunk(obs, instruction=episode["instruction"]) for _ in range(n)])
+
+    env = DTRefineWrapper(env, world_model, planner="fk", config=RefinerConfig(), sampler=sampler)
 
     for ep in range(args.episodes):
         obs, info = env.reset(seed=200_000 + ep)
-        instruction = info["instruction"]
+        instruction = episode["instruction"] = info["instruction"]
         for _ in range(args.max_chunks):
             chunk = foreign.predict_action_chunk(obs, instruction=instruction)  # (16, 11), no trajectory
             obs, reward, terminated, truncated, info = env.step(chunk)

@@ -21,7 +21,7 @@ from dt_gym.wrappers import ChunkedActionWrapper, DTRefineWrapper, InstructionOb
 def chunked_dt_refine(env, world_model=None, num_candidates=30):
     """A wrapper_class for make_vec_env: chunk execution + world-model refinement with the FK planner."""
     return DTRefineWrapper(ChunkedActionWrapper(env, 16, 8), world_model, planner="fk",
-                           config=RefinerConfig(num_candidates=num_candidates))
+                           config=RefinerConfig.without_sampler(num_candidates=num_candidates))
 
 
 def main(argv=None):

@@ -31,7 +31,7 @@ def main(argv=None):
     env = gym.wrappers.RecordVideo(env, args.video_dir, episode_trigger=lambda i: True, disable_logger=True)
     env = gym.wrappers.RecordEpisodeStatistics(env)
     env = ChunkedActionWrapper(env, horizon=16, execute=8)
-    env = DTRefineWrapper(env, wm, config=RefinerConfig())  # Dict actions: planned trajectory included
+    env = DTRefineWrapper(env, wm, config=RefinerConfig.without_sampler())  # Dict actions: planned trajectory included
 
     obs, info = env.reset(seed=300_000)
     instruction = info["instruction"]  # e.g. "put the pear in the bowl"

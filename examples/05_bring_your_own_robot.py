@@ -103,7 +103,7 @@ def main(argv=None):
         print(f"{name}: xyz ADE {1e3 * ade:.1f} mm on {len(idx)} held-out windows")
     # Step 5: refine a chunked policy (here: the expert's chunk with noise, any policy's chunk would do)
     refined = DTRefineWrapper(ChunkedActionWrapper(env, horizon=16, execute=8), model.eval(), planner="fk",
-                              config=RefinerConfig(num_candidates=8))
+                              config=RefinerConfig.without_sampler(num_candidates=8))
     obs, info = refined.reset(seed=20_000)
     expert, rng = env.make_expert(seed=0), np.random.default_rng(0)
     for _ in range(3):

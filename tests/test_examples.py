@@ -32,7 +32,7 @@ def test_make_env_and_run_dt(capsys):
 def test_refine_a_foreign_policy(capsys):
     load("02_refine_a_foreign_policy.py").main(["--max-chunks", "2"])
     out = capsys.readouterr().out
-    assert out.count("chose candidate") == 2 and "/30" in out
+    assert out.count("chose candidate") == 2 and "/8," in out  # the default: proposal + 7 policy samples
 
 
 @pytest.mark.slow
