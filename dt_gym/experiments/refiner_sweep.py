@@ -17,6 +17,7 @@ McNemar p-value of the discordant pairs, and the mean policy + refiner time per 
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
 import time
 from pathlib import Path
@@ -44,6 +45,8 @@ CONFIGS: dict[str, dict | None] = {
     "policy16_consensus": {**_POLICY16, **_CONSENSUS},
     "policy16_consensus_margin": {**_POLICY16, **_CONSENSUS, "rule": "margin"},
     "policy8_consensus": {**_CONSENSUS, "source": "policy", "num_candidates": 8},
+    "policy8_consensus_k4": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "sample_steps": 4},
+    "policy16_consensus_k4": {**_POLICY16, **_CONSENSUS, "sample_steps": 4},
     "policy16_coherence": {**_POLICY16, "lam": 0.0, "eta": 0.0, "w_coherence": 1.0},
     "policy16_consensus_coherence": {**_POLICY16, **_CONSENSUS, "w_coherence": 1.0},
     "renoise16_consensus": {**_CONSENSUS, "source": "renoise", "num_candidates": 16},
@@ -175,8 +178,12 @@ def main(argv: list[str] | None = None) -> int:
                 if any(c["env_id"] == task and c["config"] == name and c["seed"] == args.seed for c in load()):
                     continue
                 rec = _run_cell(bundle, task, name, args.episodes, args.seed, args.num_envs)
-                cells = load() + [rec]  # re-read: another process may have added cells meanwhile
-                path.write_text(json.dumps(cells, indent=1))
+                with open(out / "cells.lock", "w") as lock:  # processes sharing --out append one at a time
+                    fcntl.flock(lock, fcntl.LOCK_EX)
+                    cells = load() + [rec]  # re-read: another process may have added cells meanwhile
+                    tmp = path.with_suffix(".tmp")
+                    tmp.write_text(json.dumps(cells, indent=1))
+                    tmp.replace(path)
                 print(f"{task} {name}: {rec['successes']}/{rec['episodes']}", flush=True)
     md = sweep_markdown(load())
     (out / "sweep.md").write_text(md + "\n")
