@@ -233,7 +233,8 @@ def add_refiner_arguments(p: argparse.ArgumentParser) -> None:
     """One flag per :class:`RefinerConfig` field (``--num-candidates`` / ``--candidates``, ``--sigma``, ``--rho``,
     ``--lam``, ``--eta``, ..., ``--refiner-seed``); the variant sets ``selection``."""
     group = add_config_arguments(p, RefinerConfig, exclude=("selection",), rename={"seed": "refiner_seed"},
-                                 title="refiner (RefinerConfig; defaults are the paper's)")
+                                 title="refiner (RefinerConfig; defaults are dt_gym's, the paper's rule is "
+                                       "--variants dt_paper)")
     group.add_argument("--candidates", dest="num_candidates", type=int, help="alias of --num-candidates")
 
 
