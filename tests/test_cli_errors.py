@@ -177,9 +177,11 @@ def test_eval_with_only_a_world_model_keeps_the_shipped_policies(capsys, tmp_pat
 
 
 def test_ctrl_c_stops_a_parallel_collect_at_once_and_keeps_the_episodes(tmp_path):
+    # enough episodes (~100 s of work) that the interrupt lands mid-run even on an idle machine: with 40, the
+    # pool could deliver them all between the first sidecar write and the signal
     out = tmp_path / "demos.h5"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "dt_gym.cli", "collect", "--env", ENV, "--episodes", "40",
+    proc = subprocess.Popen([sys.executable, "-m", "dt_gym.cli", "collect", "--env", ENV, "--episodes", "2000",
                              "--workers", "2", "--out", str(out), "--env-kwargs",
                              '{"obs_mode": "state", "max_episode_steps": 20}'],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
@@ -204,7 +206,7 @@ def test_ctrl_c_stops_a_parallel_collect_at_once_and_keeps_the_episodes(tmp_path
     assert m and m.group(1) == m.group(2), last
     from dt_gym.data.hdf5 import open_episodes
 
-    assert 1 <= len(open_episodes(out)) == int(m.group(1)) < 40
+    assert 1 <= len(open_episodes(out)) == int(m.group(1)) < 2000
 
 
 def test_ctrl_c_in_a_serial_collect_keeps_the_finished_episodes(tmp_path, monkeypatch, capsys):
