@@ -257,6 +257,9 @@ def test_sweep_cells_over_disjoint_seed_ranges_pool_and_a_repeated_seed_is_refus
     assert (m["successes"], m["episodes"], m["success_rate"]) == (3, 5, 0.6) and len(m["per_episode"]) == 5
     with pytest.raises(ValueError, match="run twice"):
         merge_cells([cell(0, [True, False]), cell(1, [True])])
+    other = {**cell(2, [True]), "refiner": {"num_candidates": 30}}
+    with pytest.raises(ValueError, match="different RefinerConfigs"):
+        merge_cells([cell(0, [True, False]), other])
 
 
 @pytest.mark.parametrize("name", ["unrefined", "paper", "random_policy8", "policy8_consensus"])

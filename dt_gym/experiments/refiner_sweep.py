@@ -100,6 +100,8 @@ def merge_cells(cells: list[dict]) -> list[dict]:
             merged[key] = {**c, "per_episode": list(c["per_episode"])}
             continue
         m = merged[key]
+        if m.get("refiner") != c.get("refiner"):  # e.g. "default" run before and after the defaults changed
+            raise ValueError(f"{key[0]} {key[1]}: runs with different RefinerConfigs cannot be pooled")
         twice = {e["seed"] for e in m["per_episode"]} & {e["seed"] for e in c["per_episode"]}
         if twice:
             raise ValueError(f"{key[0]} {key[1]}: seeds {sorted(twice)[:3]}... were run twice; keep one run")
