@@ -155,3 +155,20 @@ def test_expert_demos_recorded_past_success_run_until_the_script_ends(tmp_path):
     assert a.num_steps == first + 1 and b.num_steps > a.num_steps + 5  # same episode, continued after success
     np.testing.assert_array_equal(a.actions, b.actions[:a.num_steps])
     assert b.success[first:].all() and b.meta["past_success"] is True
+
+
+def test_a_parallel_collect_records_the_same_episodes_in_seed_order_as_a_serial_one(tmp_path):
+    import json
+
+    from dt_gym.data.collect import collect_episodes
+    from dt_gym.data.hdf5 import open_episodes
+
+    kwargs = {"obs_mode": "state", "max_episode_steps": 12}
+    for workers in (1, 2):  # 7 episodes through a window of 4 tasks at a time
+        collect_episodes("dt_gym/ArxLift-CloseDrawer-v0", 7, tmp_path / f"w{workers}.h5", seed=5, env_kwargs=kwargs,
+                         workers=workers, progress=False)
+    serial, parallel = (open_episodes(tmp_path / f"w{w}.h5") for w in (1, 2))
+    seeds = [e["episode_seed"] for e in json.loads((tmp_path / "w2.json").read_text())["episodes"]]
+    assert seeds == list(range(5, 12)) and len(serial) == len(parallel) == 7
+    for a, b in zip(serial, parallel):
+        np.testing.assert_array_equal(a.actions, b.actions)

@@ -13,9 +13,11 @@ perturbed like refinement candidates): Stage II's "policy rollouts" with their s
 
 from __future__ import annotations
 
+import itertools
 import multiprocessing as mp
 import signal
 import threading
+from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -223,15 +225,20 @@ class _CtrlC:
             signal.signal(signal.SIGINT, self._previous)
 
 
-def _poll(results, ctrl_c: _CtrlC) -> Iterator[Episode]:
-    """The pool's results in order, waking up every 0.25 s to notice a Ctrl-C."""
-    while True:
-        try:
-            yield results.next(timeout=0.25)
-        except mp.TimeoutError:
+def _in_order(pool, tasks: list, ctrl_c: _CtrlC, window: int) -> Iterator[Episode]:
+    """The pool's episodes in task order, with at most ``window`` tasks handed to the pool at a time, waking up
+    every 0.25 s to notice a Ctrl-C. Bounded so the pool's task queue never fills: with every task queued up front
+    (``imap``), its feeder thread blocks on a full pipe and ``terminate()`` on Ctrl-C could hang."""
+    queued = iter(tasks)
+    pending = deque(pool.apply_async(_worker, (t,)) for t in itertools.islice(queued, window))
+    while pending:
+        while not pending[0].ready():
+            pending[0].wait(0.25)
             ctrl_c.check()
-        except StopIteration:
-            return
+        yield pending.popleft().get()  # re-raises a worker's exception here
+        nxt = next(queued, None)
+        if nxt is not None:
+            pending.append(pool.apply_async(_worker, (nxt,)))
 
 
 def _ignore_sigint() -> None:
@@ -289,7 +296,8 @@ def collect_episodes(env_id: str, num_episodes: int, out: str | Path, noise: Exp
                 else:
                     probe.close()
                     pool = mp.get_context("spawn").Pool(workers, initializer=_ignore_sigint)
-                    episodes = _poll(pool.imap(_worker, [(env_id, env_kwargs, s, source) for s in seeds]), ctrl_c)
+                    tasks = [(env_id, env_kwargs, s, source) for s in seeds]
+                    episodes = _in_order(pool, tasks, ctrl_c, window=2 * workers)
                 for ep in episodes:
                     writer.add(ep)
                     successes += ep.is_success
