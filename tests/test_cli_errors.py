@@ -176,6 +176,14 @@ def test_eval_with_only_a_world_model_keeps_the_shipped_policies(capsys, tmp_pat
     assert [r["variant"] for r in json.loads((out / "results.json").read_text())["results"]] == ["dt", "action_only"]
 
 
+def _as_from_a_terminal():
+    """Child signal state of a command typed in a terminal: SIGINT delivered and handled. A child inherits its
+    parent's blocked signals and ignored dispositions, and inside a long pytest run (threads of earlier tests'
+    libraries) SIGINT could arrive blocked or ignored, so the Ctrl-C below would never reach dt-gym."""
+    signal.pthread_sigmask(signal.SIG_SETMASK, [])
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_stops_a_parallel_collect_at_once_and_keeps_the_episodes(tmp_path):
     # enough episodes (~100 s of work) that the interrupt lands mid-run even on an idle machine: with 40, the
     # pool could deliver them all between the first sidecar write and the signal
@@ -184,7 +192,8 @@ def test_ctrl_c_stops_a_parallel_collect_at_once_and_keeps_the_episodes(tmp_path
     proc = subprocess.Popen([sys.executable, "-m", "dt_gym.cli", "collect", "--env", ENV, "--episodes", "2000",
                              "--workers", "2", "--out", str(out), "--env-kwargs",
                              '{"obs_mode": "state", "max_episode_steps": 20}'],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=_as_from_a_terminal)
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:  # wait until the workers have delivered an episode

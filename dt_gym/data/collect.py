@@ -205,6 +205,10 @@ class _CtrlC:
 
     def __init__(self):
         self.requested, self._previous = False, None
+        # with a worker pool the main thread only waits and polls (check() every 0.25 s), so the handler just
+        # notes the request: a KeyboardInterrupt raised inside the pool's own bookkeeping (apply_async, result
+        # handling) could leave it unable to terminate. A second Ctrl-C raises at once.
+        self.raise_at_once = True
 
     def __enter__(self) -> _CtrlC:
         if (threading.current_thread() is threading.main_thread()
@@ -213,8 +217,9 @@ class _CtrlC:
         return self
 
     def _handle(self, signum, frame):
-        self.requested = True
-        raise KeyboardInterrupt
+        again, self.requested = self.requested, True
+        if self.raise_at_once or again:
+            raise KeyboardInterrupt
 
     def check(self) -> None:
         if self.requested:
@@ -295,6 +300,7 @@ def collect_episodes(env_id: str, num_episodes: int, out: str | Path, noise: Exp
                     episodes = (_episode(probe, s, source) for s in seeds)
                 else:
                     probe.close()
+                    ctrl_c.raise_at_once = False
                     pool = mp.get_context("spawn").Pool(workers, initializer=_ignore_sigint)
                     tasks = [(env_id, env_kwargs, s, source) for s in seeds]
                     episodes = _in_order(pool, tasks, ctrl_c, window=2 * workers)
