@@ -154,7 +154,7 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
                              f"{space.shape}; wrap the env with dt_gym.wrappers.ChunkedActionWrapper first")
         self.horizon, self.action_dim = space.shape
         # no config: dt_gym's default, or its sampler-free twin when the upstream policy cannot be sampled
-        self.config = config or (RefinerConfig() if sampler is not None else RefinerConfig.without_sampler())
+        self.config = config or RefinerConfig.for_sampler(sampler is not None)
         env_emb = env_attr(env, "embodiment")
         check_world_model_fits(world_model, self.horizon, self.action_dim, env_emb,
                                None if obs_adapter is not None else env.observation_space)

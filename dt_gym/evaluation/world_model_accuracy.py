@@ -63,6 +63,14 @@ def load_predictor(spec: str, embodiment, horizon: int = 16):
     return model.config.arch + ("_prior" if model.config.kinematic_prior else ""), model
 
 
+def _batches(ds, idx: np.ndarray, batch_size: int, keys: tuple[str, ...], progress: str | None = None):
+    """``(items, batch)`` over the windows ``idx``: the raw items and ``{key: stacked tensor}`` of the camera views
+    and ``keys``."""
+    for s in tqdm(range(0, len(idx), batch_size), desc=progress, disable=progress is None):
+        items = [ds[int(i)] for i in idx[s:s + batch_size]]
+        yield items, {k: torch.stack([it[k] for it in items]) for k in (*(ds.views or ()), *keys)}
+
+
 @torch.no_grad()
 def evaluate_models(models: dict, ds, idx: np.ndarray, batch_size: int = 128, progress: bool = True):
     """Per-window errors ``{name: {metric: (n,)}}`` and the predictions ``{name: (n, H, 7)}``."""
@@ -70,10 +78,8 @@ def evaluate_models(models: dict, ds, idx: np.ndarray, batch_size: int = 128, pr
     for name, model in models.items():
         per = {m: [] for m in METRIC_NAMES}
         out = []
-        for s in tqdm(range(0, len(idx), batch_size), desc=f"eval-wm {name}", disable=not progress):
-            items = [ds[int(i)] for i in idx[s:s + batch_size]]
-            batch = {k: torch.stack([it[k] for it in items]) for k in (*(ds.views or ()), "state", "actions",
-                                                                        "trajectory")}
+        for _, batch in _batches(ds, idx, batch_size, ("state", "actions", "trajectory"),
+                                 f"eval-wm {name}" if progress else None):
             pred = model.predict(batch, batch["actions"])
             for m, v in trajectory_errors(pred.double(), batch["trajectory"].double()).items():
                 per[m].append(v.numpy())
@@ -107,9 +113,7 @@ def value_ranking(model, ds, idx: np.ndarray, batch_size: int = 128) -> dict:
     succeeds after this window starts" (each window's own recorded chunk), the mean estimate per class, and the
     base rate."""
     values, labels = [], []
-    for s in range(0, len(idx), batch_size):
-        items = [ds[int(i)] for i in idx[s:s + batch_size]]
-        batch = {k: torch.stack([it[k] for it in items]) for k in (*(ds.views or ()), "state", "actions")}
+    for items, batch in _batches(ds, idx, batch_size, ("state", "actions")):
         values.append(model.value(model.encode(batch), batch["actions"][:, None])[:, 0].float().numpy())
         labels.append(np.array([it["steps_to_success"] >= 0 for it in items]))
     v, y = np.concatenate(values), np.concatenate(labels)

@@ -81,10 +81,11 @@ def padded_window_gaps(env, ep, snaps, horizon: int = 16) -> dict:
     from dt_gym.data.windows import window_trajectories
 
     T = ep.num_steps
+    starts = np.arange(max(T - horizon + 1, 0), T)
+    labels = window_trajectories(ep, starts, horizon)[..., :3]  # (n, H, 3), all padded windows in one call
     gaps, biases, padded = [], [], []
-    for t in range(max(T - horizon + 1, 0), T):
+    for t, label in zip(starts, labels):
         steps = np.minimum(t + np.arange(horizon), T - 1)  # WindowDataset's padded action label
-        label = window_trajectories(ep, np.array([t]), horizon)[0, :, :3]
         replay = _replay_xyz(env, snaps[t], ep.actions[steps], ep.base_pose[t])
         pad = t + np.arange(horizon) >= T  # the steps past the recording's end
         d = label[pad] - replay[pad]

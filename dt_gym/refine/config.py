@@ -132,6 +132,12 @@ class RefinerConfig:
         return cls(**{"source": "perturb", "num_candidates": 30, **changes})
 
     @classmethod
+    def for_sampler(cls, has_sampler: bool) -> RefinerConfig:
+        """The wrappers' default: dt_gym's default when the upstream policy can be sampled again, else
+        :meth:`without_sampler`."""
+        return cls() if has_sampler else cls.without_sampler()
+
+    @classmethod
     def paper(cls, **changes) -> RefinerConfig:
         """The paper's rule: N = 30 AR(1) perturbations (sigma 0.05, rho 0.9) of the proposal, scored by
         ``0.5 * S_traj + 0.5 * 1e-3 * S_smooth``, argmax (Sec. "Action Refinement with a Trajectory World

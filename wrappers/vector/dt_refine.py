@@ -61,7 +61,7 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
                              f"ChunkedActionWrapper), got {space}")
         self.horizon, self.action_dim = space.shape
         # no config: dt_gym's default, or its sampler-free twin when the upstream policy cannot be sampled
-        self.config = config or (RefinerConfig() if sampler is not None else RefinerConfig.without_sampler())
+        self.config = config or RefinerConfig.for_sampler(sampler is not None)
         # an AsyncVectorEnv has no sub-env here: check from the spaces (and the embodiment when we can see it)
         probe = env.envs[0] if hasattr(env, "envs") else None
         env_emb = env_attr(probe, "embodiment") if probe is not None else None
