@@ -38,3 +38,22 @@ def test_fetch_collect_train_and_refine_end_to_end(tmp_path):
     assert [r["variant"] for r in res] == ["dt", "oracle"]
     assert all(r["episodes"] == 1 and r["per_episode"][0]["steps"] == 12 for r in res)
     assert res[0]["timing_ms_per_replan"]["world_model"] > 0
+
+
+def test_pick_cube_cli_loop_on_a_user_defined_embodiment(tmp_path):
+    """The whole loop from the command line on ManiSkill's own PickCube-v1 (a robot dt_gym does not ship): every
+    stage must take the embodiment from the data files (train-policy once looked it up among the shipped ones)."""
+    run = tmp_path / "pick_cube"
+    dt_gym("reproduce", "--suite", "pick_cube_joint", "--scale", "ci", "--workers", "1", "--out", run)
+    for ckpt in ("policy_traj", "policy_action_only", "world_model"):
+        layout = json.loads((run / ckpt / "config.json").read_text())["embodiment"]
+        assert layout["name"] == "panda_joint_delta" and len(layout["action_names"]) == 8, ckpt
+        assert layout["image_keys"] == ["base_camera"] and layout["base_model"] == "fixed", ckpt
+    out = tmp_path / "eval"
+    dt_gym("eval", "--env", "dt_gym/PickCube-JointDelta-v0", "--policy", run, "--variants", "action_only,dt",
+           "--episodes", "1", "--num-envs", "1", "--num-candidates", "3",
+           "--env-kwargs", '{"image_size": 64, "max_episode_steps": 16}', "--out", out)
+    res = json.loads((out / "results.json").read_text())["results"]
+    assert [r["variant"] for r in res] == ["action_only", "dt"]
+    assert all(r["episodes"] == 1 and r["per_episode"][0]["steps"] == 16 for r in res)
+    assert res[1]["timing_ms_per_replan"]["world_model"] > 0

@@ -77,7 +77,8 @@ SCALES = {
     # Fetch episodes last up to 200 steps at ~10 rendered steps/s on a CPU: a reduced scale (see docs/results.md)
     ("fetch", "shipped"): Scale({t: 40 for t in SUITES["fetch"]}, 8, 2, 4000, 64, 3000, 64, 500),
     ("fetch", "ci"): Scale({t: 1 for t in SUITES["fetch"]}, 1, 1, 2, 4, 2, 4, 1),
-    **{(suite, "shipped"): Scale({"pick_cube": 200}, 30, 4, 8000, 64, 3000, 64, 500, save_every=2000)
+    # PickCube (one 64x64 view): ~0.3 s per policy step on one core, so one layout's whole run fits ~100 min
+    **{(suite, "shipped"): Scale({"pick_cube": 200}, 30, 4, 5000, 64, 3000, 64, 500, save_every=2500)
        for suite in ("pick_cube_joint", "pick_cube_ee")},
     **{(suite, "ci"): Scale({"pick_cube": 2}, 1, 1, 4, 8, 4, 8, 2) for suite in ("pick_cube_joint", "pick_cube_ee")},
     ("fetch", "gpu"): Scale({t: 200 for t in SUITES["fetch"]}, 40, 4, 40000, 256, 20000, 256, 2000,
@@ -182,6 +183,14 @@ def reproduce(out: str | Path, scale: str = "shipped", workers: int = 1, progres
              "world_model": out / "world_model"}
     if data_only:
         ckpts = {}
+    # the world model first: the cheapest stage, and with the trajectory-guided policy all a refined evaluation
+    # needs, so an evaluation can start while the action-only policy still trains
+    if not data_only and not _done(ckpts["world_model"]):
+        wtc = TrainConfig(steps=sc.wm_steps, batch_size=sc.wm_batch, lr=1e-3, val_every=min(sc.val_every, 500),
+                          patience=4, threads=threads)
+        train_world_model([str(p) for p in wm_data + demos], ckpts["world_model"], "gru", "small", wtc,
+                          progress=progress, kinematic_prior=True, value_head=True,
+                          **_resume_or_overwrite(ckpts["world_model"]))
     ptc = TrainConfig(steps=sc.policy_steps, batch_size=sc.policy_batch, lr=3e-4, val_every=sc.val_every,
                       threads=threads, save_every=sc.save_every, compile=sc.compile)
     todo = [(n, g) for n, g in (("policy_traj", True), ("policy_action_only", False))
@@ -192,12 +201,6 @@ def reproduce(out: str | Path, scale: str = "shipped", workers: int = 1, progres
         if not _done(ckpts[name]):
             train_policy([str(p) for p in demos], ckpts[name], trajectory_guidance=guided, train_config=ptc,
                          progress=progress, **_resume_or_overwrite(ckpts[name]))
-    if not data_only and not _done(ckpts["world_model"]):
-        wtc = TrainConfig(steps=sc.wm_steps, batch_size=sc.wm_batch, lr=1e-3, val_every=min(sc.val_every, 500),
-                          patience=4, threads=threads)
-        train_world_model([str(p) for p in wm_data + demos], ckpts["world_model"], "gru", "small", wtc,
-                          progress=progress, kinematic_prior=True, value_head=True,
-                          **_resume_or_overwrite(ckpts["world_model"]))
     summary = {"suite": suite, "tasks": suite_tasks, "scale": asdict(sc), "image_size": IMAGE_SIZE,
                "demos": [str(p) for p in demos],
                "wm_data": [str(p) for p in wm_data], "heldout": [str(p) for p in heldout],

@@ -59,7 +59,7 @@ def train_policy(data: list[str], out: str | Path, trajectory_guidance: bool = T
                                    **config_overrides)
     state, actions, traj = td.train.window_arrays()
     stats = policy_stats(td.embodiment, state, actions, traj if trajectory_guidance else None)
-    model = TrajectoryGuidedPolicyModel(cfg, stats)
+    model = TrajectoryGuidedPolicyModel(cfg, stats, embodiment=td.embodiment)  # the robot the data was recorded on
     if distributed_context().is_main:
         print(f"policy ({'trajectory-guided' if trajectory_guidance else 'action-only'}, {preset}): "
               f"{model.num_parameters():,} parameters ({model.trajectory_head_parameters():,} trajectory head); "
