@@ -24,9 +24,12 @@ from bench_world_model import machine_description, time_call  # sibling script
 
 __all__ = ["main", "SOURCES"]
 
-# (label, RefinerConfig fields); the policy source twice: the policy's own K and fewer Euler steps for the extras
+# (label, RefinerConfig fields); the policy source three times: the policy's own K, fewer Euler steps for the
+# extras, and the extras' action expert in bf16 (RefinerConfig.sample_precision)
 SOURCES = (("perturb", {"source": "perturb"}), ("policy K=10", {"source": "policy"}),
-           ("policy K={k}", {"source": "policy"}), ("renoise s=0.5", {"source": "renoise"}),
+           ("policy K={k}", {"source": "policy"}),
+           ("policy K=10 bf16", {"source": "policy", "sample_precision": "bf16"}),
+           ("renoise s=0.5", {"source": "renoise"}),
            ("cem x3", {"source": "cem"}))
 
 

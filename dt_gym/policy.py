@@ -66,8 +66,10 @@ class _PolicySampler:
     """The policy's own :class:`~dt_gym.refine.sampler.ChunkSampler` for one replan batch: more samples of the
     same observations (encoded once, the prefix shared by all samples), or re-samples near given chunks."""
 
-    def __init__(self, model, batch: dict, generator: torch.Generator, num_steps: int | None):
+    def __init__(self, model, batch: dict, generator: torch.Generator, num_steps: int | None,
+                 precision: str = "fp32"):
         self.model, self.batch, self.generator, self.num_steps = model, batch, generator, num_steps
+        self.precision = precision
 
     def _shape(self, actions, traj, n):
         if n == 1:  # sample() drops the sample axis for one sample
@@ -75,7 +77,8 @@ class _PolicySampler:
         return actions.clamp(-1.0, 1.0), traj
 
     def sample(self, n: int):
-        a, t = self.model.sample(self.batch, num_steps=self.num_steps, generator=self.generator, num_samples=n)
+        a, t = self.model.sample(self.batch, num_steps=self.num_steps, generator=self.generator, num_samples=n,
+                                 precision=self.precision)
         return self._shape(a, t, n)
 
     def renoise(self, actions: torch.Tensor, plan: torch.Tensor | None, n: int, time: float):
@@ -83,7 +86,7 @@ class _PolicySampler:
         if plan is not None:
             init["trajectory"] = plan.repeat_interleave(n, 0)
         a, t = self.model.sample(self.batch, num_steps=self.num_steps, generator=self.generator, num_samples=n,
-                                 init=init, start_time=time)
+                                 init=init, start_time=time, precision=self.precision)
         return self._shape(a, t, n)
 
 
@@ -272,7 +275,7 @@ class DreamTrajectoryPolicy:
 
     def _sampler(self, batch: dict, generator: torch.Generator) -> _PolicySampler:
         steps = self.refiner_config.sample_steps or self.num_inference_steps
-        return _PolicySampler(self.model, batch, generator, steps)
+        return _PolicySampler(self.model, batch, generator, steps, self.refiner_config.sample_precision)
 
     def bind_sampler(self, obs: dict, instruction=None) -> _PolicySampler:
         """This policy as a :class:`~dt_gym.refine.sampler.ChunkSampler` for observation(s) ``obs``: more samples

@@ -144,6 +144,32 @@ def test_sample_shapes_determinism_and_cache():
     assert torch.equal(a5, a1) and torch.equal(t5, t1)
 
 
+def test_bf16_sampling_runs_a_bf16_copy_of_the_expert_that_follows_the_weights():
+    batch = make_batch()
+    model = make_model(batch=batch).eval()
+    a32, t32 = model.sample(batch, generator=gen(7), num_samples=3)
+    a16, t16 = model.sample(batch, generator=gen(7), num_samples=3, precision="bf16")
+    assert a16.dtype == torch.float32 and a16.shape == a32.shape and t16.shape == t32.shape
+    assert not torch.equal(a16, a32)  # really computed in bf16 ...
+    torch.testing.assert_close(a16, a32, atol=0.02, rtol=0)  # ... and close to fp32 (bf16 has 8 mantissa bits)
+    torch.testing.assert_close(t16, t32, atol=0.02, rtol=0)
+    a16u, _ = model.sample(batch, generator=gen(7), num_samples=3, precision="bf16", use_cache=False)
+    torch.testing.assert_close(a16u, a16, atol=0.02, rtol=0)
+    # the copy never enters the module tree: not saved, not trained, not counted
+    assert all(p.dtype == torch.float32 for p in model.parameters())
+    assert all(v.dtype != torch.bfloat16 for v in model.state_dict().values())
+    # new weights (training, loading) make a new copy: bf16 sampling tracks them, not the stale first copy
+    with torch.no_grad():
+        for p in model.expert.parameters():
+            p.mul_(0.5)
+    b32, _ = model.sample(batch, generator=gen(7), num_samples=3)
+    b16, _ = model.sample(batch, generator=gen(7), num_samples=3, precision="bf16")
+    assert (b32 - a32).abs().max() > 0.2
+    torch.testing.assert_close(b16, b32, atol=0.02, rtol=0)
+    with pytest.raises(ValueError, match="precision"):
+        model.sample(batch, precision="fp16")
+
+
 def test_prefix_is_encoded_once_per_sample_with_cache(monkeypatch):
     batch = make_batch()
     model = make_model(batch=batch)

@@ -220,3 +220,22 @@ def test_policy_samples_its_own_candidates_and_coheres_with_its_previous_chunk(e
     torch.testing.assert_close(second.s_coherence[0], expected)
     scores = second.s_consensus + 0.5 * second.s_coherence
     torch.testing.assert_close(second.scores, scores)
+
+
+def test_bf16_extra_samples_are_the_policys_candidates_in_bf16(env):
+    obs, _ = env.reset(seed=4)
+    model = tiny_policy_model()
+    runs = {}
+    for precision in ("fp32", "bf16"):
+        cfg = RefinerConfig(source="policy", num_candidates=4, sample_precision=precision, seed=0)
+        policy = DreamTrajectoryPolicy(model, AnalyticalFKModel(embodiment=ARX_LIFT), cfg, execute=4,
+                                       instruction="open the drawer")
+        assert policy.bind_sampler(obs).precision == precision
+        policy.predict(obs, deterministic=True)
+        runs[precision] = policy.last_refine.candidates
+    fp32, bf16 = runs["fp32"], runs["bf16"]
+    assert torch.equal(bf16[:, 0], fp32[:, 0])  # the proposal is the policy's own fp32 call either way
+    assert not torch.equal(bf16[:, 1:], fp32[:, 1:])  # the extras ran in bf16 ...
+    torch.testing.assert_close(bf16[:, 1:], fp32[:, 1:], atol=0.02, rtol=0)  # ... on the same noise
+    with pytest.raises(ValueError, match="sample_precision"):
+        RefinerConfig(sample_precision="fp16")

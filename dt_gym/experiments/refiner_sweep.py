@@ -47,6 +47,8 @@ CONFIGS: dict[str, dict | None] = {
     "policy8_consensus": {**_CONSENSUS, "source": "policy", "num_candidates": 8},
     "policy8_consensus_k4": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "sample_steps": 4},
     "policy16_consensus_k4": {**_POLICY16, **_CONSENSUS, "sample_steps": 4},
+    "policy8_consensus_bf16": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "sample_precision": "bf16"},
+    "policy16_consensus_bf16": {**_POLICY16, **_CONSENSUS, "sample_precision": "bf16"},
     "policy16_coherence": {**_POLICY16, "lam": 0.0, "eta": 0.0, "w_coherence": 1.0},
     "policy16_consensus_coherence": {**_POLICY16, **_CONSENSUS, "w_coherence": 1.0},
     "renoise16_consensus": {**_CONSENSUS, "source": "renoise", "num_candidates": 16},

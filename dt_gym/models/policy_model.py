@@ -23,6 +23,7 @@ Architecture (pi0-style, trained from scratch; see :mod:`dt_gym.models.policy_co
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Mapping
 
 import torch
@@ -36,6 +37,7 @@ from dt_gym.models.encoders import MLP, ImageEncoder
 from dt_gym.models.flow_matching import euler_integrate, interpolate, sample_time_beta, time_embedding
 from dt_gym.models.policy_config import PolicyModelConfig
 from dt_gym.models.policy_inputs import align_trajectory_quaternions, check_labels, check_observation
+from dt_gym.models.precision import check_precision
 from dt_gym.models.text import LearnedTextEncoder, TextEncoder
 from dt_gym.models.transformer import ExpertTransformer
 from dt_gym.normalize import Normalizer
@@ -295,10 +297,26 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
             return sq.mean()
         return (sq * w[..., None]).sum() / (w.sum() * sq.shape[-1]).clamp_min(1.0)
 
+    def _expert_in(self, precision: str) -> nn.Module:
+        """The action expert for inference at ``precision``: itself for fp32; for bf16 a bf16 copy of its weights,
+        made once and remade whenever the weights change (trained, loaded, moved), kept out of the module tree so
+        it is never saved, trained or counted."""
+        check_precision(precision, "sample: precision")
+        if precision == "fp32":
+            return self.expert
+        params = list(self.expert.parameters())
+        key = tuple((p.data_ptr(), p._version) for p in params)
+        cached = self.__dict__.get("_bf16_expert")
+        if cached is None or cached[0] != key:
+            twin = copy.deepcopy(self.expert).to(torch.bfloat16).requires_grad_(False).eval()
+            object.__setattr__(self, "_bf16_expert", (key, twin))  # bypasses nn.Module's submodule registration
+        return self.__dict__["_bf16_expert"][1]
+
     @torch.no_grad()
     def sample(self, obs: Mapping, num_steps: int | None = None, generator: torch.Generator | None = None,
                noise: Mapping | None = None, use_cache: bool = True, num_samples: int = 1,
-               init: Mapping | None = None, start_time: float = 1.0) -> tuple[torch.Tensor, torch.Tensor | None]:
+               init: Mapping | None = None, start_time: float = 1.0,
+               precision: str = "fp32") -> tuple[torch.Tensor, torch.Tensor | None]:
         """Generate action chunks and (with guidance) planned EE trajectories.
 
         Both streams start from independent ``N(0, I)`` noise at ``t = 1`` and are integrated together with
@@ -318,6 +336,9 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
                 ``B_t``, noised to ``x_s = s * eps + (1 - s) * x`` at ``s = start_time`` and integrated from there
                 (``K * start_time`` steps, at least one).
             start_time: flow time of ``init`` in ``(0, 1]``.
+            precision: ``"fp32"``, or ``"bf16"``: the action expert (the Transformer that every Euler step runs)
+                uses a bf16 copy of its weights, the encoders and output heads stay fp32. Real bf16 matmuls with no
+                per-op weight casts (autocast's cost at these small sizes); outputs move by about a millimetre.
 
         Returns:
             ``actions`` ``(B, H, A)`` in the env's normalized action space (not clipped to ``[-1, 1]``; clip in
@@ -344,22 +365,27 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
             x1 = {s: start_time * x1[s] + (1.0 - start_time) * self.normalizer.normalize(s, x_init[s])
                   for s in self.streams}
             K = max(1, round(K * start_time))
+        expert = self._expert_in(precision)
+        dtype = next(expert.parameters()).dtype
         prefix, pad = self.embed_prefix(inputs)
+        prefix = prefix.to(dtype)
         mask = self._attention_mask(pad)
         Np = prefix.shape[1]
         if use_cache:
-            cache = self.expert.prefill(prefix, mask[:, :Np, :Np])
+            cache = expert.prefill(prefix, mask[:, :Np, :Np])
             if n > 1:  # the prefix is encoded once per observation; its keys/values serve all n samples
                 cache = [(k.repeat_interleave(n, 0), v.repeat_interleave(n, 0)) for k, v in cache]
                 mask = mask.repeat_interleave(n, 0)
 
             def velocity(x, t):
-                return self._heads(self.expert.forward_suffix(self.embed_suffix(x, t), cache, mask[:, Np:]))
+                h = expert.forward_suffix(self.embed_suffix(x, t).to(dtype), cache, mask[:, Np:])
+                return self._heads(h.float())
         else:
             prefix, mask = prefix.repeat_interleave(n, 0), mask.repeat_interleave(n, 0)
 
             def velocity(x, t):
-                return self._heads(self.expert(torch.cat([prefix, self.embed_suffix(x, t)], 1), mask)[:, Np:])
+                return self._heads(expert(torch.cat([prefix, self.embed_suffix(x, t).to(dtype)], 1), mask)[:, Np:]
+                                   .float())
 
         x0 = euler_integrate(velocity, x1, K, start_time=start_time if init is not None else 1.0)
         shape = (B, n) if n > 1 else (B,)
