@@ -270,3 +270,25 @@ def test_every_sweep_configuration_runs_exactly_as_named(name):
     rc = refiner_for(name)
     component, make = VARIANTS[_VARIANT_OF_SELECTION[rc.selection]]
     assert component == "policy_traj" and make(rc) == rc  # e.g. "random" is not turned into world-model scoring
+
+
+def test_ablation_table_pairs_every_variant_with_the_unrefined_one_by_seed():
+    from dt_gym.evaluation.closed_loop import ablation_markdown
+
+    def result(variant, successes, seeds):
+        per = [{"seed": s, "success": bool(x), "steps": 1} for s, x in zip(seeds, successes)]
+        k = sum(successes)
+        return {"env_id": "dt_gym/X-v0", "variant": variant, "episodes": len(per), "successes": k,
+                "success_rate": k / len(per), "per_episode": per}
+
+    seeds = list(range(100, 112))
+    base = result("traj", [0] * 12, seeds)
+    better = result("dt", [1] * 10 + [0] * 2, seeds[::-1])  # stored in another order: paired by seed, not position
+    same = result("random", [0] * 12, seeds)
+    md = ablation_markdown([base, better, same])
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in md.splitlines() if line.startswith("| ")}
+    assert "p =" not in rows["DT w/o refiner (trajectory-guided)"]
+    assert "(10/12), p = 0.002" in rows["DT (trajectory-guided + world-model refiner)"]  # 10 wins: 2 / 2**10
+    assert "(0/12), p = 1 |" in md
+    assert "McNemar" in md and "paired by seed" in md
+    assert "p =" not in ablation_markdown([better])  # no baseline run: no test

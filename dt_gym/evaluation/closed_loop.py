@@ -23,7 +23,7 @@ from dt_gym.cli_args import UsageError, json_object, nonnegative_int, output_dir
 from dt_gym.config_cli import add_config_arguments, config_from_args
 from dt_gym.evaluation.failures import EpisodeTrace, classify_failure
 from dt_gym.evaluation.plan_error import PlanErrorTracker
-from dt_gym.evaluation.stats import format_rate, wilson_interval
+from dt_gym.evaluation.stats import format_rate, mcnemar_exact, wilson_interval
 from dt_gym.policy import VARIANTS
 from dt_gym.refine import RefinerConfig
 
@@ -208,13 +208,25 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
     return result
 
 
-def ablation_markdown(results: list[dict], task_names: dict[str, str] | None = None) -> str:
-    """Rows: variants; columns: tasks + average; cells: ``rate [Wilson 95%] (k/n)``."""
+def _paired_p(result: dict, base: dict | None) -> float | None:
+    """Exact McNemar p of ``result`` against ``base`` over the seeds both ran (None without common seeds)."""
+    if base is None:
+        return None
+    a = {e["seed"]: e["success"] for e in result.get("per_episode", [])}
+    b = {e["seed"]: e["success"] for e in base.get("per_episode", [])}
+    seeds = sorted(a.keys() & b.keys())
+    return mcnemar_exact([a[s] for s in seeds], [b[s] for s in seeds]) if seeds else None
+
+
+def ablation_markdown(results: list[dict], task_names: dict[str, str] | None = None, baseline: str = "traj") -> str:
+    """Rows: variants; columns: tasks + average; cells: ``rate [Wilson 95%] (k/n)``, and for every other variant
+    ``p`` of the exact McNemar test against ``baseline`` (the unrefined policy by default), paired by seed."""
     envs = list(dict.fromkeys(r["env_id"] for r in results))
     variants = [v for v in VARIANTS if any(r["variant"] == v for r in results)]
     names = task_names or {e: e.split("/")[-1].removesuffix("-v0") for e in envs}
     head = "| Method | " + " | ".join(names[e] for e in envs) + " | Avg. |"
     lines = [head, "|" + "---|" * (len(envs) + 2)]
+    tested = False
     for v in variants:
         cells, rates = [], []
         for e in envs:
@@ -222,10 +234,16 @@ def ablation_markdown(results: list[dict], task_names: dict[str, str] | None = N
             if r is None:
                 cells.append("-")
                 continue
-            cells.append(format_rate(r["successes"], r["episodes"]))
+            base = next((x for x in results if x["env_id"] == e and x["variant"] == baseline), None)
+            p = _paired_p(r, base) if v != baseline else None
+            cells.append(format_rate(r["successes"], r["episodes"]) + ("" if p is None else f", p = {p:.2g}"))
+            tested |= p is not None
             rates.append(r["success_rate"])
         avg = f"{100 * np.mean(rates):.1f}%" if rates else "-"
         lines.append(f"| {VARIANT_LABELS.get(v, v)} | " + " | ".join(cells) + f" | {avg} |")
+    if tested:
+        lines.append(f"\np: exact two-sided McNemar test against {VARIANT_LABELS.get(baseline, baseline)}, paired by "
+                     "seed.")
     return "\n".join(lines)
 
 
