@@ -378,14 +378,14 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
                 mask = mask.repeat_interleave(n, 0)
 
             def velocity(x, t):
-                h = expert.forward_suffix(self.embed_suffix(x, t).to(dtype), cache, mask[:, Np:])
-                return self._heads(h.float())
+                e = self.embed_suffix(x, t)
+                return self._heads(expert.forward_suffix(e.to(dtype), cache, mask[:, Np:]).to(e.dtype))
         else:
             prefix, mask = prefix.repeat_interleave(n, 0), mask.repeat_interleave(n, 0)
 
             def velocity(x, t):
-                return self._heads(expert(torch.cat([prefix, self.embed_suffix(x, t).to(dtype)], 1), mask)[:, Np:]
-                                   .float())
+                e = self.embed_suffix(x, t)
+                return self._heads(expert(torch.cat([prefix, e.to(dtype)], 1), mask)[:, Np:].to(e.dtype))
 
         x0 = euler_integrate(velocity, x1, K, start_time=start_time if init is not None else 1.0)
         shape = (B, n) if n > 1 else (B,)
