@@ -77,6 +77,43 @@ def test_early_stopping(tmp_path):
     assert res.stopped_early and res.steps == 30
 
 
+def test_checkpoints_are_chosen_on_the_selection_loss_when_a_model_names_one(tmp_path):
+    """A value-head world model's summed loss can bottom out early while its trajectory loss still falls: the best
+    checkpoint follows ``selection_loss`` (here: the fit, falling) and not ``loss`` (the fit plus a term that
+    grows with training time), and early stopping waits on it too."""
+    torch.manual_seed(0)
+    events = []
+
+    class FitPlusGrowingTerm(Linear):
+        def __init__(self):
+            super().__init__()
+            self.register_buffer("calls", torch.zeros(()))
+
+        def compute_loss(self, batch):
+            if self.training:
+                self.calls += 1
+            fit = (self.lin(batch["state"]).squeeze(-1) - batch["target"]).pow(2).mean()
+            return {"loss": fit + 0.2 * self.calls, "selection_loss": fit.detach()}
+
+        def save_pretrained(self, d):
+            events.append("save")
+            super().save_pretrained(d)
+
+    cfg = TrainConfig(steps=150, batch_size=32, lr=0.05, warmup_steps=5, val_every=25, image_shift=0, ema_decay=0.9,
+                      patience=2)
+    res = train(FitPlusGrowingTerm(), DictDataset(), DictDataset(64, seed=1), cfg, tmp_path, progress=False,
+                on_validate=lambda step, rec: events.append(step))
+    hist = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    by_loss = min(hist, key=lambda h: h["val_loss"])["step"]
+    by_selection = min(hist, key=lambda h: h["val_selection_loss"])["step"]
+    assert by_selection > by_loss  # the criteria disagree on this model ...
+    assert res.best_val_loss == min(h["val_selection_loss"] for h in hist)  # ... and selection follows the fit
+    last_save = len(events) - 1 - events[::-1].index("save")
+    assert events[last_save + 1] == by_selection  # the weights on disk are the best-fit step's
+    # with patience 2, the summed loss would have stopped the run two validations after its minimum
+    assert res.steps == cfg.steps > by_loss + 2 * cfg.val_every
+
+
 def test_random_shift_moves_content_within_bounds():
     img = torch.zeros(3, 16, 16, 3, dtype=torch.uint8)
     img[:, 8, 8] = 255

@@ -141,7 +141,7 @@ def train_config_from_args(args) -> TrainConfig:
 @dataclass
 class TrainResult:
     steps: int
-    best_val_loss: float
+    best_val_loss: float  # of the selection criterion: the model's "selection_loss" where it reports one, else "loss"
     final_train_loss: float
     history: list[dict]
     seconds: float
@@ -341,9 +341,11 @@ def train(model: nn.Module, train_set: Dataset, val_set: Dataset | None, cfg: Tr
                 rec = {"step": step, "train_loss": last_loss, **{f"val_{k}": v for k, v in val.items()},
                        "lr": _lr_at(step - 1, cfg), "seconds": round(time.time() - t0, 1)}
                 history.append(rec)
-                improved = val["loss"] < best
+                # a model may name the part of its loss that checkpoint selection and early stopping should use
+                chosen = val.get("selection_loss", val["loss"])
+                improved = chosen < best
                 if improved:
-                    best, bad_vals = val["loss"], 0
+                    best, bad_vals = chosen, 0
                 else:
                     bad_vals += 1
                 if dist_ctx.is_main:

@@ -306,6 +306,10 @@ class TrajectoryWorldModel(nn.Module, PretrainedModel, abc.ABC):
                                  self.config.value_discount)
             v_loss = ValueHead.loss(self.value_net(context.vector, self.normalizer.normalize("actions", a[:, 0])),
                                     goal)
+            # checkpoints are chosen on the trajectory loss alone: the value term is larger and overfits first (on
+            # PickCube its minimum came at step 500 of 3000 while the trajectory loss fell 20% more), so selecting
+            # on the sum kept an undertrained trajectory model
+            out["selection_loss"] = out["loss"].detach()
             out["loss"] = out["loss"] + self.config.value_weight * v_loss
             out["value_loss"] = v_loss.detach()
         return out
