@@ -135,3 +135,12 @@ def test_reproduce_data_only_collects_and_trains_nothing(tmp_path):
     assert not (tmp_path / "policy_traj").exists() and not (tmp_path / "world_model").exists()
     proc = dt_gym("reproduce", "--out", tmp_path, "--scale", "ci", "--data-only", "--ship")
     assert proc.returncode == 2 and "--ship needs trained checkpoints" in proc.stderr
+    # the same data, then only the trajectory-guided policy (and the world model): the collected files are reused
+    before = {p: Path(p).stat().st_mtime for p in summary["demos"] + summary["wm_data"]}
+    proc = dt_gym("reproduce", "--out", tmp_path, "--scale", "ci", "--tasks", "close_drawer", "--workers", "1",
+                  "--policies", "traj")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((tmp_path / "reproduce_summary.json").read_text())
+    assert sorted(summary["checkpoints"]) == ["policy_traj", "world_model"]
+    assert (tmp_path / "policy_traj" / "model.safetensors").is_file() and not (tmp_path / "policy_action_only").exists()
+    assert before == {p: Path(p).stat().st_mtime for p in before}

@@ -144,12 +144,13 @@ def _train_policies_in_parallel(todo: list[tuple[str, bool]], demos: list[Path],
 
 def reproduce(out: str | Path, scale: str = "shipped", workers: int = 1, progress: bool = True,
               threads: int | None = None, suite: str = "arx_lift", tasks: list[str] | None = None,
-              data_only: bool = False, jobs: int = 1) -> dict:
+              data_only: bool = False, jobs: int = 1, policies: tuple[str, ...] = ("traj", "action_only")) -> dict:
     """Run every stage; returns ``{"demos": [...], "wm_data": [...], "heldout": [...], checkpoint paths}``.
 
     ``tasks`` restricts the suite to some of its tasks (e.g. one Fetch subtask for a small end-to-end run);
     a task's files are the same whichever other tasks run (seeds are per task). ``data_only`` stops after
-    collection (for custom training budgets), leaving ``checkpoints`` empty in the summary.
+    collection (for custom training budgets), leaving ``checkpoints`` empty in the summary. ``policies`` picks which
+    of the two policies to train (``"traj"``: trajectory-guided, ``"action_only"``: the ablation).
     """
     from dt_gym.training.loop import TrainConfig
     from dt_gym.training.train_policy import train_policy
@@ -193,8 +194,11 @@ def reproduce(out: str | Path, scale: str = "shipped", workers: int = 1, progres
                           **_resume_or_overwrite(ckpts["world_model"]))
     ptc = TrainConfig(steps=sc.policy_steps, batch_size=sc.policy_batch, lr=3e-4, val_every=sc.val_every,
                       threads=threads, save_every=sc.save_every, compile=sc.compile)
+    bad = sorted(set(policies) - {"traj", "action_only"})
+    if bad or not policies:
+        raise ValueError(f"reproduce: policies must be a non-empty subset of ('traj', 'action_only'), got {policies}")
     todo = [(n, g) for n, g in (("policy_traj", True), ("policy_action_only", False))
-            if not data_only and not _done(ckpts[n])]
+            if not data_only and n.removeprefix("policy_") in policies and not _done(ckpts[n])]
     if jobs > 1 and len(todo) > 1:  # both policies side by side, one thread each (two cores: no oversubscription)
         _train_policies_in_parallel(todo, demos, ckpts, ptc)
     for name, guided in todo:
@@ -204,7 +208,9 @@ def reproduce(out: str | Path, scale: str = "shipped", workers: int = 1, progres
     summary = {"suite": suite, "tasks": suite_tasks, "scale": asdict(sc), "image_size": IMAGE_SIZE,
                "demos": [str(p) for p in demos],
                "wm_data": [str(p) for p in wm_data], "heldout": [str(p) for p in heldout],
-               "checkpoints": {k: str(v) for k, v in ckpts.items()}, "data_seconds": round(t_data, 1),
+               "checkpoints": {k: str(v) for k, v in ckpts.items()
+                               if k == "world_model" or k.removeprefix("policy_") in policies},
+               "data_seconds": round(t_data, 1),
                "total_seconds": round(time.time() - t0, 1)}
     (out / "reproduce_summary.json").write_text(json.dumps(summary, indent=2))
     return summary
@@ -248,6 +254,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ship-components", nargs="+", default=list(SHIPPABLE), choices=SHIPPABLE,
                    help="with --ship: only these checkpoints (default: all three)")
     p.add_argument("--data-only", action="store_true", help="collect the datasets, train nothing")
+    p.add_argument("--policies", nargs="+", default=["traj", "action_only"], choices=["traj", "action_only"],
+                   help="which policies to train (the action-only one is the trajectory-guidance ablation)")
     p.add_argument("--jobs", type=int, default=1, choices=[1, 2],
                    help="2: train the two policies at the same time, one torch thread each (for 2 cores)")
 
@@ -256,7 +264,7 @@ def run(args: argparse.Namespace) -> int:
     if args.ship and args.data_only:
         raise UsageError("--ship needs trained checkpoints; drop --data-only")
     summary = reproduce(args.out, args.scale, args.workers, threads=args.threads, suite=args.suite, tasks=args.tasks,
-                        data_only=args.data_only, jobs=args.jobs)
+                        data_only=args.data_only, jobs=args.jobs, policies=tuple(args.policies))
     print(json.dumps(summary["checkpoints"], indent=2))
     if args.ship:
         print(f"shipped {', '.join(args.ship_components)} to {ship(args.out, args.suite, tuple(args.ship_components))}")
