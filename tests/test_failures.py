@@ -26,3 +26,21 @@ def test_failure_modes_per_task():
     assert classify_failure(trace("close_drawer", push[:1] * 2), False) == "no push"
     t = trace("close_drawer", [{"drawer_opening": 0.2, "robot_collision": True}, {"drawer_opening": 0.2}])
     assert t.collisions == 1 and t.steps == 2
+
+
+def test_maniskill_pick_and_place_signals_give_the_pick_modes_for_a_foreign_env():
+    def ms(steps):  # PickCube-v1's info keys through ForeignEnvAdapter: no "task" entry
+        t = EpisodeTrace()
+        for s in steps:
+            t.update({"is_grasped": s[0], "is_obj_placed": s[1], "is_robot_static": False, "success": False})
+        return t
+
+    assert classify_failure(ms([(False, False)] * 3), False) == "missed grasp"
+    assert classify_failure(ms([(True, False), (False, False)]), False) == "dropped"
+    assert classify_failure(ms([(False, False), (True, False)]), False) == "timeout holding"
+    assert classify_failure(ms([(True, False), (True, True)]), False) == "placed, not still"
+    assert classify_failure(ms([(True, True)]), True) == ""
+    # a grasp signal alone (our Fetch scene reports is_grasped on drawer tasks too) is not a pick-and-place task
+    t = EpisodeTrace()
+    t.update({"is_grasped": True})
+    assert classify_failure(t, False) == "other"
