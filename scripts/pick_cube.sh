@@ -25,6 +25,6 @@ for L in $LAYOUTS; do
   [ -f $R/wm_table/table.md ] || $BIN/dt-gym eval-wm --data $R/data/heldout_*.h5 --models fk $R/world_model \
       --windows 2048 --out $R/wm_table
   [ -f $R/eval/results.md ] || $BIN/dt-gym eval --env $ENV --policy $R \
-      --variants traj,dt,dt_paper,random --episodes $EPISODES --seed 100000 --num-envs $CORES \
+      --variants traj,dt,dt_paper,random --episodes $EPISODES --seed 100000 --num-envs 1 \
       --threads 1 --env-kwargs '{"image_size": 64}' --out $R/eval
 done
