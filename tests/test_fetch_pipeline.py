@@ -22,6 +22,14 @@ def dt_gym(*args, timeout=1500):
     return proc
 
 
+def eval_one_episode(env_id: str, run, variants: str, steps: int, out) -> list[dict]:
+    """``dt-gym eval`` of one short episode per variant (3 candidates); its ``results.json`` rows."""
+    dt_gym("eval", "--env", env_id, "--policy", run, "--variants", variants, "--episodes", "1", "--num-envs", "1",
+           "--candidates", "3", "--env-kwargs", json.dumps({"image_size": 64, "max_episode_steps": steps}),
+           "--out", out)
+    return json.loads((out / "results.json").read_text())["results"]
+
+
 def test_fetch_collect_train_and_refine_end_to_end(tmp_path):
     run = tmp_path / "fetch"
     dt_gym("reproduce", "--suite", "fetch", "--scale", "ci", "--tasks", "open_drawer", "--workers", "1",
@@ -30,11 +38,7 @@ def test_fetch_collect_train_and_refine_end_to_end(tmp_path):
     assert summary["suite"] == "fetch" and list(summary["tasks"]) == ["open_drawer"]
     layout = json.loads((run / "world_model" / "config.json").read_text())["embodiment"]
     assert layout["name"] == "fetch_mshab" and len(layout["action_names"]) == 13
-    out = tmp_path / "eval"
-    dt_gym("eval", "--env", "dt_gym/FetchSetTable-OpenDrawer-v0", "--policy", run, "--variants", "dt,oracle",
-           "--episodes", "1", "--num-envs", "1", "--candidates", "3",
-           "--env-kwargs", '{"image_size": 64, "max_episode_steps": 12}', "--out", out)
-    res = json.loads((out / "results.json").read_text())["results"]
+    res = eval_one_episode("dt_gym/FetchSetTable-OpenDrawer-v0", run, "dt,oracle", 12, tmp_path / "eval")
     assert [r["variant"] for r in res] == ["dt", "oracle"]
     assert all(r["episodes"] == 1 and r["per_episode"][0]["steps"] == 12 for r in res)
     assert res[0]["timing_ms_per_replan"]["world_model"] > 0
@@ -49,11 +53,7 @@ def test_pick_cube_cli_loop_on_a_user_defined_embodiment(tmp_path):
         layout = json.loads((run / ckpt / "config.json").read_text())["embodiment"]
         assert layout["name"] == "panda_joint_delta" and len(layout["action_names"]) == 8, ckpt
         assert layout["image_keys"] == ["base_camera"] and layout["base_model"] == "fixed", ckpt
-    out = tmp_path / "eval"
-    dt_gym("eval", "--env", "dt_gym/PickCube-JointDelta-v0", "--policy", run, "--variants", "action_only,dt",
-           "--episodes", "1", "--num-envs", "1", "--num-candidates", "3",
-           "--env-kwargs", '{"image_size": 64, "max_episode_steps": 16}', "--out", out)
-    res = json.loads((out / "results.json").read_text())["results"]
+    res = eval_one_episode("dt_gym/PickCube-JointDelta-v0", run, "action_only,dt", 16, tmp_path / "eval")
     assert [r["variant"] for r in res] == ["action_only", "dt"]
     assert all(r["episodes"] == 1 and r["per_episode"][0]["steps"] == 16 for r in res)
     assert res[1]["timing_ms_per_replan"]["world_model"] > 0

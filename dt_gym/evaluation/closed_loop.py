@@ -23,7 +23,7 @@ from dt_gym.cli_args import UsageError, json_object, nonnegative_int, output_dir
 from dt_gym.config_cli import add_config_arguments, config_from_args
 from dt_gym.evaluation.failures import EpisodeTrace, classify_failure
 from dt_gym.evaluation.plan_error import PlanErrorTracker
-from dt_gym.evaluation.stats import format_rate, mcnemar_exact, wilson_interval
+from dt_gym.evaluation.stats import format_rate, mcnemar_exact, paired_by_seed, wilson_interval
 from dt_gym.policy import VARIANTS
 from dt_gym.refine import RefinerConfig
 
@@ -212,10 +212,8 @@ def _paired_p(result: dict, base: dict | None) -> float | None:
     """Exact McNemar p of ``result`` against ``base`` over the seeds both ran (None without common seeds)."""
     if base is None:
         return None
-    a = {e["seed"]: e["success"] for e in result.get("per_episode", [])}
-    b = {e["seed"]: e["success"] for e in base.get("per_episode", [])}
-    seeds = sorted(a.keys() & b.keys())
-    return mcnemar_exact([a[s] for s in seeds], [b[s] for s in seeds]) if seeds else None
+    a, b = paired_by_seed(result, base)
+    return mcnemar_exact(a, b) if a else None
 
 
 def ablation_markdown(results: list[dict], task_names: dict[str, str] | None = None, baseline: str = "traj") -> str:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["wilson_interval", "format_rate", "mcnemar_exact", "paired_counts"]
+__all__ = ["wilson_interval", "format_rate", "mcnemar_exact", "paired_counts", "paired_by_seed"]
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
@@ -36,6 +36,15 @@ def format_rate(successes: int, n: int) -> str:
     lo, hi = wilson_interval(successes, n)
     rate = 100.0 * successes / n if n else float("nan")
     return f"{rate:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}] ({successes}/{n})"
+
+
+def paired_by_seed(a: dict, b: dict) -> tuple[list[bool], list[bool]]:
+    """The per-episode successes of two results (``{"per_episode": [{"seed", "success"}, ...]}``) on the seeds
+    both ran, in seed order: the pairs :func:`paired_counts` and :func:`mcnemar_exact` take."""
+    sa = {e["seed"]: e["success"] for e in a.get("per_episode", [])}
+    sb = {e["seed"]: e["success"] for e in b.get("per_episode", [])}
+    seeds = sorted(sa.keys() & sb.keys())
+    return [sa[s] for s in seeds], [sb[s] for s in seeds]
 
 
 def paired_counts(a, b) -> tuple[int, int]:

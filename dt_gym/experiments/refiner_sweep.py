@@ -116,7 +116,7 @@ def merge_cells(cells: list[dict]) -> list[dict]:
 
 def sweep_markdown(cells: list[dict], configs: list[str] | None = None) -> str:
     """One row per (task, configuration): success, paired difference and McNemar p against ``unrefined``."""
-    from dt_gym.evaluation.stats import format_rate, mcnemar_exact, paired_counts
+    from dt_gym.evaluation.stats import format_rate, mcnemar_exact, paired_by_seed, paired_counts
 
     cells = merge_cells(cells)
     names = configs or list(dict.fromkeys(c["config"] for c in cells))
@@ -130,12 +130,10 @@ def sweep_markdown(cells: list[dict], configs: list[str] | None = None) -> str:
                 continue
             paired, p = "-", "-"
             if base is not None and name != "unrefined":
-                a = {e["seed"]: e["success"] for e in c["per_episode"]}
-                b = {e["seed"]: e["success"] for e in base["per_episode"]}
-                seeds = sorted(set(a) & set(b))
-                wins, losses = paired_counts([a[s] for s in seeds], [b[s] for s in seeds])
+                a, b = paired_by_seed(c, base)
+                wins, losses = paired_counts(a, b)
                 paired = f"+{wins} / -{losses}"
-                p = f"{mcnemar_exact([a[s] for s in seeds], [b[s] for s in seeds]):.3f}"
+                p = f"{mcnemar_exact(a, b):.3f}"
             t = c.get("timing_ms_per_replan", {})
             ms = sum(t.get(k, 0.0) for k in ("policy", "world_model", "refiner"))
             lines.append(f"| {task.split('/')[-1].removesuffix('-v0')} | {name} | "
