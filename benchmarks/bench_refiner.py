@@ -24,12 +24,15 @@ from bench_world_model import machine_description, time_call  # sibling script
 
 __all__ = ["main", "SOURCES"]
 
-# (label, RefinerConfig fields); the policy source three times: the policy's own K, fewer Euler steps for the
-# extras, and the extras' action expert in bf16 (RefinerConfig.sample_precision)
+# (label, RefinerConfig fields); the policy source at the policy's own K and at fewer Euler steps for the
+# extras, each with the extras' action expert in fp32 and in bf16 (RefinerConfig.sample_precision)
+_BF16 = {"sample_precision": "bf16"}
 SOURCES = (("perturb", {"source": "perturb"}), ("policy K=10", {"source": "policy"}),
            ("policy K={k}", {"source": "policy"}),
-           ("policy K=10 bf16", {"source": "policy", "sample_precision": "bf16"}),
+           ("policy K=10 bf16", {"source": "policy", **_BF16}),
+           ("policy K={k} bf16", {"source": "policy", **_BF16}),
            ("renoise s=0.5", {"source": "renoise"}),
+           ("renoise s=0.5 bf16", {"source": "renoise", **_BF16}),
            ("cem x3", {"source": "cem"}))
 
 
@@ -54,7 +57,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--ns", nargs="+", type=int, default=[4, 8, 16, 32], help="candidates per env")
     p.add_argument("--sources", nargs="+", default=[label.split()[0] for label, _ in SOURCES],
                    help="subset of perturb, policy, renoise, cem")
-    p.add_argument("--sample-steps", type=int, default=4, help="Euler steps of the cheaper policy-sample row")
+    p.add_argument("--sample-steps", type=int, default=5, help="Euler steps of the cheaper policy-sample rows")
     p.add_argument("--batch-envs", type=int, default=8, help="envs refined together in one call")
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--warmup", type=int, default=3)

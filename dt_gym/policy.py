@@ -67,9 +67,11 @@ class _PolicySampler:
     same observations (encoded once, the prefix shared by all samples), or re-samples near given chunks."""
 
     def __init__(self, model, batch: dict, generator: torch.Generator, num_steps: int | None,
-                 precision: str = "fp32"):
+                 precision: str = "fp32", prefix: tuple[torch.Tensor, torch.Tensor] | None = None):
         self.model, self.batch, self.generator, self.num_steps = model, batch, generator, num_steps
         self.precision = precision
+        # the observation's encoding, shared with the replan's proposal (encoded once per replan)
+        self.prefix = model.encode_observation(batch) if prefix is None else prefix
 
     def _shape(self, actions, traj, n):
         if n == 1:  # sample() drops the sample axis for one sample
@@ -78,7 +80,7 @@ class _PolicySampler:
 
     def sample(self, n: int):
         a, t = self.model.sample(self.batch, num_steps=self.num_steps, generator=self.generator, num_samples=n,
-                                 precision=self.precision)
+                                 precision=self.precision, prefix=self.prefix)
         return self._shape(a, t, n)
 
     def renoise(self, actions: torch.Tensor, plan: torch.Tensor | None, n: int, time: float):
@@ -86,7 +88,7 @@ class _PolicySampler:
         if plan is not None:
             init["trajectory"] = plan.repeat_interleave(n, 0)
         a, t = self.model.sample(self.batch, num_steps=self.num_steps, generator=self.generator, num_samples=n,
-                                 init=init, start_time=time, precision=self.precision)
+                                 init=init, start_time=time, precision=self.precision, prefix=self.prefix)
         return self._shape(a, t, n)
 
 
@@ -273,9 +275,9 @@ class DreamTrajectoryPolicy:
         batch["instruction"] = texts
         return batch
 
-    def _sampler(self, batch: dict, generator: torch.Generator) -> _PolicySampler:
+    def _sampler(self, batch: dict, generator: torch.Generator, prefix=None) -> _PolicySampler:
         steps = self.refiner_config.sample_steps or self.num_inference_steps
-        return _PolicySampler(self.model, batch, generator, steps, self.refiner_config.sample_precision)
+        return _PolicySampler(self.model, batch, generator, steps, self.refiner_config.sample_precision, prefix)
 
     def bind_sampler(self, obs: dict, instruction=None) -> _PolicySampler:
         """This policy as a :class:`~dt_gym.refine.sampler.ChunkSampler` for observation(s) ``obs``: more samples
@@ -292,13 +294,14 @@ class DreamTrajectoryPolicy:
         gen = torch.Generator(device=self.device).manual_seed(self.seed) if deterministic else self.generator
         t0 = time.perf_counter()
         batch = self._model_batch(obs, texts)
-        actions, traj = self.model.sample(batch, num_steps=self.num_inference_steps, generator=gen)
+        prefix = self.model.encode_observation(batch)  # shared by the proposal and the refiner's extra samples
+        actions, traj = self.model.sample(batch, num_steps=self.num_inference_steps, generator=gen, prefix=prefix)
         actions = actions.clamp(-1.0, 1.0)
         timing = {"policy_ms": 1e3 * (time.perf_counter() - t0), "world_model_ms": 0.0, "refiner_ms": 0.0}
         self.last_refine = self.last_diagnostics = None
         if self.refiner_config.selection != "original":
             proposal = actions
-            sampler = self._sampler(batch, gen) if self.refiner_config.needs_sampler else None
+            sampler = self._sampler(batch, gen, prefix) if self.refiner_config.needs_sampler else None
             res = self.context.refine(self.context.model_observation(obs), actions, traj, env_indices, sampler)
             actions = res.actions
             self.last_refine = res

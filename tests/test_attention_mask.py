@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from dt_gym.models.attention import format_mask, group_causal_markers, make_attention_mask, suffix_labels
-from dt_gym.models.transformer import ExpertTransformer
+from dt_gym.models.transformer import ExpertTransformer, attention_bias
 
 
 def _expected(n_prefix: int, H: int, guided: bool) -> torch.Tensor:
@@ -111,3 +111,11 @@ def test_prefix_kv_cache_matches_full_pass():
     torch.testing.assert_close(suffix, full[:, n_prefix:], atol=1e-5, rtol=1e-5)
     with pytest.raises(ValueError, match="mask must be bool"):
         net.forward_suffix(x[:, n_prefix:], cache, mask[:, n_prefix:, 1:])
+    # the additive bias made once for all Euler steps is the same attention, bit for bit in fp32
+    bias = attention_bias(mask[:, n_prefix:], torch.float32)
+    assert bias.shape == (2, 1, 2 * H, n_prefix + 2 * H)
+    assert torch.equal(bias[1, 0, 0, n_prefix - 2:n_prefix], torch.full((2,), float("-inf")))  # the pads
+    assert torch.equal(bias[0, 0, 0, :n_prefix + 1], torch.zeros(n_prefix + 1))  # t0 sees prefix + itself
+    assert torch.equal(net.forward_suffix(x[:, n_prefix:], cache, bias), suffix)
+    with pytest.raises(ValueError, match="attention bias must be"):
+        net.forward_suffix(x[:, n_prefix:], cache, bias[:, :, :, 1:])

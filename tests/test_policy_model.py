@@ -168,6 +168,25 @@ def test_bf16_sampling_runs_a_bf16_copy_of_the_expert_that_follows_the_weights()
     torch.testing.assert_close(b16, b32, atol=0.02, rtol=0)
     with pytest.raises(ValueError, match="precision"):
         model.sample(batch, precision="fp16")
+    # the bf16 copy swaps the tanh GELU (slow on CPU) for erf; the fp32 expert keeps what it was trained with
+    twin = model._expert_in("bf16")
+    assert {m.approximate for m in twin.modules() if isinstance(m, torch.nn.GELU)} == {"none"}
+    assert {m.approximate for m in model.expert.modules() if isinstance(m, torch.nn.GELU)} == {"tanh"}
+
+
+def test_a_shared_prefix_gives_the_same_samples_without_reencoding(monkeypatch):
+    batch = make_batch()
+    model = make_model(batch=batch)
+    a1, t1 = model.sample(batch, generator=gen(7), num_samples=3)
+    prefix = model.encode_observation(batch)
+    assert prefix[0].shape[:2] == prefix[1].shape and prefix[0].shape[0] == B
+    calls = []
+    original = model.embed_prefix
+    monkeypatch.setattr(model, "embed_prefix", lambda *a, **k: calls.append(1) or original(*a, **k))
+    a2, t2 = model.sample(batch, generator=gen(7), num_samples=3, prefix=prefix)
+    assert torch.equal(a1, a2) and torch.equal(t1, t2) and calls == []  # identical, and nothing re-encoded
+    model.sample(batch, generator=gen(7))
+    assert calls == [1]
 
 
 def test_prefix_is_encoded_once_per_sample_with_cache(monkeypatch):

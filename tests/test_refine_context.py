@@ -239,3 +239,19 @@ def test_bf16_extra_samples_are_the_policys_candidates_in_bf16(env):
     torch.testing.assert_close(bf16[:, 1:], fp32[:, 1:], atol=0.02, rtol=0)  # ... on the same noise
     with pytest.raises(ValueError, match="sample_precision"):
         RefinerConfig(sample_precision="fp16")
+
+
+def test_a_refined_replan_encodes_its_observation_once(env, monkeypatch):
+    obs, _ = env.reset(seed=4)
+    model = tiny_policy_model()
+    calls = []
+    original = model.embed_prefix
+    monkeypatch.setattr(model, "embed_prefix", lambda *a, **k: calls.append(1) or original(*a, **k))
+    for source in ("policy", "renoise"):
+        cfg = RefinerConfig(source=source, num_candidates=4, seed=0)
+        policy = DreamTrajectoryPolicy(model, AnalyticalFKModel(embodiment=ARX_LIFT), cfg, execute=4,
+                                       instruction="open the drawer")
+        calls.clear()
+        policy.predict(obs)
+        # the proposal and the 3 extra samples (or re-noisings) share one encoding of the images and words
+        assert calls == [1] and policy.last_refine.candidates.shape == (1, 4, 16, 11)

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from dt_gym.cli_args import nonnegative_int, positive_int
+from dt_gym.refine.presets import SCORERS
 
 __all__ = ["CONFIGS", "refiner_for", "merge_cells", "sweep_markdown", "main"]
 
@@ -49,13 +50,22 @@ CONFIGS: dict[str, dict | None] = {
     "policy16_consensus_k4": {**_POLICY16, **_CONSENSUS, "sample_steps": 4},
     "policy8_consensus_bf16": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "sample_precision": "bf16"},
     "policy16_consensus_bf16": {**_POLICY16, **_CONSENSUS, "sample_precision": "bf16"},
+    "policy16_consensus_k5_bf16": {**_POLICY16, **_CONSENSUS, "sample_steps": 5, "sample_precision": "bf16"},
+    "renoise16_consensus_bf16": {**_CONSENSUS, "source": "renoise", "num_candidates": 16, "sample_precision": "bf16"},
     "policy16_coherence": {**_POLICY16, "lam": 0.0, "eta": 0.0, "w_coherence": 1.0},
     "policy16_consensus_coherence": {**_POLICY16, **_CONSENSUS, "w_coherence": 1.0},
     "renoise16_consensus": {**_CONSENSUS, "source": "renoise", "num_candidates": 16},
     "policy16_value": {**_POLICY16, "lam": 0.0, "eta": 0.0, "w_value": 1.0},
     "policy16_consensus_value": {**_POLICY16, **_CONSENSUS, "w_value": 1.0},
     "perturb30_value": {"lam": 0.0, "eta": 0.0, "w_value": 1.0},
+    "random_renoise16": {"selection": "random", "source": "renoise", "num_candidates": 16},
+    # the default's candidates (the proposal + 7 policy samples) under true simulator rollouts: what a perfect
+    # world model would make of the same score
+    "oracle_policy8": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "selection": "oracle"},
 }
+# each score term of dt_gym.refine.presets.SCORERS alone on the default's candidates: policy8_plan, ...
+CONFIGS.update({f"policy8_{name}": {"source": "policy", "num_candidates": 8, **terms}
+                for name, terms in SCORERS.items() if name not in ("paper", "consensus")})
 
 
 # the from_bundle variant that runs a RefinerConfig unchanged, by its selection

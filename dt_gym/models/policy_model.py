@@ -39,7 +39,7 @@ from dt_gym.models.policy_config import PolicyModelConfig
 from dt_gym.models.policy_inputs import align_trajectory_quaternions, check_labels, check_observation
 from dt_gym.models.precision import check_precision
 from dt_gym.models.text import LearnedTextEncoder, TextEncoder
-from dt_gym.models.transformer import ExpertTransformer
+from dt_gym.models.transformer import ExpertTransformer, attention_bias
 from dt_gym.normalize import Normalizer
 
 __all__ = ["PolicyModelConfig", "TrajectoryGuidedPolicyModel", "CHECKPOINT_KIND"]
@@ -170,6 +170,13 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
         n_obs = sum(t.shape[1] for t in tokens[:-1])
         pad = torch.cat([torch.ones(B, n_obs, dtype=torch.bool, device=self.device), text_mask.to(self.device)], 1)
         return torch.cat(tokens, 1), pad
+
+    @torch.no_grad()
+    def encode_observation(self, obs: Mapping) -> tuple[torch.Tensor, torch.Tensor]:
+        """An observation batch -> its prefix ``(tokens (B, Np, D), pad (B, Np))``, checked and embedded once, for
+        :meth:`sample`'s ``prefix=`` (several sampling calls of one replan share it)."""
+        _, inputs = check_observation(obs, self.embodiment, self.config.image_size, self.device)
+        return self.embed_prefix(inputs)
 
     def embed_suffix(self, x_t: Mapping[str, torch.Tensor], time: torch.Tensor) -> torch.Tensor:
         """Noisy standardized streams ``{"trajectory": (B, H, 7), "actions": (B, H, A)}`` at flow time ``(B,)``
@@ -309,6 +316,11 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
         cached = self.__dict__.get("_bf16_expert")
         if cached is None or cached[0] != key:
             twin = copy.deepcopy(self.expert).to(torch.bfloat16).requires_grad_(False).eval()
+            for module in twin.modules():
+                # the tanh GELU the expert was trained with runs ~4x slower than the erf one on this CPU build; they
+                # differ by < 5e-4, under bf16's own rounding (~4e-3 relative), so the bf16 copy uses erf
+                if isinstance(module, nn.GELU):
+                    module.approximate = "none"
             object.__setattr__(self, "_bf16_expert", (key, twin))  # bypasses nn.Module's submodule registration
         return self.__dict__["_bf16_expert"][1]
 
@@ -316,7 +328,8 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
     def sample(self, obs: Mapping, num_steps: int | None = None, generator: torch.Generator | None = None,
                noise: Mapping | None = None, use_cache: bool = True, num_samples: int = 1,
                init: Mapping | None = None, start_time: float = 1.0,
-               precision: str = "fp32") -> tuple[torch.Tensor, torch.Tensor | None]:
+               precision: str = "fp32", prefix: tuple[torch.Tensor, torch.Tensor] | None = None
+               ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Generate action chunks and (with guidance) planned EE trajectories.
 
         Both streams start from independent ``N(0, I)`` noise at ``t = 1`` and are integrated together with
@@ -339,6 +352,9 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
             precision: ``"fp32"``, or ``"bf16"``: the action expert (the Transformer that every Euler step runs)
                 uses a bf16 copy of its weights, the encoders and output heads stay fp32. Real bf16 matmuls with no
                 per-op weight casts (autocast's cost at these small sizes); outputs move by about a millimetre.
+            prefix: ``embed_prefix``'s ``(tokens (B, Np, D), pad (B, Np))`` of these observations, when the caller
+                already has them (a replan's proposal and its extra samples share one encoding); ``obs`` is then
+                not re-encoded.
 
         Returns:
             ``actions`` ``(B, H, A)`` in the env's normalized action space (not clipped to ``[-1, 1]``; clip in
@@ -347,7 +363,8 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
             Call ``.eval()`` first if ``dropout > 0``.
         """
         cfg = self.config
-        B, inputs = check_observation(obs, self.embodiment, cfg.image_size, self.device)
+        tokens, pad = self.encode_observation(obs) if prefix is None else prefix
+        B = tokens.shape[0]
         n = int(num_samples)
         if n < 1:
             raise ValueError(f"sample: num_samples must be >= 1, got {num_samples}")
@@ -367,19 +384,19 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
             K = max(1, round(K * start_time))
         expert = self._expert_in(precision)
         dtype = next(expert.parameters()).dtype
-        prefix, pad = self.embed_prefix(inputs)
-        prefix = prefix.to(dtype)
+        prefix = tokens.to(dtype)
         mask = self._attention_mask(pad)
         Np = prefix.shape[1]
         if use_cache:
             cache = expert.prefill(prefix, mask[:, :Np, :Np])
+            bias = attention_bias(mask[:, Np:], dtype)  # once, not at every layer of every step
             if n > 1:  # the prefix is encoded once per observation; its keys/values serve all n samples
                 cache = [(k.repeat_interleave(n, 0), v.repeat_interleave(n, 0)) for k, v in cache]
-                mask = mask.repeat_interleave(n, 0)
+                mask, bias = mask.repeat_interleave(n, 0), bias.repeat_interleave(n, 0)
 
             def velocity(x, t):
                 e = self.embed_suffix(x, t)
-                return self._heads(expert.forward_suffix(e.to(dtype), cache, mask[:, Np:]).to(e.dtype))
+                return self._heads(expert.forward_suffix(e.to(dtype), cache, bias).to(e.dtype))
         else:
             prefix, mask = prefix.repeat_interleave(n, 0), mask.repeat_interleave(n, 0)
 

@@ -14,7 +14,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-__all__ = ["KVCache", "SelfAttention", "TransformerBlock", "ExpertTransformer"]
+__all__ = ["KVCache", "attention_bias", "SelfAttention", "TransformerBlock", "ExpertTransformer"]
 
 KVCache = list[tuple[torch.Tensor, torch.Tensor]]  # per layer: keys, values, each (B, heads, N_prefix, head_dim)
 
@@ -29,6 +29,16 @@ def _no_empty_rows(mask: torch.Tensor) -> torch.Tensor:
     diag = torch.zeros(nq, nk, dtype=torch.bool, device=mask.device)
     diag[torch.arange(nq), torch.arange(nk - nq, nk)] = True  # query i is key (nk - nq + i): suffix-aligned
     return mask | (empty & diag)
+
+
+def attention_bias(mask: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """Boolean ``(B, Nq, Nk)`` mask -> additive ``(B, 1, Nq, Nk)`` bias (0 / -inf) in ``dtype``.
+
+    Same attention as the boolean mask (bit for bit in fp32); made once per sampling call instead of converted by
+    ``scaled_dot_product_attention`` at every layer of every Euler step, which costs a quarter of its time at
+    these sizes."""
+    mask = _no_empty_rows(mask)
+    return torch.zeros(mask.shape, dtype=dtype, device=mask.device).masked_fill_(~mask, float("-inf"))[:, None]
 
 
 class SelfAttention(nn.Module):
@@ -49,9 +59,11 @@ class SelfAttention(nn.Module):
         return q, k, v
 
     def attend(self, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """Queries ``(B, h, Nq, d)`` over keys/values ``(B, h, Nk, d)`` with ``mask`` ``(B, Nq, Nk)`` bool."""
+        """Queries ``(B, h, Nq, d)`` over keys/values ``(B, h, Nk, d)`` with ``mask`` ``(B, Nq, Nk)`` bool, or an
+        additive bias ``(B, 1, Nq, Nk)`` from :func:`attention_bias`."""
         p = self.dropout if self.training else 0.0
-        y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask[:, None], dropout_p=p)
+        bias = mask[:, None] if mask.dtype == torch.bool else mask
+        y = F.scaled_dot_product_attention(q, k, v, attn_mask=bias, dropout_p=p)
         B, _, Nq, _ = y.shape
         return self.out(y.transpose(1, 2).reshape(B, Nq, -1))
 
@@ -104,8 +116,13 @@ class ExpertTransformer(nn.Module):
         self.norm = nn.LayerNorm(d_model)
 
     @staticmethod
-    def _check(x: torch.Tensor, mask: torch.Tensor, n_keys: int) -> None:
+    def _check(x: torch.Tensor, mask: torch.Tensor, n_keys: int, allow_bias: bool = False) -> None:
         B, N = x.shape[:2]
+        if allow_bias and mask.dtype.is_floating_point:
+            if mask.shape != (B, 1, N, n_keys):
+                raise ValueError(f"ExpertTransformer: attention bias must be ({B}, 1, {N}, {n_keys}), got "
+                                 f"{tuple(mask.shape)}")
+            return
         if mask.dtype != torch.bool or mask.shape != (B, N, n_keys):
             raise ValueError(f"ExpertTransformer: mask must be bool ({B}, {N}, {n_keys}), got "
                              f"{tuple(mask.shape)} {mask.dtype}")
@@ -147,7 +164,8 @@ class ExpertTransformer(nn.Module):
         Args:
             suffix: ``(B, Ns, D)`` suffix tokens.
             cache: from :meth:`prefill` (same batch).
-            mask: ``(B, Ns, Np + Ns)`` bool, the suffix rows of the full mask.
+            mask: ``(B, Ns, Np + Ns)`` bool, the suffix rows of the full mask, or their
+                :func:`attention_bias` ``(B, 1, Ns, Np + Ns)`` (made once for all Euler steps).
 
         Returns:
             ``(B, Ns, D)`` normalized suffix outputs, equal (to float tolerance) to the suffix rows of
@@ -155,8 +173,9 @@ class ExpertTransformer(nn.Module):
         """
         if len(cache) != len(self.blocks):
             raise ValueError(f"ExpertTransformer: cache has {len(cache)} layers, model has {len(self.blocks)}")
-        self._check(suffix, mask, cache[0][0].shape[2] + suffix.shape[1])
-        mask = _no_empty_rows(mask)
+        self._check(suffix, mask, cache[0][0].shape[2] + suffix.shape[1], allow_bias=True)
+        if mask.dtype == torch.bool:
+            mask = _no_empty_rows(mask)
         x = suffix
         for block, past in zip(self.blocks, cache):
             x, _ = block(x, mask, past)
