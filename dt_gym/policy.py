@@ -38,6 +38,7 @@ import torch
 from dt_gym.bundle import CheckpointBundle, read_bundle, resolve_bundle
 from dt_gym.instructions import INSTRUCTION_KEY, decode_instruction
 from dt_gym.models.encoders import resize_images
+from dt_gym.models.precision import resolve_precision
 from dt_gym.refine import RefinerConfig, TrajectoryRefiner
 from dt_gym.refine.context import RefinementContext, batch_observation
 from dt_gym.refine.presets import SCORERS, preset, scorer_config
@@ -277,7 +278,8 @@ class DreamTrajectoryPolicy:
 
     def _sampler(self, batch: dict, generator: torch.Generator, prefix=None) -> _PolicySampler:
         steps = self.refiner_config.sample_steps or self.num_inference_steps
-        return _PolicySampler(self.model, batch, generator, steps, self.refiner_config.sample_precision, prefix)
+        precision = resolve_precision(self.refiner_config.sample_precision, self.device)
+        return _PolicySampler(self.model, batch, generator, steps, precision, prefix)
 
     def bind_sampler(self, obs: dict, instruction=None) -> _PolicySampler:
         """This policy as a :class:`~dt_gym.refine.sampler.ChunkSampler` for observation(s) ``obs``: more samples

@@ -241,6 +241,20 @@ def test_bf16_extra_samples_are_the_policys_candidates_in_bf16(env):
         RefinerConfig(sample_precision="fp16")
 
 
+@pytest.mark.parametrize("native", [True, False])
+def test_auto_sample_precision_is_bf16_only_where_bf16_is_native(env, monkeypatch, native):
+    import dt_gym.models.precision as precision
+
+    monkeypatch.setattr(precision, "native_bf16", lambda device="cpu": native)
+    obs, _ = env.reset(seed=4)
+    policy = DreamTrajectoryPolicy(tiny_policy_model(), AnalyticalFKModel(embodiment=ARX_LIFT),
+                                   RefinerConfig(sample_precision="auto"), instruction="open the drawer")
+    assert policy.bind_sampler(obs).precision == ("bf16" if native else "fp32")
+    assert precision.resolve_precision("fp32") == "fp32" and precision.resolve_precision("bf16") == "bf16"
+    with pytest.raises(ValueError, match="precision"):
+        precision.resolve_precision("fp16")
+
+
 def test_a_refined_replan_encodes_its_observation_once(env, monkeypatch):
     obs, _ = env.reset(seed=4)
     model = tiny_policy_model()

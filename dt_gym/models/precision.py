@@ -15,7 +15,7 @@ import contextlib
 import torch
 from torch import nn
 
-__all__ = ["PRECISIONS", "autocast", "FP32GroupNorm", "check_precision"]
+__all__ = ["PRECISIONS", "autocast", "FP32GroupNorm", "check_precision", "native_bf16", "resolve_precision"]
 
 PRECISIONS = ("fp32", "bf16")
 
@@ -24,6 +24,29 @@ def check_precision(precision: str, what: str = "precision") -> str:
     if precision not in PRECISIONS:
         raise ValueError(f"{what} must be one of {PRECISIONS}, got {precision!r}")
     return precision
+
+
+def native_bf16(device: torch.device | str = "cpu") -> bool:
+    """Whether ``device`` computes bf16 matmuls natively: a CUDA GPU with bf16 support, or a CPU with AMX-BF16 or
+    AVX-512 BF16 (Linux ``/proc/cpuinfo`` flags). Elsewhere bf16 is emulated and slower than fp32."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported(including_emulation=False))
+    if device.type != "cpu":
+        return False
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((line.split(":", 1)[1].split() for line in f if line.startswith("flags")), [])
+    except OSError:
+        return False
+    return "amx_bf16" in flags or "avx512_bf16" in flags
+
+
+def resolve_precision(precision: str, device: torch.device | str = "cpu") -> str:
+    """``"fp32"`` / ``"bf16"`` unchanged; ``"auto"``: ``"bf16"`` where :func:`native_bf16`, else ``"fp32"``."""
+    if precision == "auto":
+        return "bf16" if native_bf16(device) else "fp32"
+    return check_precision(precision)
 
 
 @contextlib.contextmanager

@@ -45,7 +45,8 @@ class RefinerConfig:
     sigma_from_samples: int = 0  # > 1: sigma times the per-step, per-channel std of this many policy samples
     renoise_time: float = 0.5  # flow time the proposal is re-noised to for source=renoise (1: a fresh sample)
     sample_steps: int = 0  # Euler steps of the extra policy samples (0: the policy's own K)
-    sample_precision: str = "fp32"  # the extra samples' action expert: fp32 | bf16 (a bf16 weight copy; faster)
+    sample_precision: str = "fp32"  # the extra samples' action expert: fp32 | bf16 (a bf16 weight copy) | auto
+    # (bf16 where the device has native bf16 matmuls: AMX / AVX-512 BF16 CPUs, bf16 GPUs; fp32 elsewhere)
     cem_iterations: int = 3  # rounds of source=cem (each one world-model call)
     cem_elites: int = 5  # candidates each cem round refits its mean and std to
     trust_region: float = 0.2  # cem candidates stay within this of the proposal per channel (normalized units)
@@ -66,7 +67,7 @@ class RefinerConfig:
     def __post_init__(self):
         self.perturb_dims = tuple(int(d) for d in self.perturb_dims)
         for name, allowed in (("selection", SELECTIONS), ("source", SOURCES), ("rule", RULES),
-                              ("nonfinite", NONFINITE), ("sample_precision", ("fp32", "bf16"))):
+                              ("nonfinite", NONFINITE), ("sample_precision", ("fp32", "bf16", "auto"))):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"RefinerConfig.{name} must be one of {allowed}, got {getattr(self, name)!r}")
         for name in ("num_candidates", "cem_iterations", "cem_elites"):
