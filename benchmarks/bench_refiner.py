@@ -6,7 +6,8 @@ samples, at the policy's K = 10 Euler steps and at ``--sample-steps`` fewer; ``r
 times ``TrajectoryRefiner.refine`` (drawing the candidates, one ``encode``, the batched ``rollout`` of all N,
 scoring) for one env and for ``--batch-envs`` envs in one call, and divides by one policy call
 (``TrajectoryGuidedPolicyModel.sample``, K = 10, cached prefix). The "replan" column is what a refined replan costs
-in all (policy call + refinement) over an unrefined one. Medians of ``--repeats`` runs after warm-up, one torch
+in all (policy call + refinement) over an unrefined one. Medians of ``--repeats`` runs after warm-up (each
+refinement timed right after a policy call, the ratio taken per pair), one torch
 thread by default.
 
 Example::
@@ -18,7 +19,10 @@ Example::
 from __future__ import annotations
 
 import argparse
+import statistics
+import time
 
+import numpy as np
 import torch
 from bench_world_model import machine_description, time_call  # sibling script
 
@@ -45,6 +49,25 @@ def _observation(size: int) -> tuple[dict, str]:
     obs, info = env.reset(seed=0)
     env.close()
     return {k: torch.as_tensor(v)[None] for k, v in obs.items()}, info["instruction"]
+
+
+def paired_ratio(fn, reference, repeats: int, warmup: int) -> tuple[float, float, float, float]:
+    """Time ``fn`` and ``reference`` alternately, ``repeats`` pairs after ``warmup``: median ms of ``fn`` and the
+    median and interquartile range of the per-pair ratios ``fn / reference``. Each ratio compares two calls made
+    moments apart, so load that drifts on a shared machine moves both sides of it."""
+    for _ in range(warmup):
+        fn(), reference()
+    ms, ratios = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        reference()
+        t1 = time.perf_counter()
+        fn()
+        t2 = time.perf_counter()
+        ms.append(1e3 * (t2 - t1))
+        ratios.append((t2 - t1) / (t1 - t0))
+    q1, q3 = np.percentile(ratios, [25, 75])
+    return statistics.median(ms), statistics.median(ratios), float(q1), float(q3)
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -84,7 +107,10 @@ def main(argv: list[str] | None = None) -> dict:
         gen = torch.Generator().manual_seed(0)
         actions, plan = policy.model.sample(pobs, generator=gen)
         actions = actions.clamp(-1, 1)
-        policy_ms = time_call(lambda: policy.model.sample(pobs, generator=gen), args.repeats, args.warmup, cpu)
+        def call():
+            return policy.model.sample(pobs, generator=gen)
+
+        policy_ms = time_call(call, args.repeats, args.warmup, cpu)
         bact, bplan = actions.expand(B, -1, -1).contiguous(), plan.expand(B, -1, -1).contiguous()
         bobs = {k: v.expand(B, *v.shape[1:]).contiguous() for k, v in obs.items()}
         for label, fields in SOURCES:
@@ -98,18 +124,20 @@ def main(argv: list[str] | None = None) -> dict:
                 ref = TrajectoryRefiner(wm, cfg)
                 policy.refiner_config = cfg  # the sampler reads sample_steps from it
                 s1, sB = policy.bind_sampler(obs_np, instruction), policy.bind_sampler(batch_np, instruction)
-                one = time_call(lambda r=ref, s=s1: r.refine(obs, actions, plan, sampler=s), args.repeats,
-                                args.warmup, cpu)
+                one, ratio, q1, q3 = paired_ratio(lambda r=ref, s=s1: r.refine(obs, actions, plan, sampler=s),
+                                                  call, args.repeats, args.warmup)
                 many = time_call(lambda r=ref, s=sB: r.refine(bobs, bact, bplan, sampler=s), args.repeats,
                                  args.warmup, cpu)
-                rows[(label, n)] = (one, many)
-    lines = [f"one policy call (sample, K=10, 1 env): {policy_ms:.2f} ms\n",
-             f"| source | N | refine ms, 1 env | / policy call | replan / unrefined replan | {B} envs in one call, "
-             f"ms | per env |", "|---|---|---|---|---|---|---|"]
-    for (label, n), (one, many) in rows.items():
-        lines.append(f"| {label} | {n} | {one:.1f} | {one / policy_ms:.2f}x | {(policy_ms + one) / policy_ms:.2f}x "
+                rows[(label, n)] = (one, ratio, q1, q3, many)
+    lines = [f"one policy call (sample, K=10, 1 env): {policy_ms:.2f} ms (median; the ratios pair each refinement "
+             f"with a policy call made just before it)\n",
+             f"| source | N | refine ms, 1 env | / policy call (IQR) | replan / unrefined replan | {B} envs in one "
+             f"call, ms | per env |", "|---|---|---|---|---|---|---|"]
+    for (label, n), (one, ratio, q1, q3, many) in rows.items():
+        lines.append(f"| {label} | {n} | {one:.1f} | {ratio:.2f}x ({q1:.2f}-{q3:.2f}) | {1 + ratio:.2f}x "
                      f"| {many:.1f} | {many / B:.1f} |")
-        out[f"{label} N={n}"] = {"one_env_ms": one, "batched_ms": many, "per_policy_call": one / policy_ms}
+        out[f"{label} N={n}"] = {"one_env_ms": one, "batched_ms": many, "per_policy_call": ratio,
+                                 "per_policy_call_iqr": [q1, q3]}
     print("\n".join(lines))
     return {"policy_ms": policy_ms, "rows": out, "markdown": "\n".join(lines)}
 

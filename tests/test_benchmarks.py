@@ -6,6 +6,8 @@ import importlib
 import sys
 from pathlib import Path
 
+import pytest
+
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
@@ -21,3 +23,32 @@ def test_bench_refiner_reports_each_source_and_n(capsys, monkeypatch):
     assert {k.rsplit(" N=", 1)[1] for k in res["rows"]} == {"4", "8"}
     assert res["policy_ms"] > 0 and all(r["one_env_ms"] > 0 and r["batched_ms"] > 0 for r in res["rows"].values())
     assert "| policy K=2 | 8 |" in out and "2 envs in one call" in out
+    for r in res["rows"].values():  # the paired ratio sits inside its own interquartile range
+        assert r["per_policy_call_iqr"][0] <= r["per_policy_call"] <= r["per_policy_call_iqr"][1]
+
+
+def test_paired_ratio_divides_each_call_by_the_reference_made_just_before(monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCH))
+    sys.modules.pop("bench_refiner", None)
+    bench = importlib.import_module("bench_refiner")
+    clock = {"t": 0.0, "load": iter([1.0, 1.0, 3.0, 3.0, 2.0])}  # the machine slows down and recovers
+
+    class FakeTime:  # a deterministic clock: each call "takes" its cost times the load of its pair
+        @staticmethod
+        def perf_counter():
+            return clock["t"]
+
+    def work(cost):
+        def call():
+            clock["t"] += cost * clock["factor"]
+        return call
+
+    def reference():
+        clock["factor"] = next(clock["load"], 1.0)
+        work(0.002)()
+
+    monkeypatch.setattr(bench, "time", FakeTime)
+    ms, ratio, q1, q3 = bench.paired_ratio(work(0.006), reference, repeats=5, warmup=0)
+    # every pair says 3x although the absolute times tripled under load; the median time sees the load
+    assert ratio == pytest.approx(3.0) and q1 == pytest.approx(3.0) and q3 == pytest.approx(3.0)
+    assert ms == pytest.approx(12.0)
