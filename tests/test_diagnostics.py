@@ -234,8 +234,10 @@ def test_the_default_refiner_is_the_configuration_chosen_on_validation_seeds():
     from dt_gym.refine import RefinerConfig
     from dt_gym.wrappers import ChunkedActionWrapper, DTRefineWrapper
 
-    # docs/results.md "Making refinement help": policy8_consensus won the OpenDrawer validation sweep
-    assert RefinerConfig() == refiner_for("policy8_consensus") and RefinerConfig().needs_sampler
+    # docs/results.md "Making refinement help": policy8_consensus won the OpenDrawer validation sweep, with its
+    # extra samples in bf16 where bf16 is native ("auto": as good on validation, cheaper)
+    assert RefinerConfig() == refiner_for("policy8_consensus_bf16").replace(sample_precision="auto")
+    assert RefinerConfig().needs_sampler and refiner_for("policy8_consensus").sample_precision == "fp32"
     assert not RefinerConfig().needs_plan and RefinerConfig.paper().needs_plan
     free = RefinerConfig.without_sampler()
     assert (free.source, free.num_candidates, free.w_consensus, free.lam) == ("perturb", 30, 1.0, 0.0)

@@ -83,7 +83,8 @@ def refiner_for(name: str, seed: int = 0):
         return RefinerConfig(selection="original", seed=seed)
     if changes == "default":
         return RefinerConfig(seed=seed)
-    return RefinerConfig.paper(seed=seed, **changes)
+    # a name without "_bf16" was measured with fp32 extra samples: pin it, whatever the library default becomes
+    return RefinerConfig.paper(seed=seed, **{"sample_precision": "fp32", **changes})
 
 
 def _run_cell(bundle, task: str, name: str, episodes: int, seed: int, num_envs: int) -> dict:

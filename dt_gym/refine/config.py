@@ -17,7 +17,9 @@ A refinement is search -> predict -> score -> accept:
 lambda 0.5, eta 1e-3). The dataclass defaults are dt_gym's default, chosen on validation seeds 300000+ of the ARX
 LIFT OpenDrawer task (docs/results.md, "Making refinement help"): the proposal plus 7 fresh samples of the policy
 (``source="policy"``, N = 8), scored by world-model consensus alone (the candidate whose predicted trajectory is
-closest to the others'), argmax. It needs a sampler (the policy itself); :meth:`RefinerConfig.without_sampler`
+closest to the others'), argmax, the extra samples' action expert in bf16 where the device computes bf16
+natively (``sample_precision="auto"``: as good on validation, about half the cost on an AMX CPU). It needs a
+sampler (the policy itself); :meth:`RefinerConfig.without_sampler`
 is the same scoring over the paper's perturbations, for upstream policies that cannot be sampled again.
 """
 
@@ -45,7 +47,7 @@ class RefinerConfig:
     sigma_from_samples: int = 0  # > 1: sigma times the per-step, per-channel std of this many policy samples
     renoise_time: float = 0.5  # flow time the proposal is re-noised to for source=renoise (1: a fresh sample)
     sample_steps: int = 0  # Euler steps of the extra policy samples (0: the policy's own K)
-    sample_precision: str = "fp32"  # the extra samples' action expert: fp32 | bf16 (a bf16 weight copy) | auto
+    sample_precision: str = "auto"  # the extra samples' action expert: fp32 | bf16 (a bf16 weight copy) | auto
     # (bf16 where the device has native bf16 matmuls: AMX / AVX-512 BF16 CPUs, bf16 GPUs; fp32 elsewhere)
     cem_iterations: int = 3  # rounds of source=cem (each one world-model call)
     cem_elites: int = 5  # candidates each cem round refits its mean and std to
