@@ -11,6 +11,7 @@ losses stay fp32 (autocast casts per op), so checkpoints are the same either way
 from __future__ import annotations
 
 import contextlib
+import functools
 
 import torch
 from torch import nn
@@ -29,7 +30,12 @@ def check_precision(precision: str, what: str = "precision") -> str:
 def native_bf16(device: torch.device | str = "cpu") -> bool:
     """Whether ``device`` computes bf16 matmuls natively: a CUDA GPU with bf16 support, or a CPU with AMX-BF16 or
     AVX-512 BF16 (Linux ``/proc/cpuinfo`` flags). Elsewhere bf16 is emulated and slower than fp32."""
-    device = torch.device(device)
+    return _native_bf16(str(torch.device(device)))
+
+
+@functools.lru_cache(maxsize=None)  # asked at every replan; the hardware does not change
+def _native_bf16(device_name: str) -> bool:
+    device = torch.device(device_name)
     if device.type == "cuda":
         return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported(including_emulation=False))
     if device.type != "cpu":
