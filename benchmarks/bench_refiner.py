@@ -129,6 +129,13 @@ def main(argv: list[str] | None = None) -> dict:
                 many = time_call(lambda r=ref, s=sB: r.refine(bobs, bact, bplan, sampler=s), args.repeats,
                                  args.warmup, cpu)
                 rows[(label, n)] = (one, ratio, q1, q3, many)
+        # what bf16 extra samples change: the same noise through the fp32 expert and its bf16 copy
+        a32, t32 = policy.model.sample(pobs, generator=torch.Generator().manual_seed(1), num_samples=16)
+        a16, t16 = policy.model.sample(pobs, generator=torch.Generator().manual_seed(1), num_samples=16,
+                                       precision="bf16")
+        plan_mm = 1e3 * (t32[..., :3] - t16[..., :3]).norm(dim=-1)
+        bf16_change = {"plan_xyz_max_mm": float(plan_mm.max()), "plan_xyz_mean_mm": float(plan_mm.mean()),
+                       "action_max_abs": float((a32 - a16).abs().max())}
     lines = [f"one policy call (sample, K=10, 1 env): {policy_ms:.2f} ms (median; the ratios pair each refinement "
              f"with a policy call made just before it)\n",
              f"| source | N | refine ms, 1 env | / policy call (IQR) | replan / unrefined replan | {B} envs in one "
@@ -138,8 +145,11 @@ def main(argv: list[str] | None = None) -> dict:
                      f"| {many:.1f} | {many / B:.1f} |")
         out[f"{label} N={n}"] = {"one_env_ms": one, "batched_ms": many, "per_policy_call": ratio,
                                  "per_policy_call_iqr": [q1, q3]}
+    lines.append(f"\nbf16 vs fp32 extra samples on the same noise (16 samples, K=10): planned xyz max "
+                 f"{bf16_change['plan_xyz_max_mm']:.2f} mm, mean {bf16_change['plan_xyz_mean_mm']:.2f} mm; action max "
+                 f"|diff| {bf16_change['action_max_abs']:.4f} (normalized units)")
     print("\n".join(lines))
-    return {"policy_ms": policy_ms, "rows": out, "markdown": "\n".join(lines)}
+    return {"policy_ms": policy_ms, "rows": out, "bf16_change": bf16_change, "markdown": "\n".join(lines)}
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ def test_bench_refiner_reports_each_source_and_n(capsys, monkeypatch):
     assert {k.rsplit(" N=", 1)[1] for k in res["rows"]} == {"4", "8"}
     assert res["policy_ms"] > 0 and all(r["one_env_ms"] > 0 and r["batched_ms"] > 0 for r in res["rows"].values())
     assert "| policy K=2 | 8 |" in out and "2 envs in one call" in out
+    assert 0 < res["bf16_change"]["plan_xyz_mean_mm"] <= res["bf16_change"]["plan_xyz_max_mm"]
     for r in res["rows"].values():  # the paired ratio sits inside its own interquartile range
         assert r["per_policy_call_iqr"][0] <= r["per_policy_call"] <= r["per_policy_call_iqr"][1]
 
