@@ -23,7 +23,6 @@ Architecture (pi0-style, trained from scratch; see :mod:`dt_gym.models.policy_co
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Mapping
 
 import torch
@@ -37,7 +36,7 @@ from dt_gym.models.encoders import MLP, ImageEncoder
 from dt_gym.models.flow_matching import euler_integrate, interpolate, sample_time_beta, time_embedding
 from dt_gym.models.policy_config import PolicyModelConfig
 from dt_gym.models.policy_inputs import align_trajectory_quaternions, check_labels, check_observation
-from dt_gym.models.precision import check_precision
+from dt_gym.models.precision import bf16_inference_copy, check_precision
 from dt_gym.models.text import LearnedTextEncoder, TextEncoder
 from dt_gym.models.transformer import ExpertTransformer, attention_bias
 from dt_gym.normalize import Normalizer
@@ -315,12 +314,7 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
         key = tuple((p.data_ptr(), p._version) for p in params)
         cached = self.__dict__.get("_bf16_expert")
         if cached is None or cached[0] != key:
-            twin = copy.deepcopy(self.expert).to(torch.bfloat16).requires_grad_(False).eval()
-            for module in twin.modules():
-                # the tanh GELU the expert was trained with runs ~4x slower than the erf one on this CPU build; they
-                # differ by < 5e-4, under bf16's own rounding (~4e-3 relative), so the bf16 copy uses erf
-                if isinstance(module, nn.GELU):
-                    module.approximate = "none"
+            twin = bf16_inference_copy(self.expert)
             object.__setattr__(self, "_bf16_expert", (key, twin))  # bypasses nn.Module's submodule registration
         return self.__dict__["_bf16_expert"][1]
 

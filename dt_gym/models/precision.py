@@ -11,12 +11,14 @@ losses stay fp32 (autocast casts per op), so checkpoints are the same either way
 from __future__ import annotations
 
 import contextlib
+import copy
 import functools
 
 import torch
 from torch import nn
 
-__all__ = ["PRECISIONS", "autocast", "FP32GroupNorm", "check_precision", "native_bf16", "resolve_precision"]
+__all__ = ["PRECISIONS", "autocast", "FP32GroupNorm", "check_precision", "native_bf16", "resolve_precision",
+           "bf16_inference_copy"]
 
 PRECISIONS = ("fp32", "bf16")
 
@@ -53,6 +55,18 @@ def resolve_precision(precision: str, device: torch.device | str = "cpu") -> str
     if precision == "auto":
         return "bf16" if native_bf16(device) else "fp32"
     return check_precision(precision)
+
+
+def bf16_inference_copy(module: nn.Module) -> nn.Module:
+    """A frozen bf16 copy of ``module`` for inference (real bf16 matmuls, no per-op casts as under autocast).
+
+    Its tanh-approximate GELUs become exact (erf) ones: PyTorch's CPU tanh GELU runs ~4x slower than erf here, and
+    the two differ by < 5e-4, under bf16's own rounding (~4e-3 relative)."""
+    twin = copy.deepcopy(module).to(torch.bfloat16).requires_grad_(False).eval()
+    for m in twin.modules():
+        if isinstance(m, nn.GELU):
+            m.approximate = "none"
+    return twin
 
 
 @contextlib.contextmanager
