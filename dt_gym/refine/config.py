@@ -18,7 +18,7 @@ lambda 0.5, eta 1e-3). The dataclass defaults are dt_gym's default, chosen on va
 LIFT OpenDrawer task (docs/results.md, "Making refinement help"): the proposal plus 7 fresh samples of the policy
 (``source="policy"``, N = 8), scored by world-model consensus alone (the candidate whose predicted trajectory is
 closest to the others'), argmax, the extra samples' action expert in bf16 where the device computes bf16
-natively (``sample_precision="auto"``: as good on validation, about half the cost on an AMX CPU). It needs a
+natively (``sample_precision="auto"``: as good on validation, never slower, faster over batched envs). It needs a
 sampler (the policy itself); :meth:`RefinerConfig.without_sampler`
 is the same scoring over the paper's perturbations, for upstream policies that cannot be sampled again.
 """
