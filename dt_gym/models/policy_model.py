@@ -386,7 +386,7 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
             bias = attention_bias(mask[:, Np:], dtype)  # once, not at every layer of every step
             if n > 1:  # the prefix is encoded once per observation; its keys/values serve all n samples
                 cache = [(k.repeat_interleave(n, 0), v.repeat_interleave(n, 0)) for k, v in cache]
-                mask, bias = mask.repeat_interleave(n, 0), bias.repeat_interleave(n, 0)
+                bias = bias.repeat_interleave(n, 0)
 
             def velocity(x, t):
                 e = self.embed_suffix(x, t)
