@@ -2,7 +2,9 @@
 
 For the trajectory-guided policy and the kinematic-prior GRU world model (the shipped checkpoints' configs, their
 64x64 cameras) it times one optimizer step (``compute_loss`` + backward + fused AdamW) on a batch of synthetic
-windows, and inference: the policy's ``sample`` (K = 10 Euler steps over the cached prefix, one observation) and
+windows. The policy is timed three ways: ``before`` (fp32 with the tanh GELU, the training default when the
+policies issue was filed), ``fp32`` (exact GELU) and ``bf16`` (exact GELU, autocast, explicit attention: today's
+default), so the table shows both the whole gain and bf16's share of it. Then inference: the policy's ``sample`` (K = 10 Euler steps over the cached prefix, one observation) and
 the world model's encode + rollout of N = 30 candidates. Every setting is timed in the same run, interleaved, so
 machine noise hits all of them alike; it prints medians with interquartile ranges and the fp32 / bf16 ratios, and
 how far bf16 inference moves the outputs (actions, planned and predicted trajectories) from fp32.
@@ -42,7 +44,18 @@ def _windows(emb, n: int, size: tuple[int, int], seed: int = 0) -> dict:
     return {"head_rgb": torch.randint(0, 256, (n, *size, 3), generator=g, dtype=torch.uint8),
             "wrist_rgb": torch.randint(0, 256, (n, *size, 3), generator=g, dtype=torch.uint8),
             "state": state, "actions": torch.rand(n, 16, emb.action_dim, generator=g) * 2 - 1,
-            "trajectory": traj, "instruction": ["open the drawer"] * n}
+            "trajectory": traj, "instruction": ["open the drawer"] * n,
+            # the value head's target: steps to the first success, -1 for an episode that never succeeds
+            "steps_to_success": torch.randint(-1, 200, (n,), generator=g)}
+
+
+def _exact_gelu(model):
+    """The shipped policy (trained with the tanh GELU) switched to the exact GELU new policies train with."""
+    for m in model.modules():
+        if isinstance(m, torch.nn.GELU):
+            m.approximate = "none"
+    model.config.gelu = "none"
+    return model
 
 
 def _train_step(model, precision: str):
@@ -86,10 +99,14 @@ def measure(threads: int, repeats: int, warmup: int, batch: int) -> dict:
                        ("world_model", lambda: load_world_model(bundle / "world_model"))):
         probe = load()
         data = _windows(probe.embodiment, batch, probe.config.image_size)
-        for precision in ("fp32", "bf16"):
+        variants = (("before", "fp32"), ("fp32", "fp32"), ("bf16", "bf16")) if name == "policy" else \
+            (("fp32", "fp32"), ("bf16", "bf16"))
+        for label, precision in variants:
             model = load().train()
+            if name == "policy" and label != "before":
+                _exact_gelu(model)
             step = _train_step(model, precision)
-            fns[f"train {name} {precision}"] = lambda s=step, d=data: s(d)
+            fns[f"train {name} {label}"] = lambda s=step, d=data: s(d)
     rows.update(_interleaved(fns, repeats, warmup))
     # ---------------------------------------------------------------- inference
     policy = TrajectoryGuidedPolicyModel.from_pretrained(bundle / "policy_traj").eval()
@@ -131,14 +148,19 @@ def _wm_only(wm, obs, cand, precision):
         wm.rollout(wm.encode(obs), cand)
 
 
+def _cell(row: dict | None) -> str:
+    return "-" if row is None else f"{row['median_ms']:.1f} ({row['iqr_ms'][0]:.0f}-{row['iqr_ms'][1]:.0f})"
+
+
 def markdown(results: list[dict]) -> str:
-    lines = ["| threads | what | fp32 ms (IQR) | bf16 ms (IQR) | fp32 / bf16 |", "|---|---|---|---|---|"]
+    lines = ["| threads | what | before: fp32, tanh GELU ms (IQR) | fp32 ms (IQR) | bf16 ms (IQR) | before / bf16 "
+             "| fp32 / bf16 |", "|---|---|---|---|---|---|---|"]
     for r in results:
         names = sorted({k.rsplit(" ", 1)[0] for k in r["rows"]})
         for n in names:
-            a, b = r["rows"][f"{n} fp32"], r["rows"][f"{n} bf16"]
-            lines.append(f"| {r['threads']} | {n} | {a['median_ms']:.1f} ({a['iqr_ms'][0]:.0f}-{a['iqr_ms'][1]:.0f}) "
-                         f"| {b['median_ms']:.1f} ({b['iqr_ms'][0]:.0f}-{b['iqr_ms'][1]:.0f}) "
+            before, a, b = (r["rows"].get(f"{n} {v}") for v in ("before", "fp32", "bf16"))
+            gain = "-" if before is None else f"{before['median_ms'] / b['median_ms']:.2f}x"
+            lines.append(f"| {r['threads']} | {n} | {_cell(before)} | {_cell(a)} | {_cell(b)} | {gain} "
                          f"| {a['median_ms'] / b['median_ms']:.2f}x |")
     d = results[-1]["bf16_drift"]
     lines.append("")

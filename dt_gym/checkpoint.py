@@ -167,6 +167,12 @@ class PretrainedModel:
         return {}
 
     @staticmethod
+    def _migrate_config(config: dict) -> dict:
+        """Fill in config fields that older checkpoints lack with the values they were trained with (identity
+        unless a subclass knows some; a new field's dataclass default is for new models)."""
+        return config
+
+    @staticmethod
     def _migrate_state_dict(state_dict: dict, meta: dict) -> dict:
         """Rename tensors saved by older layouts of the model (identity unless a subclass knows some)."""
         return state_dict
@@ -187,7 +193,7 @@ class PretrainedModel:
         """``(meta, config, embodiment)`` of a checkpoint, the embodiment checked against its stored layout."""
         meta = read_checkpoint_config(directory, cls.checkpoint_kind)
         try:
-            config = cls.config_class.from_dict(meta["config"])
+            config = cls.config_class.from_dict(cls._migrate_config(dict(meta["config"])))
         except (TypeError, ValueError, KeyError) as e:
             raise CheckpointError(f"checkpoint {directory}/config.json has an invalid config: {e}") from None
         emb = get_embodiment(embodiment) if isinstance(embodiment, str) else embodiment

@@ -119,3 +119,31 @@ def test_prefix_kv_cache_matches_full_pass():
     assert torch.equal(net.forward_suffix(x[:, n_prefix:], cache, bias), suffix)
     with pytest.raises(ValueError, match="attention bias must be"):
         net.forward_suffix(x[:, n_prefix:], cache, bias[:, :, :, 1:])
+
+
+def test_training_under_cpu_bf16_autocast_uses_explicit_attention_equal_to_sdpa(monkeypatch):
+    """The written-out attention (CPU bf16 training) computes what scaled_dot_product_attention does, with a
+    boolean mask or an additive bias, and is the path taken only there."""
+    from torch.nn import functional as F
+
+    from dt_gym.models import transformer
+    from dt_gym.models.transformer import SelfAttention, _explicit_attention, _no_empty_rows, attention_bias
+
+    g = torch.Generator().manual_seed(0)
+    q, k, v = (torch.randn(2, 2, 5, 8, generator=g) for _ in range(3))
+    mask = _no_empty_rows(torch.rand(2, 5, 5, generator=g) > 0.4)
+    ref = F.scaled_dot_product_attention(q, k, v, attn_mask=mask[:, None])
+    torch.testing.assert_close(_explicit_attention(q, k, v, mask[:, None], 0.0), ref, atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(_explicit_attention(q, k, v, attention_bias(mask, torch.float32), 0.0), ref,
+                               atol=1e-6, rtol=1e-5)
+    attn = SelfAttention(16, 2)
+    calls = []
+    real = transformer._explicit_attention
+    monkeypatch.setattr(transformer, "_explicit_attention", lambda *a: calls.append(1) or real(*a))
+    attn.attend(q, k, v, mask)
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        attn.attend(q, k, v, mask)  # inference under autocast: SDPA
+    assert not calls
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        y = attn.attend(q, k, v, mask)
+    assert calls and torch.isfinite(y).all()

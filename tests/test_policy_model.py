@@ -146,7 +146,7 @@ def test_sample_shapes_determinism_and_cache():
 
 def test_bf16_sampling_runs_a_bf16_copy_of_the_expert_that_follows_the_weights():
     batch = make_batch()
-    model = make_model(batch=batch).eval()
+    model = make_model(batch=batch, gelu="tanh").eval()  # like the shipped checkpoints
     a32, t32 = model.sample(batch, generator=gen(7), num_samples=3)
     a16, t16 = model.sample(batch, generator=gen(7), num_samples=3, precision="bf16")
     assert a16.dtype == torch.float32 and a16.shape == a32.shape and t16.shape == t32.shape
@@ -366,6 +366,27 @@ def test_save_load_round_trip(tmp_path):
     other = make_model(seed=5, batch=batch)
     other.load_weights(path)
     assert torch.equal(other.sample(batch, generator=gen(3))[0], a)
+
+
+def test_checkpoints_without_a_gelu_field_load_with_the_tanh_gelu_they_were_trained_with(tmp_path):
+    import json
+
+    batch = make_batch()
+    model = make_model(batch=batch, gelu="tanh")
+    path = model.save_pretrained(tmp_path / "old")
+    meta = json.loads((path / "config.json").read_text())
+    del meta["config"]["gelu"]  # as written before the field existed
+    (path / "config.json").write_text(json.dumps(meta))
+    old = TrajectoryGuidedPolicyModel.from_pretrained(path).eval()
+    assert old.config.gelu == "tanh"
+    assert {m.approximate for m in old.expert.modules() if isinstance(m, torch.nn.GELU)} == {"tanh"}
+    assert torch.equal(old.sample(batch, generator=gen(3))[0], model.sample(batch, generator=gen(3))[0])
+    new = make_model(batch=batch)
+    assert new.config.gelu == "none"
+    assert {m.approximate for m in new.expert.modules() if isinstance(m, torch.nn.GELU)} == {"none"}
+    assert TrajectoryGuidedPolicyModel.from_pretrained(new.save_pretrained(tmp_path / "new")).config.gelu == "none"
+    with pytest.raises(ValueError, match="gelu"):
+        tiny_config(gelu="relu")
 
 
 def test_loading_into_other_config_or_embodiment_raises(tmp_path):

@@ -125,6 +125,23 @@ def test_random_shift_moves_content_within_bounds():
     assert torch.equal(random_shift(img, 0), img)
 
 
+def test_random_shift_equals_replicate_pad_and_crop():
+    """The index-gather shift is the DrQ pad + crop, bit for bit, with the same random offsets."""
+    from torch.nn import functional as F
+
+    g = torch.Generator().manual_seed(3)
+    img = torch.randint(0, 256, (5, 12, 10, 3), generator=g, dtype=torch.uint8)
+    pad = 3
+    out = random_shift(img, pad, torch.Generator().manual_seed(11))
+    ref_gen = torch.Generator().manual_seed(11)
+    dx = torch.randint(0, 2 * pad + 1, (5,), generator=ref_gen)
+    dy = torch.randint(0, 2 * pad + 1, (5,), generator=ref_gen)
+    padded = F.pad(img.permute(0, 3, 1, 2).float(), (pad,) * 4, mode="replicate").permute(0, 2, 3, 1)
+    ref = torch.stack([padded[b, dy[b]:dy[b] + 12, dx[b]:dx[b] + 10] for b in range(5)]).to(torch.uint8)
+    assert torch.equal(out, ref)
+    assert not torch.equal(out, img)  # some image moved
+
+
 def test_tensor_dataset_of_wrong_kind_is_rejected_clearly(tmp_path):
     import pytest
 

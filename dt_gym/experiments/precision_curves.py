@@ -5,9 +5,11 @@ unchanged loss).
 
 Trains the trajectory-guided policy (Stage I demos) and the kinematic-prior GRU world model (Stage II trials)
 twice each, ``--precision fp32`` and ``bf16``, validating every ``--val-every`` steps on the same held-out
-windows (in fp32), and plots validation and training loss against steps with the wall time of each run. Runs
-that finished are reused, so the command is cheap to rerun; ``--threads 1`` lets both precisions train side by
-side on two cores.
+windows (in fp32), and plots validation and training loss against steps with the wall time of each run. The
+policy also trains a third time as ``before``: fp32 with the tanh GELU, the training default when the policies
+issue was filed, so one run measures the whole training-speed gain and shows the loss did not move. Runs that
+finished are reused, so the command is cheap to rerun; ``--threads 1`` lets two runs train side by side on two
+cores (compare wall times only between runs made under the same load).
 """
 
 from __future__ import annotations
@@ -24,7 +26,12 @@ def _history(run: Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines()] if path.is_file() else []
 
 
-def _train(kind: str, data: list[str], out: Path, precision: str, steps: int, val_every: int, threads: int | None):
+# label -> (precision, policy GELU); the world model has no GELU and trains fp32 and bf16 only
+VARIANTS = {"before": ("fp32", "tanh"), "fp32": ("fp32", "none"), "bf16": ("bf16", "none")}
+
+
+def _train(kind: str, data: list[str], out: Path, precision: str, steps: int, val_every: int, threads: int | None,
+           gelu: str = "none"):
     from dt_gym.training.loop import TrainConfig
 
     if (out / "train_summary.json").is_file():
@@ -34,7 +41,7 @@ def _train(kind: str, data: list[str], out: Path, precision: str, steps: int, va
     if kind == "policy":
         from dt_gym.training.train_policy import train_policy
 
-        train_policy(data, out, train_config=tc, overwrite=True)
+        train_policy(data, out, train_config=tc, overwrite=True, gelu=gelu)
     else:
         from dt_gym.training.train_world_model import train_world_model
 
@@ -50,8 +57,8 @@ def plot(runs: dict[str, dict[str, Path]], path: Path) -> dict:
     fig, axes = plt.subplots(1, len(runs), figsize=(5.5 * len(runs), 3.6), squeeze=False)
     summary = {}
     for ax, (kind, by_prec) in zip(axes[0], runs.items()):
-        for prec, style in (("fp32", "-"), ("bf16", "--")):
-            h = _history(by_prec[prec])
+        for prec, style in (("before", ":"), ("fp32", "-"), ("bf16", "--")):
+            h = _history(by_prec[prec]) if prec in by_prec else []
             if not h:
                 continue
             ax.plot([r["step"] for r in h], [r["val_loss"] for r in h], style, label=f"{prec} val")
@@ -59,7 +66,7 @@ def plot(runs: dict[str, dict[str, Path]], path: Path) -> dict:
             summary.setdefault(kind, {})[prec] = {"final_val_loss": h[-1]["val_loss"], "best_val_loss":
                                                   min(r["val_loss"] for r in h), "seconds": h[-1]["seconds"],
                                                   "steps": h[-1]["step"]}
-        ax.set_title(f"{kind}: fp32 vs bf16 (same seed)")
+        ax.set_title(f"{kind}: {' vs '.join(by_prec)} (same seed)")
         ax.set_xlabel("optimizer step")
         ax.set_ylabel("flow / regression loss")
         ax.set_yscale("log")
@@ -86,10 +93,13 @@ def main(argv: list[str] | None = None) -> int:
     if not demos:
         raise FileNotFoundError(f"{data} has no demos_*.h5 (run `dt-gym reproduce --data-only --out {args.run}`)")
     out = Path(args.out)
-    runs = {kind: {prec: out / f"{kind}_{prec}" for prec in ("fp32", "bf16")} for kind in args.models}
-    for kind, by_prec in runs.items():
-        for prec, run in by_prec.items():
-            _train(kind, demos if kind == "policy" else trials, run, prec, args.steps, args.val_every, args.threads)
+    runs = {kind: {label: out / f"{kind}_{label}" for label in VARIANTS if kind == "policy" or label != "before"}
+            for kind in args.models}
+    for kind, by_label in runs.items():
+        for label, run in by_label.items():
+            precision, gelu = VARIANTS[label]
+            _train(kind, demos if kind == "policy" else trials, run, precision, args.steps, args.val_every,
+                   args.threads, gelu)
     summary = plot(runs, out / "precision_curves.png")
     (out / "precision_curves.json").write_text(json.dumps(summary, indent=1))
     print(json.dumps(summary, indent=1))

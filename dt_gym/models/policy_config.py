@@ -11,6 +11,7 @@ from dataclasses import asdict, dataclass, field, fields
 
 from dt_gym.models.encoders import ImageEncoderConfig, image_hw
 from dt_gym.models.text import TextConfig
+from dt_gym.models.transformer import GELU_APPROXIMATIONS
 
 __all__ = ["PolicyModelConfig", "PRESETS"]
 
@@ -27,6 +28,7 @@ class PolicyModelConfig:
     num_heads: int = 4  # attention heads (d_model must be divisible by it)
     mlp_ratio: float = 4.0  # MLP hidden width / d_model
     dropout: float = 0.0  # attention and MLP dropout while training
+    gelu: str = "none"  # the expert MLPs' GELU: "none" (exact, erf) or "tanh" (older checkpoints; slower on CPUs)
     share_image_encoder: bool = True  # one CNN for both views (+ learned view embeddings); False: one per view
     image_encoder: ImageEncoderConfig = field(default_factory=ImageEncoderConfig)  # per-view CNN (tokens)
     text: TextConfig = field(default_factory=TextConfig)  # instruction vocabulary / encoder choice
@@ -56,6 +58,8 @@ class PolicyModelConfig:
                              f"{self.num_heads}")
         if len(self.image_size) != 2 or min(self.image_size) < 8:
             raise ValueError(f"PolicyModelConfig.image_size must be (height, width) >= 8, got {self.image_size}")
+        if self.gelu not in GELU_APPROXIMATIONS:
+            raise ValueError(f"PolicyModelConfig.gelu must be one of {GELU_APPROXIMATIONS}, got {self.gelu!r}")
         if self.mlp_ratio <= 0 or not 0.0 <= self.dropout < 1.0:
             raise ValueError("PolicyModelConfig: need mlp_ratio > 0 and 0 <= dropout < 1")
         if self.lambda_traj < 0 or self.lambda_action <= 0:

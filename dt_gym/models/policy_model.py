@@ -105,7 +105,7 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
             self.traj_in, self.traj_out = nn.Linear(POSE_DIM, D), nn.Linear(D, POSE_DIM)
             self.traj_pos = nn.Parameter(torch.randn(H, D) * 0.02)
         self.time_mlp = nn.Sequential(nn.Linear(2 * D, D), nn.SiLU(), nn.Linear(D, D))  # pi0 action_time_mlp
-        self.expert = ExpertTransformer(D, cfg.num_layers, cfg.num_heads, cfg.mlp_ratio, cfg.dropout)
+        self.expert = ExpertTransformer(D, cfg.num_layers, cfg.num_heads, cfg.mlp_ratio, cfg.dropout, cfg.gelu)
 
     # ------------------------------------------------------------------------------------------ helpers
     @property
@@ -410,6 +410,7 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
     # ------------------------------------------------------------------------------------------ checkpoints
     # save_pretrained / from_pretrained(directory, embodiment=None, map_location="cpu", text_encoder=None) /
     # load_weights come from dt_gym.checkpoint.PretrainedModel, the loader every dt_gym model shares.
+    _migrate_config = staticmethod(lambda config: {"gelu": "tanh", **config})  # older checkpoints: the tanh GELU
     @classmethod
     def _from_checkpoint(cls, config: PolicyModelConfig, stats: dict, embodiment: Embodiment,
                          text_encoder: TextEncoder | None = None) -> TrajectoryGuidedPolicyModel:

@@ -5,16 +5,23 @@ Because the prefix never attends to the suffix (see :mod:`dt_gym.models.attentio
 and values are the same at every Euler step; :meth:`ExpertTransformer.prefill` computes them once and
 :meth:`ExpertTransformer.forward_suffix` reuses them, as openpi's ``sample_actions`` fills its KV cache with
 the prefix before the denoising loop. Attention is ``torch.nn.functional.scaled_dot_product_attention`` with a
-boolean mask (True = may attend).
+boolean mask (True = may attend), except when training under CPU bf16 autocast (see :meth:`SelfAttention.attend`).
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
-__all__ = ["KVCache", "attention_bias", "SelfAttention", "TransformerBlock", "ExpertTransformer"]
+__all__ = ["KVCache", "GELU_APPROXIMATIONS", "attention_bias", "SelfAttention", "TransformerBlock",
+           "ExpertTransformer"]
+
+# nn.GELU's ``approximate``: "none" is the exact (erf) GELU; "tanh" the approximation that policy checkpoints
+# without a ``gelu`` config field were trained with (4x slower on this CPU, and no more accurate)
+GELU_APPROXIMATIONS = ("none", "tanh")
 
 KVCache = list[tuple[torch.Tensor, torch.Tensor]]  # per layer: keys, values, each (B, heads, N_prefix, head_dim)
 
@@ -63,21 +70,43 @@ class SelfAttention(nn.Module):
         additive bias ``(B, 1, Nq, Nk)`` from :func:`attention_bias`."""
         p = self.dropout if self.training else 0.0
         bias = mask[:, None] if mask.dtype == torch.bool else mask
-        y = F.scaled_dot_product_attention(q, k, v, attn_mask=bias, dropout_p=p)
+        if q.device.type == "cpu" and torch.is_grad_enabled() and torch.is_autocast_enabled("cpu"):
+            y = _explicit_attention(q, k, v, bias, p)
+        else:
+            y = F.scaled_dot_product_attention(q, k, v, attn_mask=bias, dropout_p=p)
         B, _, Nq, _ = y.shape
         return self.out(y.transpose(1, 2).reshape(B, Nq, -1))
 
 
-class TransformerBlock(nn.Module):
-    """Pre-norm block: ``x + Attn(LN(x))``, then ``x + MLP(LN(x))`` (GELU MLP of width ``mlp_ratio * D``)."""
+def _explicit_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, bias: torch.Tensor,
+                        dropout: float) -> torch.Tensor:
+    """softmax(q k^T / sqrt(d) + bias) v, written out, for training under CPU bf16 autocast: the math SDPA backend
+    (which :func:`dt_gym.models.precision.autocast` picks there, the flash one being slower in bf16) also guards
+    against fully masked rows (``isneginf`` + ``all`` + ``where`` over every score), 10% of a training step, and
+    our masks never have one (:func:`_no_empty_rows`). Same function as SDPA; the softmax runs in fp32."""
+    if bias.dtype == torch.bool:
+        bias = torch.zeros(bias.shape, dtype=torch.float32, device=bias.device).masked_fill_(~bias, float("-inf"))
+    scores = torch.matmul(q, k.transpose(-1, -2)) * (1.0 / math.sqrt(q.shape[-1])) + bias.float()
+    weights = torch.softmax(scores, dim=-1)
+    if dropout > 0:
+        weights = F.dropout(weights, dropout)
+    return torch.matmul(weights, v)
 
-    def __init__(self, d_model: int, num_heads: int, mlp_ratio: float = 4.0, dropout: float = 0.0):
+
+class TransformerBlock(nn.Module):
+    """Pre-norm block: ``x + Attn(LN(x))``, then ``x + MLP(LN(x))`` (GELU MLP of width ``mlp_ratio * D``;
+    ``gelu`` is its ``approximate``, one of :data:`GELU_APPROXIMATIONS`)."""
+
+    def __init__(self, d_model: int, num_heads: int, mlp_ratio: float = 4.0, dropout: float = 0.0,
+                 gelu: str = "none"):
         super().__init__()
+        if gelu not in GELU_APPROXIMATIONS:
+            raise ValueError(f"TransformerBlock: gelu must be one of {GELU_APPROXIMATIONS}, got {gelu!r}")
         self.norm1 = nn.LayerNorm(d_model)
         self.attn = SelfAttention(d_model, num_heads, dropout)
         self.norm2 = nn.LayerNorm(d_model)
         hidden = int(round(mlp_ratio * d_model))
-        self.mlp = nn.Sequential(nn.Linear(d_model, hidden), nn.GELU(approximate="tanh"), nn.Dropout(dropout),
+        self.mlp = nn.Sequential(nn.Linear(d_model, hidden), nn.GELU(approximate=gelu), nn.Dropout(dropout),
                                  nn.Linear(hidden, d_model))
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor,
@@ -107,11 +136,13 @@ class ExpertTransformer(nn.Module):
         num_heads: attention heads (``D`` must be divisible by it).
         mlp_ratio: MLP hidden width as a multiple of ``D``.
         dropout: dropout on attention weights and MLP hidden units (training only).
+        gelu: the MLPs' GELU approximation (:data:`GELU_APPROXIMATIONS`).
     """
 
-    def __init__(self, d_model: int, num_layers: int, num_heads: int, mlp_ratio: float = 4.0, dropout: float = 0.0):
+    def __init__(self, d_model: int, num_layers: int, num_heads: int, mlp_ratio: float = 4.0, dropout: float = 0.0,
+                 gelu: str = "none"):
         super().__init__()
-        self.blocks = nn.ModuleList(TransformerBlock(d_model, num_heads, mlp_ratio, dropout)
+        self.blocks = nn.ModuleList(TransformerBlock(d_model, num_heads, mlp_ratio, dropout, gelu)
                                     for _ in range(num_layers))
         self.norm = nn.LayerNorm(d_model)
 

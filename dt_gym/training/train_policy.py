@@ -53,10 +53,16 @@ def train_policy(data: list[str], out: str | Path, trajectory_guidance: bool = T
     # is where a policy most needs data.
     td = load_training_data(data, horizon=horizon, val_fraction=val_fraction, seed=tc.seed, pad_end=True)
     size = td.image_size or 96
+    saved = _saved_config(out) if resume else None
+    if saved is not None and "gelu" not in config_overrides:
+        config_overrides["gelu"] = saved.gelu  # a resumed run keeps the activation it started with
     cfg = PolicyModelConfig.preset(preset, embodiment=td.embodiment.name, trajectory_guidance=trajectory_guidance,
                                    image_size=(size, size),
                                    text=TextConfig(vocabulary=build_vocabulary(td.train.vocabulary_text)),
                                    **config_overrides)
+    if saved is not None and cfg.diff(saved):
+        raise ValueError(f"--resume: the run in {out} was started with another policy config (differs in "
+                         f"{', '.join(cfg.diff(saved))}); resume it with the data and flags it was started with")
     state, actions, traj = td.train.window_arrays()
     stats = policy_stats(td.embodiment, state, actions, traj if trajectory_guidance else None)
     model = TrajectoryGuidedPolicyModel(cfg, stats, embodiment=td.embodiment)  # the robot the data was recorded on
@@ -73,6 +79,18 @@ def train_policy(data: list[str], out: str | Path, trajectory_guidance: bool = T
                    "seconds": round(result.seconds, 1), "stopped_early": result.stopped_early}
         Path(out, "train_summary.json").write_text(json.dumps(summary, indent=2))
     return model, result, td.summary()
+
+
+def _saved_config(out: str | Path):
+    """The (migrated) config of the checkpoint a run in ``out`` has saved, or ``None`` before its first save."""
+    from dt_gym.checkpoint import read_checkpoint_config
+    from dt_gym.models.policy_config import PolicyModelConfig
+    from dt_gym.models.policy_model import CHECKPOINT_KIND, TrajectoryGuidedPolicyModel
+
+    if not (Path(out) / "config.json").is_file():
+        return None
+    meta = read_checkpoint_config(out, CHECKPOINT_KIND)
+    return PolicyModelConfig.from_dict(TrajectoryGuidedPolicyModel._migrate_config(dict(meta["config"])))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
