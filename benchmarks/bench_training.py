@@ -4,10 +4,12 @@ For the trajectory-guided policy and the kinematic-prior GRU world model (the sh
 64x64 cameras) it times one optimizer step (``compute_loss`` + backward + fused AdamW) on a batch of synthetic
 windows. The policy is timed three ways: ``before`` (fp32 with the tanh GELU, the training default when the
 policies issue was filed), ``fp32`` (exact GELU) and ``bf16`` (exact GELU, autocast, explicit attention: today's
-default), so the table shows both the whole gain and bf16's share of it. Then inference: the policy's ``sample`` (K = 10 Euler steps over the cached prefix, one observation) and
-the world model's encode + rollout of N = 30 candidates. Every setting is timed in the same run, interleaved, so
-machine noise hits all of them alike; it prints medians with interquartile ranges and the fp32 / bf16 ratios, and
-how far bf16 inference moves the outputs (actions, planned and predicted trajectories) from fp32.
+default), so the table shows both the whole gain and bf16's share of it. Then inference: the policy's
+``sample`` (K = 10 Euler steps over the cached prefix, one observation, 1 and 8 samples; bf16 is its bf16 copy of
+the action expert, as the refiner runs it) and the world model's encode + rollout of N = 30 candidates (bf16:
+autocast). Every setting is timed in the same run, interleaved, so machine noise hits all of them alike; it prints
+medians with interquartile ranges and the ratios, and how far bf16 inference moves the outputs (actions, planned
+and predicted trajectories) from fp32.
 
 Example::
 
@@ -117,16 +119,20 @@ def measure(threads: int, repeats: int, warmup: int, batch: int) -> dict:
 
     def infer(precision):
         def run():
-            with torch.inference_mode(), autocast(precision):
-                a, t = policy.sample(obs, generator=torch.Generator().manual_seed(0))
-                pred = wm.rollout(wm.encode(obs), cand)
+            with torch.inference_mode():
+                a, t = policy.sample(obs, generator=torch.Generator().manual_seed(0), num_samples=8,
+                                     precision=precision)
+                with autocast(precision):
+                    pred = wm.rollout(wm.encode(obs), cand)
             outputs[precision] = (a.float(), t.float(), pred.float())
         return run
 
     fns = {}
     for precision in ("fp32", "bf16"):
-        fns[f"policy sample (K=10) {precision}"] = lambda p=precision: _sample_only(policy, obs, p)
-        fns[f"world model N=30 {precision}"] = lambda p=precision: _wm_only(wm, obs, cand, p)
+        for n in (1, 8):
+            fns[f"policy sample (K=10, {n} sample{'s' * (n > 1)}) {precision}"] = \
+                lambda p=precision, n=n: _sample_only(policy, obs, p, n)
+        fns[f"world model N=30 (autocast) {precision}"] = lambda p=precision: _wm_only(wm, obs, cand, p)
     rows.update(_interleaved(fns, repeats, warmup))
     infer("fp32")()
     infer("bf16")()
@@ -138,9 +144,11 @@ def measure(threads: int, repeats: int, warmup: int, batch: int) -> dict:
     return {"threads": threads, "batch": batch, "rows": rows, "bf16_drift": drift}
 
 
-def _sample_only(policy, obs, precision):
-    with torch.inference_mode(), autocast(precision):
-        policy.sample(obs, generator=torch.Generator().manual_seed(0))
+def _sample_only(policy, obs, precision, n):
+    """The policy's ``sample``: in bf16 it runs a bf16 copy of the action expert (what the refiner's extra samples
+    use), not autocast, which costs more in casts than it saves at batch 1."""
+    with torch.inference_mode():
+        policy.sample(obs, generator=torch.Generator().manual_seed(0), num_samples=n, precision=precision)
 
 
 def _wm_only(wm, obs, cand, precision):

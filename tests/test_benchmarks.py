@@ -53,3 +53,27 @@ def test_paired_ratio_divides_each_call_by_the_reference_made_just_before(monkey
     # every pair says 3x although the absolute times tripled under load; the median time sees the load
     assert ratio == pytest.approx(3.0) and q1 == pytest.approx(3.0) and q3 == pytest.approx(3.0)
     assert ms == pytest.approx(12.0)
+
+
+def test_bench_training_table_gives_the_whole_gain_and_bf16s_share(monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCH))
+    sys.modules.pop("bench_training", None)
+    bench = importlib.import_module("bench_training")
+    row = lambda ms: {"median_ms": ms, "iqr_ms": [ms - 1, ms + 1]}  # noqa: E731
+    results = [{"threads": 1, "rows": {"train policy before": row(600.0), "train policy fp32": row(500.0),
+                                       "train policy bf16": row(250.0), "train world_model fp32": row(90.0),
+                                       "train world_model bf16": row(60.0)},
+                "bf16_drift": {"actions_max_abs": 0.01, "plan_xyz_max_mm": 1.0, "prediction_xyz_max_mm": 1.0,
+                               "prediction_xyz_mean_mm": 0.5}}]
+    md = bench.markdown(results)
+    assert "| 1 | train policy | 600.0 (599-601) | 500.0 (499-501) | 250.0 (249-251) | 2.40x | 2.00x |" in md
+    assert "| 1 | train world_model | - | 90.0 (89-91) | 60.0 (59-61) | - | 1.50x |" in md
+    # the benchmark's policies train with the exact GELU, as new policies do; "before" keeps the shipped tanh
+    from dt_gym.assets import shipped_bundle
+    from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
+
+    shipped = TrajectoryGuidedPolicyModel.from_pretrained(shipped_bundle() / "policy_traj")
+    assert shipped.config.gelu == "tanh"
+    exact = bench._exact_gelu(shipped)
+    assert exact.config.gelu == "none"
+    assert {m.approximate for m in exact.modules() if m.__class__.__name__ == "GELU"} == {"none"}
