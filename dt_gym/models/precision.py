@@ -4,7 +4,8 @@ fast and accurate on CPUs with AMX / AVX-512 BF16.
 Measured on this project's Xeon (``benchmarks/bench_training.py``, ``../shared/notes/cpu-training.md``): bf16
 autocast makes matmuls and convolutions 3-5x faster, but PyTorch's CPU flash-attention backward and GroupNorm
 backward are slower in bf16 than in fp32. So under ``"bf16"`` attention runs on the math SDPA backend (plain
-matmuls, which autocast speeds up) and :class:`FP32GroupNorm` normalizes in fp32; weights, optimizer state and
+matmuls, which autocast speeds up; while training, :mod:`dt_gym.models.transformer` writes it out instead) and
+:class:`FP32GroupNorm` normalizes in fp32; weights, optimizer state and
 losses stay fp32 (autocast casts per op), so checkpoints are the same either way.
 """
 

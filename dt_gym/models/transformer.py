@@ -82,7 +82,7 @@ def _explicit_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, bias:
                         dropout: float) -> torch.Tensor:
     """softmax(q k^T / sqrt(d) + bias) v, written out, for training under CPU bf16 autocast: the math SDPA backend
     (which :func:`dt_gym.models.precision.autocast` picks there, the flash one being slower in bf16) also guards
-    against fully masked rows (``isneginf`` + ``all`` + ``where`` over every score), 10% of a training step, and
+    against fully masked rows (``isneginf`` + ``all`` + ``where`` over every score), 7-9% of a training step, and
     our masks never have one (:func:`_no_empty_rows`). Same function as SDPA; the softmax runs in fp32."""
     if bias.dtype == torch.bool:
         bias = torch.zeros(bias.shape, dtype=torch.float32, device=bias.device).masked_fill_(~bias, float("-inf"))
