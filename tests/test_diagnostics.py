@@ -106,7 +106,7 @@ def test_headroom_branches_every_candidate_from_the_same_saved_state():
     for r, out in zip(records, arrays["outcomes"]):
         assert r["proposal"] == out[0] and r["any"] == out.any() and r["random"] == out[1:].mean()
         assert set(r["picks"]) == {"consensus", "plan"} and all(0 <= i < 3 for i in r["picks"].values())
-        assert r[f"pick_consensus"] == out[r["picks"]["consensus"]]
+        assert r["pick_consensus"] == out[r["picks"]["consensus"]]
     # candidates are AR(1) perturbations of the proposal, not copies; a rerun reproduces everything
     assert not np.allclose(arrays["candidates"][:, 0], arrays["candidates"][:, 1])
     records2, arrays2 = run()
@@ -253,7 +253,8 @@ def test_sweep_cells_over_disjoint_seed_ranges_pool_and_a_repeated_seed_is_refus
 
     def cell(seed0, successes):
         return {"env_id": "T", "config": "paper", "successes": sum(successes), "episodes": len(successes),
-                "success_rate": 0.0, "per_episode": [{"seed": seed0 + i, "success": s} for i, s in enumerate(successes)]}
+                "success_rate": 0.0,
+                "per_episode": [{"seed": seed0 + i, "success": s} for i, s in enumerate(successes)]}
 
     (m,) = merge_cells([cell(0, [True, False]), cell(2, [True, True, False])])
     assert (m["successes"], m["episodes"], m["success_rate"]) == (3, 5, 0.6) and len(m["per_episode"]) == 5

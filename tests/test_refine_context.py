@@ -97,7 +97,8 @@ def test_policy_keeps_each_envs_previous_action_when_another_env_restarts(env):
     obs, _ = env.reset(seed=0)
     batch = {k: np.stack([v, v]) for k, v in obs.items()}
     policy = DreamTrajectoryPolicy(tiny_policy_model(), AnalyticalFKModel(embodiment=ARX_LIFT),
-                                   RefinerConfig.paper(num_candidates=3, seed=0), execute=1, instruction="open the drawer")
+                                   RefinerConfig.paper(num_candidates=3, seed=0), execute=1,
+                                   instruction="open the drawer")
     first, _ = policy.predict(batch)  # both envs replan and execute one action
     policy.predict(batch, episode_start=np.array([False, True]))  # env 1 starts a new episode
     res = policy.last_refine

@@ -115,7 +115,8 @@ def test_baseline_selections():
         oracle_calls.append(cand.shape)
         return wm.rollout(wm.encode(obs), cand)
 
-    orc = TrajectoryRefiner(None, RefinerConfig.paper(selection="oracle", seed=0)).refine(obs, proposal, plan, oracle=oracle)
+    orc = TrajectoryRefiner(None, RefinerConfig.paper(selection="oracle", seed=0)).refine(obs, proposal, plan,
+                                                                                        oracle=oracle)
     assert oracle_calls == [(3, 30, 16, 11)]
     assert torch.all(orc.s_traj[torch.arange(3), orc.index] >= orc.s_traj[:, 0])
     with pytest.raises(ValueError, match="oracle callable"):

@@ -167,7 +167,8 @@ def test_vector_wrapper_makes_one_batched_call():
 
 def test_random_and_original_selection_need_no_world_model():
     for sel in ("original", "random"):
-        env = DTRefineWrapper(chunked(), None, planner="fk", config=RefinerConfig.paper(num_candidates=3, selection=sel))
+        env = DTRefineWrapper(chunked(), None, planner="fk",
+                              config=RefinerConfig.paper(num_candidates=3, selection=sel))
         env.reset(seed=0)
         _, _, _, _, info = env.step(np.zeros((16, 11), np.float32))
         assert (info["dt_refine"]["index"] == 0) == (sel == "original")

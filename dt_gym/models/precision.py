@@ -36,7 +36,7 @@ def native_bf16(device: torch.device | str = "cpu") -> bool:
     return _native_bf16(str(torch.device(device)))
 
 
-@functools.lru_cache(maxsize=None)  # asked at every replan; the hardware does not change
+@functools.cache  # asked at every replan; the hardware does not change
 def _native_bf16(device_name: str) -> bool:
     device = torch.device(device_name)
     if device.type == "cuda":
