@@ -4,6 +4,7 @@ architecture is refused before any step (it would load weights into a model they
 import numpy as np
 import pytest
 
+from dt_gym.cli import main
 from dt_gym.data import Episode
 from dt_gym.data.hdf5 import EpisodeWriter
 from dt_gym.embodiment import ARX_LIFT
@@ -27,7 +28,7 @@ def _episode(seed: int, T: int = 24) -> Episode:
                    head_rgb=img(), wrist_rgb=img(), instruction="open the drawer", task="open_drawer")
 
 
-def test_resume_keeps_the_runs_gelu_and_refuses_another_architecture(tmp_path):
+def test_resume_keeps_the_runs_gelu_and_refuses_another_architecture(tmp_path, capsys):
     data = tmp_path / "demos.h5"
     with EpisodeWriter(data, ENV_INFO, ARX_LIFT.layout()) as w:
         for s in range(4):
@@ -46,3 +47,11 @@ def test_resume_keeps_the_runs_gelu_and_refuses_another_architecture(tmp_path):
     with pytest.raises(ValueError, match="d_model"):
         train_policy([str(data)], tmp_path / "run", train_config=tc(6), resume=True, progress=False,
                      **{**small, "d_model": 64})
+    # from the command line: one line naming the field, nothing trained or overwritten
+    before = (tmp_path / "run" / "model.safetensors").read_bytes()
+    code = main(["train-policy", "--data", str(data), "--out", str(tmp_path / "run"), "--resume",
+                 "--no-trajectory-guidance", "--steps", "6", "--batch-size", "4", "--val-every", "2"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and err[-1].startswith("dt-gym train-policy: error: --resume") and "trajectory_guidance" in err[-1]
+    assert not any("Traceback" in line for line in err)
+    assert (tmp_path / "run" / "model.safetensors").read_bytes() == before
