@@ -51,12 +51,13 @@ def _windows(emb, n: int, size: tuple[int, int], seed: int = 0) -> dict:
             "steps_to_success": torch.randint(-1, 200, (n,), generator=g)}
 
 
-def _exact_gelu(model):
-    """The shipped policy (trained with the tanh GELU) switched to the exact GELU new policies train with."""
+def _with_gelu(model, approximate: str):
+    """``model`` with every GELU set to ``approximate``: "tanh" (the training default when the throughput issue
+    was filed; the first release's checkpoints) or "none" (the exact GELU new policies train with)."""
     for m in model.modules():
         if isinstance(m, torch.nn.GELU):
-            m.approximate = "none"
-    model.config.gelu = "none"
+            m.approximate = approximate
+    model.config.gelu = approximate
     return model
 
 
@@ -105,8 +106,8 @@ def measure(threads: int, repeats: int, warmup: int, batch: int) -> dict:
             (("fp32", "fp32"), ("bf16", "bf16"))
         for label, precision in variants:
             model = load().train()
-            if name == "policy" and label != "before":
-                _exact_gelu(model)
+            if name == "policy":  # whatever the shipped checkpoint was trained with
+                _with_gelu(model, "tanh" if label == "before" else "none")
             step = _train_step(model, precision)
             fns[f"train {name} {label}"] = lambda s=step, d=data: s(d)
     rows.update(_interleaved(fns, repeats, warmup))

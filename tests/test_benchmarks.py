@@ -68,12 +68,12 @@ def test_bench_training_table_gives_the_whole_gain_and_bf16s_share(monkeypatch):
     md = bench.markdown(results)
     assert "| 1 | train policy | 600.0 (599-601) | 500.0 (499-501) | 250.0 (249-251) | 2.40x | 2.00x |" in md
     assert "| 1 | train world_model | - | 90.0 (89-91) | 60.0 (59-61) | - | 1.50x |" in md
-    # the benchmark's policies train with the exact GELU, as new policies do; "before" keeps the shipped tanh
+    # "before" times the tanh GELU and the other policy rows the exact one, whatever the shipped checkpoint has
     from dt_gym.assets import shipped_bundle
     from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
 
     shipped = TrajectoryGuidedPolicyModel.from_pretrained(shipped_bundle() / "policy_traj")
-    assert shipped.config.gelu == "tanh"
-    exact = bench._exact_gelu(shipped)
-    assert exact.config.gelu == "none"
-    assert {m.approximate for m in exact.modules() if m.__class__.__name__ == "GELU"} == {"none"}
+    for approximate in ("tanh", "none"):
+        model = bench._with_gelu(shipped, approximate)
+        assert model.config.gelu == approximate
+        assert {m.approximate for m in model.modules() if m.__class__.__name__ == "GELU"} == {approximate}

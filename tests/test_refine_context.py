@@ -174,17 +174,21 @@ def test_first_release_checkpoints_load_through_the_migration(tmp_path):
     import shutil
 
     shipped = resolve_bundle()
-    assert json.loads((shipped.policy_traj / "config.json").read_text())["schema_version"] == 1  # first-release files
-    # the shipped world model was retrained with schema 2; rewrite a copy the way the first release stored it
-    wm = tmp_path / "world_model"
-    shutil.copytree(shipped.world_model, wm)
-    meta = json.loads((wm / "config.json").read_text())
-    meta["schema_version"], meta["config"]["image_size"] = 1, 64
-    (wm / "config.json").write_text(json.dumps(meta))
-    new = migrate(meta)
-    assert new["schema_version"] == SCHEMA_VERSION and new["config"]["image_size"] == [64, 64]
-    policy = DreamTrajectoryPolicy.from_pretrained(shipped.policy_traj, wm)
+    # the shipped checkpoints were retrained with schema 2; rewrite copies the way the first release stored them
+    # (schema 1: an int image size; policies without the gelu field, trained with the tanh GELU)
+    copies = {}
+    for name in ("policy_traj", "world_model"):
+        copies[name] = tmp_path / name
+        shutil.copytree(getattr(shipped, name), copies[name])
+        meta = json.loads((copies[name] / "config.json").read_text())
+        meta["schema_version"], meta["config"]["image_size"] = 1, 64
+        meta["config"].pop("gelu", None)
+        (copies[name] / "config.json").write_text(json.dumps(meta))
+        new = migrate(meta)
+        assert new["schema_version"] == SCHEMA_VERSION and new["config"]["image_size"] == [64, 64]
+    policy = DreamTrajectoryPolicy.from_pretrained(copies["policy_traj"], copies["world_model"])
     assert policy.world_model.config.image_size == policy.config.image_size == (64, 64)
+    assert policy.model.config.gelu == "tanh"
     assert DreamTrajectoryPolicy.from_bundle(shipped, "dt").world_model.has_value_head  # the shipped one has a head
 
 

@@ -9,6 +9,10 @@ held-out 100000+ seeds the tables use), ``--episodes`` per task, and the plot sh
 training samples (steps x batch) per task and policy, with the failure modes of every evaluation in a table. Every
 (policy, snapshot, task) cell is saved as it finishes, so an interrupted run resumes, and two processes with
 different ``--policies`` can share the work (``--plot-only`` then draws everything found).
+
+Which snapshot to ship is decided on these validation cells by :func:`select_snapshot`, a rule fixed before the
+held-out evaluation: the last snapshot, unless an earlier one is better with a paired test (see there); the
+"selection" table of ``budget_curve.md`` shows every snapshot's paired p against the last.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["snapshots", "main"]
+__all__ = ["snapshots", "select_snapshot", "selection_table", "main"]
 
 TASKS = ("dt_gym/ArxLift-PickPlace-v0", "dt_gym/ArxLift-OpenDrawer-v0", "dt_gym/ArxLift-CloseDrawer-v0")
 
@@ -94,6 +98,62 @@ def tables(cells: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _seeds(cell: dict) -> list[int]:
+    return sorted(e["seed"] for e in cell["per_episode"])
+
+
+def _by_seed(cell: dict) -> list[bool]:
+    return [e["success"] for e in sorted(cell["per_episode"], key=lambda e: e["seed"])]
+
+
+def select_snapshot(cells: list[dict], policy: str, alpha: float = 0.05) -> tuple[int, dict[int, dict]]:
+    """The snapshot of ``policy`` to ship, from validation cells, and every snapshot's comparison with the last.
+
+    Rule: the last snapshot (most training), unless an earlier one solves more validation episodes in total,
+    is better than the last on some task with an exact McNemar p < ``alpha`` (paired by seed) and significantly
+    worse on none; among such snapshots the one with the most successes wins. With 30-50 episodes per task a few
+    episodes' difference is noise, and the rule does not chase it. Only snapshots evaluated on every task the last
+    one was, on the same seeds, compete. Returns ``(step, {step: {"successes": total, "p": {task: p},
+    "better": [tasks], "worse": [tasks]}})``.
+    """
+    from dt_gym.evaluation.stats import mcnemar_exact
+
+    mine = {(c["step"], c["env_id"]): c for c in cells if c["policy"] == policy}
+    if not mine:
+        raise ValueError(f"no validation cells of policy {policy!r}")
+    last = max(step for step, _ in mine)
+    tasks = sorted(t for s, t in mine if s == last)
+    report, chosen = {}, last
+    for step in sorted({s for s, _ in mine}):
+        if any((step, t) not in mine or _seeds(mine[step, t]) != _seeds(mine[last, t]) for t in tasks):
+            continue
+        row = {"successes": sum(mine[step, t]["successes"] for t in tasks), "p": {}, "better": [], "worse": []}
+        for t in tasks:
+            a, b = _by_seed(mine[step, t]), _by_seed(mine[last, t])
+            p = 1.0 if step == last else mcnemar_exact(a, b)
+            row["p"][t] = p
+            if p < alpha:
+                row["better" if sum(a) > sum(b) else "worse"].append(t)
+        report[step] = row
+    for step, row in report.items():
+        if row["better"] and not row["worse"] and row["successes"] > report[chosen]["successes"]:
+            chosen = step
+    return chosen, report
+
+
+def selection_table(cells: list[dict], alpha: float = 0.05) -> str:
+    """Markdown: per policy and snapshot, validation successes over all tasks and the paired p against the
+    last snapshot per task; the row :func:`select_snapshot` picks is marked."""
+    lines = ["| policy | step | successes (all tasks) | paired p vs the last snapshot, per task | shipped |",
+             "|---|---|---|---|---|"]
+    for pol in sorted({c["policy"] for c in cells}):
+        chosen, report = select_snapshot(cells, pol, alpha)
+        for step, row in report.items():
+            ps = ", ".join(f"{t.split('/')[-1].removesuffix('-v0')} {p:.2f}" for t, p in row["p"].items())
+            lines.append(f"| {pol} | {step} | {row['successes']} | {ps} | {'**yes**' if step == chosen else ''} |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--run", default="runs/reproduce", help="directory holding the policies' checkpoint folders")
@@ -130,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     if not cells:
         raise FileNotFoundError(f"no evaluated cells under {out / 'cells'}")
     plot(cells, out / "budget_curve.png")
-    md = tables(cells)
+    md = tables(cells) + "\n\nSelection (validation cells only; rule: `select_snapshot`):\n\n" + selection_table(cells)
     (out / "budget_curve.md").write_text(md + "\n")
     print(md)
     return 0
