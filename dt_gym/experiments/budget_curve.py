@@ -144,7 +144,7 @@ def select_snapshot(cells: list[dict], policy: str, alpha: float = 0.05) -> tupl
 def selection_table(cells: list[dict], alpha: float = 0.05) -> str:
     """Markdown: per policy and snapshot, validation successes over all tasks and the paired p against the
     last snapshot per task; the row :func:`select_snapshot` picks is marked."""
-    lines = ["| policy | step | successes (all tasks) | paired p vs the last snapshot, per task | shipped |",
+    lines = ["| policy | step | successes (all tasks) | paired p vs the last snapshot, per task | the rule picks |",
              "|---|---|---|---|---|"]
     for pol in sorted({c["policy"] for c in cells}):
         chosen, report = select_snapshot(cells, pol, alpha)
