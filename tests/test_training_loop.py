@@ -67,6 +67,38 @@ def test_resume_after_interruption_matches_uninterrupted_run(tmp_path):
     assert abs(a.final_train_loss - b.final_train_loss) < 1e-6
 
 
+def test_a_resumed_run_logs_its_training_time_across_the_pieces(tmp_path, monkeypatch):
+    import dt_gym.training.loop as loop
+
+    class Clock:  # every call to time() advances 1 s: the logged times count calls, not this machine's speed
+        now = 0.0
+
+        def time(self):
+            self.now += 1.0
+            return self.now
+
+    monkeypatch.setattr(loop, "time", Clock())
+
+    class Interrupt(Exception):
+        pass
+
+    def stop(step, rec):
+        if step == 40:
+            raise Interrupt
+
+    cfg = TrainConfig(steps=60, batch_size=32, val_every=20, image_shift=0)
+    try:
+        train(Linear(), DictDataset(), None, cfg, tmp_path, progress=False, on_validate=stop)
+    except Interrupt:
+        pass
+    first = [json.loads(line)["seconds"] for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert first == [1.0, 2.0]  # t0 is the first call; each validation reads the clock once
+    res = train(Linear(), DictDataset(), None, cfg, tmp_path, resume=True, progress=False)
+    seconds = [json.loads(line)["seconds"] for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    # the piece after the resume continues from the 2 s of the saved state at step 40, not from 0
+    assert seconds == [1.0, 2.0, 3.0] and res.seconds == 4.0
+
+
 def test_early_stopping(tmp_path):
     class Const(Linear):
         def compute_loss(self, batch):

@@ -144,7 +144,7 @@ class TrainResult:
     best_val_loss: float  # of the selection criterion: the model's "selection_loss" where it reports one, else "loss"
     final_train_loss: float
     history: list[dict]
-    seconds: float
+    seconds: float  # training wall time of the whole run: a resumed run adds the time its saved state had logged
     stopped_early: bool
 
 
@@ -243,7 +243,8 @@ def train(model: nn.Module, train_set: Dataset, val_set: Dataset | None, cfg: Tr
     """Train ``model`` and save its best (EMA) weights to ``out_dir`` with ``model.save_pretrained``.
 
     ``out_dir/train_state.pt`` holds optimizer, schedule, EMA and RNG state; ``resume=True`` continues from it.
-    ``out_dir/metrics.jsonl`` logs every validation. Under ``torchrun`` only rank 0 writes.
+    ``out_dir/metrics.jsonl`` logs every validation; its ``seconds`` count the run's training time across resumes
+    (time since the last save of an interrupted piece is lost with it). Under ``torchrun`` only rank 0 writes.
     """
     from dt_gym.cli_args import check_device
 
@@ -278,7 +279,7 @@ def train(model: nn.Module, train_set: Dataset, val_set: Dataset | None, cfg: Tr
     if len(loader) == 0:
         raise ValueError(f"train: {len(train_set)} training windows are fewer than one batch of {per_rank}")
     val_loader = DataLoader(val_set, batch_size=per_rank, shuffle=False) if val_set is not None else None
-    step, best, bad_vals, history = 0, math.inf, 0, []
+    step, best, bad_vals, history, elapsed = 0, math.inf, 0, [], 0.0
     state_path = out / "train_state.pt"
     if not resume and dist_ctx.is_main and (out / "metrics.jsonl").is_file():
         (out / "metrics.jsonl").unlink()  # a new run into an --overwrite directory: do not append to the old log
@@ -289,6 +290,8 @@ def train(model: nn.Module, train_set: Dataset, val_set: Dataset | None, cfg: Tr
         opt.load_state_dict(st["opt"])
         step, best, bad_vals, history = st["step"], st["best"], st["bad_vals"], st["history"]
         torch.set_rng_state(st["torch_rng"])
+        # training time of the pieces before this one (states saved before the field: unknown, 0)
+        elapsed = float(st.get("seconds", 0.0))
     aug_gen = torch.Generator().manual_seed(cfg.seed + 7919 * (dist_ctx.rank + 1) + step)
     t0, last_loss, stopped = time.time(), math.nan, False
     bar = tqdm(total=cfg.steps, initial=step, desc="train", disable=not (progress and dist_ctx.is_main))
@@ -338,7 +341,7 @@ def train(model: nn.Module, train_set: Dataset, val_set: Dataset | None, cfg: Tr
             if step % cfg.val_every == 0 or step == cfg.steps:
                 val = _validate(ema, val_loader, device) if val_loader is not None else {"loss": last_loss}
                 rec = {"step": step, "train_loss": last_loss, **{f"val_{k}": v for k, v in val.items()},
-                       "lr": _lr_at(step - 1, cfg), "seconds": round(time.time() - t0, 1)}
+                       "lr": _lr_at(step - 1, cfg), "seconds": round(elapsed + time.time() - t0, 1)}
                 history.append(rec)
                 # a model may name the part of its loss that checkpoint selection and early stopping should use
                 chosen = val.get("selection_loss", val["loss"])
@@ -355,7 +358,7 @@ def train(model: nn.Module, train_set: Dataset, val_set: Dataset | None, cfg: Tr
                         ema.save_pretrained(out)
                     torch.save({"model": model.state_dict(), "ema": ema.state_dict(), "opt": opt.state_dict(),
                                 "step": step, "best": best, "bad_vals": bad_vals, "history": history,
-                                "torch_rng": torch.get_rng_state(),
+                                "torch_rng": torch.get_rng_state(), "seconds": rec["seconds"],
                                 "config": asdict(cfg)}, state_path)
                 if on_validate is not None:
                     on_validate(step, rec)
@@ -367,4 +370,4 @@ def train(model: nn.Module, train_set: Dataset, val_set: Dataset | None, cfg: Tr
         import torch.distributed as dist
 
         dist.barrier()
-    return TrainResult(step, best, last_loss, history, time.time() - t0, stopped)
+    return TrainResult(step, best, last_loss, history, elapsed + time.time() - t0, stopped)
