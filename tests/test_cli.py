@@ -2,6 +2,7 @@
 plus its error handling."""
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -122,6 +123,18 @@ def test_eval_policy_offline_metrics_on_the_ci_checkpoints(ci_run, tmp_path):
     proc = dt_gym("eval-policy", "--data", *data, "--policies", ci_run / "policy_traj", "--execute", "99",
                   "--out", tmp_path / "bad")
     assert proc.returncode == 2 and "execute must be in [1, 16]" in proc.stderr
+    # two runs' checkpoints of the same name (runs/a/policy_traj, runs/b/policy_traj) get a row each, by path
+    other = tmp_path / "other" / "policy_traj"
+    shutil.copytree(ci_run / "policy_traj", other)
+    proc = dt_gym("eval-policy", "--data", *data, "--policies", ci_run / "policy_traj", other, "--windows", "8",
+                  "--out", tmp_path / "two")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = json.loads((tmp_path / "two" / "policy_offline.json").read_text())["rows"]
+    assert sorted(rows) == sorted(f"{p} (trajectory-guided)" for p in (ci_run / "policy_traj", other))
+    a, b = (rows[f"{p} (trajectory-guided)"]["action_mse"] for p in (ci_run / "policy_traj", other))
+    assert a == b  # the same weights, the same windows
+    proc = dt_gym("eval-policy", "--data", *data, "--policies", other, other, "--out", tmp_path / "dup")
+    assert proc.returncode == 2 and "more than once" in proc.stderr and not (tmp_path / "dup").exists()
 
 
 @pytest.mark.slow

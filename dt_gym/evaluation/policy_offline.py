@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from dt_gym.cli_args import nonnegative_int, output_dir, positive_int
+from dt_gym.cli_args import UsageError, nonnegative_int, output_dir, positive_int
 from dt_gym.evaluation.trajectory_metrics import trajectory_errors
 
 __all__ = ["add_arguments", "run", "evaluate_policy_offline"]
@@ -82,12 +82,19 @@ def run(args: argparse.Namespace) -> int:
     from dt_gym.evaluation.world_model_accuracy import heldout_windows
     from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
 
+    given = [str(Path(d).resolve()) for d in args.policies]
+    twice = sorted({d for d in args.policies if given.count(str(Path(d).resolve())) > 1})
+    if twice:
+        raise UsageError(f"--policies names {', '.join(map(str, twice))} more than once")
     emb = file_embodiment(Path(args.data[0]))
     ds, idx, n_eps = heldout_windows(args.data, max_windows=args.windows, seed=args.seed, command="eval-policy")
     rows = {}
-    for d in args.policies:
+    names = [Path(d).name for d in args.policies]
+    for d, short in zip(args.policies, names):
         model = TrajectoryGuidedPolicyModel.from_pretrained(d, embodiment=emb).eval()
-        name = f"{Path(d).name} ({'trajectory-guided' if model.config.trajectory_guidance else 'action-only'})"
+        # checkpoints of two runs are often both called policy_traj: then the row names the path given
+        label = short if names.count(short) == 1 else str(d)
+        name = f"{label} ({'trajectory-guided' if model.config.trajectory_guidance else 'action-only'})"
         rows[name] = {"checkpoint": str(d), **evaluate_policy_offline(model, ds, idx, args.execute, seed=args.seed)}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
