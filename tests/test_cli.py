@@ -55,6 +55,9 @@ def test_reproduce_ci_scale_writes_every_stage(ci_run):
     assert len(summary["demos"]) == 3 and len(summary["wm_data"]) == 9 and len(summary["heldout"]) == 9
     for ck in ("policy_traj", "policy_action_only", "world_model"):
         assert (ci_run / ck / "model.safetensors").is_file() and (ci_run / ck / "train_summary.json").is_file()
+        # each checkpoint's own training time (kept across resumed or ship-only calls, unlike total_seconds)
+        own = json.loads((ci_run / ck / "train_summary.json").read_text())["seconds"]
+        assert summary["training_seconds"][ck] == own > 0
     side = json.loads((ci_run / "data" / "wm_pick_place_high.json").read_text())
     assert side["episodes"][0]["noise"]["action_std"] > 0
 

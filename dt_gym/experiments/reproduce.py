@@ -210,8 +210,12 @@ def reproduce(out: str | Path, scale: str = "shipped", workers: int = 1, progres
                "wm_data": [str(p) for p in wm_data], "heldout": [str(p) for p in heldout],
                "checkpoints": {k: str(v) for k, v in ckpts.items()
                                if k == "world_model" or k.removeprefix("policy_") in policies},
+               # this call's times (a resumed or ship-only call skips finished stages and is short) ...
                "data_seconds": round(t_data, 1),
-               "total_seconds": round(time.time() - t0, 1)}
+               "total_seconds": round(time.time() - t0, 1),
+               # ... and each checkpoint's own training time, summed over the calls that resumed it
+               "training_seconds": {k: json.loads((v / "train_summary.json").read_text()).get("seconds")
+                                    for k, v in ckpts.items() if _done(v)}}
     (out / "reproduce_summary.json").write_text(json.dumps(summary, indent=2))
     return summary
 
