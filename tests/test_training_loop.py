@@ -35,6 +35,24 @@ class Linear(nn.Module):
         torch.save(self.state_dict(), f"{d}/w.pt")
 
 
+class _Killed(Exception):
+    pass
+
+
+def _train_killed_at(step: int, cfg: TrainConfig, out) -> None:
+    """Train ``Linear`` into ``out`` and stop right after the validation (and state save) at ``step``, like a job
+    killed there."""
+    def stop(at, rec):
+        if at == step:
+            raise _Killed
+
+    try:
+        train(Linear(), DictDataset(), None, cfg, out, progress=False, on_validate=stop)
+    except _Killed:
+        return
+    raise AssertionError(f"training never validated at step {step}")
+
+
 def test_loss_falls_and_best_is_saved(tmp_path):
     cfg = TrainConfig(steps=150, batch_size=32, lr=0.05, warmup_steps=5, val_every=50, image_shift=0, ema_decay=0.9)
     res = train(Linear(), DictDataset(), DictDataset(64, seed=1), cfg, tmp_path, progress=False)
@@ -50,18 +68,8 @@ def test_resume_after_interruption_matches_uninterrupted_run(tmp_path):
     torch.manual_seed(0)
     a = train(Linear(), DictDataset(), None, cfg, tmp_path / "a", progress=False)
 
-    class Interrupt(Exception):
-        pass
-
-    def stop(step, rec):
-        if step == 44:
-            raise Interrupt
-
     torch.manual_seed(0)
-    try:
-        train(Linear(), DictDataset(), None, cfg, tmp_path / "b", progress=False, on_validate=stop)
-    except Interrupt:
-        pass
+    _train_killed_at(44, cfg, tmp_path / "b")
     b = train(Linear(), DictDataset(), None, cfg, tmp_path / "b", resume=True, progress=False)
     assert b.steps == 96 and [h["step"] for h in b.history] == [44, 88, 96]
     assert abs(a.final_train_loss - b.final_train_loss) < 1e-6
@@ -79,18 +87,8 @@ def test_a_resumed_run_logs_its_training_time_across_the_pieces(tmp_path, monkey
 
     monkeypatch.setattr(loop, "time", Clock())
 
-    class Interrupt(Exception):
-        pass
-
-    def stop(step, rec):
-        if step == 40:
-            raise Interrupt
-
     cfg = TrainConfig(steps=60, batch_size=32, val_every=20, image_shift=0)
-    try:
-        train(Linear(), DictDataset(), None, cfg, tmp_path, progress=False, on_validate=stop)
-    except Interrupt:
-        pass
+    _train_killed_at(40, cfg, tmp_path)
     first = [json.loads(line)["seconds"] for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert first == [1.0, 2.0]  # t0 is the first call; each validation reads the clock once
     res = train(Linear(), DictDataset(), None, cfg, tmp_path, resume=True, progress=False)

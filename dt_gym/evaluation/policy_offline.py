@@ -82,10 +82,10 @@ def run(args: argparse.Namespace) -> int:
     from dt_gym.evaluation.world_model_accuracy import heldout_windows
     from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
 
-    given = [str(Path(d).resolve()) for d in args.policies]
-    twice = sorted({d for d in args.policies if given.count(str(Path(d).resolve())) > 1})
+    resolved = [Path(d).resolve() for d in args.policies]
+    twice = sorted({str(d) for d, r in zip(args.policies, resolved) if resolved.count(r) > 1})
     if twice:
-        raise UsageError(f"--policies names {', '.join(map(str, twice))} more than once")
+        raise UsageError(f"--policies names {', '.join(twice)} more than once")
     emb = file_embodiment(Path(args.data[0]))
     ds, idx, n_eps = heldout_windows(args.data, max_windows=args.windows, seed=args.seed, command="eval-policy")
     rows = {}
