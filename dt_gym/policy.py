@@ -308,7 +308,9 @@ class DreamTrajectoryPolicy:
             actions = res.actions
             self.last_refine = res
             self.last_diagnostics = res.diagnostics(plan=traj, proposal=proposal)
-            timing["world_model_ms"] = res.timing_ms["predict"]
+            # the oracle "predicts" by replaying every candidate in the simulator: not world-model time
+            predictor = "oracle_replay_ms" if self.refiner_config.selection == "oracle" else "world_model_ms"
+            timing[predictor] = res.timing_ms["predict"]
             timing["refiner_ms"] = res.timing_ms["total"] - res.timing_ms["predict"]
         self.last_timing = timing
         return actions, traj

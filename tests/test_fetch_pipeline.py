@@ -41,7 +41,9 @@ def test_fetch_collect_train_and_refine_end_to_end(tmp_path):
     res = eval_one_episode("dt_gym/FetchSetTable-OpenDrawer-v0", run, "dt,oracle", 12, tmp_path / "eval")
     assert [r["variant"] for r in res] == ["dt", "oracle"]
     assert all(r["episodes"] == 1 and r["per_episode"][0]["steps"] == 12 for r in res)
-    assert res[0]["timing_ms_per_replan"]["world_model"] > 0
+    assert res[0]["timing_ms_per_replan"]["world_model"] > 0 and res[0]["timing_ms_per_replan"]["oracle_replay"] == 0
+    # the oracle's simulator replays are reported as such, not as world-model time
+    assert res[1]["timing_ms_per_replan"]["oracle_replay"] > 0 and res[1]["timing_ms_per_replan"]["world_model"] == 0
 
 
 def test_pick_cube_cli_loop_on_a_user_defined_embodiment(tmp_path):

@@ -60,7 +60,8 @@ class VariantResult:
     env_id: str
     variant: str
     episodes: list[EpisodeResult] = field(default_factory=list)
-    timing_ms: dict = field(default_factory=dict)  # mean per replanning step: policy, world_model, refiner, env
+    # mean per replanning step: policy, world_model, oracle_replay (the oracle's simulator replays), refiner, env
+    timing_ms: dict = field(default_factory=dict)
     wall_s: float = 0.0
     plan_error: dict = field(default_factory=dict)  # executed vs planned EE position per waypoint (PlanErrorTracker)
 
@@ -141,7 +142,7 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
     active = [next(next_seed) for _ in range(num_envs)]  # seed of each sub-env's running episode (None: idle)
     steps = np.zeros(num_envs, int)
     replans = np.zeros(num_envs, int)
-    timing = {"policy": [], "world_model": [], "refiner": [], "env": []}
+    timing = {"policy": [], "world_model": [], "oracle_replay": [], "refiner": [], "env": []}
     if oracle_mode:
         policy.set_oracle(venv.envs)  # B_t of a replayed chunk: each sub-env's current base pose
     t_start = time.perf_counter()
@@ -161,7 +162,7 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
             for i in replanned:
                 tracker.start(i, anchors[i], policy.last_plan[i]["trajectory"])
             if replanned:
-                for k in ("policy", "world_model", "refiner"):
+                for k in ("policy", "world_model", "oracle_replay", "refiner"):
                     timing[k].append(policy.last_timing.get(f"{k}_ms", 0.0))
                 replans[replanned] += 1
             t0 = time.perf_counter()
