@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The Fetch drawer policies at the larger budget of docs/results.md ("Fetch set-table scene"): both policies
 # 12000 steps x batch 64 (16x the samples of scripts/fetch_drawers.sh), trained side by side on one core each,
-# a snapshot every 3000 steps; the kinematic-prior GRU world model 3000 x 64; the trajectory-guided snapshots on
-# validation seeds (300000+); the ablation on held-out seeds (100000+), 30 episodes per subtask and variant.
+# a snapshot every 3000 steps; the kinematic-prior GRU world model with its value head (as reproduce trains it)
+# 3000 x 64; the trajectory-guided snapshots on validation seeds (300000+); the ablation on held-out seeds
+# (100000+), 30 episodes per subtask and variant.
 # Resumable: finished stages are skipped, a killed training resumes from its last save.
 #   bash scripts/fetch_budget.sh [OUT]      (default OUT: runs/fetch_budget; data in runs/reproduce_fetch)
 set -euo pipefail
@@ -32,7 +33,8 @@ train_policy policy_action_only --no-trajectory-guidance & b=$!
 wait $a; wait $b  # (a bare `wait` would hide a failed job from set -e)
 
 [ -f "$O/world_model/train_summary.json" ] || $BIN/dt-gym train-wm --data $D/wm_*drawer*.h5 $D/demos_*drawer.h5 \
-    --arch gru --kinematic-prior --out "$O/world_model" --steps 3000 --batch-size 64 --val-every 500 --threads 1 \
+    --arch gru --kinematic-prior --value-head --out "$O/world_model" --steps 3000 --batch-size 64 --val-every 500 \
+    --threads 1 \
     $( [ -e "$O/world_model" ] && echo --overwrite ) & a=$!
 # validation curve of the trajectory-guided snapshots (10 episodes per subtask and snapshot)
 $BIN/python -m dt_gym.experiments.budget_curve --run "$O" --policies policy_traj --tasks $OD $CD --episodes 10 \
