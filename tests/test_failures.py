@@ -44,3 +44,26 @@ def test_maniskill_pick_and_place_signals_give_the_pick_modes_for_a_foreign_env(
     t = EpisodeTrace()
     t.update({"is_grasped": True})
     assert classify_failure(t, False) == "other"
+
+
+def test_fetch_scene_signals_give_the_drawer_modes():
+    """The Fetch set-table scene reports ``is_grasped``, the drawer joint as ``articulation_qpos`` and MS-HAB's
+    force budget; before these were read, every failed Fetch close was "no push" and no open "released early"."""
+    def fetch(task, steps):
+        t = EpisodeTrace()
+        for grasped, q, within in steps:
+            t.update({"task": task, "is_grasped": grasped, "articulation_qpos": q,
+                      "cumulative_force_within_limit": within})
+        return t
+
+    assert classify_failure(fetch("close_drawer", [(False, 0.30, True), (False, 0.12, True)]), False) == "partial push"
+    assert classify_failure(fetch("close_drawer", [(False, 0.30, True), (False, 0.295, True)]), False) == "no push"
+    pull = [(True, 0.0, True), (True, 0.15, True), (False, 0.15, True)]
+    assert classify_failure(fetch("open_drawer", pull), False) == "released early"
+    assert classify_failure(fetch("open_drawer", pull[:2]), False) == "partial pull"
+    # the force limit decides first: once it is passed the episode cannot succeed
+    assert classify_failure(fetch("close_drawer", [(False, 0.30, True), (False, 0.12, False)]), False) == \
+        "force limit"
+    assert classify_failure(fetch("close_drawer", [(False, 0.30, False), (False, 0.0, False)]), True) == ""
+    # a fridge's articulation_qpos is a hinge angle: not read as a drawer opening
+    assert fetch("open_fridge", [(False, 1.2, True)]).max_opening == float("-inf")

@@ -1,9 +1,12 @@
-"""Why an episode failed, from the privileged per-step ``info`` the ARX LIFT envs report (``grasped``,
-``robot_collision``, ``drawer_opening``), so failure modes can be counted over hundreds of episodes instead of
+"""Why an episode failed, from the privileged per-step ``info`` the envs report (ARX LIFT: ``grasped``,
+``robot_collision``, ``drawer_opening``; the Fetch set-table scene: ``is_grasped``, ``articulation_qpos``,
+``cumulative_force_within_limit``), so failure modes can be counted over hundreds of episodes instead of
 watched one video at a time (the videos of ``dt-gym eval --video`` show the same episodes for spot checks).
 
 Modes (first match wins):
 
+* any task that reports MS-HAB's force budget (the Fetch scene): ``force limit`` (the robot's summed contact force
+  passed the subtask's limit, after which MS-HAB's success can no longer hold);
 * pick-and-place: ``missed grasp`` (the fruit was never held), ``dropped`` (held, then let go outside the bowl),
   ``timeout holding`` (still held at the end: carried but never placed);
 * open drawer: ``missed handle`` (never held), ``partial pull`` (held, but the drawer never reached the 0.20 m
@@ -23,8 +26,8 @@ import numpy as np
 
 __all__ = ["EpisodeTrace", "classify_failure", "FAILURE_MODES"]
 
-FAILURE_MODES = ("missed grasp", "dropped", "timeout holding", "missed handle", "partial pull", "released early",
-                 "partial push", "no push", "placed, not still", "other")
+FAILURE_MODES = ("force limit", "missed grasp", "dropped", "timeout holding", "missed handle", "partial pull",
+                 "released early", "partial push", "no push", "placed, not still", "other")
 
 
 @dataclass
@@ -41,6 +44,7 @@ class EpisodeTrace:
     opening: float | None = None
     place_task: bool = False  # the env reports ManiSkill's pick-and-place signals
     placed: bool = False
+    force_exceeded: bool = False  # MS-HAB's cumulative force limit was passed at some step
 
     def update(self, info: dict) -> None:
         self.steps += 1
@@ -50,8 +54,11 @@ class EpisodeTrace:
         self.grasped = bool(info.get("grasped", info.get("is_grasped", False)))
         self.ever_grasped |= self.grasped
         self.collisions += int(bool(info.get("robot_collision", False)))
-        if "drawer_opening" in info:
-            o = float(info["drawer_opening"])
+        self.force_exceeded |= info.get("cumulative_force_within_limit", True) is False
+        # the Fetch scene reports its articulation's joint value (the drawer's, in metres, on the drawer subtasks)
+        opening = info.get("drawer_opening", info.get("articulation_qpos") if "drawer" in self.task else None)
+        if opening is not None:
+            o = float(opening)
             self.start_opening = o if self.start_opening is None else self.start_opening
             self.opening, self.max_opening = o, max(self.max_opening, o)
 
@@ -60,6 +67,8 @@ def classify_failure(trace: EpisodeTrace, success: bool) -> str:
     """``""`` for a success, else one of :data:`FAILURE_MODES`."""
     if success:
         return ""
+    if trace.force_exceeded:
+        return "force limit"
     if trace.task == "pick_place" or trace.place_task:
         if not trace.ever_grasped:
             return "missed grasp"
