@@ -3,7 +3,7 @@
 # 12000 steps x batch 64 (16x the samples of scripts/fetch_drawers.sh), trained side by side on one core each,
 # a snapshot every 3000 steps; the kinematic-prior GRU world model with its value head (as reproduce trains it)
 # 3000 x 64; the trajectory-guided snapshots on validation seeds (300000+); the ablation on held-out seeds
-# (100000+), 30 episodes per subtask and variant.
+# (100000+), 30 episodes per subtask and variant (the oracle 10).
 # Resumable: finished stages are skipped, a killed training resumes from its last save.
 #   bash scripts/fetch_budget.sh [OUT]      (default OUT: runs/fetch_budget; data in runs/reproduce_fetch)
 set -euo pipefail
@@ -51,5 +51,13 @@ for t in open_drawer:$OD close_drawer:$CD; do
       --threads 1 --out "$O/ablation_${t%%:*}" & pids+=($!)
 done
 for p in "${pids[@]}"; do wait $p; done
-$BIN/python -m dt_gym.experiments.ablation --merge "$O/ablation_open_drawer" "$O/ablation_close_drawer" \
-    --tasks $OD $CD --out "$O/ablation"
+# each score alone over the default's candidates, and a random one of the paper's AR(1) perturbations
+pids=()
+for t in open_drawer:$OD close_drawer:$CD; do
+  $BIN/python -m dt_gym.experiments.ablation --bundle "$O" --tasks ${t#*:} \
+      --variants score_plan,score_value,score_coherence,score_smooth,random_perturb --episodes 30 --num-envs 1 \
+      --threads 1 --out "$O/ablation_${t%%:*}_scores" & pids+=($!)
+done
+for p in "${pids[@]}"; do wait $p; done
+$BIN/python -m dt_gym.experiments.ablation --merge "$O"/ablation_{open,close}_drawer{,_scores} --tasks $OD $CD \
+    --out "$O/ablation"
