@@ -65,5 +65,11 @@ def test_fetch_scene_signals_give_the_drawer_modes():
     assert classify_failure(fetch("close_drawer", [(False, 0.30, True), (False, 0.12, False)]), False) == \
         "force limit"
     assert classify_failure(fetch("close_drawer", [(False, 0.30, False), (False, 0.0, False)]), True) == ""
+    # the drawer ended open but the robot never returned to rest: MS-HAB's success needs both
+    t = fetch("open_drawer", pull[:2])
+    t.update({"task": "open_drawer", "is_grasped": False, "articulation_qpos": 0.3, "articulation_open": True})
+    assert classify_failure(t, False) == "not at rest"
+    t.update({"task": "open_drawer", "is_grasped": False, "articulation_qpos": 0.1, "articulation_open": False})
+    assert classify_failure(t, False) == "released early"  # the flag of the last step counts
     # a fridge's articulation_qpos is a hinge angle: not read as a drawer opening
     assert fetch("open_fridge", [(False, 1.2, True)]).max_opening == float("-inf")

@@ -6,7 +6,9 @@ watched one video at a time (the videos of ``dt-gym eval --video`` show the same
 Modes (first match wins):
 
 * any task that reports MS-HAB's force budget (the Fetch scene): ``force limit`` (the robot's summed contact force
-  passed the subtask's limit, after which MS-HAB's success can no longer hold);
+  passed the subtask's limit, after which MS-HAB's success can no longer hold); then, where it reports MS-HAB's
+  target flags (``articulation_open`` / ``articulation_closed``), ``not at rest`` (the drawer or door ended where
+  the subtask wants it, but the robot did not return to rest and stand still, which MS-HAB's success also needs);
 * pick-and-place: ``missed grasp`` (the fruit was never held), ``dropped`` (held, then let go outside the bowl),
   ``timeout holding`` (still held at the end: carried but never placed);
 * open drawer: ``missed handle`` (never held), ``partial pull`` (held, but the drawer never reached the 0.20 m
@@ -27,7 +29,7 @@ import numpy as np
 __all__ = ["EpisodeTrace", "classify_failure", "FAILURE_MODES"]
 
 FAILURE_MODES = ("force limit", "missed grasp", "dropped", "timeout holding", "missed handle", "partial pull",
-                 "released early", "partial push", "no push", "placed, not still", "other")
+                 "released early", "partial push", "no push", "placed, not still", "not at rest", "other")
 
 
 @dataclass
@@ -45,6 +47,7 @@ class EpisodeTrace:
     place_task: bool = False  # the env reports ManiSkill's pick-and-place signals
     placed: bool = False
     force_exceeded: bool = False  # MS-HAB's cumulative force limit was passed at some step
+    target_reached: bool = False  # MS-HAB's articulation target flag at the last step
 
     def update(self, info: dict) -> None:
         self.steps += 1
@@ -55,6 +58,7 @@ class EpisodeTrace:
         self.ever_grasped |= self.grasped
         self.collisions += int(bool(info.get("robot_collision", False)))
         self.force_exceeded |= info.get("cumulative_force_within_limit", True) is False
+        self.target_reached = bool(info.get("articulation_open", info.get("articulation_closed", False)))
         # the Fetch scene reports its articulation's joint value (the drawer's, in metres, on the drawer subtasks)
         opening = info.get("drawer_opening", info.get("articulation_qpos") if "drawer" in self.task else None)
         if opening is not None:
@@ -69,6 +73,8 @@ def classify_failure(trace: EpisodeTrace, success: bool) -> str:
         return ""
     if trace.force_exceeded:
         return "force limit"
+    if trace.target_reached:
+        return "not at rest"
     if trace.task == "pick_place" or trace.place_task:
         if not trace.ever_grasped:
             return "missed grasp"
