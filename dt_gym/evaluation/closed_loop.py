@@ -162,7 +162,7 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
             for i in replanned:
                 tracker.start(i, anchors[i], policy.last_plan[i]["trajectory"])
             if replanned:
-                for k in ("policy", "world_model", "oracle_replay", "refiner"):
+                for k in timing.keys() - {"env"}:  # the policy's stages
                     timing[k].append(policy.last_timing.get(f"{k}_ms", 0.0))
                 replans[replanned] += 1
             t0 = time.perf_counter()

@@ -146,7 +146,7 @@ def sweep_markdown(cells: list[dict], configs: list[str] | None = None) -> str:
                 paired = f"+{wins} / -{losses}"
                 p = f"{mcnemar_exact(a, b):.3f}"
             t = c.get("timing_ms_per_replan", {})
-            ms = sum(t.get(k, 0.0) for k in ("policy", "world_model", "oracle_replay", "refiner"))
+            ms = sum(v for k, v in t.items() if k != "env_per_chunk")  # every stage of the replan, not the env
             lines.append(f"| {task.split('/')[-1].removesuffix('-v0')} | {name} | "
                          f"{format_rate(c['successes'], c['episodes'])} | {paired} | {p} | {ms:.0f} |")
     # the average over tasks of each configuration
