@@ -24,6 +24,7 @@ import torch
 from tqdm import tqdm
 
 from dt_gym.embodiment import get_embodiment
+from dt_gym.models.precision import BF16_CPU_FLAGS, cpu_bf16_flags, resolve_precision
 from dt_gym.models.world_models import ARCHS, WorldModelConfig, build_world_model, compute_world_model_stats
 
 __all__ = ["main", "time_call", "machine_description"]
@@ -39,8 +40,12 @@ def machine_description(device: torch.device) -> str:
         pass
     load = "/".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "n/a"
     gpu = f", GPU {torch.cuda.get_device_name(device)}" if device.type == "cuda" else ""
+    # whether bf16 is native here decides whether the bf16 rows are fast or emulated (11x slower on one AMD EPYC)
+    flags = cpu_bf16_flags()
+    bf16 = (f"bf16 CPU flags: {', '.join(flags) if flags else 'none of ' + ', '.join(BF16_CPU_FLAGS)} "
+            f"(precision auto -> {resolve_precision('auto', device)})")
     return (f"{cpu}, {os.cpu_count()} cores, torch {torch.__version__} with {torch.get_num_threads()} threads, "
-            f"load average {load}{gpu}")
+            f"load average {load}{gpu}; {bf16}")
 
 
 def time_call(fn, repeats: int, warmup: int, device: torch.device) -> float:

@@ -24,6 +24,7 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
 from dt_gym.embodiment import get_embodiment, resolve_embodiment
+from dt_gym.safe_io import atomic_path, atomic_write_text
 
 __all__ = ["SCHEMA_VERSION", "CheckpointError", "PretrainedModel", "save_checkpoint", "read_checkpoint_config",
            "read_stats", "load_state_dict", "migrate"]
@@ -38,17 +39,21 @@ class CheckpointError(ValueError):
 
 def save_checkpoint(directory: str | Path, kind: str, config: dict, embodiment: dict, state_dict: dict,
                     stats: dict | None = None, extra: dict | None = None) -> Path:
-    """Write a checkpoint directory (created if needed) and return its path."""
+    """Write a checkpoint directory (created if needed) and return its path.
+
+    Each file is written atomically (:mod:`dt_gym.safe_io`: a temporary file, fsync, rename), the weights last: a
+    kill or a full disk during the save leaves the previous checkpoint's files whole, never a truncated one."""
     d = Path(directory)
     if d.exists() and not d.is_dir():
         raise CheckpointError(f"cannot save a checkpoint to {d}: it is a file, not a directory")
     d.mkdir(parents=True, exist_ok=True)
     meta = {"schema_version": SCHEMA_VERSION, "kind": kind, "config": config, "embodiment": embodiment,
             "extra": extra or {}}
-    (d / "config.json").write_text(json.dumps(meta, indent=2, sort_keys=True))
     tensors = {k: v.detach().cpu().contiguous() for k, v in state_dict.items()}
-    save_file(tensors, str(d / "model.safetensors"), metadata={"kind": kind, "schema_version": str(SCHEMA_VERSION)})
-    (d / "stats.json").write_text(json.dumps(stats or {}, indent=2))
+    atomic_write_text(d / "stats.json", json.dumps(stats or {}, indent=2))
+    atomic_write_text(d / "config.json", json.dumps(meta, indent=2, sort_keys=True))
+    with atomic_path(d / "model.safetensors") as tmp:
+        save_file(tensors, str(tmp), metadata={"kind": kind, "schema_version": str(SCHEMA_VERSION)})
     return d
 
 

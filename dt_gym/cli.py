@@ -26,6 +26,7 @@ from dt_gym.cli_args import UsageError
 from dt_gym.data.episode import DataFormatError
 from dt_gym.embodiment import EmbodimentMismatchError
 from dt_gym.envs.errors import EnvError
+from dt_gym.safe_io import OutputLockedError, is_disk_full
 
 __all__ = ["main", "build_parser", "USER_ERRORS"]
 
@@ -35,7 +36,7 @@ __all__ = ["main", "build_parser", "USER_ERRORS"]
 # or dataset made for another robot); ValueError is the library's bad-input convention, and the OSError subclasses
 # are paths. Anything else is a bug and keeps its traceback.
 USER_ERRORS = (UsageError, DataFormatError, EnvError, EmbodimentMismatchError, ValueError, FileNotFoundError,
-               FileExistsError, IsADirectoryError, NotADirectoryError, PermissionError)
+               FileExistsError, IsADirectoryError, NotADirectoryError, PermissionError, OutputLockedError)
 
 # subcommand -> (module with add_arguments(parser) and run(args), one-line help)
 COMMANDS = {
@@ -85,6 +86,14 @@ def main(argv: list[str] | None = None) -> int:
         if debug:
             raise
         print(f"dt-gym {args.command}: error: {_first_line(e)}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        if debug or not is_disk_full(e):
+            raise
+        # a full disk / quota / ulimit -f: every writer here is atomic or flushed per item, so what was complete
+        # before is intact (a command that knows more, e.g. collect's episode count, says so in its message)
+        print(f"dt-gym {args.command}: error: no space left to write ({_first_line(e)}); free space or raise the "
+              f"limit, then rerun (finished work is kept)", file=sys.stderr)
         return 2
     except KeyboardInterrupt as e:
         if debug:

@@ -25,7 +25,7 @@ train_policy() {  # NAME [extra train-policy flags]
   local again=""
   if [ -f "$O/$name/train_state.pt" ]; then again=--resume; elif [ -e "$O/$name" ]; then again=--overwrite; fi
   $BIN/dt-gym train-policy --data $D/demos_open_drawer.h5 $D/demos_close_drawer.h5 --out "$O/$name" \
-      --steps 12000 --batch-size 64 --lr 0.0003 --val-every 1000 --save-every 3000 --threads 1 --precision bf16 \
+      --steps 12000 --batch-size 64 --lr 0.0003 --val-every 1000 --save-every 3000 --threads 1 \
       $again "$@"
 }
 train_policy policy_traj & a=$!

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
 
@@ -77,3 +78,22 @@ def test_bench_training_table_gives_the_whole_gain_and_bf16s_share(monkeypatch):
         model = bench._with_gelu(shipped, approximate)
         assert model.config.gelu == approximate
         assert {m.approximate for m in model.modules() if m.__class__.__name__ == "GELU"} == {approximate}
+
+
+def test_benchmarks_name_the_bf16_flags_they_ran_under(monkeypatch, tmp_path):
+    """A bf16 row is fast on an AMX CPU and 11x slower where bf16 is emulated: every benchmark's machine line says
+    which flags the CPU had and what ``auto`` resolved to."""
+    import dt_gym.models.precision as precision
+
+    monkeypatch.syspath_prepend(str(BENCH))
+    bench = importlib.import_module("bench_world_model")
+    info = tmp_path / "cpuinfo"
+    try:
+        for flags, expect in (("fpu avx2", "none of amx_bf16, avx512_bf16 (precision auto -> fp32)"),
+                              ("fpu avx2 amx_bf16", "amx_bf16 (precision auto -> bf16)")):
+            info.write_text(f"model name\t: test\nflags\t\t: {flags}\n")
+            monkeypatch.setattr(precision, "CPUINFO", str(info))
+            precision._native_bf16.cache_clear()
+            assert bench.machine_description(torch.device("cpu")).endswith(f"bf16 CPU flags: {expect}")
+    finally:
+        precision._native_bf16.cache_clear()

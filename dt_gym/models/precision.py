@@ -7,6 +7,11 @@ backward are slower in bf16 than in fp32. So under ``"bf16"`` attention runs on 
 matmuls, which autocast speeds up; while training, :mod:`dt_gym.models.transformer` writes it out instead) and
 :class:`FP32GroupNorm` normalizes in fp32; weights, optimizer state and
 losses stay fp32 (autocast casts per op), so checkpoints are the same either way.
+
+Only some CPUs compute bf16 natively (AMX-BF16, AVX-512 BF16). Elsewhere PyTorch emulates it: on an AMD EPYC
+without AVX-512 BF16, ``bench_training.py --threads 1`` measured a policy training step at 694 ms in fp32 and
+7848 ms in bf16 (11x slower). So every default here is ``"auto"`` (:func:`resolve_precision`), never a fixed
+``"bf16"``.
 """
 
 from __future__ import annotations
@@ -18,15 +23,20 @@ import functools
 import torch
 from torch import nn
 
-__all__ = ["PRECISIONS", "autocast", "FP32GroupNorm", "check_precision", "native_bf16", "resolve_precision",
-           "bf16_inference_copy"]
+__all__ = ["PRECISIONS", "PRECISION_CHOICES", "autocast", "FP32GroupNorm", "check_precision", "native_bf16",
+           "resolve_precision", "bf16_inference_copy", "cpu_bf16_flags", "BF16_CPU_FLAGS", "describe_precision"]
 
-PRECISIONS = ("fp32", "bf16")
+PRECISIONS = ("fp32", "bf16")  # what a computation runs in
+PRECISION_CHOICES = ("auto", *PRECISIONS)  # what a user may ask for: "auto" resolves per device
+# CPU flags under which bf16 matmuls run natively (Linux /proc/cpuinfo names). Without them PyTorch emulates bf16:
+# on an AMD EPYC without AVX-512 BF16 a policy training step was 11x slower in bf16 than in fp32.
+BF16_CPU_FLAGS = ("amx_bf16", "avx512_bf16")
+CPUINFO = "/proc/cpuinfo"
 
 
-def check_precision(precision: str, what: str = "precision") -> str:
-    if precision not in PRECISIONS:
-        raise ValueError(f"{what} must be one of {PRECISIONS}, got {precision!r}")
+def check_precision(precision: str, what: str = "precision", allowed: tuple[str, ...] = PRECISIONS) -> str:
+    if precision not in allowed:
+        raise ValueError(f"{what} must be one of {allowed}, got {precision!r}")
     return precision
 
 
@@ -43,12 +53,18 @@ def _native_bf16(device_name: str) -> bool:
         return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported(including_emulation=False))
     if device.type != "cpu":
         return False
+    return bool(cpu_bf16_flags())
+
+
+def cpu_bf16_flags() -> tuple[str, ...]:
+    """The bf16 flags of :data:`BF16_CPU_FLAGS` this CPU reports (``()``: none, or no ``/proc/cpuinfo`` to read,
+    in which case bf16 is assumed emulated: the safe side, fp32 is never the slow one)."""
     try:
-        with open("/proc/cpuinfo") as f:
+        with open(CPUINFO) as f:
             flags = next((line.split(":", 1)[1].split() for line in f if line.startswith("flags")), [])
     except OSError:
-        return False
-    return "amx_bf16" in flags or "avx512_bf16" in flags
+        return ()
+    return tuple(f for f in BF16_CPU_FLAGS if f in flags)
 
 
 def resolve_precision(precision: str, device: torch.device | str = "cpu") -> str:
@@ -56,6 +72,19 @@ def resolve_precision(precision: str, device: torch.device | str = "cpu") -> str
     if precision == "auto":
         return "bf16" if native_bf16(device) else "fp32"
     return check_precision(precision)
+
+
+def describe_precision(requested: str, resolved: str, device: torch.device | str = "cpu") -> str:
+    """One line saying what ``requested`` resolved to on ``device`` and why (for a run's log)."""
+    device = torch.device(device)
+    if requested != "auto":
+        return f"precision {resolved} (as requested)"
+    if device.type == "cpu":
+        flags = cpu_bf16_flags()
+        why = f"CPU has {', '.join(flags)}" if flags else f"CPU has none of {', '.join(BF16_CPU_FLAGS)}"
+    else:
+        why = f"{device} {'has' if resolved == 'bf16' else 'lacks'} native bf16"
+    return f"precision auto -> {resolved} ({why})"
 
 
 def bf16_inference_copy(module: nn.Module) -> nn.Module:

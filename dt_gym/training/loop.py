@@ -12,6 +12,7 @@ import json
 import math
 import os
 import random
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -25,10 +26,18 @@ from tqdm.auto import tqdm
 
 from dt_gym.cli_args import device as device_arg
 from dt_gym.cli_args import nonnegative_int, positive_int
-from dt_gym.models.precision import PRECISIONS, autocast, check_precision
+from dt_gym.models.precision import (
+    PRECISION_CHOICES,
+    autocast,
+    check_precision,
+    describe_precision,
+    resolve_precision,
+)
+from dt_gym.training.train_state import TrainStateError, load_train_state, previous_state, save_train_state  # noqa: F401
 
 __all__ = ["TrainConfig", "TrainResult", "train", "seed_everything", "random_shift", "distributed_context",
-           "add_train_arguments", "train_config_from_args", "check_output_dir"]
+           "add_train_arguments", "train_config_from_args", "check_output_dir", "load_train_state",
+           "save_train_state", "TrainStateError"]
 
 
 @dataclass
@@ -48,7 +57,8 @@ class TrainConfig:
     num_workers: int = 0  # DataLoader workers (0 is fastest for in-memory windows on 2 cores)
     log_every: int = 20
     threads: int | None = None  # torch intra-op threads; 1 avoids oversubscription when other jobs share the CPU
-    precision: str = "bf16"  # forward-pass precision: bf16 (autocast, fp32 weights and loss) or fp32
+    precision: str = "auto"  # forward pass: auto (bf16 where the device computes it natively, else fp32) | fp32 |
+    # bf16 (autocast, fp32 weights and loss; emulated and up to 11x slower on CPUs without AMX / AVX-512 BF16)
     compile: bool = False  # torch.compile the loss (fuses casts and elementwise ops; compiling takes minutes)
     save_every: int = 0  # also keep the EMA weights every this many steps in OUT/step_<N>/ (0: only the best)
 
@@ -59,7 +69,7 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.ema_decay must be in [0, 1), got {self.ema_decay}")
         if self.lr <= 0 or self.val_every < 1 or self.image_shift < 0:
             raise ValueError("TrainConfig: lr > 0, val_every >= 1, image_shift >= 0 required")
-        check_precision(self.precision, "TrainConfig.precision")
+        check_precision(self.precision, "TrainConfig.precision", PRECISION_CHOICES)
         if self.save_every < 0:
             raise ValueError(f"TrainConfig.save_every must be >= 0, got {self.save_every}")
         if self.threads is not None and (isinstance(self.threads, bool) or not isinstance(self.threads, int)
@@ -72,8 +82,8 @@ class TrainConfig:
 
 
 # what a training run writes into its --out directory
-_RUN_FILES = ("config.json", "model.safetensors", "stats.json", "train_state.pt", "metrics.jsonl",
-              "train_summary.json")
+_RUN_FILES = ("config.json", "model.safetensors", "stats.json", "train_state.pt", "train_state.prev.pt",
+              "metrics.jsonl", "train_summary.json")
 
 
 def check_output_dir(out: str | Path, overwrite: bool = False, resume: bool = False) -> Path:
@@ -94,7 +104,7 @@ def check_output_dir(out: str | Path, overwrite: bool = False, resume: bool = Fa
     if not os.access(parent, os.W_OK | os.X_OK):
         raise PermissionError(f"--out {out}: no write permission for {parent}")
     if resume:
-        if not (out / "train_state.pt").is_file():
+        if not (out / "train_state.pt").is_file() and not (out / "train_state.prev.pt").is_file():
             raise FileNotFoundError(f"--resume: {out / 'train_state.pt'} does not exist (nothing to continue); "
                                     f"drop --resume to start a new run")
         return out
@@ -122,9 +132,11 @@ def add_train_arguments(p, steps: int, lr: float, val_every: int, patience: int 
                    help="torch CPU threads (use 1 when other jobs share the machine: oversubscription is slow)")
     p.add_argument("--device", type=device_arg, default="cpu", help="cpu, cuda, cuda:N or mps")
     p.add_argument("--resume", action="store_true", help="continue from OUT/train_state.pt")
-    p.add_argument("--precision", choices=PRECISIONS, default="bf16",
-                   help="forward-pass precision (bf16: autocast with fp32 weights and loss; about 2x faster on CPUs "
-                        "with AMX / AVX-512 BF16, see benchmarks/bench_training.py)")
+    p.add_argument("--precision", choices=PRECISION_CHOICES, default="auto",
+                   help="forward-pass precision: auto (default: bf16 where the device computes it natively, i.e. "
+                        "CPUs with AMX / AVX-512 BF16 and bf16 GPUs, else fp32), fp32, or bf16 (autocast with fp32 "
+                        "weights and loss; 1.6x faster on an AMX CPU, 11x slower on one without native bf16, see "
+                        "benchmarks/bench_training.py)")
     p.add_argument("--compile", action="store_true",
                    help="torch.compile the loss (experimental: ~10%% faster steps on a fixed batch shape, but batches "
                         "whose instruction lengths differ recompile, which can cost more than it saves)")
@@ -146,6 +158,7 @@ class TrainResult:
     history: list[dict]
     seconds: float  # training wall time of the whole run: a resumed run adds the time its saved state had logged
     stopped_early: bool
+    precision: str = "fp32"  # what the forward pass ran in (TrainConfig.precision resolved for the device)
 
 
 def seed_everything(seed: int) -> None:
@@ -252,6 +265,9 @@ def train(model: nn.Module, train_set: Dataset, val_set: Dataset | None, cfg: Tr
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     device = check_device(device)
+    precision = resolve_precision(cfg.precision, device)
+    if progress and dist_ctx.is_main:
+        print(f"train: {describe_precision(cfg.precision, precision, device)}", file=sys.stderr)
     out = Path(out_dir)
     seed_everything(cfg.seed + dist_ctx.rank)
     model.to(device).train()
@@ -281,10 +297,12 @@ def train(model: nn.Module, train_set: Dataset, val_set: Dataset | None, cfg: Tr
     val_loader = DataLoader(val_set, batch_size=per_rank, shuffle=False) if val_set is not None else None
     step, best, bad_vals, history, elapsed = 0, math.inf, 0, [], 0.0
     state_path = out / "train_state.pt"
-    if not resume and dist_ctx.is_main and (out / "metrics.jsonl").is_file():
-        (out / "metrics.jsonl").unlink()  # a new run into an --overwrite directory: do not append to the old log
-    if resume and state_path.is_file():
-        st = torch.load(state_path, weights_only=False)
+    if not resume and dist_ctx.is_main:  # a new run into an --overwrite directory: nothing of the old run's
+        for stale in (out / "metrics.jsonl", previous_state(state_path)):  # log, nor its state as a fallback
+            if stale.is_file():
+                stale.unlink()
+    if resume and (state_path.is_file() or previous_state(state_path).is_file()):
+        st = load_train_state(state_path)
         model.load_state_dict(st["model"])
         ema.load_state_dict(st["ema"])
         opt.load_state_dict(st["opt"])
@@ -314,7 +332,7 @@ def train(model: nn.Module, train_set: Dataset, val_set: Dataset | None, cfg: Tr
                         batch[k] = random_shift(v, cfg.image_shift, aug_gen)
             for g in opt.param_groups:
                 g["lr"] = _lr_at(step, cfg)
-            with autocast(cfg.precision, device):
+            with autocast(precision, device):
                 losses = wrapped(_to_device(batch, device))
             loss = losses["loss"]
             if not torch.isfinite(loss):
@@ -341,7 +359,8 @@ def train(model: nn.Module, train_set: Dataset, val_set: Dataset | None, cfg: Tr
             if step % cfg.val_every == 0 or step == cfg.steps:
                 val = _validate(ema, val_loader, device) if val_loader is not None else {"loss": last_loss}
                 rec = {"step": step, "train_loss": last_loss, **{f"val_{k}": v for k, v in val.items()},
-                       "lr": _lr_at(step - 1, cfg), "seconds": round(elapsed + time.time() - t0, 1)}
+                       "lr": _lr_at(step - 1, cfg), "seconds": round(elapsed + time.time() - t0, 1),
+                       "precision": precision}
                 history.append(rec)
                 # a model may name the part of its loss that checkpoint selection and early stopping should use
                 chosen = val.get("selection_loss", val["loss"])
@@ -352,14 +371,14 @@ def train(model: nn.Module, train_set: Dataset, val_set: Dataset | None, cfg: Tr
                     bad_vals += 1
                 if dist_ctx.is_main:
                     out.mkdir(parents=True, exist_ok=True)
-                    with open(out / "metrics.jsonl", "a") as f:
-                        f.write(json.dumps(rec) + "\n")
+                    with open(out / "metrics.jsonl", "a") as f:  # one line per validation (readers skip a
+                        f.write(json.dumps(rec) + "\n")       # torn last line, see read_metrics)
                     if improved:
                         ema.save_pretrained(out)
-                    torch.save({"model": model.state_dict(), "ema": ema.state_dict(), "opt": opt.state_dict(),
-                                "step": step, "best": best, "bad_vals": bad_vals, "history": history,
-                                "torch_rng": torch.get_rng_state(), "seconds": rec["seconds"],
-                                "config": asdict(cfg)}, state_path)
+                    save_train_state(state_path, {
+                        "model": model.state_dict(), "ema": ema.state_dict(), "opt": opt.state_dict(), "step": step,
+                        "best": best, "bad_vals": bad_vals, "history": history, "torch_rng": torch.get_rng_state(),
+                        "seconds": rec["seconds"], "config": asdict(cfg), "precision": precision})
                 if on_validate is not None:
                     on_validate(step, rec)
                 if cfg.patience and bad_vals >= cfg.patience:
@@ -370,4 +389,4 @@ def train(model: nn.Module, train_set: Dataset, val_set: Dataset | None, cfg: Tr
         import torch.distributed as dist
 
         dist.barrier()
-    return TrainResult(step, best, last_loss, history, elapsed + time.time() - t0, stopped)
+    return TrainResult(step, best, last_loss, history, elapsed + time.time() - t0, stopped, precision)

@@ -16,6 +16,7 @@ import json
 import sys
 from pathlib import Path
 
+from dt_gym.safe_io import atomic_write_text
 from dt_gym.training.datasets import load_training_data
 from dt_gym.training.loop import (
     TrainConfig,
@@ -76,8 +77,9 @@ def train_policy(data: list[str], out: str | Path, trajectory_guidance: bool = T
                    "num_parameters": model.num_parameters(),
                    "trajectory_head_parameters": model.trajectory_head_parameters(), "data": td.summary(),
                    "train": tc.__dict__, "best_val_loss": result.best_val_loss, "steps": result.steps,
-                   "seconds": round(result.seconds, 1), "stopped_early": result.stopped_early}
-        Path(out, "train_summary.json").write_text(json.dumps(summary, indent=2))
+                   "seconds": round(result.seconds, 1), "stopped_early": result.stopped_early,
+                   "precision": result.precision}
+        atomic_write_text(Path(out, "train_summary.json"), json.dumps(summary, indent=2))
     return model, result, td.summary()
 
 

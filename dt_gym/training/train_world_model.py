@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from dt_gym.cli_args import positive_int
+from dt_gym.safe_io import atomic_write_text
 from dt_gym.training.datasets import load_training_data
 from dt_gym.training.loop import (
     TrainConfig,
@@ -100,8 +101,9 @@ def train_world_model(data: list[str], out: str | Path, arch: str = "gru", prese
                    "value_head": cfg.value_head, "val_xyz_ade_m": val_ade,
                    "num_parameters": model.num_parameters(), "data": td.summary(),
                    "train": tc.__dict__, "best_val_loss": result.best_val_loss, "steps": result.steps,
-                   "seconds": round(result.seconds, 1), "stopped_early": result.stopped_early}
-        Path(out, "train_summary.json").write_text(json.dumps(summary, indent=2))
+                   "seconds": round(result.seconds, 1), "stopped_early": result.stopped_early,
+                   "precision": result.precision}
+        atomic_write_text(Path(out, "train_summary.json"), json.dumps(summary, indent=2))
     return model, result, td.summary()
 
 
