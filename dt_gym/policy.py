@@ -21,8 +21,14 @@ Everything runs on :attr:`DreamTrajectoryPolicy.device` (the model's unless give
 to tensors once per call and actions back to numpy once, at the Gymnasium border. Camera images of another
 resolution than the checkpoint's are resized with area interpolation (:func:`dt_gym.models.encoders.resize_images`),
 so a model trained on 64x64 frames runs on a 96x96 env. Sampled actions are clipped to ``[-1, 1]`` (the policy's
-own output, like SB3's ``predict``). ``deterministic`` draws the flow-matching noise from a generator reseeded with
-``seed`` at every call (flow matching has no mean action); otherwise from the policy's running generator.
+own output, like SB3's ``predict``).
+
+Randomness is per episode (:mod:`dt_gym.seeding`): each replan of env ``i`` draws its flow-matching noise (and the
+refiner's candidates) from generators seeded by ``(seed, episode seed, replan index)``, where the episode seed is
+the one given to ``reset(i, seed=...)`` (``reset(seed=s)``: env ``i`` gets ``s + i``, as gymnasium's vector envs
+seed their sub-envs). So an episode draws the same noise alone or in a vector env of any size, in any order.
+``deterministic`` draws the same noise at every call (a generator seeded with ``seed``: flow matching has no mean
+action).
 """
 
 from __future__ import annotations
@@ -42,6 +48,8 @@ from dt_gym.models.precision import resolve_precision
 from dt_gym.refine import RefinerConfig, TrajectoryRefiner
 from dt_gym.refine.context import RefinementContext, batch_observation
 from dt_gym.refine.presets import SCORERS, preset, scorer_config
+from dt_gym.refine.refiner import RefineResult
+from dt_gym.refine.sampler import PolicyChunkSampler
 
 __all__ = ["DreamTrajectoryPolicy", "VARIANTS"]
 
@@ -63,36 +71,6 @@ VARIANTS: dict[str, tuple[str, Callable[[RefinerConfig], RefinerConfig]]] = {
 }
 
 
-class _PolicySampler:
-    """The policy's own :class:`~dt_gym.refine.sampler.ChunkSampler` for one replan batch: more samples of the
-    same observations (encoded once, the prefix shared by all samples), or re-samples near given chunks."""
-
-    def __init__(self, model, batch: dict, generator: torch.Generator, num_steps: int | None,
-                 precision: str = "fp32", prefix: tuple[torch.Tensor, torch.Tensor] | None = None):
-        self.model, self.batch, self.generator, self.num_steps = model, batch, generator, num_steps
-        self.precision = precision
-        # the observation's encoding, shared with the replan's proposal (encoded once per replan)
-        self.prefix = model.encode_observation(batch) if prefix is None else prefix
-
-    def _shape(self, actions, traj, n):
-        if n == 1:  # sample() drops the sample axis for one sample
-            actions, traj = actions[:, None], None if traj is None else traj[:, None]
-        return actions.clamp(-1.0, 1.0), traj
-
-    def sample(self, n: int):
-        a, t = self.model.sample(self.batch, num_steps=self.num_steps, generator=self.generator, num_samples=n,
-                                 precision=self.precision, prefix=self.prefix)
-        return self._shape(a, t, n)
-
-    def renoise(self, actions: torch.Tensor, plan: torch.Tensor | None, n: int, time: float):
-        init = {"actions": actions.repeat_interleave(n, 0)}
-        if plan is not None:
-            init["trajectory"] = plan.repeat_interleave(n, 0)
-        a, t = self.model.sample(self.batch, num_steps=self.num_steps, generator=self.generator, num_samples=n,
-                                 init=init, start_time=time, precision=self.precision, prefix=self.prefix)
-        return self._shape(a, t, n)
-
-
 class DreamTrajectoryPolicy:
     """A trajectory-guided (or action-only) flow-matching policy, optionally refined by a world model.
 
@@ -112,6 +90,10 @@ class DreamTrajectoryPolicy:
             binds one later.
         device: where sampling and refinement run; the model (and world model) are moved there. Default: the
             model's device.
+        batch_inference: envs that replan at the same step share ONE batched policy + refiner call (fast, the
+            default). ``False`` plans them one row at a time: each env's chunk is then bit-identical to running
+            that env alone, whatever ran beside it (batched matmuls may round differently from unbatched ones,
+            which can change an episode's outcome); ``dt-gym eval`` uses it unless ``--batch-inference``.
 
     Example:
         >>> # policy = DreamTrajectoryPolicy.from_bundle(variant="dt")   # the shipped checkpoints
@@ -120,7 +102,8 @@ class DreamTrajectoryPolicy:
 
     def __init__(self, model, world_model=None, refiner: RefinerConfig | None = None, execute: int = 8,
                  instruction: str | Sequence[str] | None = None, num_inference_steps: int | None = None,
-                 seed: int = 0, oracle=None, device: str | torch.device | None = None):
+                 seed: int = 0, oracle=None, device: str | torch.device | None = None,
+                 batch_inference: bool = True):
         self.device = torch.device(device) if device is not None else model.device
         if model.device != self.device:
             model = model.to(self.device)
@@ -154,6 +137,7 @@ class DreamTrajectoryPolicy:
         self.instruction = instruction
         self.num_inference_steps = num_inference_steps
         self.seed = seed
+        self.batch_inference = bool(batch_inference)
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
         self._queues: dict[int, deque] = {}
         self.last_timing: dict[str, float] = {}
@@ -217,17 +201,18 @@ class DreamTrajectoryPolicy:
 
     # ------------------------------------------------------------------ LeRobot contract
     def reset(self, env_index: int | None = None, seed: int | None = None) -> None:
-        """Forget queued actions and the previous action (all envs, or one). Call on ``env.reset()``.
+        """Start new episodes (all envs, or env ``env_index``): forget queued actions and the previous action. Call
+        on ``env.reset()``.
 
-        ``seed`` (all envs only) also reseeds the sampling and candidate generators, so a run is reproducible
-        whatever ran before it.
+        ``seed`` is the episode's seed, the one the env was reset with: every random draw of the episode derives
+        from it and the replan index (for all envs, env ``i`` gets ``seed + i``), so a run is reproducible
+        whatever ran before or beside it. Without it, an env's episode seed derives from its index and episode
+        count (still repeatable for the same sequence of calls).
         """
         self.drop_queued_actions(env_index)
-        self.context.reset(env_index)
-        if seed is not None:
-            if env_index is not None:
-                raise ValueError("reset: seed reseeds the whole policy; call reset(seed=...) without env_index")
-            self.generator.manual_seed(seed)
+        self.context.reset(env_index, seed)
+        if seed is not None and env_index is None:
+            self.generator.manual_seed(seed)  # bind_sampler's running generator
             self.refiner.reset(seed)
 
     def drop_queued_actions(self, env_index: int | None = None) -> None:
@@ -276,24 +261,52 @@ class DreamTrajectoryPolicy:
         batch["instruction"] = texts
         return batch
 
-    def _sampler(self, batch: dict, generator: torch.Generator, prefix=None) -> _PolicySampler:
+    def _sampler(self, batch: dict, generator: torch.Generator, prefix=None) -> PolicyChunkSampler:
         steps = self.refiner_config.sample_steps or self.num_inference_steps
         precision = resolve_precision(self.refiner_config.sample_precision, self.device)
-        return _PolicySampler(self.model, batch, generator, steps, precision, prefix)
+        return PolicyChunkSampler(self.model, batch, generator, steps, precision, prefix)
 
-    def bind_sampler(self, obs: dict, instruction=None) -> _PolicySampler:
+    def bind_sampler(self, obs: dict, instruction=None, generators=None) -> PolicyChunkSampler:
         """This policy as a :class:`~dt_gym.refine.sampler.ChunkSampler` for observation(s) ``obs``: more samples
         of its chunks (``sample(n)``) or re-samples near given ones (``renoise``), e.g. for diagnostics that
-        compare scorers on one candidate set."""
+        compare scorers on one candidate set. ``generators``: one per observation row (default: the policy's
+        running generator)."""
         tensors, _ = self._tensors(obs)
         texts = self._instructions(tensors["state"].shape[0], instruction, obs)
-        return self._sampler(self._model_batch(tensors, texts), self.generator)
+        return self._sampler(self._model_batch(tensors, texts), self.generator if generators is None else generators)
 
-    @torch.no_grad()
     def _plan(self, obs: dict[str, torch.Tensor], texts: list[str], deterministic: bool,
               env_indices: Sequence[int]) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Sample and refine chunks for a batch of tensors: ``(actions (B, H, A), plan (B, H, 7) | None)``."""
-        gen = torch.Generator(device=self.device).manual_seed(self.seed) if deterministic else self.generator
+        """Sample and refine chunks for a batch: in one call, or row by row (``batch_inference=False``)."""
+        idx = list(env_indices)
+        if self.batch_inference or len(idx) <= 1:
+            return self._plan_batch(obs, texts, deterministic, idx)
+        outs, results, diags, timings = [], [], [], []
+        for k, i in enumerate(idx):
+            row = {key: v[k:k + 1] for key, v in obs.items()}
+            outs.append(self._plan_batch(row, texts[k:k + 1], deterministic, [i]))
+            results.append(self.last_refine)
+            diags.append(self.last_diagnostics)
+            timings.append(self.last_timing)
+        self.last_timing = {key: sum(t[key] for t in timings) for key in timings[0]}
+        if results[0] is not None:
+            self.last_refine = RefineResult.concat(results)
+            self.last_diagnostics = self.last_refine.diagnostics(
+                plan=None if outs[0][1] is None else torch.cat([o[1] for o in outs]),
+                proposal=torch.as_tensor(np.concatenate([d["proposal"] for d in diags])))
+        traj = None if outs[0][1] is None else torch.cat([o[1] for o in outs])
+        return torch.cat([o[0] for o in outs]), traj
+
+    @torch.no_grad()
+    def _plan_batch(self, obs: dict[str, torch.Tensor], texts: list[str], deterministic: bool,
+                    env_indices: Sequence[int]) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Sample and refine chunks for a batch of tensors: ``(actions (B, H, A), plan (B, H, 7) | None)``.
+
+        Row ``k`` draws from env ``env_indices[k]``'s own stream for this replan (then counts the replan)."""
+        if deterministic:
+            gen = [torch.Generator(device=self.device).manual_seed(self.seed) for _ in env_indices]
+        else:
+            gen = self.context.generators(env_indices, self.seed, "policy")
         t0 = time.perf_counter()
         batch = self._model_batch(obs, texts)
         prefix = self.model.encode_observation(batch)  # shared by the proposal and the refiner's extra samples
@@ -312,6 +325,7 @@ class DreamTrajectoryPolicy:
             predictor = "oracle_replay_ms" if self.refiner_config.selection == "oracle" else "world_model_ms"
             timing[predictor] = res.timing_ms["predict"]
             timing["refiner_ms"] = res.timing_ms["total"] - res.timing_ms["predict"]
+        self.context.advance(env_indices)
         self.last_timing = timing
         return actions, traj
 

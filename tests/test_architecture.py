@@ -28,8 +28,8 @@ SHIMS = {
 # Layers, bottom to top: a module may import its own layer and the ones below, never above. Lazy (function-level)
 # imports count too. Collection drives envs, experts and policies, so it sits at the top with the CLI.
 LAYERS = [
-    ("foundation", ("geometry", "safe_io", "geometry_torch", "embodiment", "kinematics", "normalize", "checkpoint",
-                    "config_cli", "cli_args", "_deprecated", "assets", "experts", "bundle")),
+    ("foundation", ("geometry", "geometry_torch", "embodiment", "kinematics", "normalize", "checkpoint",
+                    "config_cli", "cli_args", "_deprecated", "assets", "experts", "bundle", "safe_io", "seeding")),
     ("models and data formats", ("models", "data")),
     ("refiner", ("refine",)),
     ("policy, wrappers, training", ("policy", "wrappers", "training")),

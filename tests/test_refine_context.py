@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from tiny_models import ENV, IMG, tiny_policy_model  # noqa: I001  (tests/ helper)
 
 import dt_gym  # noqa: F401
 from dt_gym.bundle import resolve_bundle
@@ -17,9 +18,6 @@ from dt_gym.checkpoint import SCHEMA_VERSION, migrate
 from dt_gym.config_cli import add_config_arguments, config_from_args
 from dt_gym.embodiment import ARX_LIFT
 from dt_gym.models.fk import AnalyticalFKModel
-from dt_gym.models.policy_config import PolicyModelConfig
-from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
-from dt_gym.models.text import TextConfig
 from dt_gym.policy import DreamTrajectoryPolicy
 from dt_gym.refine import RefinerConfig, TrajectoryRefiner
 from dt_gym.refine.refiner import DIAGNOSTIC_KEYS
@@ -28,19 +26,7 @@ from dt_gym.wrappers import ChunkedActionWrapper, DTRefineWrapper
 from dt_gym.wrappers import vector as vwrap
 
 pytestmark = pytest.mark.usefixtures("one_thread")
-ENV, IMG = "dt_gym/ArxLift-OpenDrawer-v0", 32
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def tiny_policy_model():
-    torch.manual_seed(0)
-    cfg = PolicyModelConfig(image_size=IMG, d_model=32, num_layers=1, num_heads=2, num_inference_steps=2,
-                            image_encoder={"channels": [8, 16], "out_dim": 32, "token_grid": 2, "num_keypoints": 4},
-                            text=TextConfig(vocabulary=("open", "the", "drawer")))
-    S, A = ARX_LIFT.state_dim, ARX_LIFT.action_dim
-    stats = {"state": {"mean": [0.0] * S, "std": [1.0] * S}, "actions": {"mean": [0.0] * A, "std": [0.3] * A},
-             "trajectory": {"mean": [0.4, 0.0, 0.7, 0.5, 0.0, 0.5, 0.0], "std": [0.1] * 7}}
-    return TrajectoryGuidedPolicyModel(cfg, stats)
 
 
 class DeviceCheckingFK(AnalyticalFKModel):
@@ -143,8 +129,11 @@ def test_public_replan_hooks_and_reseeding(env):
     policy.reset(seed=7)
     b1, _ = policy.predict(obs)
     np.testing.assert_array_equal(b0, b1)
-    with pytest.raises(ValueError, match="without env_index"):
-        policy.reset(0, seed=1)
+    policy.reset(0, seed=7)  # env 0's episode seed alone: the same streams as reset(seed=7) gives env 0
+    b2, _ = policy.predict(obs)
+    np.testing.assert_array_equal(b0, b2)
+    policy.reset(0, seed=8)
+    assert not np.array_equal(b0, policy.predict(obs)[0])
 
 
 def test_evaluation_touches_no_private_policy_attribute():

@@ -180,7 +180,7 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
         self._obs = obs
-        self.context.reset()
+        self.context.reset(seed=seed)  # the episode's random streams derive from the env's seed
         if seed is not None:
             self.refiner.reset(seed)
         return obs, info
@@ -201,6 +201,7 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
                                                            dtype=torch.float32).reshape(1, -1, 7)
         sampler = None if self.sampler is None else CallableSampler(self.sampler, [self._obs], self.refiner.device)
         res = self.context.refine(obs_b, actions_b, plan_b, [0], sampler)
+        self.context.advance([0])
         self._last_diag = unbatch_diagnostics(res.diagnostics(plan=plan_b, proposal=actions_b))
         self._last_chunk = res.actions
         return res.actions[0].cpu().numpy().astype(self.env.action_space.dtype)

@@ -7,11 +7,18 @@ Every variant runs the same seeds (episode ``i`` of a task uses ``seed + i``), s
 in a gymnasium vector env (``AsyncVectorEnv`` with ``--num-envs > 1``; the ``oracle`` variant needs in-process
 envs and uses ``SyncVectorEnv``); envs that need a new chunk at the same step replan in one batched policy +
 refiner call. Success rates come with Wilson 95% intervals; per-stage timing is reported per replanning step.
+
+Reproducibility: each episode's random streams derive from its own seed (:mod:`dt_gym.seeding`), and by default
+sub-envs that replan together are planned one row at a time (``batch_inference=False``), so an episode's record
+(outcome, steps, the digest of every action it executed) is the same with any ``--num-envs``, in any shard of the
+seeds, and on any worker with the same thread count. ``batch_inference=True`` (``--batch-inference``) shares one
+batched call instead: faster on a GPU, but batched matmuls round differently and can change outcomes.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import time
 from dataclasses import dataclass, field
@@ -53,6 +60,7 @@ class EpisodeResult:
     replans: int
     failure: str = ""  # dt_gym.evaluation.failures.classify_failure ("" for a success)
     collisions: int = 0  # steps with a robot-scene collision
+    actions_digest: str = ""  # BLAKE2b of every action executed (float32): equal digests, identical episodes
 
 
 @dataclass
@@ -118,12 +126,14 @@ def _env_info(info: dict, i: int) -> dict:
 
 
 def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs: int = 1,
-                     env_kwargs: dict | None = None, progress: bool = True, recorder=None) -> VariantResult:
+                     env_kwargs: dict | None = None, progress: bool = True, recorder=None,
+                     batch_inference: bool = False) -> VariantResult:
     """Run ``episodes`` episodes (seeds ``seed .. seed + episodes - 1``) of ``policy`` on ``env_id``.
 
     ``policy`` is a :class:`dt_gym.policy.DreamTrajectoryPolicy`, reset with ``seed`` first; for the oracle
     variant its oracle is bound to the vector env's sub-envs here. ``recorder`` (optional, e.g.
-    :class:`dt_gym.evaluation.video.EpisodeVideoRecorder`) gets every step of sub-env 0.
+    :class:`dt_gym.evaluation.video.EpisodeVideoRecorder`) gets every step of sub-env 0. ``batch_inference``:
+    see the module docstring (the policy's own setting is restored afterwards).
     """
     from tqdm.auto import tqdm
 
@@ -146,18 +156,21 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
     if oracle_mode:
         policy.set_oracle(venv.envs)  # B_t of a replayed chunk: each sub-env's current base pose
     t_start = time.perf_counter()
+    batched_before, policy.batch_inference = policy.batch_inference, batch_inference
+    digests = [hashlib.blake2b(digest_size=6) for _ in range(num_envs)]
     obs, info = venv.reset(seed=active)
     texts = _instructions(info, num_envs)
-    policy.reset(seed=seed)
+    policy.reset()
+    for i, s in enumerate(active):  # each episode's random streams derive from its own seed (dt_gym.seeding), so
+        policy.reset(i, seed=s)     # its outcome does not depend on --num-envs or on which episodes ran beside it
     tracker = PlanErrorTracker(policy.config.horizon)
     traces = [EpisodeTrace() for _ in range(num_envs)]
     anchors = [np.asarray(b) for b in info["base_pose"]]  # base pose at each env's latest observation (B_t)
-    episode_start = np.ones(num_envs, bool)
     bar = tqdm(total=episodes, desc=f"{policy.variant} {env_id.split('/')[-1]}", disable=not progress, unit="ep")
     try:
         while any(s is not None for s in active):
             live = np.array([s is not None for s in active])
-            actions, _ = policy.predict(obs, episode_start=episode_start, instruction=texts)
+            actions, _ = policy.predict(obs, instruction=texts)
             replanned = [i for i in policy.last_replanned if live[i]]
             for i in replanned:
                 tracker.start(i, anchors[i], policy.last_plan[i]["trajectory"])
@@ -165,6 +178,8 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
                 for k in timing.keys() - {"env"}:  # the policy's stages
                     timing[k].append(policy.last_timing.get(f"{k}_ms", 0.0))
                 replans[replanned] += 1
+            for i in np.flatnonzero(live):
+                digests[i].update(np.ascontiguousarray(actions[i], np.float32).tobytes())
             t0 = time.perf_counter()
             obs, _, term, trunc, info = venv.step(actions)
             timing["env"].append(1e3 * (time.perf_counter() - t0))
@@ -177,12 +192,13 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
                 recorder.step({k: v[0] for k, v in obs.items()}, _env_info(info, 0), policy,
                               replanned=0 in replanned, done=bool(term[0] or trunc[0]))
             done = live & (np.asarray(term) | np.asarray(trunc))
-            episode_start = np.zeros(num_envs, bool)
             for i in np.flatnonzero(done):
                 success = bool(np.asarray(info["is_success"])[i])
                 result.episodes.append(EpisodeResult(int(active[i]), success, int(steps[i]), int(replans[i]),
-                                                     classify_failure(traces[i], success), traces[i].collisions))
+                                                     classify_failure(traces[i], success), traces[i].collisions,
+                                                     digests[i].hexdigest()))
                 traces[i] = EpisodeTrace()
+                digests[i] = hashlib.blake2b(digest_size=6)
                 bar.update(1)
                 bar.set_postfix(success=f"{result.successes}/{len(result.episodes)}")
                 active[i] = next(next_seed, None)
@@ -196,10 +212,11 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
                     for i in np.flatnonzero(mask):
                         texts[i] = str(rinfo["instruction"][i])
                         anchors[i] = np.asarray(rinfo["base_pose"][i])
-                    episode_start = mask
+                        policy.reset(int(i), seed=int(active[i]))
     finally:
         bar.close()
         venv.close()
+        policy.batch_inference = batched_before
     result.wall_s = time.perf_counter() - t_start
     # per replanning step: env time is per action, a replanning step executes `execute` actions
     result.timing_ms = {k: float(np.mean(v)) if v else 0.0 for k, v in timing.items() if k != "env"}
@@ -289,6 +306,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--video", type=nonnegative_int, default=0, help="record this many episodes per task and variant")
     p.add_argument("--threads", type=positive_int, default=None,
                    help="torch CPU threads (1 when other jobs share the CPU)")
+    p.add_argument("--batch-inference", action="store_true",
+                   help="plan sub-envs that replan together in one batched call (faster on a GPU; batched matmuls "
+                        "round differently, so episodes may differ from a --num-envs 1 run). Default: one row at a "
+                        "time, every episode identical whatever --num-envs")
     add_refiner_arguments(p)
 
 
@@ -318,7 +339,7 @@ def run(args: argparse.Namespace) -> int:
             if args.video:
                 rec = EpisodeVideoRecorder(out / "videos" / f"{env_id.split('/')[-1]}_{v}", args.video)
             r = evaluate_variant(policy, env_id, args.episodes, args.seed, args.num_envs, env_kwargs,
-                                 recorder=rec)
+                                 recorder=rec, batch_inference=args.batch_inference)
             if rec is not None:
                 rec.close()
             results.append(r.to_dict())

@@ -36,10 +36,11 @@ from dt_gym.models.encoders import MLP, ImageEncoder
 from dt_gym.models.flow_matching import euler_integrate, interpolate, sample_time_beta, time_embedding
 from dt_gym.models.policy_config import PolicyModelConfig
 from dt_gym.models.policy_inputs import align_trajectory_quaternions, check_labels, check_observation
-from dt_gym.models.precision import bf16_inference_copy, check_precision
+from dt_gym.models.precision import inference_copy
 from dt_gym.models.text import LearnedTextEncoder, TextEncoder
 from dt_gym.models.transformer import ExpertTransformer, attention_bias
 from dt_gym.normalize import Normalizer
+from dt_gym.seeding import randn
 
 __all__ = ["PolicyModelConfig", "TrajectoryGuidedPolicyModel", "CHECKPOINT_KIND"]
 
@@ -304,19 +305,8 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
         return (sq * w[..., None]).sum() / (w.sum() * sq.shape[-1]).clamp_min(1.0)
 
     def _expert_in(self, precision: str) -> nn.Module:
-        """The action expert for inference at ``precision``: itself for fp32; for bf16 a bf16 copy of its weights,
-        made once and remade whenever the weights change (trained, loaded, moved), kept out of the module tree so
-        it is never saved, trained or counted."""
-        check_precision(precision, "sample: precision")
-        if precision == "fp32":
-            return self.expert
-        params = list(self.expert.parameters())
-        key = tuple((p.data_ptr(), p._version) for p in params)
-        cached = self.__dict__.get("_bf16_expert")
-        if cached is None or cached[0] != key:
-            twin = bf16_inference_copy(self.expert)
-            object.__setattr__(self, "_bf16_expert", (key, twin))  # bypasses nn.Module's submodule registration
-        return self.__dict__["_bf16_expert"][1]
+        """The action expert for inference at ``precision`` (:func:`~dt_gym.models.precision.inference_copy`)."""
+        return inference_copy(self, "expert", precision)
 
     @torch.no_grad()
     def sample(self, obs: Mapping, num_steps: int | None = None, generator: torch.Generator | None = None,
@@ -332,7 +322,8 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
         Args:
             obs: observation batch (``head_rgb``, ``wrist_rgb``, ``state``, ``instruction``).
             num_steps: ``K`` (default ``config.num_inference_steps``).
-            generator: randomness for the noise (drawn trajectory first, then actions); deterministic if seeded.
+            generator: randomness for the noise (drawn trajectory first, then actions), or one generator per
+                observation row (its ``num_samples`` rows drawn from it alone: :mod:`dt_gym.seeding`).
             noise: explicit standardized-space noise ``{"trajectory": (M, H, 7), "actions": (M, H, A)}``,
                 ``M = B * num_samples``.
             use_cache: True encodes the prefix through the Transformer once and reuses its keys/values at every
@@ -365,8 +356,7 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
         M = B * n
         if noise is None:
             dims = self._stream_dims()
-            noise = {s: torch.randn(M, cfg.horizon, dims[s], generator=generator, device=self.device)
-                     for s in self.streams}
+            noise = {s: randn((M, cfg.horizon, dims[s]), generator, device=self.device) for s in self.streams}
         x1 = self._check_streams(noise, M, "noise")
         K = cfg.num_inference_steps if num_steps is None else num_steps
         if init is not None:

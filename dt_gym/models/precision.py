@@ -24,7 +24,8 @@ import torch
 from torch import nn
 
 __all__ = ["PRECISIONS", "PRECISION_CHOICES", "autocast", "FP32GroupNorm", "check_precision", "native_bf16",
-           "resolve_precision", "bf16_inference_copy", "cpu_bf16_flags", "BF16_CPU_FLAGS", "describe_precision"]
+           "resolve_precision", "bf16_inference_copy", "cpu_bf16_flags", "BF16_CPU_FLAGS", "describe_precision",
+           "inference_copy"]
 
 PRECISIONS = ("fp32", "bf16")  # what a computation runs in
 PRECISION_CHOICES = ("auto", *PRECISIONS)  # what a user may ask for: "auto" resolves per device
@@ -97,6 +98,22 @@ def bf16_inference_copy(module: nn.Module) -> nn.Module:
         if isinstance(m, nn.GELU):
             m.approximate = "none"
     return twin
+
+
+def inference_copy(owner: nn.Module, name: str, precision: str) -> nn.Module:
+    """``owner``'s submodule ``name`` for inference at ``precision``: itself for fp32; for bf16 a
+    :func:`bf16_inference_copy` of it, made once and remade whenever its weights change (trained, loaded, moved),
+    kept out of ``owner``'s module tree so it is never saved, trained or counted."""
+    check_precision(precision, "sample: precision")
+    module = getattr(owner, name)
+    if precision == "fp32":
+        return module
+    key = tuple((p.data_ptr(), p._version) for p in module.parameters())
+    slot = f"_bf16_{name}"
+    cached = owner.__dict__.get(slot)
+    if cached is None or cached[0] != key:
+        object.__setattr__(owner, slot, (key, bf16_inference_copy(module)))  # bypasses submodule registration
+    return owner.__dict__[slot][1]
 
 
 @contextlib.contextmanager

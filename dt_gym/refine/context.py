@@ -9,6 +9,8 @@ class, so they agree on:
 * the previous executed action of every env and whether it belongs to the current episode (the smoothness join
   of ``S_smooth``);
 * the oracle binding (``selection="oracle"``; the anchor ``B_t`` is the env's current base pose);
+* each env's episode seed and replan index, from which every random draw of a replan derives
+  (:mod:`dt_gym.seeding`): an episode's outcome does not depend on which episodes run beside it;
 * ONE diagnostics schema (:data:`dt_gym.refine.refiner.DIAGNOSTIC_KEYS`), batched over the refined envs.
 """
 
@@ -22,6 +24,7 @@ import torch
 from dt_gym.models.encoders import image_hw, resize_images
 from dt_gym.refine.oracle import bind_oracle
 from dt_gym.refine.refiner import RefineResult, TrajectoryRefiner
+from dt_gym.seeding import derive_seed, replan_generators
 
 __all__ = ["RefinementContext", "batch_observation"]
 
@@ -64,6 +67,9 @@ class RefinementContext:
         self._prev = np.zeros((0, self.action_dim), np.float32)
         self._valid = np.zeros(0, bool)
         self._remainder: dict[int, np.ndarray] = {}  # env -> the previous chunk's unexecuted actions (R, A)
+        self._episode: dict[int, list[int]] = {}  # env -> [episode seed, replans made in this episode]
+        self._unseeded: dict[int, int] = {}  # env -> episodes begun without a seed (their seeds are derived)
+        self._default_base: int | None = None  # after reset(seed=s): env i's next episode has seed s + i
 
     @property
     def device(self) -> torch.device:
@@ -80,17 +86,69 @@ class RefinementContext:
             self._valid = np.concatenate([self._valid, np.zeros(extra, bool)])
 
     # ------------------------------------------------------------------ per-env state
-    def reset(self, env_index: int | Sequence[int] | None = None) -> None:
-        """Forget the previous action of every env, or of the given env(s) (a new episode has no predecessor)."""
+    def reset(self, env_index: int | Sequence[int] | None = None, seed: int | Sequence[int] | None = None) -> None:
+        """Start new episodes: forget the previous action and chunk of every env, or of the given env(s), and
+        begin their episode streams.
+
+        ``seed`` is the new episodes' seed (the one the env was reset with: one int per env index, or one int for
+        all, env ``i`` of ``reset(seed=s)`` getting ``s + i`` as gymnasium's vector envs do). Without it an env's
+        episode seed derives from its index and how many episodes it has begun, so a run is still repeatable.
+        """
         if env_index is None:
             self._valid[:] = False
             self._remainder.clear()
-        else:
-            idx = np.atleast_1d(np.asarray(env_index, dtype=int))
-            self._grow(int(idx.max()) + 1 if idx.size else 0)
-            self._valid[idx] = False
-            for i in idx.tolist():
-                self._remainder.pop(i, None)
+            known = sorted(set(self._episode) | set(range(len(self._valid))))
+            if seed is not None:  # env i's episode is seed + i, for the envs known now and any seen later
+                self._default_base = int(seed)
+                self._episode.clear()
+            for i in known:
+                self.begin_episode(i)
+            return
+        idx = np.atleast_1d(np.asarray(env_index, dtype=int))
+        self._grow(int(idx.max()) + 1 if idx.size else 0)
+        self._valid[idx] = False
+        seeds = [None] * len(idx) if seed is None else np.broadcast_to(np.asarray(seed), idx.shape).tolist()
+        for i, s in zip(idx.tolist(), seeds):
+            self._remainder.pop(i, None)
+            self.begin_episode(i, s)
+
+    # ------------------------------------------------------------------ per-episode random streams
+    def begin_episode(self, env_index: int, seed: int | None = None) -> None:
+        """Env ``env_index`` starts an episode with ``seed`` (its replan index back to 0)."""
+        i = int(env_index)
+        if seed is None:
+            if self._default_base is not None and i not in self._episode:
+                seed = self._default_base + i  # the first episode after reset(seed=s)
+            else:
+                k = self._unseeded.get(i, 0)
+                self._unseeded[i] = k + 1
+                seed = derive_seed("unseeded episode", i, k)
+        if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+            raise ValueError(f"episode seed must be an int >= 0, got {seed!r}")
+        self._episode[i] = [int(seed), 0]
+
+    def replan_keys(self, env_indices: Sequence[int]) -> list[tuple[int, int]]:
+        """``(episode seed, replan index)`` of the next replan of each env (an env never reset gets a derived
+        episode seed)."""
+        keys = []
+        for i in env_indices:
+            if int(i) not in self._episode:
+                self.begin_episode(int(i))
+            keys.append(tuple(self._episode[int(i)]))
+        return keys
+
+    def advance(self, env_indices: Sequence[int]) -> None:
+        """Count one replan of each env (call once per replan, after its draws)."""
+        for i in env_indices:
+            self.replan_keys([i])
+            self._episode[int(i)][1] += 1
+
+    def generators(self, env_indices: Sequence[int], run_seed: int | None, stream: str) -> list | None:
+        """One generator per env for this replan's draws of ``stream`` (``None`` if ``run_seed`` is ``None``:
+        nondeterministic, the refiner's own unseeded generator)."""
+        if run_seed is None:
+            return None
+        return replan_generators(run_seed, self.replan_keys(env_indices), stream, self.device)
 
     def record_executed(self, env_indices: Sequence[int], last_actions, valid=None) -> None:
         """Remember each env's last executed action ``(len(env_indices), A)``; ``valid`` ``(n,)`` bool marks envs
@@ -150,7 +208,8 @@ class RefinementContext:
         ``obs`` is the batched world-model observation (:meth:`model_observation`), ``plan`` ``(B, H, 7)`` in
         ``B_t`` or ``None``, ``sampler`` a :class:`~dt_gym.refine.sampler.ChunkSampler` bound to this batch (for
         policy-drawn candidates). The previous actions, chunk remainders and the oracle of those envs are looked
-        up here.
+        up here, and every random draw comes from those envs' own episode streams (the ``"refiner"`` stream of
+        their current replan; call :meth:`advance` once the replan is done).
         """
         actions = torch.as_tensor(np.asarray(actions) if not torch.is_tensor(actions) else actions)
         B = actions.shape[0]
@@ -169,5 +228,6 @@ class RefinementContext:
                 return torch.as_tensor(np.stack([self.oracle(i, c[k]) for k, i in enumerate(idx)]))
 
         rest, rest_mask = self.remainders(idx) if self.refiner.config.w_coherence > 0 else (None, None)
+        gens = self.generators(idx, self.refiner.config.seed, "refiner")
         return self.refiner.refine(obs, actions, plan, prev_action=prev, prev_valid=valid, oracle=oracle,
-                                   sampler=sampler, remainder=rest, remainder_mask=rest_mask)
+                                   sampler=sampler, remainder=rest, remainder_mask=rest_mask, generators=gens)

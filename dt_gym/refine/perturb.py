@@ -15,6 +15,8 @@ import math
 
 import torch
 
+from dt_gym.seeding import randn
+
 __all__ = ["ar1_noise", "make_candidates"]
 
 
@@ -26,14 +28,14 @@ def ar1_noise(shape: tuple[int, ...], sigma: float, rho: float, generator: torch
         shape: output shape, e.g. ``(B, N - 1, H, A)``.
         sigma: marginal standard deviation (>= 0).
         rho: lag-one correlation in ``[0, 1)``.
-        generator: torch generator for reproducible draws (the noise is drawn on its device).
+        generator: torch generator for reproducible draws (the noise is drawn on its device), or one per row of
+            the leading axis (each env's candidates from its own episode's stream, :mod:`dt_gym.seeding`).
     """
     if sigma < 0 or not 0.0 <= rho < 1.0:
         raise ValueError(f"ar1_noise: need sigma >= 0 and 0 <= rho < 1, got sigma={sigma}, rho={rho}")
     if len(shape) < 2:
         raise ValueError(f"ar1_noise: shape must be (..., H, A), got {shape}")
-    device = generator.device if generator is not None else None
-    z = torch.randn(shape, generator=generator, dtype=dtype, device=device)
+    z = randn(shape, generator, dtype)
     out = torch.empty_like(z)
     innov = sigma * math.sqrt(1.0 - rho * rho)
     out[..., 0, :] = sigma * z[..., 0, :]

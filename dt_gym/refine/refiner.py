@@ -16,6 +16,7 @@ world model could give; needs an ``oracle`` callable, see :mod:`dt_gym.refine.or
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import warnings
 from collections.abc import Callable, Mapping
@@ -29,6 +30,7 @@ from dt_gym.refine.perturb import ar1_noise, make_candidates
 from dt_gym.refine.sampler import ChunkSampler
 from dt_gym.refine.score import weighted_scores
 from dt_gym.refine.select import select
+from dt_gym.seeding import randint
 
 __all__ = ["RefinerConfig", "RefineResult", "TrajectoryRefiner", "check_plan", "DIAGNOSTIC_KEYS",
            "unbatch_diagnostics"]
@@ -53,6 +55,17 @@ class RefineResult:
     s_value: torch.Tensor | None = None  # (B, N) success-to-go estimates
     nonfinite: torch.Tensor | None = None  # (B,) candidates with non-finite predictions (fallback mode)
     extra: dict = field(default_factory=dict)
+
+    @classmethod
+    def concat(cls, results: list[RefineResult]) -> RefineResult:
+        """The results of row-by-row refinements as one batch (tensors concatenated along ``B``, times summed)."""
+        if len(results) == 1:
+            return results[0]
+        names = [f.name for f in dataclasses.fields(cls) if f.name not in ("timing_ms", "extra")]
+        parts = {n: [getattr(r, n) for r in results] for n in names}
+        merged = {n: None if any(v is None for v in vs) else torch.cat(vs) for n, vs in parts.items()}
+        timing = {k: sum(r.timing_ms.get(k, 0.0) for r in results) for k in results[0].timing_ms}
+        return cls(**merged, timing_ms=timing)
 
     def diagnostics(self, plan: torch.Tensor | None = None, proposal: torch.Tensor | None = None) -> dict:
         """The diagnostics schema every dt_gym refinement reports, as numpy arrays batched over the ``B`` envs.
@@ -168,19 +181,29 @@ class TrajectoryRefiner:
 
     # ------------------------------------------------------------------ search
     @torch.no_grad()
-    def candidates(self, actions, plan=None, sampler: ChunkSampler | None = None) -> torch.Tensor:
-        """The search set ``(B, N, H, A)`` this config draws around ``(B, H, A)`` proposals (candidate 0 first)."""
+    def candidates(self, actions, plan=None, sampler: ChunkSampler | None = None, generators=None) -> torch.Tensor:
+        """The search set ``(B, N, H, A)`` this config draws around ``(B, H, A)`` proposals (candidate 0 first);
+        ``generators``: one per row (see :meth:`refine`), else the refiner's own."""
         actions = _as_tensor(actions, torch.float32, self.device)
         A = actions.shape[-1]
         low = self.low.expand(A) if self.low.dim() == 0 else self.low
         high = self.high.expand(A) if self.high.dim() == 0 else self.high
         plan = None if plan is None else _as_tensor(plan, torch.float32, self.device)
-        return self._candidates(actions, plan, low, high, sampler)
+        return self._candidates(actions, plan, low, high, sampler, self._gen(generators, actions.shape[0]))
+
+    def _gen(self, generators, B: int):
+        """The generator(s) of a call: one per row if given (per-episode streams), else the refiner's own."""
+        if generators is None:
+            return self.generator
+        generators = list(generators)
+        if len(generators) != B:
+            raise ValueError(f"refine: {len(generators)} generators for a batch of {B} chunks (one per row)")
+        return generators
 
     def _clip(self, chunks: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
         return torch.maximum(torch.minimum(chunks, high), low)
 
-    def _candidates(self, actions, plan, low, high, sampler: ChunkSampler | None) -> torch.Tensor:
+    def _candidates(self, actions, plan, low, high, sampler: ChunkSampler | None, gen) -> torch.Tensor:
         cfg, N = self.config, self.config.num_candidates
         if N == 1:
             return actions[:, None].clone()
@@ -189,8 +212,7 @@ class TrajectoryRefiner:
             if cfg.sigma_from_samples > 1:
                 spread = self._require(sampler).sample(cfg.sigma_from_samples)[0].to(actions)
                 scale = spread.std(dim=1) / max(float(spread.std()), 1e-6)  # unit mean spread: sigma keeps its size
-            return make_candidates(actions, N, cfg.sigma, cfg.rho, low, high, self.generator, cfg.perturb_dims,
-                                   scale)
+            return make_candidates(actions, N, cfg.sigma, cfg.rho, low, high, gen, cfg.perturb_dims, scale)
         if cfg.source == "policy":
             extra = self._require(sampler).sample(N - 1)[0]
         else:  # renoise
@@ -209,14 +231,14 @@ class TrajectoryRefiner:
                              "take sampler=fn(obs, n) -> (n, H, A))")
         return sampler
 
-    def _cem_round(self, cand, scores, proposal, low, high) -> torch.Tensor:
+    def _cem_round(self, cand, scores, proposal, low, high, gen) -> torch.Tensor:
         """Refit the search distribution to the elites and draw the next ``N - 1`` candidates (+ the proposal)."""
         cfg = self.config
         B, N, H, A = cand.shape
         top = scores.topk(cfg.cem_elites, dim=1).indices  # (B, k)
         elites = cand[torch.arange(B, device=cand.device)[:, None], top]  # (B, k, H, A)
         mean, std = elites.mean(1), elites.std(1, correction=0).clamp_min(1e-3)
-        noise = ar1_noise((B, N - 1, H, A), 1.0, cfg.rho, self.generator).to(cand) * std[:, None]
+        noise = ar1_noise((B, N - 1, H, A), 1.0, cfg.rho, gen).to(cand) * std[:, None]
         if cfg.perturb_dims:
             mask = torch.zeros(A, device=cand.device)
             mask[list(cfg.perturb_dims)] = 1.0
@@ -261,7 +283,7 @@ class TrajectoryRefiner:
     @torch.no_grad()
     def refine(self, obs: Mapping, actions, plan=None, prev_action=None, prev_valid=None,
                oracle: Callable[[torch.Tensor], torch.Tensor] | None = None, sampler: ChunkSampler | None = None,
-               remainder=None, remainder_mask=None, candidates=None) -> RefineResult:
+               remainder=None, remainder_mask=None, candidates=None, generators=None) -> RefineResult:
         """Pick, per env, the candidate the configured score and rule prefer.
 
         Args:
@@ -277,6 +299,9 @@ class TrajectoryRefiner:
                 ``(B, R)`` marking the steps that exist.
             candidates: ``(B, N, H, A)`` a search set to score instead of drawing one (candidate 0 must be
                 ``actions``), e.g. to compare several scorers on the same candidates (:meth:`candidates`).
+            generators: ``B`` torch generators, one per row, for every random draw of this call (perturbations,
+                CEM rounds, the random and softmax rules): each env's refinement then depends on its own episode's
+                stream only (:mod:`dt_gym.seeding`). Default: the refiner's one generator for the whole batch.
 
         Returns:
             a :class:`RefineResult` with every tensor on :attr:`device`.
@@ -303,6 +328,7 @@ class TrajectoryRefiner:
                                 pred, {"predict": 1e3 * t_pred, "total": 1e3 * (time.perf_counter() - t0)},
                                 terms.get("s_consensus"), terms.get("s_coherence"), terms.get("s_value"), nonfinite)
 
+        gen = self._gen(generators, B)
         if cfg.selection == "original" or cfg.num_candidates == 1:
             return done(torch.zeros(B, dtype=torch.long, device=dev), actions[:, None])
         if plan is not None:
@@ -311,7 +337,7 @@ class TrajectoryRefiner:
             raise ValueError(f"refine: selection={cfg.selection!r} scores plan agreement (lam={cfg.lam}) and needs a "
                              f"planned trajectory")
         if candidates is None:
-            cand = self._candidates(actions, plan, low, high, sampler)
+            cand = self._candidates(actions, plan, low, high, sampler, gen)
         else:
             cand = _as_tensor(candidates, torch.float32, dev)
             if cand.dim() != 4 or cand.shape[0] != B or cand.shape[2:] != (H, A) or not torch.equal(cand[:, 0],
@@ -320,7 +346,7 @@ class TrajectoryRefiner:
                                  f"{tuple(cand.shape)}")
         N = cand.shape[1]
         if cfg.selection == "random":
-            return done(torch.randint(1, N, (B,), generator=self.generator, device=dev), cand)
+            return done(randint(1, N, (B,), gen, device=dev), cand)
         prev = None if prev_action is None else _as_tensor(prev_action, torch.float32, dev)
         valid = None if prev_valid is None else _as_tensor(prev_valid, torch.bool, dev)
         rem = None if remainder is None else _as_tensor(remainder, torch.float32, dev)
@@ -336,7 +362,7 @@ class TrajectoryRefiner:
             nonfinite = self._finite(pred)
             terms = self._score(cand, torch.nan_to_num(pred), plan, prev, valid, rem, rem_mask, ctx)
             if r + 1 < rounds:
-                cand = self._cem_round(cand, terms["scores"], actions, low, high)
-        idx = select(terms["scores"], cfg.rule, self.margin, cfg.temperature, self.generator)
+                cand = self._cem_round(cand, terms["scores"], actions, low, high, gen)
+        idx = select(terms["scores"], cfg.rule, self.margin, cfg.temperature, gen)
         idx = torch.where(nonfinite > 0, torch.zeros_like(idx), idx)  # an unreliable prediction: keep the proposal
         return done(idx, cand, terms, pred, t_pred, nonfinite)

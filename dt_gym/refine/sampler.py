@@ -20,7 +20,7 @@ from typing import Protocol
 import numpy as np
 import torch
 
-__all__ = ["ChunkSampler", "CallableSampler"]
+__all__ = ["ChunkSampler", "CallableSampler", "PolicyChunkSampler"]
 
 
 class ChunkSampler(Protocol):
@@ -50,3 +50,37 @@ class CallableSampler:
                                  f"{tuple(chunk.shape)} for env {i}")
             out.append(chunk.to(self.device, torch.float32))
         return torch.stack(out), None
+
+
+class PolicyChunkSampler:
+    """A flow-matching policy model's own :class:`ChunkSampler` for one replan batch: more samples of the same
+    observations (encoded once, the prefix shared by all samples), or re-samples near given chunks.
+
+    ``generator`` is one ``torch.Generator`` or one per observation row (each row's samples from its own episode
+    stream, :mod:`dt_gym.seeding`); ``model`` is a
+    :class:`~dt_gym.models.policy_model.TrajectoryGuidedPolicyModel` (its ``sample``)."""
+
+    def __init__(self, model, batch: dict, generator, num_steps: int | None,
+                 precision: str = "fp32", prefix: tuple[torch.Tensor, torch.Tensor] | None = None):
+        self.model, self.batch, self.generator, self.num_steps = model, batch, generator, num_steps
+        self.precision = precision
+        # the observation's encoding, shared with the replan's proposal (encoded once per replan)
+        self.prefix = model.encode_observation(batch) if prefix is None else prefix
+
+    def _shape(self, actions, traj, n):
+        if n == 1:  # sample() drops the sample axis for one sample
+            actions, traj = actions[:, None], None if traj is None else traj[:, None]
+        return actions.clamp(-1.0, 1.0), traj
+
+    def sample(self, n: int):
+        a, t = self.model.sample(self.batch, num_steps=self.num_steps, generator=self.generator, num_samples=n,
+                                 precision=self.precision, prefix=self.prefix)
+        return self._shape(a, t, n)
+
+    def renoise(self, actions: torch.Tensor, plan: torch.Tensor | None, n: int, time: float):
+        init = {"actions": actions.repeat_interleave(n, 0)}
+        if plan is not None:
+            init["trajectory"] = plan.repeat_interleave(n, 0)
+        a, t = self.model.sample(self.batch, num_steps=self.num_steps, generator=self.generator, num_samples=n,
+                                 init=init, start_time=time, precision=self.precision, prefix=self.prefix)
+        return self._shape(a, t, n)

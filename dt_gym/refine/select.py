@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import torch
 
+from dt_gym.seeding import multinomial
+
 __all__ = ["select"]
 
 
@@ -31,7 +33,7 @@ def select(scores: torch.Tensor, rule: str = "argmax", margin: float = 0.0, temp
     elif rule == "softmax":
         logits = (s - s.max(dim=1, keepdim=True).values) / temperature
         probs = torch.softmax(logits, dim=1)
-        idx = torch.multinomial(probs, 1, generator=generator)[:, 0]
+        idx = multinomial(probs, generator)
     else:
         raise ValueError(f"select: unknown rule {rule!r}; choose from ('argmax', 'margin', 'softmax')")
     return torch.where(ok.any(dim=1), idx, torch.zeros_like(idx))

@@ -97,7 +97,10 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
         self._obs = obs
-        self.context.reset()
+        if isinstance(seed, (list, tuple)) and all(isinstance(s, int) for s in seed):
+            self.context.reset(list(range(len(seed))), seed=list(seed))  # sub-env i's episode has seed[i]
+        else:
+            self.context.reset(seed=seed if isinstance(seed, int) else None)  # sub-env i: seed + i (gymnasium's rule)
         if isinstance(seed, int):
             self.refiner.reset(seed)
         return obs, info
@@ -121,6 +124,7 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
             rows = [{k: v[i] for k, v in self._obs.items()} for i in range(n)]
             sampler = CallableSampler(self.sampler, rows, self.refiner.device)
         res = self.context.refine(obs_b, chunk_t, plan_t, range(n), sampler)
+        self.context.advance(range(n))
         self._diag = res.diagnostics(plan=plan_t, proposal=chunk_t)
         self._last_chunks = res.actions
         return res.actions.cpu().numpy().astype(self.env.single_action_space.dtype)
@@ -141,4 +145,7 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
             self.context.record_executed(range(len(acts)), last, valid=going_on)
             steps = [len(a) if h else 0 for a, h in zip(acts, has)]
             self.context.record_chunk(range(len(acts)), self._last_chunks, steps, valid=going_on)
+            ended = np.flatnonzero(np.logical_or(term, trunc))
+            if ended.size:  # autoreset starts new episodes there: new random streams (derived seeds)
+                self.context.reset(ended.tolist())
         return obs, rew, term, trunc, info
