@@ -238,6 +238,13 @@ class ArxLiftEnv(gym.Env):
         self._require_open()
         self.sim.restore_state(snapshot)
 
+    def reseed_noise(self, seed: int) -> None:
+        """Draw the realism noise (wheel slip, odometry drift, joint noise) from ``seed`` from now on: runs that
+        continue from one restored snapshot then differ in their noise as independent episodes would, instead
+        of replaying the snapshot's stream (candidate labelling continues each candidate several times)."""
+        self._require_open()
+        self._noise_rng = np.random.default_rng(int(seed))
+
     def _get_env_state(self) -> dict:
         return {"noise_rng": self._noise_rng.bit_generator.state, "elapsed_steps": self.elapsed_steps}
 
