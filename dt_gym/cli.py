@@ -91,9 +91,11 @@ def main(argv: list[str] | None = None) -> int:
         if debug or not is_disk_full(e):
             raise
         # a full disk / quota / ulimit -f: every writer here is atomic or flushed per item, so what was complete
-        # before is intact (a command that knows more, e.g. collect's episode count, says so in its message)
-        print(f"dt-gym {args.command}: error: no space left to write ({_first_line(e)}); free space or raise the "
-              f"limit, then rerun (finished work is kept)", file=sys.stderr)
+        # before is intact; a writer that knows more (collect: how many episodes the file holds) says so itself
+        says_what_is_kept = hasattr(e, "held")
+        message = e.strerror if says_what_is_kept else (f"no space left to write ({_first_line(e)}); free space or "
+                                                        f"raise the limit, then rerun (finished work is kept)")
+        print(f"dt-gym {args.command}: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as e:
         if debug:

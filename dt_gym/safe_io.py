@@ -4,7 +4,7 @@
   file in the same directory, is fsynced, and replaces the target with one ``os.replace`` (then the directory is
   fsynced). Until that rename the previous file is untouched; after it the new one is complete. A failed write
   (``ENOSPC``, ``EFBIG`` under ``ulimit -f``, an exception, Ctrl-C) removes the temporary file and keeps the old.
-* :func:`exclusive_lock`: an advisory ``flock`` on ``<target>.lock`` held for the life of a writer, so a second
+* :func:`exclusive_lock`: an advisory ``flock`` on ``.<target>.lock`` held for the life of a writer, so a second
   process that would write the same output is refused in one line (:class:`OutputLockedError`) instead of both
   corrupting it.
 * :func:`is_disk_full`: whether an ``OSError`` means "no room" (the CLI reports it in one line).
@@ -103,7 +103,7 @@ def atomic_write_text(path: str | Path, text: str, encoding: str = "utf-8") -> P
 
 @contextlib.contextmanager
 def exclusive_lock(target: str | Path, what: str = "output") -> Iterator[Path]:
-    """Hold an exclusive advisory lock on ``<target>.lock`` (created beside ``target``) while the block runs.
+    """Hold an exclusive advisory lock on ``.<target name>.lock`` (beside ``target``) while the block runs.
 
     Raises :class:`OutputLockedError` at once, naming the target and the holder's pid, if another process holds
     it: two writers of one output would corrupt it. The lock dies with its process (a kill leaves no stale lock;
@@ -112,7 +112,7 @@ def exclusive_lock(target: str | Path, what: str = "output") -> Iterator[Path]:
     import fcntl
 
     target = Path(target)
-    lock_path = target.with_name(target.name + ".lock")
+    lock_path = target.with_name(f".{target.name}.lock")  # hidden: it outlives the writer (harmless, reused)
     lock_path.parent.mkdir(parents=True, exist_ok=True)
     f = open(lock_path, "a+")
     try:

@@ -4,6 +4,7 @@ whether it ran alone, beside other episodes in a vector env, in another shard of
 import numpy as np
 import pytest
 import torch
+from tiny_models import ENV, IMG, tiny_policy_model
 
 import dt_gym  # noqa: F401
 from dt_gym.embodiment import ARX_LIFT
@@ -12,7 +13,6 @@ from dt_gym.models.fk import AnalyticalFKModel
 from dt_gym.policy import DreamTrajectoryPolicy
 from dt_gym.refine import RefinerConfig
 from dt_gym.seeding import derive_seed, randn, replan_generator
-from tiny_models import ENV, IMG, tiny_policy_model
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 KWARGS = {"image_size": IMG, "max_episode_steps": 24}

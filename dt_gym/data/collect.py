@@ -31,6 +31,7 @@ from dt_gym.data.hdf5 import EpisodeFile, EpisodeWriter, check_output_file
 from dt_gym.env_attrs import env_attr
 from dt_gym.envs.errors import make_env
 from dt_gym.experts import ExpertNoise
+from dt_gym.safe_io import exclusive_lock
 
 __all__ = ["record_episode", "collect_episodes", "CollectSummary", "PolicySource", "CollectionInterrupted"]
 
@@ -279,6 +280,13 @@ def collect_episodes(env_id: str, num_episodes: int, out: str | Path, noise: Exp
     check_output_file(out, overwrite)  # before the env is built: a bad --out must not cost an env and a bar
     if policy is not None:
         _check_policy(policy)
+    # one writer per file: a second collect into the same --out is refused here, before any env is built
+    with exclusive_lock(out, "episode file"):
+        return _record_all(env_id, num_episodes, out, source, seed, env_kwargs, workers, overwrite, progress,
+                           policy)
+
+
+def _record_all(env_id, num_episodes, out, source, seed, env_kwargs, workers, overwrite, progress, policy):
     probe = _make_env(env_id, env_kwargs)
     if policy is None and env_attr(probe, "make_expert") is None:
         probe.close()
@@ -294,7 +302,7 @@ def collect_episodes(env_id: str, num_episodes: int, out: str | Path, noise: Exp
     bar = tqdm(total=num_episodes, desc=f"collect {env_id}", disable=not progress, unit="ep")
     pool, finished, interrupted = None, False, False
     try:
-        with EpisodeWriter(out, env_info, layout, overwrite=overwrite) as writer, _CtrlC() as ctrl_c:
+        with EpisodeWriter(out, env_info, layout, overwrite=overwrite, lock=False) as writer, _CtrlC() as ctrl_c:
             try:
                 if workers <= 1:
                     episodes = (_episode(probe, s, source) for s in seeds)

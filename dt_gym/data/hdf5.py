@@ -24,8 +24,12 @@ episode group and the dataset.
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import os
+import resource
+import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -35,9 +39,11 @@ import numpy as np
 from dt_gym.data.episode import DataFormatError, Episode
 from dt_gym.data.h5read import episode_keys, group, has, member_names, open_h5, read_array, read_attr, read_json_attr
 from dt_gym.embodiment import EMBODIMENTS, Embodiment, get_embodiment, resolve_embodiment
+from dt_gym.safe_io import atomic_write_text, exclusive_lock, is_disk_full
 
 __all__ = ["FORMAT", "SCHEMA_VERSION", "EpisodeWriter", "EpisodeFile", "open_episodes", "sidecar_path",
-           "check_output_file", "file_layout", "file_embodiment"]
+           "check_output_file", "file_layout", "file_embodiment", "DiskFullError", "disk_room",
+           "readable_episodes"]
 
 FORMAT = "dt_gym.episodes"
 SCHEMA_VERSION = 1
@@ -68,6 +74,50 @@ def check_output_file(path: str | Path, overwrite: bool = False) -> Path:
     return path
 
 
+class DiskFullError(OSError):
+    """No room for the next episode; the file holds the episodes before it (``held``), each complete."""
+
+    def __init__(self, path: Path, index: int, held: int | None, need: int | None = None, room: int | None = None):
+        self.path, self.index, self.held = Path(path), index, held
+        why = (f"about {_size(need)} needed, {_size(room)} left" if need is not None else
+               "the disk filled while writing it")
+        holds = f"holds {held} complete episodes" if held is not None else "could not be read back"
+        super().__init__(errno.ENOSPC, f"no room for episode {index} of {path} ({why}); the file {holds}: free "
+                                       f"space, then record the rest into another file")
+
+
+def _size(n: int) -> str:
+    return f"{n / 2**20:.1f} MB" if n >= 2**20 else f"{n / 2**10:.0f} KB"
+
+
+def disk_room(path: str | Path) -> int | None:
+    """Bytes that may still be written to ``path``: free disk space and the file-size limit (``ulimit -f``,
+    counted from the file's current size), whichever is smaller; ``None`` if neither can be read."""
+    path = Path(path)
+    rooms = []
+    with contextlib.suppress(OSError):
+        rooms.append(shutil.disk_usage(path.parent if not path.exists() else path).free)
+    soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if soft != resource.RLIM_INFINITY:
+        rooms.append(max(0, soft - (path.stat().st_size if path.exists() else 0)))
+    return min(rooms) if rooms else None
+
+
+def readable_episodes(path: str | Path) -> int | None:
+    """How many episodes a reader finds complete in ``path`` (``None`` if the file cannot be opened)."""
+    try:
+        f = EpisodeFile(path)
+    except (DataFormatError, OSError):
+        return None
+    with f:
+        for n in range(len(f)):
+            try:
+                f.episode(n)
+            except (DataFormatError, OSError):
+                return n
+        return len(f)
+
+
 def _checked(data: np.ndarray) -> dict:
     """Dataset options: a Fletcher-32 checksum on every non-empty dataset (detects flipped bytes on read)."""
     return {"data": data, "fletcher32": True} if data.size else {"data": data}
@@ -77,7 +127,11 @@ class EpisodeWriter:
     """Append episodes to an HDF5 file and keep its JSON sidecar up to date.
 
     Each :meth:`add` flushes the file and rewrites the sidecar, so an interrupted collection keeps every episode
-    already written.
+    already written. The writer holds an exclusive lock on ``.<name>.lock`` beside ``path`` while open: a second
+    writer of the same file is refused at once (:class:`~dt_gym.safe_io.OutputLockedError`) instead of both
+    corrupting it. Before each episode it reserves the disk space the episode can take (a full disk or
+    ``ulimit -f`` fails the reservation, not a write HDF5 could not survive): one that may not fit is not
+    started, the file is closed with every complete episode, and :class:`DiskFullError` says how many it holds.
 
     Args:
         path: the ``.h5`` file (created; an existing file is an error unless ``overwrite``).
@@ -87,10 +141,17 @@ class EpisodeWriter:
     """
 
     def __init__(self, path: str | Path, env_info: dict, embodiment: dict, overwrite: bool = False,
-                 compression: int = 4):
+                 compression: int = 4, lock: bool = True):
         self.path = check_output_file(path, overwrite)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = h5py.File(self.path, "w")
+        self._lock = contextlib.ExitStack()
+        if lock:  # the caller may hold the lock itself (collect takes it before any work)
+            self._lock.enter_context(exclusive_lock(self.path, "episode file"))
+        try:
+            self._file = h5py.File(self.path, "w")
+        except BaseException:
+            self._lock.close()
+            raise
         self._file.attrs["format"] = FORMAT
         self._file.attrs["schema_version"] = SCHEMA_VERSION
         self._file.attrs["embodiment"] = json.dumps(embodiment)
@@ -107,6 +168,7 @@ class EpisodeWriter:
         removes the half-written group, so the file never holds a partial episode."""
         i = len(self)
         episode.validate(where=f"{self.path} episode {i}")
+        self._check_room(episode, i)
         g = self._file.create_group(f"traj_{i}")
         try:
             self._write(g, episode)
@@ -119,8 +181,35 @@ class EpisodeWriter:
             "elapsed_steps": episode.num_steps, "instruction": episode.instruction, "task": episode.task,
             **{k: v for k, v in episode.meta.items() if k != "seed"},
         })
-        sidecar_path(self.path).write_text(json.dumps(self._sidecar, indent=1))
+        atomic_write_text(sidecar_path(self.path), json.dumps(self._sidecar, indent=1))
         return i
+
+    def _check_room(self, episode: Episode, i: int) -> None:
+        """Reserve the disk blocks the episode can take (its uncompressed size plus slack, ``posix_fallocate``
+        past the end of the file) before HDF5 writes any of it. HDF5 cannot survive a failed write (its handle
+        then crashes the process when freed), so an episode that may not fit is never started: the file is
+        closed whole with its ``i`` episodes and :class:`DiskFullError` says so. The reserved tail is zeros past
+        HDF5's end of allocation, which readers ignore and the next close trims."""
+        need = sum(np.asarray(v).nbytes for v in (episode.state, episode.actions, episode.ee_pose_base,
+                                                  episode.base_pose, *episode.images.values()) if v is not None)
+        need = int(need * 1.1) + (64 << 10)  # + HDF5's own headers and the chunk indexes
+        size = self.path.stat().st_size
+        fd = os.open(self.path, os.O_WRONLY)
+        try:
+            os.posix_fallocate(fd, size, need)
+        except OSError as e:
+            if not is_disk_full(e):
+                raise
+            with contextlib.suppress(OSError):
+                os.ftruncate(fd, size)  # give back what a partial reservation took
+            os.close(fd)
+            fd = None
+            room = disk_room(self.path)
+            self.close()
+            raise DiskFullError(self.path, i, i, need=need, room=room if room is not None else 0) from None
+        finally:
+            if fd is not None:
+                os.close(fd)
 
     def _write(self, g: h5py.Group, episode: Episode) -> None:
         obs = g.create_group("obs")
@@ -142,8 +231,11 @@ class EpisodeWriter:
         g.attrs["meta"] = json.dumps(episode.meta)
 
     def close(self) -> None:
-        if self._file.id.valid:
-            self._file.close()
+        try:
+            if self._file.id.valid:
+                self._file.close()
+        finally:
+            self._lock.close()
 
     def __enter__(self) -> EpisodeWriter:
         return self
@@ -189,6 +281,9 @@ class EpisodeFile:
 
     def episode(self, i: int, images: bool = True) -> Episode:
         """Episode ``i``; ``images=False`` skips decoding the camera frames."""
+        if not self._file.id.valid:
+            raise ValueError(f"{self.path}: the EpisodeFile is closed; open it again (with EpisodeFile(path) as f: "
+                             f"...) to read episodes")
         if not 0 <= i < len(self):
             raise IndexError(f"{self.path}: episode {i} out of range ({len(self)} episodes)")
         key = self._keys[i]
