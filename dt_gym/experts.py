@@ -15,6 +15,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from dt_gym.config_checks import check_numbers
+
 __all__ = ["ExpertNoise", "ScriptedExpert"]
 
 
@@ -37,6 +39,7 @@ class ExpertNoise:
     perturb_scale: float = 0.5
 
     def __post_init__(self):
+        check_numbers(self)  # every number finite (a NaN passes comparisons), ints ints
         for k in ("action_std", "waypoint_std", "perturb_prob", "perturb_scale"):
             if getattr(self, k) < 0:
                 raise ValueError(f"ExpertNoise.{k} must be >= 0, got {getattr(self, k)}")

@@ -29,7 +29,8 @@ SHIMS = {
 # imports count too. Collection drives envs, experts and policies, so it sits at the top with the CLI.
 LAYERS = [
     ("foundation", ("geometry", "geometry_torch", "embodiment", "kinematics", "normalize", "checkpoint",
-                    "config_cli", "cli_args", "_deprecated", "assets", "experts", "bundle", "safe_io", "seeding")),
+                    "config_cli", "cli_args", "_deprecated", "assets", "experts", "bundle", "safe_io", "seeding",
+                    "config_checks")),
     ("models and data formats", ("models", "data")),
     ("refiner", ("refine",)),
     ("policy, wrappers, training", ("policy", "wrappers", "training")),

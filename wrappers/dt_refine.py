@@ -164,6 +164,9 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         if self.config.needs_sampler and sampler is None:
             raise ValueError(f"DTRefineWrapper: RefinerConfig(source={self.config.source!r}) draws candidates from "
                              f"the policy: pass sampler=fn(obs, n) -> (n, H, A) (n more chunks of your policy)")
+        if sampler is not None and not callable(sampler):
+            raise TypeError(f"DTRefineWrapper: sampler must be a function (obs, n) -> (n, H, A) chunks, got "
+                            f"{type(sampler).__name__}")
         self.sampler = sampler
         self.refiner = TrajectoryRefiner(world_model, self.config, space.low[0], space.high[0], device=device)
         self.context = RefinementContext(self.refiner, model_image_keys(world_model, env_emb), self.action_dim,

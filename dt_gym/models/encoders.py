@@ -14,6 +14,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from dt_gym.config_checks import check_numbers
 from dt_gym.models.precision import FP32GroupNorm
 
 __all__ = ["ImageEncoderConfig", "ImageEncoder", "SpatialSoftmax", "MLP", "images_to_float", "resize_images",
@@ -65,6 +66,7 @@ class ImageEncoderConfig:
     num_keypoints: int = 32  # spatial-softmax keypoints behind the pooled vector
 
     def __post_init__(self):
+        check_numbers(self)  # every number finite (a NaN passes comparisons), ints ints
         if not self.channels or any(c <= 0 for c in self.channels):
             raise ValueError(f"ImageEncoderConfig.channels must be positive, got {self.channels}")
         if self.out_dim <= 0 or self.token_grid <= 0 or self.num_keypoints <= 0:

@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from dt_gym import geometry as G
+from dt_gym.config_checks import check_numbers
 from dt_gym.embodiment import Embodiment, get_embodiment
 from dt_gym.kinematics import RobotKinematics
 from dt_gym.models.wm_inputs import check_actions, check_obs
@@ -47,6 +48,7 @@ class AnalyticalFKConfig:
     clip_to_limits: bool = True  # clip integrated joint targets to the URDF limits after every step
 
     def __post_init__(self):
+        check_numbers(self)  # every number finite (a NaN passes comparisons), ints ints
         if not isinstance(self.horizon, int) or self.horizon <= 0:
             raise ValueError(f"AnalyticalFKConfig.horizon must be a positive int, got {self.horizon!r}")
         if self.base_integration not in ("euler", "exact"):

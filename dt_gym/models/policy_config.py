@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields
 
+from dt_gym.config_checks import check_numbers
 from dt_gym.models.encoders import ImageEncoderConfig, image_hw
 from dt_gym.models.text import TextConfig
 from dt_gym.models.transformer import GELU_APPROXIMATIONS
@@ -42,6 +43,7 @@ class PolicyModelConfig:
     time_max_period: float = 4.0  # longest period of the sinusoidal time embedding (pi0)
 
     def __post_init__(self):
+        check_numbers(self)  # every number finite (a NaN passes comparisons), ints ints
         if isinstance(self.image_encoder, dict):
             self.image_encoder = ImageEncoderConfig(**{**self.image_encoder,
                                                        "channels": tuple(self.image_encoder["channels"])})

@@ -16,6 +16,8 @@ from typing import Protocol, runtime_checkable
 import torch
 from torch import nn
 
+from dt_gym.config_checks import check_numbers
+
 __all__ = ["PAD_TOKEN", "UNK_TOKEN", "TextConfig", "TextEncoder", "WordTokenizer", "LearnedTextEncoder",
            "split_words", "build_vocabulary"]
 
@@ -46,6 +48,7 @@ class TextConfig:
     encoder: str = "learned"  # "learned": LearnedTextEncoder; "external": a TextEncoder passed to the model
 
     def __post_init__(self):
+        check_numbers(self)  # every number finite (a NaN passes comparisons), ints ints
         self.vocabulary = tuple(self.vocabulary)
         if self.encoder not in ("learned", "external"):
             raise ValueError(f"TextConfig.encoder must be 'learned' or 'external', got {self.encoder!r}")

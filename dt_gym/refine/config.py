@@ -26,7 +26,10 @@ is the same scoring over the paper's perturbations, for upstream policies that c
 from __future__ import annotations
 
 import dataclasses
+import numbers
 from dataclasses import asdict, dataclass
+
+from dt_gym.config_checks import check_numbers, check_range
 
 __all__ = ["RefinerConfig", "SELECTIONS", "SOURCES", "RULES"]
 
@@ -67,30 +70,29 @@ class RefinerConfig:
     quat_tolerance: float = 0.1  # plan quaternions with | |q| - 1 | <= tol are normalized, others rejected
 
     def __post_init__(self):
+        if isinstance(self.perturb_dims, (str, bytes)) or not all(
+                isinstance(d, numbers.Integral) and not isinstance(d, bool) for d in self.perturb_dims):
+            raise ValueError(f"RefinerConfig.perturb_dims must be action channel indices (ints), got "
+                             f"{self.perturb_dims!r}")
         self.perturb_dims = tuple(int(d) for d in self.perturb_dims)
+        check_numbers(self)  # every number finite: a NaN weight would make every score NaN at run time
         for name, allowed in (("selection", SELECTIONS), ("source", SOURCES), ("rule", RULES),
                               ("nonfinite", NONFINITE), ("sample_precision", ("fp32", "bf16", "auto"))):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"RefinerConfig.{name} must be one of {allowed}, got {getattr(self, name)!r}")
         for name in ("num_candidates", "cem_iterations", "cem_elites"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"RefinerConfig.{name} must be an int >= 1, got {v!r}")
+            check_range(self, name, 1)
         for name in ("sigma_from_samples", "sample_steps", "score_steps"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise ValueError(f"RefinerConfig.{name} must be an int >= 0, got {v!r}")
-        if self.sigma < 0 or not 0 <= self.rho < 1:
-            raise ValueError(f"RefinerConfig: need sigma >= 0 and 0 <= rho < 1, got {self.sigma}, {self.rho}")
-        if not 0 <= self.lam <= 1 or self.eta < 0 or self.rot_weight < 0:
-            raise ValueError("RefinerConfig: need 0 <= lam <= 1, eta >= 0, rot_weight >= 0")
-        for name in ("w_consensus", "w_coherence", "w_value", "trust_region"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"RefinerConfig.{name} must be >= 0, got {getattr(self, name)!r}")
-        if not 0 < self.renoise_time <= 1:
-            raise ValueError(f"RefinerConfig.renoise_time must be in (0, 1], got {self.renoise_time}")
-        if not self.temperature > 0:
-            raise ValueError(f"RefinerConfig.temperature must be > 0, got {self.temperature}")
+            check_range(self, name, 0)
+        for name in ("sigma", "eta", "rot_weight", "w_consensus", "w_coherence", "w_value", "trust_region"):
+            check_range(self, name, 0)
+        check_range(self, "rho", 0, 1, high_open=True)
+        check_range(self, "lam", 0, 1)
+        check_range(self, "renoise_time", 0, 1, low_open=True)
+        check_range(self, "temperature", 0, low_open=True)
+        check_range(self, "quat_tolerance", 0, 1, high_open=True)
+        if self.seed is not None and self.seed < 0:
+            raise ValueError(f"RefinerConfig.seed must be None or an int >= 0, got {self.seed!r}")
         if self.sigma_from_samples == 1:
             raise ValueError("RefinerConfig.sigma_from_samples needs >= 2 samples for a spread (0 disables it)")
         if self.selection == "random" and self.num_candidates < 2:

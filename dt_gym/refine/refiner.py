@@ -27,7 +27,7 @@ import torch
 
 from dt_gym.refine.config import RefinerConfig
 from dt_gym.refine.perturb import ar1_noise, make_candidates
-from dt_gym.refine.sampler import ChunkSampler
+from dt_gym.refine.sampler import ChunkSampler, checked_samples, sampler_name
 from dt_gym.refine.score import weighted_scores
 from dt_gym.refine.select import select
 from dt_gym.seeding import randint
@@ -210,7 +210,10 @@ class TrajectoryRefiner:
         if cfg.source in ("perturb", "cem"):
             scale = None
             if cfg.sigma_from_samples > 1:
-                spread = self._require(sampler).sample(cfg.sigma_from_samples)[0].to(actions)
+                B, H, A = actions.shape
+                spread, _ = checked_samples(self._require(sampler).sample(cfg.sigma_from_samples)[0],
+                                            (B, cfg.sigma_from_samples, H, A), low, high, sampler, "raise",
+                                            self.device)
                 scale = spread.std(dim=1) / max(float(spread.std()), 1e-6)  # unit mean spread: sigma keeps its size
             return make_candidates(actions, N, cfg.sigma, cfg.rho, low, high, gen, cfg.perturb_dims, scale)
         if cfg.source == "policy":
@@ -220,7 +223,16 @@ class TrajectoryRefiner:
             if renoise is None:
                 raise ValueError("RefinerConfig(source='renoise') needs a sampler with renoise() (a dt_gym policy)")
             extra = renoise(actions, plan, N - 1, cfg.renoise_time)[0]
-        extra = self._clip(_as_tensor(extra, torch.float32, self.device), low, high)
+        B, H, A = actions.shape
+        extra, dropped = checked_samples(extra, (B, N - 1, H, A), low, high, sampler, cfg.nonfinite, self.device)
+        if bool((dropped == N - 1).any()):  # every sample of a row was dropped: the proposal fills its place
+            rows = dropped == N - 1
+            extra[rows] = actions[rows][:, None].expand(-1, N - 1, -1, -1).clone()
+        if bool(dropped.any()):
+            self.nonfinite_count += int(dropped.sum())
+            warnings.warn(f"refine: sampler {sampler_name(sampler)!r} returned {int(dropped.sum())} non-finite "
+                          f"samples; they were dropped (count so far: {self.nonfinite_count})", RuntimeWarning,
+                          stacklevel=3)
         return torch.cat([actions[:, None], extra], dim=1)
 
     @staticmethod

@@ -20,7 +20,55 @@ from typing import Protocol
 import numpy as np
 import torch
 
-__all__ = ["ChunkSampler", "CallableSampler", "PolicyChunkSampler"]
+__all__ = ["ChunkSampler", "CallableSampler", "PolicyChunkSampler", "checked_samples", "sampler_name"]
+
+
+def sampler_name(sampler) -> str:
+    """How errors name a sampler: the user's function for a :class:`CallableSampler`, else the object's class."""
+    fn = getattr(sampler, "fn", sampler)
+    return getattr(fn, "__qualname__", None) or type(fn).__name__
+
+
+def checked_samples(samples, shape: tuple[int, ...], low: torch.Tensor, high: torch.Tensor, sampler,
+                    nonfinite: str = "raise", device=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Check what a sampler returned before any of it becomes a candidate: ``((B, n, H, A) float32 chunks, (B,)
+    count of dropped samples)``.
+
+    The chunks must be numbers of exactly ``shape``, within ``[low, high]`` (1e-5 slack: never clipped silently,
+    a sample outside the action bounds is a sampler bug), and finite. A non-finite sample raises unless
+    ``nonfinite="fallback"``: it is then replaced by the row's first finite sample (or left for the caller to
+    replace by the proposal when none is finite) and counted. Every error names the sampler.
+    """
+    what = f"sampler {sampler_name(sampler)!r}"
+    if not torch.is_tensor(samples):
+        arr = np.asarray(samples)
+        if arr.dtype.kind not in "fiu":
+            raise ValueError(f"{what} returned {arr.dtype} values; it must return ({', '.join(map(str, shape))}) "
+                             f"float chunks")
+        samples = torch.as_tensor(arr)
+    elif samples.dtype.is_complex or samples.dtype == torch.bool:
+        raise ValueError(f"{what} returned a {samples.dtype} tensor; it must return float chunks")
+    if tuple(samples.shape) != tuple(shape):
+        raise ValueError(f"{what} returned chunks of shape {tuple(samples.shape)}, expected {tuple(shape)} (envs, "
+                         f"samples, horizon, action dim)")
+    x = samples.to(device=device, dtype=torch.float32)
+    bad = ~torch.isfinite(x).flatten(2).all(-1)  # (B, n)
+    dropped = bad.sum(1)
+    if bool(bad.any()):
+        if nonfinite != "fallback":
+            raise ValueError(f"{what} returned NaN/inf in {int(bad.sum())} of {bad.numel()} samples; fix the sampler "
+                             f"or set RefinerConfig(nonfinite='fallback') to drop such samples")
+        x = x.clone()  # do not edit the sampler's own tensor
+        for b in torch.nonzero(bad.any(1)).flatten().tolist():
+            good = torch.nonzero(~bad[b]).flatten()
+            x[b, bad[b]] = x[b, good[0]].clone() if len(good) else 0.0  # all bad: the caller puts the proposal there
+    lo, hi = low.to(x), high.to(x)
+    outside = ((x < lo - 1e-5) | (x > hi + 1e-5)) & ~bad[..., None, None]
+    if bool(outside.any()):
+        worst = float(torch.maximum(lo - x, x - hi).max())
+        raise ValueError(f"{what} returned actions outside the action bounds (by up to {worst:.3g}); a sampler must "
+                         f"return chunks in the env's action space (clip them there if the policy may overshoot)")
+    return x, dropped
 
 
 class ChunkSampler(Protocol):
@@ -38,17 +86,27 @@ class CallableSampler:
 
     def __init__(self, fn: Callable[[Mapping, int], np.ndarray], observations: Sequence[Mapping],
                  device: torch.device | str = "cpu"):
+        if not callable(fn):
+            raise TypeError(f"sampler must be a function (obs, n) -> (n, H, A) chunks, got {type(fn).__name__}")
         self.fn, self.observations, self.device = fn, list(observations), torch.device(device)
 
     def sample(self, n: int) -> tuple[torch.Tensor, None]:
         out = []
+        name = sampler_name(self)
         for i, obs in enumerate(self.observations):
             chunk = self.fn(obs, n)
-            chunk = chunk if torch.is_tensor(chunk) else torch.as_tensor(np.asarray(chunk))
+            if not torch.is_tensor(chunk):
+                chunk = np.asarray(chunk)
+                if chunk.dtype.kind not in "fiu":
+                    raise ValueError(f"sampler {name!r}: fn(obs, {n}) returned {chunk.dtype} values for env {i}; it "
+                                     f"must return ({n}, H, A) float chunks")
+                chunk = torch.as_tensor(chunk)
             if chunk.dim() != 3 or chunk.shape[0] != n:
-                raise ValueError(f"sampler: fn(obs, {n}) must return ({n}, H, A) chunks, got "
+                raise ValueError(f"sampler {name!r}: fn(obs, {n}) must return ({n}, H, A) chunks, got "
                                  f"{tuple(chunk.shape)} for env {i}")
             out.append(chunk.to(self.device, torch.float32))
+        if len({tuple(c.shape) for c in out}) > 1:
+            raise ValueError(f"sampler {name!r}: chunk shapes differ between envs ({[tuple(c.shape) for c in out]})")
         return torch.stack(out), None
 
 

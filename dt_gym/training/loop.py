@@ -26,6 +26,7 @@ from tqdm.auto import tqdm
 
 from dt_gym.cli_args import device as device_arg
 from dt_gym.cli_args import nonnegative_int, positive_int
+from dt_gym.config_checks import check_numbers
 from dt_gym.models.precision import (
     PRECISION_CHOICES,
     autocast,
@@ -63,6 +64,7 @@ class TrainConfig:
     save_every: int = 0  # also keep the EMA weights every this many steps in OUT/step_<N>/ (0: only the best)
 
     def __post_init__(self):
+        check_numbers(self)  # every number finite (a NaN passes comparisons), ints ints
         if self.steps < 1 or self.batch_size < 1:
             raise ValueError("TrainConfig: steps and batch_size must be >= 1")
         if not 0.0 <= self.ema_decay < 1.0:

@@ -22,6 +22,7 @@ from dataclasses import asdict, dataclass, fields
 import numpy as np
 import pybullet
 
+from dt_gym.config_checks import check_numbers
 from dt_gym.embodiment import ARX_ARM_JOINTS, ARX_LIFT
 from dt_gym.envs.pybullet.client import CameraSpec, SimClient
 from dt_gym.envs.pybullet.odometry import OdometryFilterConfig, PlanarOdometryFilter
@@ -53,6 +54,7 @@ class RealismConfig:
     drawer_friction_max: float = 10.0  # N, upper end of the randomised drawer friction
 
     def __post_init__(self):
+        check_numbers(self)  # every number finite (a NaN passes comparisons), ints ints
         for f in fields(self):
             v = getattr(self, f.name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:

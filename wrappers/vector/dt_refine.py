@@ -73,6 +73,9 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
         if self.config.needs_sampler and sampler is None:
             raise ValueError(f"vector DTRefineWrapper: RefinerConfig(source={self.config.source!r}) needs "
                              f"sampler=fn(obs, n) -> (n, H, A) (called per sub-env with its observation)")
+        if sampler is not None and not callable(sampler):
+            raise TypeError(f"vector DTRefineWrapper: sampler must be a function (obs, n) -> (n, H, A) chunks, got "
+                            f"{type(sampler).__name__}")
         self.sampler = sampler
         self.refiner = TrajectoryRefiner(world_model, self.config, space.low[0], space.high[0], device=device)
         oracle = None

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from dt_gym.config_checks import check_numbers
 from dt_gym.models.encoders import ImageEncoderConfig, image_hw
 
 __all__ = ["ARCHS", "PRESETS", "WorldModelConfig"]
@@ -67,6 +68,7 @@ class WorldModelConfig:
     time_beta_beta: float = 1.0  # second Beta parameter of the flow time distribution (diffusion only)
 
     def __post_init__(self):
+        check_numbers(self)  # every number finite (a NaN passes comparisons), ints ints
         if self.arch not in ARCHS:
             raise ValueError(f"WorldModelConfig.arch must be one of {ARCHS}, got {self.arch!r}")
         if self.preset not in PRESETS:
