@@ -13,6 +13,14 @@ adapter builds exactly that from any env:
 * ``info["ee_pose_base"]``, ``info["base_pose"]`` (a fixed base sits at the origin unless a callable says where),
   ``info["is_success"]`` (from the env's success key) and the instruction at reset.
 
+It refuses what would silently turn into plausible wrong data: a success key the env's ``info`` does not have
+(checked at every reset: ``is_success`` would otherwise be ``False`` forever), camera images that are not
+``uint8`` RGB (float images must lie in ``[0, 1]`` and are scaled to ``0..255``; RGBA drops its alpha channel;
+anything else is an error naming the view), and actions of the wrong shape, non-finite or outside the action
+space (checked like dt_gym's own envs; the inner env would clip them silently). ``save_state`` /
+``restore_state`` work where the inner env has ManiSkill's ``get_state_dict`` / ``set_state_dict`` (the oracle and
+candidate labelling need them).
+
 The embodiment (and an optional scripted expert, ``make_expert``) are attributes of the adapter, so
 ``dt-gym collect``, the refine wrappers and the ``fk`` planner find them.
 """
@@ -99,6 +107,9 @@ class ForeignEnvAdapter(gym.Wrapper):
         self.action_space = gym.spaces.Box(to_numpy(act.low), to_numpy(act.high), (embodiment.action_dim,),
                                            np.float32)
         self._last_obs: dict | None = None
+        self._success_seen = False
+        self._episode_seeds: np.random.Generator | None = None  # unseeded resets of a self-seeding simulator
+        self._seeds_itself: bool | None = None
 
     def _view_shape(self, view: str, image_shape) -> tuple[int, int]:
         spec = self.views[view]
@@ -142,11 +153,28 @@ class ForeignEnvAdapter(gym.Wrapper):
         return state
 
     def observation(self, raw) -> dict:
-        obs = {}
-        for view, spec in self.views.items():
-            img = to_numpy(spec(raw) if callable(spec) else lookup(raw, spec))
-            obs[view] = img.astype(np.uint8, copy=False)
-        return obs
+        return {view: self._image(view, to_numpy(spec(raw) if callable(spec) else lookup(raw, spec)))
+                for view, spec in self.views.items()}
+
+    @staticmethod
+    def _image(view: str, img: np.ndarray) -> np.ndarray:
+        """An env image as ``(H, W, 3)`` uint8: float images in [0, 1] are scaled, RGBA loses its alpha channel,
+        anything else is an error (a float image cast to uint8 would be black, an RGBA one a 4-channel view)."""
+        if img.ndim != 3 or img.shape[-1] not in (3, 4):
+            raise EnvError(f"ForeignEnvAdapter: view {view!r} must be an (H, W, 3) RGB (or RGBA) image, got shape "
+                           f"{img.shape}")
+        if img.shape[-1] == 4:
+            img = img[..., :3]
+        if np.issubdtype(img.dtype, np.floating):
+            lo, hi = (float(img.min()), float(img.max())) if img.size else (0.0, 0.0)
+            if not (np.isfinite(lo) and np.isfinite(hi) and lo >= 0.0 and hi <= 1.0):
+                raise EnvError(f"ForeignEnvAdapter: view {view!r} is a float image with values in [{lo:.3g}, "
+                               f"{hi:.3g}]; float images must lie in [0, 1] (or give uint8 0..255)")
+            return np.round(img * 255.0).astype(np.uint8)
+        if img.dtype != np.uint8:
+            raise EnvError(f"ForeignEnvAdapter: view {view!r} has dtype {img.dtype}; give uint8 0..255 or float "
+                           f"in [0, 1]")
+        return img
 
     def _convert(self, raw, info) -> tuple[dict, dict]:
         info = {k: (to_numpy(v) if hasattr(v, "shape") else v) for k, v in dict(info).items()}
@@ -163,16 +191,94 @@ class ForeignEnvAdapter(gym.Wrapper):
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed=None, options=None):
-        raw, info = self.env.reset(seed=seed, options=options)
+        inner = self.env.unwrapped
+        if seed is None and self._episode_seeds is not None:
+            # an env with its own RNG (ManiSkill) does not replay reset() after reset(seed=s); draw each unseeded
+            # episode's seed from a stream seeded by s, so the sequence of episodes is reproducible as Gymnasium's
+            # reset contract requires
+            seed_in = int(self._episode_seeds.integers(2**31 - 1))
+        else:
+            seed_in = seed
+        raw, info = self.env.reset(seed=seed_in, options=options)
+        if seed is not None:
+            if self._seeds_itself is None:  # does the simulator seed Gymnasium's generator itself?
+                self._seeds_itself = getattr(inner, "_np_random_seed", None) == seed
+            if not self._seeds_itself:
+                # it leaves Gymnasium's generator unseeded: seed it as Env.reset would, so env.np_random follows
+                # reset(seed=...) (gymnasium's check_env requires it)
+                inner._np_random, inner._np_random_seed = gym.utils.seeding.np_random(seed)
+                self._episode_seeds = np.random.default_rng(seed)
+        # an env that reports success only from its first step on is checked there
+        self._success_seen = callable(self.success) or self.success in info
         obs, info = self._convert(raw, info)
         info["instruction"] = self.instruction
         return obs, info
 
-    def step(self, action):
-        a = np.asarray(action, dtype=np.float32)
+    def _check_action(self, action) -> np.ndarray:
+        names = self.embodiment.action_names
+        try:
+            a = np.asarray(action, dtype=np.float32)
+        except (TypeError, ValueError):
+            raise ValueError(f"ForeignEnvAdapter: action must be numbers of shape ({len(names)},), got "
+                             f"{type(action).__name__}") from None
         if a.shape != (self.embodiment.action_dim,):
             raise ValueError(f"ForeignEnvAdapter: action must have shape ({self.embodiment.action_dim},), got "
                              f"{a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"ForeignEnvAdapter: action contains NaN or inf in channels "
+                             f"{[names[i] for i in np.flatnonzero(~np.isfinite(a))]}")
+        low, high = self.action_space.low, self.action_space.high
+        over = (a < low - 1e-6) | (a > high + 1e-6)
+        if over.any():
+            bad = {names[i]: float(a[i]) for i in np.flatnonzero(over)}
+            raise ValueError(f"ForeignEnvAdapter: action outside the action space [{low.min():g}, {high.max():g}] in "
+                             f"channels {bad}; clip or rescale it before env.step")
+        return np.clip(a, low, high)
+
+    # ------------------------------------------------------------------ state save / restore
+    def save_state(self) -> dict:
+        """A copy of the inner simulator's full state (ManiSkill ``get_state_dict``) and of every time limit
+        around it, re-applied at once so the run continuing from here equals every replay after a restore."""
+        inner = self.env.unwrapped
+        if not callable(getattr(inner, "get_state_dict", None)):
+            raise AttributeError(f"ForeignEnvAdapter.save_state: {type(inner).__name__} has no get_state_dict()")
+
+        def clone(x):
+            if isinstance(x, dict):
+                return {k: clone(v) for k, v in x.items()}
+            return x.clone() if hasattr(x, "clone") else x
+
+        state = {"sim": clone(inner.get_state_dict()), "elapsed": self._elapsed(), "last_obs": self._last_obs}
+        self.restore_state(state)
+        return state
+
+    def restore_state(self, state: dict) -> None:
+        """Return to a state from :meth:`save_state`."""
+        if not isinstance(state, dict) or "sim" not in state:
+            raise ValueError("ForeignEnvAdapter.restore_state expects a dict returned by save_state()")
+        self.env.unwrapped.set_state_dict(state["sim"])
+        for w, steps in zip(self._limits(), state["elapsed"]):
+            w._elapsed_steps = steps
+        self._last_obs = state["last_obs"]
+
+    def _limits(self) -> list:
+        out, e = [], self.env
+        while isinstance(e, gym.Wrapper):
+            if hasattr(e, "_elapsed_steps"):
+                out.append(e)
+            e = e.env
+        return out
+
+    def _elapsed(self) -> list:
+        return [w._elapsed_steps for w in self._limits()]
+
+    def step(self, action):
+        a = self._check_action(action)
         raw, reward, terminated, truncated, info = self.env.step(a)
+        if not self._success_seen:
+            if self.success not in info:
+                raise EnvError(f"ForeignEnvAdapter: the env's info has no success key {self.success!r} (at reset "
+                               f"or step it has {sorted(info)}); pass success=<key> or a callable info -> bool")
+            self._success_seen = True
         obs, info = self._convert(raw, info)
         return obs, float(to_numpy(reward)), bool(to_numpy(terminated)), bool(to_numpy(truncated)), info

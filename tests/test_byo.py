@@ -168,3 +168,47 @@ def test_foreign_env_adapter_builds_dt_gym_observations_and_infos():
     with pytest.raises(KeyError, match="no 'back' at 'cams/back'"):
         ForeignEnvAdapter(NestedEnv(), emb, views={"front": "cams/back"},
                           state=["agent/qpos", "agent/qvel", "ee_pose_base"], image_shape=(12, 12)).reset(seed=0)
+
+
+class _ImageEnv(NestedEnv):
+    """NestedEnv whose camera returns what the test sets (float images, RGBA, other dtypes)."""
+
+    image = np.zeros((12, 12, 3), np.uint8)
+
+    def _obs(self):
+        return {**super()._obs(), "cams": {"front": self.image[None]}}
+
+
+def _adapt(env, **kwargs):
+    emb = arm(("front",), state_names=[*JOINTS, *(f"v{i}" for i in range(7)), "x", "y", "z", "qw", "qx", "qy", "qz"],
+              ee_state=list(range(14, 21)))
+    return ForeignEnvAdapter(env, emb, views={"front": "cams/front"},
+                             state=["agent/qpos", "agent/qvel", "ee_pose_base"], **kwargs)
+
+
+def test_foreign_env_adapter_refuses_data_that_would_be_silently_wrong():
+    # a misspelled success key: one error at the first step (is_success would be False forever)
+    env = _adapt(NestedEnv(), success="done_okk")
+    env.reset(seed=0)
+    with pytest.raises(EnvError, match=r"no success key 'done_okk'.*\['done_ok'\]"):
+        env.step(np.zeros(8, np.float32))
+    # float images in [0, 1] are scaled, not cast to black; RGBA drops alpha; others are refused by name
+    raw = _ImageEnv()
+    env = _adapt(raw, success="done_ok")
+    raw.image = np.full((12, 12, 3), 0.5, np.float32)
+    assert env.reset(seed=0)[0]["front"].dtype == np.uint8 and int(env.reset(seed=0)[0]["front"].max()) == 128
+    raw.image = np.full((12, 12, 4), 7, np.uint8)
+    assert env.reset(seed=0)[0]["front"].shape == (12, 12, 3)
+    for image, match in ((np.full((12, 12, 3), 3.0, np.float32), r"float image with values in \[3, 3\]"),
+                         (np.zeros((12, 12, 3), np.uint16), "dtype uint16"),
+                         (np.zeros((12, 12, 1), np.uint8), r"\(H, W, 3\) RGB")):
+        raw.image = image
+        with pytest.raises(EnvError, match=f"view 'front'.*{match}|{match}"):
+            env.reset(seed=0)
+    # actions are checked like dt_gym's own envs: shape, NaN, range (the inner env would clip silently)
+    raw.image = np.zeros((12, 12, 3), np.uint8)
+    env.reset(seed=0)
+    for action, match in ((np.zeros(7), "shape"), (np.full(8, np.nan), "NaN or inf in channels"),
+                          (np.full(8, 1.5), "outside the action space"), ("left", "must be numbers")):
+        with pytest.raises(ValueError, match=match):
+            env.step(action)

@@ -238,3 +238,28 @@ def test_success_rule_fires_in_the_sim(drawer_env):
 
 def test_mshab_ids_listed():
     assert len(MSHAB_ENV_IDS) == 6 and all(i.startswith("dt_gym/MSHAB-SetTable-") for i in MSHAB_ENV_IDS)
+
+
+@needs_sim
+@pytest.mark.parametrize("env_id", ["dt_gym/PickCube-JointDelta-v0", "dt_gym/PickCube-EEDelta-v0"])
+def test_pick_cube_ids_pass_check_env_and_replay_from_a_saved_state(env_id):
+    """Through ForeignEnvAdapter: Gymnasium's checker (the reset seed reaches env.np_random, unseeded resets are
+    reproducible after a seeded one) and save_state / restore_state (the oracle and candidate labels need it)."""
+    import warnings
+
+    env = gym.make(env_id, obs_mode="state")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the adapter's state Box is unbounded: a warning, not a failure
+        check_env(env, skip_render_check=True)
+    env.reset(seed=3)
+    adapter = env.env.env.env  # TimeLimit > OrderEnforcing > PassiveEnvChecker > ForeignEnvAdapter
+    assert type(adapter).__name__ == "ForeignEnvAdapter"
+    state = adapter.save_state()
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (5, env.action_space.shape[0])).astype(np.float32)
+    first = [env.step(a)[0]["state"] for a in actions]
+    adapter.restore_state(state)
+    again = [env.step(a)[0]["state"] for a in actions]
+    np.testing.assert_array_equal(np.stack(first), np.stack(again))
+    assert not np.array_equal(first[0], first[-1])
+    env.close()
