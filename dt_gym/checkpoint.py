@@ -207,7 +207,7 @@ class PretrainedModel:
                 emb = resolve_embodiment(meta["embodiment"], config.embodiment)
             except (ValueError, KeyError) as e:
                 raise CheckpointError(f"checkpoint {directory}/config.json: embodiment: {e}") from None
-        emb.check_layout(meta["embodiment"], what=f"checkpoint {directory}")
+        emb.check_same(meta["embodiment"], what=f"checkpoint {directory}")  # the whole robot, not only its layout
         if emb.name != getattr(config, "embodiment", emb.name):
             raise CheckpointError(f"checkpoint {directory}/config.json: its config names embodiment "
                                   f"{config.embodiment!r} but it stores {emb.name!r}")

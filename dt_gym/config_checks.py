@@ -11,8 +11,11 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
+from pathlib import Path
 
-__all__ = ["check_numbers", "check_range"]
+import numpy as np
+
+__all__ = ["check_numbers", "check_range", "check_embodiment_fields"]
 
 _FLOAT = {"float", "float | None"}
 _INT = {"int", "int | None"}
@@ -61,3 +64,50 @@ def check_range(config, name: str, low: float | None = None, high: float | None 
         lo = "" if low is None else f"{low} {'<' if low_open else '<='} "
         hi = "" if high is None else f" {'<' if high_open else '<='} {high}"
         raise ValueError(f"{type(config).__name__}.{name} must be {lo}{name}{hi}, got {v!r}")
+
+
+def check_embodiment_fields(self, where: str) -> None:
+    """Every entry of an :class:`~dt_gym.embodiment.Embodiment` of the right kind before any layout check: names
+    are strings, scales finite numbers, indices ints (a bool is not an index), the URDF path a string that stays
+    inside its package."""
+    def is_int(x):
+        return isinstance(x, (int, np.integer)) and not isinstance(x, (bool, np.bool_))
+
+    def is_real(x):
+        return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
+
+    for name in ("action_names", "state_names", "image_keys"):
+        bad = [x for x in getattr(self, name) if not isinstance(x, str) or not x]
+        if bad:
+            raise ValueError(f"{where}: {name} must be non-empty strings, got {bad[:3]}")
+    for name in ("action_scale", "action_offset"):
+        bad = [x for x in getattr(self, name) if not is_real(x) or not np.isfinite(float(x))]
+        if bad:
+            raise ValueError(f"{where}: {name} must be finite numbers, got {bad[:3]}")
+    for name in ("base_action", "ee_state", "ee_delta_action", "gripper_action"):
+        bad = [x for x in getattr(self, name) if not is_int(x)]
+        if bad:
+            raise ValueError(f"{where}: {name} must be integer indices, got {bad[:3]}")
+    for name in ("joint_delta_action", "joint_target_action", "joint_state"):
+        bad = [x for x in getattr(self, name) if not (isinstance(x, tuple) and len(x) == 2 and isinstance(x[0], str)
+                                                      and is_int(x[1]))]
+        if bad:
+            raise ValueError(f"{where}: {name} must be (joint name, integer index) pairs, got {bad[:3]}")
+    bad = [x for x in self.fixed_joints if not (isinstance(x, tuple) and len(x) == 2 and isinstance(x[0], str)
+                                                and is_real(x[1]) and np.isfinite(float(x[1])))]
+    if bad:
+        raise ValueError(f"{where}: fixed_joints must be (joint name, finite value) pairs, got {bad[:3]}")
+    if not is_real(self.control_dt) or not np.isfinite(float(self.control_dt)) or not self.control_dt > 0:
+        raise ValueError(f"{where}: control_dt must be a finite number > 0, got {self.control_dt!r}")
+    if not is_int(self.base_substeps) or self.base_substeps < 1:
+        raise ValueError(f"{where}: base_substeps must be an integer >= 1, got {self.base_substeps!r}")
+    for name in ("urdf", "ee_frame", "base_frame", "base_model", "ee_delta_frame"):
+        if not isinstance(getattr(self, name), str) or not getattr(self, name):
+            raise ValueError(f"{where}: {name} must be a non-empty string, got {getattr(self, name)!r}")
+    if self.urdf.startswith("pkg:"):
+        package, _, rel = self.urdf[4:].partition("/")
+        parts = Path(rel).parts
+        if (not package or not all(p.isidentifier() for p in package.split(".")) or not rel
+                or Path(rel).is_absolute() or ".." in parts):
+            raise ValueError(f"{where}: urdf {self.urdf!r} must be 'pkg:<package>/<path inside it>' (a dotted "
+                             f"package name, a relative path without '..'), or a plain file path")

@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dt_gym.config_checks import check_embodiment_fields
+
 __all__ = ["Embodiment", "EmbodimentMismatchError", "ARX_LIFT", "FETCH", "EMBODIMENTS", "get_embodiment",
            "resolve_embodiment", "DEFAULT_IMAGE_KEYS", "BASE_MODELS"]
 
@@ -78,14 +80,18 @@ class Embodiment:
     base_frame: str = "base_link"  # URDF frame the state's EE pose is expressed in (the robot base)
 
     def __post_init__(self):
-        for f in dataclasses.fields(self):  # JSON gives lists: store tuples, so equality and hashing hold
-            v = getattr(self, f.name)
-            if isinstance(v, list):
-                object.__setattr__(self, f.name, tuple(tuple(x) if isinstance(x, list) else x for x in v))
-        A, S = len(self.action_names), len(self.state_names)
-        where = f"Embodiment {self.name!r}"
         if not self.name or not isinstance(self.name, str):
             raise ValueError(f"Embodiment.name must be a non-empty str, got {self.name!r}")
+        where = f"Embodiment {self.name!r}"
+        for f in dataclasses.fields(self):  # JSON gives lists: store tuples, so equality and hashing hold
+            v = getattr(self, f.name)
+            if str(f.type).startswith("tuple"):
+                if isinstance(v, (str, bytes)) or not isinstance(v, (list, tuple)):
+                    # a string is a sequence too: "abcdefgh" would silently become 8 action names
+                    raise ValueError(f"{where}: {f.name} must be a list, got {type(v).__name__} {v!r}")
+                object.__setattr__(self, f.name, tuple(tuple(x) if isinstance(x, list) else x for x in v))
+        check_embodiment_fields(self, where)
+        A, S = len(self.action_names), len(self.state_names)
         if len(self.action_scale) != A or len(self.action_offset) != A:
             raise ValueError(f"{where}: action_scale and action_offset need {A} entries (one per action name)")
         if any(not float(x) != 0 for x in self.action_scale):  # negative: the channel moves the other way
@@ -243,6 +249,32 @@ class Embodiment:
             details = "; ".join(f"{k}: {what} has {layout.get(k)!r}, expected {mine[k]!r}" for k in diffs)
             raise EmbodimentMismatchError(f"{what} was made for embodiment {layout.get('name')!r}, not "
                                           f"{self.name!r} ({details})")
+
+    def check_same(self, other: Embodiment | dict, what: str = "checkpoint") -> None:
+        """Raise :class:`EmbodimentMismatchError` naming every field in which ``other`` (an embodiment, or what a
+        checkpoint stored: a whole one or the first release's short layout) differs from this one.
+
+        Layouts alone are not enough: a model for a robot with the same action and state names but another URDF,
+        EE frame or base model predicts motions this robot does not make."""
+        if isinstance(other, dict) and not Embodiment.is_full_json(other):
+            self.check_layout(other, what)  # the first release stored only the layout
+            return
+        if isinstance(other, dict):
+            try:
+                other = Embodiment.from_json(other)
+            except (TypeError, ValueError) as e:
+                raise EmbodimentMismatchError(f"{what}: its stored embodiment is invalid ({e})") from None
+        diffs = [f.name for f in dataclasses.fields(self) if getattr(self, f.name) != getattr(other, f.name)]
+        if diffs:
+            def short(v):
+                text = repr(list(v) if isinstance(v, tuple) else v)
+                return text if len(text) <= 60 else text[:57] + "..."
+
+            details = "; ".join(f"{k}: {what} has {short(getattr(other, k))}, expected {short(getattr(self, k))}"
+                                for k in diffs[:5])
+            more = f" (and {len(diffs) - 5} more fields)" if len(diffs) > 5 else ""
+            raise EmbodimentMismatchError(f"{what} was made for embodiment {other.name!r}, not {self.name!r} "
+                                          f"({details}){more}")
 
     def replace(self, **changes) -> Embodiment:
         return dataclasses.replace(self, **changes)

@@ -117,7 +117,7 @@ class DreamTrajectoryPolicy:
         if world_model is not None:
             wm_emb = getattr(world_model, "embodiment", None)
             if wm_emb is not None:
-                self.embodiment.check_layout(wm_emb.layout(), what="world model")
+                self.embodiment.check_same(wm_emb, what="world model")
             wm_h = getattr(getattr(world_model, "config", None), "horizon", H)
             if wm_h != H:
                 raise ValueError(f"world model horizon {wm_h} != policy horizon {H}")

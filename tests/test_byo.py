@@ -212,3 +212,43 @@ def test_foreign_env_adapter_refuses_data_that_would_be_silently_wrong():
                           (np.full(8, 1.5), "outside the action space"), ("left", "must be numbers")):
         with pytest.raises(ValueError, match=match):
             env.step(action)
+
+
+@pytest.mark.parametrize("changes,match", [
+    ({"action_names": "abcdefgh"}, "action_names must be a list, got str"),
+    ({"action_scale": [float("nan")] * 8}, "action_scale must be finite numbers"),
+    ({"action_offset": [float("inf")] + [0.0] * 7}, "action_offset must be finite numbers"),
+    ({"base_substeps": 1.5}, "base_substeps must be an integer >= 1"),
+    ({"control_dt": float("nan")}, "control_dt must be a finite number > 0"),
+    ({"gripper_action": [True]}, "gripper_action must be integer indices"),
+    ({"joint_state": [("lift", False)]}, r"joint_state must be \(joint name, integer index\) pairs"),
+    ({"state_names": ["lift", 3]}, "state_names must be non-empty strings"),
+    ({"urdf": "pkg:dt_gym.assets/../../../etc/robot.urdf"}, "without '..'"),
+    ({"urdf": "pkg:../x.urdf"}, "a dotted package name"),
+    ({"urdf": 5}, "urdf must be a non-empty string"),
+])
+def test_embodiments_refuse_nonsense_fields(changes, match):
+    with pytest.raises(ValueError, match=match):
+        arm(**changes)
+
+
+def test_a_world_model_for_another_robot_with_the_same_layout_is_refused(tmp_path):
+    """Same names, scales and time step, another EE frame / base model / URDF: the layout check alone let it in."""
+    import gymnasium as gym
+
+    from dt_gym.wrappers import ChunkedActionWrapper, DTRefineWrapper
+
+    _, wm = tiny_models(ARX_LIFT)
+    wm.save_pretrained(tmp_path / "wm")
+    other = ARX_LIFT.replace(ee_frame="link6")
+    assert other.layout() == ARX_LIFT.layout()
+    with pytest.raises(EmbodimentMismatchError, match=r"ee_frame: checkpoint .* has 'ee_link', expected 'link6'"):
+        load_world_model(tmp_path / "wm", embodiment=other)
+    with pytest.raises(EmbodimentMismatchError, match="urdf"):
+        load_world_model(tmp_path / "wm", embodiment=ARX_LIFT.replace(urdf=str(ARX_LIFT.urdf_path())))
+    env = ChunkedActionWrapper(gym.make("dt_gym/ArxLift-OpenDrawer-v0", obs_mode="state"), 16, 8)
+    _, wm_other = tiny_models(ARX_LIFT.replace(base_model="holonomic", ee_frame="link6"))
+    with pytest.raises(EmbodimentMismatchError, match="world model was made for .*ee_frame"):
+        DTRefineWrapper(env, wm_other, planner="fk")
+    env.close()
+    assert load_world_model(tmp_path / "wm", embodiment=ARX_LIFT).embodiment == ARX_LIFT

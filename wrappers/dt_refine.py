@@ -54,7 +54,7 @@ def check_world_model_fits(world_model, horizon: int, action_dim: int, env_embod
         return
     emb_wm = getattr(world_model, "embodiment", None)
     if env_embodiment is not None and emb_wm is not None:
-        env_embodiment.check_layout(emb_wm.layout(), what="world model")
+        env_embodiment.check_same(emb_wm, what="world model")  # the whole robot: URDF, frames, base model too
     wm_h = getattr(getattr(world_model, "config", None), "horizon", None)
     if wm_h is not None and wm_h != horizon:
         raise ValueError(f"world model predicts horizon {wm_h}, the chunked env uses horizon {horizon}")
