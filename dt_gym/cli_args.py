@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path
 
 __all__ = ["UsageError", "positive_int", "nonnegative_int", "json_object", "output_dir", "device", "check_device"]
@@ -52,13 +53,15 @@ def json_object(text: str) -> dict:
 
 
 def output_dir(text: str) -> str:
-    """argparse type: a directory to write results into (created later); an existing file there is an error now,
-    not after the evaluation ran."""
+    """argparse type: a directory to write results into (created later); an existing file there, or a directory
+    without write permission, is an error now, not after the evaluation ran."""
     path = Path(text)
     while not path.exists() and path != path.parent:
         path = path.parent
     if path.exists() and not path.is_dir():
         raise argparse.ArgumentTypeError(f"{text!r}: {path} is a file, not a directory")
+    if path.exists() and not os.access(path, os.W_OK | os.X_OK):
+        raise argparse.ArgumentTypeError(f"{text!r}: no write permission for {path}")
     return text
 
 

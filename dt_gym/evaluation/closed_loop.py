@@ -127,13 +127,15 @@ def _env_info(info: dict, i: int) -> dict:
 
 def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs: int = 1,
                      env_kwargs: dict | None = None, progress: bool = True, recorder=None,
-                     batch_inference: bool = False) -> VariantResult:
+                     batch_inference: bool = False, seeds=None, on_episode=None) -> VariantResult:
     """Run ``episodes`` episodes (seeds ``seed .. seed + episodes - 1``) of ``policy`` on ``env_id``.
 
     ``policy`` is a :class:`dt_gym.policy.DreamTrajectoryPolicy`, reset with ``seed`` first; for the oracle
     variant its oracle is bound to the vector env's sub-envs here. ``recorder`` (optional, e.g.
     :class:`dt_gym.evaluation.video.EpisodeVideoRecorder`) gets every step of sub-env 0. ``batch_inference``:
-    see the module docstring (the policy's own setting is restored afterwards).
+    see the module docstring (the policy's own setting is restored afterwards). ``seeds``: run exactly these
+    episode seeds instead of ``seed .. seed + episodes - 1`` (e.g. the ones a resumed run still lacks);
+    ``on_episode(EpisodeResult)`` is called as each episode finishes (to store it at once).
     """
     from tqdm.auto import tqdm
 
@@ -143,11 +145,16 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"evaluate_variant: {name} must be an int >= 1, got {value!r}")
     check_env_id(env_id)  # here, not in a vector env's worker process, where it would fail with a traceback
+    if seeds is not None:
+        seeds = [int(s) for s in seeds]
+        if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+            raise ValueError(f"evaluate_variant: seeds must be distinct ints >= 0, got {seeds[:5]}")
+        episodes = len(seeds)
     oracle_mode = policy.refiner_config.selection == "oracle"
     num_envs = max(1, min(num_envs, episodes))
     venv = _make_vec_env(env_id, num_envs, dict(env_kwargs or {}), sync=oracle_mode)
     result = VariantResult(env_id, policy.variant)
-    seeds = list(range(seed, seed + episodes))
+    seeds = list(range(seed, seed + episodes)) if seeds is None else seeds
     next_seed = iter(seeds)
     active = [next(next_seed) for _ in range(num_envs)]  # seed of each sub-env's running episode (None: idle)
     steps = np.zeros(num_envs, int)
@@ -197,6 +204,8 @@ def evaluate_variant(policy, env_id: str, episodes: int, seed: int = 0, num_envs
                 result.episodes.append(EpisodeResult(int(active[i]), success, int(steps[i]), int(replans[i]),
                                                      classify_failure(traces[i], success), traces[i].collisions,
                                                      digests[i].hexdigest()))
+                if on_episode is not None:
+                    on_episode(result.episodes[-1])
                 traces[i] = EpisodeTrace()
                 digests[i] = hashlib.blake2b(digest_size=6)
                 bar.update(1)

@@ -149,6 +149,6 @@ class CellStore:
             with self.claim(key):
                 record, arrays = work()
                 self.put(key, record, arrays)
-                return record
+                return self.get(key)
         except CellBusy:
             return self.get(key) if self.has(key) else None

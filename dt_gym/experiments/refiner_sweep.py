@@ -8,8 +8,10 @@
         --episodes 30 --seed 100000 --out runs/refiner_sweep/heldout
 
 Every (task, configuration) cell runs the same episode seeds with the trajectory-guided policy of ``--bundle``
-(default: the shipped one) and saves per-episode successes to ``cells.json`` as it finishes, so an interrupted
-sweep resumes and two processes with different ``--tasks`` or ``--configs`` can share one ``--out``. The table
+(default: the shipped one) and stores every episode the moment it ends as a cell of
+:class:`~dt_gym.experiments.cell_store.CellStore` (``OUT/cells/<task>__<config>__<seed>.json``): an interrupted sweep
+resumes where it stopped, a rerun with more ``--episodes`` runs only the seeds it lacks, and processes sharing one
+``--out`` never run a (task, configuration) twice (the one that finds it running skips it and says so). The table
 (``sweep.md``) gives success with Wilson 95% intervals, the paired difference to ``unrefined`` and the exact
 McNemar p-value of the discordant pairs, and the mean policy + refiner time per replan.
 """
@@ -17,17 +19,15 @@ McNemar p-value of the discordant pairs, and the mean policy + refiner time per 
 from __future__ import annotations
 
 import argparse
-import fcntl
 import json
-import time
 from pathlib import Path
 
 import numpy as np
 
-from dt_gym.cli_args import nonnegative_int, positive_int
+from dt_gym.cli_args import nonnegative_int, output_dir, positive_int
 from dt_gym.refine.presets import SCORERS
 
-__all__ = ["CONFIGS", "refiner_for", "merge_cells", "sweep_markdown", "main"]
+__all__ = ["CONFIGS", "refiner_for", "merge_cells", "sweep_markdown", "cells_from_store", "main"]
 
 TASKS = ("dt_gym/ArxLift-PickPlace-v0", "dt_gym/ArxLift-OpenDrawer-v0", "dt_gym/ArxLift-CloseDrawer-v0")
 
@@ -87,20 +87,72 @@ def refiner_for(name: str, seed: int = 0):
     return RefinerConfig.paper(seed=seed, **{"sample_precision": "fp32", **changes})
 
 
-def _run_cell(bundle, task: str, name: str, episodes: int, seed: int, num_envs: int) -> dict:
-    from dt_gym.evaluation.closed_loop import evaluate_variant
+def _policy(bundle, name: str):
     from dt_gym.policy import DreamTrajectoryPolicy
 
     rc = refiner_for(name)
     policy = DreamTrajectoryPolicy.from_bundle(bundle, _VARIANT_OF_SELECTION[rc.selection], refiner=rc)
     if policy.refiner_config != rc:  # the variant must run exactly the configuration named
         raise RuntimeError(f"{name}: the policy runs {policy.refiner_config}, not {rc}")
-    t = time.time()
-    r = evaluate_variant(policy, task, episodes, seed, num_envs, {"image_size": policy.config.image_size[0]})
-    rec = r.to_dict()
-    rec.update(config=name, refiner=rc.to_dict(),
-               wall_s=round(time.time() - t, 1), seed=seed)
-    return rec
+    return policy
+
+
+def _key(task: str, name: str, seed: int) -> str:
+    return f"{task.split('/')[-1]}__{name}__{seed}"
+
+
+def _run_group(store, bundle, task: str, name: str, seeds: list[int], num_envs: int) -> int:
+    """Run the episodes of (task, configuration) that ``store`` lacks; each is stored the moment it ends.
+    Returns how many ran (0 when another process holds this group: it is running them)."""
+    from dt_gym.evaluation.closed_loop import evaluate_variant
+    from dt_gym.experiments.cell_store import CellBusy
+
+    todo = [s for s in seeds if not store.has(_key(task, name, s))]
+    if not todo:
+        return 0
+    try:
+        with store.claim(f"{task.split('/')[-1]}__{name}__running"):
+            todo = [s for s in todo if not store.has(_key(task, name, s))]  # finished meanwhile elsewhere
+            if not todo:
+                return 0
+            policy = _policy(bundle, name)
+            rc = policy.refiner_config.to_dict()
+
+            def keep(ep):
+                store.put(_key(task, name, ep.seed), {"env_id": task, "config": name, "refiner": rc, **ep.__dict__,
+                                                      "timing_ms_per_replan": dict(policy.last_timing)})
+
+            evaluate_variant(policy, task, len(todo), num_envs=num_envs, seeds=todo, on_episode=keep,
+                             env_kwargs={"image_size": policy.config.image_size[0]})
+            return len(todo)
+    except CellBusy as e:
+        print(f"{task} {name}: skipped, {e}", flush=True)
+        return 0
+
+
+def cells_from_store(store, seeds: list[int] | None = None) -> list[dict]:
+    """Per-episode cells of the store grouped into one cell per (task, configuration), in the layout
+    :func:`merge_cells` and :func:`sweep_markdown` read (``seeds``: only those)."""
+    groups: dict[tuple, dict] = {}
+    for rec in store.records():
+        if seeds is not None and rec["seed"] not in seeds:
+            continue
+        g = groups.setdefault((rec["env_id"], rec["config"]), {
+            "env_id": rec["env_id"], "config": rec["config"], "refiner": rec["refiner"], "per_episode": [],
+            "timing": []})
+        g["per_episode"].append({k: rec[k] for k in ("seed", "success", "steps", "replans", "failure",
+                                                     "collisions", "actions_digest") if k in rec})
+        g["timing"].append(rec.get("timing_ms_per_replan", {}))
+    out = []
+    for g in groups.values():
+        eps = sorted(g.pop("per_episode"), key=lambda e: e["seed"])
+        timing = g.pop("timing")
+        keys = {k for t in timing for k in t}
+        out.append({**g, "per_episode": eps, "episodes": len(eps), "successes": sum(e["success"] for e in eps),
+                    "success_rate": sum(e["success"] for e in eps) / len(eps), "seed": eps[0]["seed"],
+                    "timing_ms_per_replan": {k.removesuffix("_ms"): float(np.mean([t.get(k, 0.0) for t in timing]))
+                                             for k in keys}})
+    return out
 
 
 def merge_cells(cells: list[dict]) -> list[dict]:
@@ -167,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=nonnegative_int, default=300_000,
                    help="first episode seed: validation 300000+ to choose, held-out 100000+ to report")
     p.add_argument("--num-envs", type=positive_int, default=1)
-    p.add_argument("--out", default="runs/refiner_sweep/validation")
+    p.add_argument("--out", type=output_dir, default="runs/refiner_sweep/validation")
     p.add_argument("--threads", type=positive_int, default=None)
     p.add_argument("--table-only", action="store_true", help="only write the table of the cells already run")
     args = p.parse_args(argv)
@@ -176,30 +228,28 @@ def main(argv: list[str] | None = None) -> int:
 
         torch.set_num_threads(args.threads)
     from dt_gym.bundle import resolve_bundle
+    from dt_gym.envs.errors import check_env_id
+    from dt_gym.experiments.cell_store import CellStore
+    from dt_gym.safe_io import atomic_write_text
 
+    for task in args.tasks:  # an unknown id fails here, before any checkpoint or env is loaded
+        check_env_id(task)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    path = out / "cells.json"
-
-    def load() -> list[dict]:
-        return json.loads(path.read_text()) if path.is_file() else []
-
+    legacy = out / "cells.json"  # sweeps before the cell store kept one JSON of whole cells (read, never written)
+    old = json.loads(legacy.read_text()) if legacy.is_file() else []
+    store = None if args.table_only and not (out / "store.json").is_file() else CellStore(
+        out, {"bundle": str(args.bundle)})
     if not args.table_only:
         bundle = resolve_bundle(args.bundle)
+        seeds = list(range(args.seed, args.seed + args.episodes))
         for task in args.tasks:
             for name in args.configs:
-                if any(c["env_id"] == task and c["config"] == name and c["seed"] == args.seed for c in load()):
-                    continue
-                rec = _run_cell(bundle, task, name, args.episodes, args.seed, args.num_envs)
-                with open(out / "cells.lock", "w") as lock:  # processes sharing --out append one at a time
-                    fcntl.flock(lock, fcntl.LOCK_EX)
-                    cells = load() + [rec]  # re-read: another process may have added cells meanwhile
-                    tmp = path.with_suffix(".tmp")
-                    tmp.write_text(json.dumps(cells, indent=1))
-                    tmp.replace(path)
-                print(f"{task} {name}: {rec['successes']}/{rec['episodes']}", flush=True)
-    md = sweep_markdown(load())
-    (out / "sweep.md").write_text(md + "\n")
+                ran = _run_group(store, bundle, task, name, seeds, args.num_envs)
+                done = [store.get(_key(task, name, s)) for s in seeds if store.has(_key(task, name, s))]
+                print(f"{task} {name}: {sum(r['success'] for r in done)}/{len(done)} ({ran} run now)", flush=True)
+    md = sweep_markdown(old + (cells_from_store(store) if store is not None else []))
+    atomic_write_text(out / "sweep.md", md + "\n")
     print(md)
     return 0
 
