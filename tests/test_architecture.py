@@ -30,7 +30,7 @@ SHIMS = {
 LAYERS = [
     ("foundation", ("geometry", "geometry_torch", "embodiment", "kinematics", "normalize", "checkpoint",
                     "config_cli", "cli_args", "_deprecated", "assets", "experts", "bundle", "safe_io", "seeding",
-                    "config_checks")),
+                    "config_checks", "child_process")),
     ("models and data formats", ("models", "data")),
     ("refiner", ("refine",)),
     ("policy, wrappers, training", ("policy", "wrappers", "training")),

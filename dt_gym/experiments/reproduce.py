@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import subprocess
 import time
 from dataclasses import asdict, dataclass
 from importlib import resources
@@ -119,9 +120,13 @@ def _resume_or_overwrite(ckpt: Path) -> dict:
 
 
 def _train_policies_in_parallel(todo: list[tuple[str, bool]], demos: list[Path], ckpts: dict, tc) -> None:
-    """``dt-gym train-policy`` once per policy, concurrently, each with one torch thread; raises if one fails."""
-    import subprocess
+    """``dt-gym train-policy`` once per policy, concurrently, each with one torch thread; raises if one fails.
+
+    The children die with this process (:mod:`dt_gym.child_process`): a SIGKILL of ``reproduce`` leaves no
+    orphaned training behind, and an error or Ctrl-C here stops them (each resumes from its last save)."""
     import sys
+
+    from dt_gym.child_process import spawn_tied, stop_children
 
     procs = []
     for name, guided in todo:
@@ -132,12 +137,16 @@ def _train_policies_in_parallel(todo: list[tuple[str, bool]], demos: list[Path],
                *(["--no-trajectory-guidance"] if not guided else []),
                *(["--resume"] if _resume_or_overwrite(ckpts[name]).get("resume") else ["--overwrite"])]
         log = open(ckpts[name].parent / f"{name}.log", "a")
-        procs.append((name, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), log))
+        procs.append((name, spawn_tied(cmd, stdout=log, stderr=subprocess.STDOUT), log))
     failed = []
-    for name, proc, log in procs:
-        if proc.wait() != 0:
-            failed.append(name)
-        log.close()
+    try:
+        for name, proc, _ in procs:
+            if proc.wait() != 0:
+                failed.append(name)
+    finally:
+        stop_children([p for _, p, _ in procs])
+        for _, _, log in procs:
+            log.close()
     if failed:
         raise RuntimeError(f"training {failed} failed; see {[str(ckpts[n].parent / f'{n}.log') for n in failed]}")
 
