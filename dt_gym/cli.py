@@ -9,6 +9,7 @@
     dt-gym demo          DT with the shipped checkpoints on an ARX LIFT task: table, video, trajectory plot
     dt-gym reproduce     regenerate the shipped checkpoints from scratch
     dt-gym envs          list the registered environment ids
+    dt-gym exp NAME      run an experiment (ablation, refiner-sweep, label-candidates, headroom, ...)
 
 A user error (a bad flag, a missing or damaged file, an unknown env id) prints one line,
 ``dt-gym CMD: error: ...``, and exits with 2; ``dt-gym --debug CMD ...`` (or ``DT_GYM_DEBUG=1``) shows the
@@ -22,13 +23,13 @@ import importlib
 import os
 import sys
 
-from dt_gym.cli_args import UsageError
+from dt_gym.cli_args import OneLineParser, UsageError
 from dt_gym.data.episode import DataFormatError
 from dt_gym.embodiment import EmbodimentMismatchError
 from dt_gym.envs.errors import EnvError
 from dt_gym.safe_io import OutputLockedError, is_disk_full
 
-__all__ = ["main", "build_parser", "USER_ERRORS"]
+__all__ = ["main", "build_parser", "handle_errors", "USER_ERRORS"]
 
 # What a user can cause, one type per layer, each naming the file / field / value and the fix: UsageError (flags),
 # DataFormatError (episode files), CheckpointError (checkpoint directories; a ValueError, defined in
@@ -49,19 +50,13 @@ COMMANDS = {
     "demo": ("dt_gym.experiments.demo", "run DT with the shipped checkpoints (table, video, plot)"),
     "reproduce": ("dt_gym.experiments.reproduce", "regenerate the shipped checkpoints from scratch"),
     "envs": ("dt_gym.envs.listing", "list the registered environment ids"),
+    "exp": ("dt_gym.experiments.registry", "run an experiment (dt-gym exp --help lists them)"),
 }
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse, but a bad flag is one line: the usage block of a command with 30 flags buries the error."""
-
-    def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The full parser; only ``command``'s module is imported (each subcommand's module loads on use)."""
-    parser = _Parser(prog="dt-gym", description="DreamTrajectory for Gymnasium")
+    parser = OneLineParser(prog="dt-gym", description="DreamTrajectory for Gymnasium")
     parser.add_argument("--debug", action="store_true",
                         help="show the full traceback of an error instead of one line (also: DT_GYM_DEBUG=1)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
@@ -79,13 +74,25 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     command = next((a for a in argv if not a.startswith("-")), None)
     args = build_parser(command if command in COMMANDS else None).parse_args(argv)
-    debug = args.debug or bool(os.environ.get("DT_GYM_DEBUG"))
+    label = args.command if args.command != "exp" else f"exp {args.name}"
+    return handle_errors(label, lambda: int(importlib.import_module(args._module).run(args) or 0), args.debug)
+
+
+def handle_errors(command: str, call, debug: bool = False) -> int:
+    """Run ``call()`` as the ``dt-gym`` command ``command``: a user error prints one line and returns 2, Ctrl-C one
+    line and 130, a full disk one line and 2; ``debug`` (or ``DT_GYM_DEBUG=1``) re-raises instead."""
+    debug = debug or bool(os.environ.get("DT_GYM_DEBUG"))
     try:
-        return int(importlib.import_module(args._module).run(args) or 0)
+        return call()
+    except SystemExit as e:  # argparse inside an experiment has printed its one line already
+        if e.code is None or isinstance(e.code, int):
+            return e.code or 0
+        print(f"dt-gym {command}: error: {e.code}", file=sys.stderr)
+        return 2
     except USER_ERRORS as e:
         if debug:
             raise
-        print(f"dt-gym {args.command}: error: {_first_line(e)}", file=sys.stderr)
+        print(f"dt-gym {command}: error: {_first_line(e)}", file=sys.stderr)
         return 2
     except OSError as e:
         if debug or not is_disk_full(e):
@@ -95,13 +102,13 @@ def main(argv: list[str] | None = None) -> int:
         says_what_is_kept = hasattr(e, "held")
         message = e.strerror if says_what_is_kept else (f"no space left to write ({_first_line(e)}); free space or "
                                                         f"raise the limit, then rerun (finished work is kept)")
-        print(f"dt-gym {args.command}: error: {message}", file=sys.stderr)
+        print(f"dt-gym {command}: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as e:
         if debug:
             raise
         # a command that knows what Ctrl-C left behind says so (collect: how many episodes the file holds)
-        print(str(e) or f"dt-gym {args.command}: interrupted", file=sys.stderr)
+        print(str(e) or f"dt-gym {command}: interrupted", file=sys.stderr)
         return 130
 
 

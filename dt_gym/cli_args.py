@@ -13,7 +13,8 @@ import json
 import os
 from pathlib import Path
 
-__all__ = ["UsageError", "positive_int", "nonnegative_int", "json_object", "output_dir", "device", "check_device"]
+__all__ = ["OneLineParser", "UsageError", "positive_int", "nonnegative_int", "json_object", "output_dir", "device",
+           "check_device"]
 
 
 class UsageError(ValueError):
@@ -100,3 +101,10 @@ def device(text: str) -> str:
     except ValueError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
     return text
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, but a bad flag is one line: the usage block of a command with 30 flags buries the error."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")

@@ -113,15 +113,20 @@ class ForeignEnvAdapter(gym.Wrapper):
 
     def _view_shape(self, view: str, image_shape) -> tuple[int, int]:
         spec = self.views[view]
+        problem = "it is computed by a callable"
         if not callable(spec):
             try:
                 space = lookup(self.env.observation_space, spec)
                 return tuple(int(s) for s in space.shape[-3:-1])
-            except (KeyError, AttributeError):
-                pass
+            except KeyError as e:  # a typo in the path: say so, rather than asking for a shape
+                if image_shape is None:
+                    raise EnvError(f"ForeignEnvAdapter: view {view!r}: {e.args[0]}") from None
+                problem = str(e.args[0])
+            except AttributeError:
+                problem = "the env's observation space has no shape there"
         if image_shape is None:
             raise EnvError(f"ForeignEnvAdapter: cannot read the shape of view {view!r} from the env's observation "
-                           f"space; pass image_shape=(H, W)")
+                           f"space ({problem}); pass image_shape=(H, W)")
         return tuple(image_shape)
 
     # ------------------------------------------------------------------ conversion

@@ -77,7 +77,8 @@ class WindowDataset(Dataset):
         if horizon < 1 or stride < 1:
             raise ValueError(f"WindowDataset: horizon and stride must be >= 1, got {horizon}, {stride}")
         if not episodes:
-            raise ValueError("WindowDataset: no episodes")
+            raise ValueError("WindowDataset: no episodes (the data files, or their split, hold none: check --data "
+                             "and --val-fraction)")
         self.horizon, self.images = horizon, images
         states, actions, trajs, valid, to_go = [], [], [], [], []
         frames: dict[str, list[np.ndarray]] = {}

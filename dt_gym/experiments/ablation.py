@@ -11,14 +11,14 @@ seeds per task. Writes ``ablation.md``, ``ablation.json`` and ``ablation.png`` (
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from pathlib import Path
 
 import numpy as np
 
-from dt_gym.cli_args import nonnegative_int, positive_int
+from dt_gym.cli_args import OneLineParser, nonnegative_int, positive_int
+from dt_gym.experiments.registry import run_experiment_main
 
 __all__ = ["ARX_TASKS", "run_ablation", "main"]
 
@@ -115,7 +115,7 @@ def merge(out: Path, parts: list[str], tasks: dict) -> list[dict]:
 def main(argv: list[str] | None = None) -> int:
     from dt_gym.evaluation.closed_loop import add_refiner_arguments, parse_variants, refiner_from_args
 
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = OneLineParser(prog="dt-gym exp ablation", description=__doc__.split("\n")[0])
     p.add_argument("--bundle", default=None, help="checkpoint bundle (default: the shipped ARX LIFT one)")
     p.add_argument("--variants", default="action_only,traj,dt,random,oracle")
     p.add_argument("--episodes", type=positive_int, default=100)
@@ -145,4 +145,4 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     np.set_printoptions(precision=3)
-    raise SystemExit(main())
+    raise SystemExit(run_experiment_main(main, name="ablation"))

@@ -17,11 +17,13 @@ held-out evaluation: the last snapshot, unless an earlier one is better with a p
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import numpy as np
+
+from dt_gym.cli_args import OneLineParser
+from dt_gym.experiments.registry import run_experiment_main
 
 __all__ = ["snapshots", "select_snapshot", "selection_table", "main"]
 
@@ -155,7 +157,7 @@ def selection_table(cells: list[dict], alpha: float = 0.05) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = OneLineParser(prog="dt-gym exp budget-curve", description=__doc__.split("\n")[0])
     p.add_argument("--run", default="runs/reproduce", help="directory holding the policies' checkpoint folders")
     p.add_argument("--policies", nargs="+", default=["policy_traj", "policy_action_only"])
     p.add_argument("--steps", type=int, nargs="*", default=None, help="only these snapshots (default: all)")
@@ -197,4 +199,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_experiment_main(main, name="budget-curve"))

@@ -25,7 +25,6 @@ saw it, candidates, their plans and predictions, values, the ``(N, R)`` outcomes
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from dataclasses import asdict, dataclass, field
@@ -34,6 +33,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dt_gym.cli_args import OneLineParser, nonnegative_int, output_dir, positive_int
+from dt_gym.experiments.registry import run_experiment_main
 from dt_gym.seeding import derive_seed, replan_generator
 
 __all__ = ["LabelSpec", "label_episode", "run_labels", "write_labels_h5", "check_env_can_label", "main"]
@@ -237,19 +238,22 @@ def write_labels_h5(out: str | Path, seeds: list[int] | None = None) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = OneLineParser(prog="dt-gym exp label-candidates", description=__doc__.split("\n")[0])
     p.add_argument("--task", default="dt_gym/ArxLift-OpenDrawer-v0")
     p.add_argument("--bundle", default=None, help="checkpoint bundle (default: the shipped one)")
-    p.add_argument("--episodes", type=int, default=40)
-    p.add_argument("--seed", type=int, default=400_000,
+    p.add_argument("--episodes", type=positive_int, default=40)
+    p.add_argument("--seed", type=nonnegative_int, default=400_000,
                    help="first episode seed (labels to train on: 400000+; validation decision points: 300000+)")
-    p.add_argument("--decisions", type=int, nargs="+", default=[0, 8, 16, 24])
-    p.add_argument("--candidates", type=int, default=16)
-    p.add_argument("--continuations", type=int, default=3)
-    p.add_argument("--execute", type=int, default=8)
-    p.add_argument("--out", required=True)
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--decisions", type=nonnegative_int, nargs="+", default=[0, 8, 16, 24])
+    p.add_argument("--candidates", type=positive_int, default=16)
+    p.add_argument("--continuations", type=positive_int, default=3)
+    p.add_argument("--execute", type=positive_int, default=8)
+    p.add_argument("--out", type=output_dir, required=True)
+    p.add_argument("--threads", type=positive_int, default=1)
     args = p.parse_args(argv)
+    from dt_gym.envs.errors import check_env_id
+
+    check_env_id(args.task)
     torch.set_num_threads(args.threads)
     spec = LabelSpec(args.task, args.bundle, tuple(args.decisions), args.candidates, args.continuations,
                      args.execute)
@@ -259,4 +263,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_experiment_main(main, name="label-candidates"))

@@ -11,7 +11,6 @@ complete DT. Latency is the median of repeated runs for one observation (batch 1
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -21,7 +20,8 @@ from pathlib import Path
 
 import torch
 
-from dt_gym.cli_args import positive_int
+from dt_gym.cli_args import OneLineParser, positive_int
+from dt_gym.experiments.registry import run_experiment_main
 
 __all__ = ["measure", "main"]
 
@@ -113,7 +113,7 @@ def _markdown(rows: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = OneLineParser(prog="dt-gym exp efficiency", description=__doc__.split("\n")[0])
     p.add_argument("--presets", nargs="+", default=["small", "paper"])
     p.add_argument("--repeats", type=positive_int, default=20)
     p.add_argument("--candidates", type=positive_int, default=30)
@@ -139,4 +139,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_experiment_main(main, name="efficiency"))

@@ -21,7 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
+from dt_gym.cli_args import OneLineParser
 from dt_gym.evaluation.stats import format_rate
+from dt_gym.experiments.registry import run_experiment_main
 
 __all__ = ["EpisodeResult", "run_expert_episodes", "success_table", "main", "DEFAULT_IDS"]
 
@@ -100,7 +102,8 @@ def success_table(results: list[EpisodeResult], by_variant: bool = True) -> str:
 
 
 def main(argv: list[str] | None = None) -> str:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = OneLineParser(prog="dt-gym exp expert-success", description=__doc__,
+                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=100, help="seeds per env id and noise level")
     parser.add_argument("--ids", nargs="+", default=list(DEFAULT_IDS), help="env ids to evaluate")
     parser.add_argument("--noise", nargs="+", default=["none"], help="ExpertNoise presets: none low medium high")
@@ -122,4 +125,4 @@ def main(argv: list[str] | None = None) -> str:
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(run_experiment_main(main, name="expert-success"))

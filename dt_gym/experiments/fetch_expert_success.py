@@ -23,7 +23,9 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
+from dt_gym.cli_args import OneLineParser
 from dt_gym.evaluation.stats import format_rate, wilson_interval
+from dt_gym.experiments.registry import run_experiment_main
 from dt_gym.experts import ExpertNoise
 
 __all__ = ["SubtaskResult", "run_subtask", "results_table", "main"]
@@ -92,7 +94,7 @@ def results_table(results: list[SubtaskResult], title: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> list[SubtaskResult]:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    parser = OneLineParser(prog="dt-gym exp fetch-expert-success", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=50, help="seeds per subtask (default 50)")
     parser.add_argument("--seed", type=int, default=0, help="first seed")
@@ -120,4 +122,4 @@ def main(argv: list[str] | None = None) -> list[SubtaskResult]:
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(run_experiment_main(main, name="fetch-expert-success"))

@@ -19,13 +19,15 @@ candidate of a decision, so outcome differences come from the candidates.
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+
+from dt_gym.cli_args import OneLineParser
+from dt_gym.experiments.registry import run_experiment_main
 
 __all__ = ["run_headroom", "summarize", "main"]
 
@@ -159,7 +161,7 @@ def summarize(records: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = OneLineParser(prog="dt-gym exp headroom", description=__doc__.split("\n")[0])
     p.add_argument("--task", default="dt_gym/ArxLift-OpenDrawer-v0")
     p.add_argument("--bundle", default=None, help="checkpoint bundle (default: the shipped one)")
     p.add_argument("--episodes", type=int, default=20)
@@ -191,4 +193,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_experiment_main(main, name="headroom"))

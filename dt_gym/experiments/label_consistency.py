@@ -19,11 +19,13 @@ planned trajectory then lagged the chunk along the approach axis (docs/results.m
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import numpy as np
+
+from dt_gym.cli_args import OneLineParser
+from dt_gym.experiments.registry import run_experiment_main
 
 __all__ = ["padded_window_gaps", "main"]
 
@@ -139,7 +141,7 @@ def to_markdown(rows: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = OneLineParser(prog="dt-gym exp label-consistency", description=__doc__.split("\n")[0])
     p.add_argument("--tasks", nargs="+", default=["dt_gym/ArxLift-OpenDrawer-v0", "dt_gym/ArxLift-CloseDrawer-v0",
                                                   "dt_gym/ArxLift-PickPlace-v0"])
     p.add_argument("--episodes", type=int, default=8)
@@ -157,4 +159,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_experiment_main(main, name="label-consistency"))

@@ -10,9 +10,10 @@ world model can remove when it is scored against recorded labels.
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
+
+from dt_gym.cli_args import OneLineParser
+from dt_gym.experiments.registry import run_experiment_main
 
 __all__ = ["label_noise", "main"]
 
@@ -47,7 +48,7 @@ def label_noise(env_id: str, episodes: int, horizon: int = 16, stride: int = 4, 
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = OneLineParser(prog="dt-gym exp label-noise", description=__doc__.split("\n")[0])
     p.add_argument("--episodes", type=int, default=5, help="clean expert episodes per task")
     p.add_argument("--tasks", nargs="+", default=list(TASKS))
     args = p.parse_args(argv)
@@ -63,4 +64,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_experiment_main(main, name="label-noise"))

@@ -18,13 +18,15 @@ follows the plan (per-waypoint error). ARX LIFT analogue only (the tracking cont
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+
+from dt_gym.cli_args import OneLineParser
+from dt_gym.experiments.registry import run_experiment_main
 
 __all__ = ["run_controller", "main"]
 
@@ -78,7 +80,7 @@ def run_controller(task: str, controller: str, episodes: int, seed: int, bundle=
 def main(argv: list[str] | None = None) -> int:
     from dt_gym.evaluation.stats import format_rate, mcnemar_exact
 
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = OneLineParser(prog="dt-gym exp plan-execution", description=__doc__.split("\n")[0])
     p.add_argument("--tasks", nargs="+", default=["dt_gym/ArxLift-OpenDrawer-v0", "dt_gym/ArxLift-CloseDrawer-v0"])
     p.add_argument("--bundle", default=None)
     p.add_argument("--episodes", type=int, default=20)
@@ -111,4 +113,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_experiment_main(main, name="plan-execution"))

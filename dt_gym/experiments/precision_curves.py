@@ -14,9 +14,11 @@ cores (compare wall times only between runs made under the same load).
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
+
+from dt_gym.cli_args import OneLineParser
+from dt_gym.experiments.registry import run_experiment_main
 
 __all__ = ["main"]
 
@@ -79,7 +81,7 @@ def plot(runs: dict[str, dict[str, Path]], path: Path) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = OneLineParser(prog="dt-gym exp precision-curves", description=__doc__.split("\n")[0])
     p.add_argument("--run", default="runs/reproduce", help="a dt-gym reproduce run (its data/ is used)")
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--val-every", type=int, default=100)
@@ -107,4 +109,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_experiment_main(main, name="precision-curves"))

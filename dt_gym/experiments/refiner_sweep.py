@@ -18,13 +18,13 @@ McNemar p-value of the discordant pairs, and the mean policy + refiner time per 
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import numpy as np
 
-from dt_gym.cli_args import nonnegative_int, output_dir, positive_int
+from dt_gym.cli_args import OneLineParser, nonnegative_int, output_dir, positive_int
+from dt_gym.experiments.registry import run_experiment_main
 from dt_gym.refine.presets import SCORERS
 
 __all__ = ["CONFIGS", "refiner_for", "merge_cells", "sweep_markdown", "cells_from_store", "main"]
@@ -211,7 +211,7 @@ def sweep_markdown(cells: list[dict], configs: list[str] | None = None) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = OneLineParser(prog="dt-gym exp refiner-sweep", description=__doc__.split("\n")[0])
     p.add_argument("--bundle", default=None, help="checkpoint bundle (default: the shipped ARX LIFT one)")
     p.add_argument("--configs", nargs="+", default=["unrefined", "paper", "default"], choices=sorted(CONFIGS))
     p.add_argument("--tasks", nargs="+", default=list(TASKS))
@@ -255,4 +255,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_experiment_main(main, name="refiner-sweep"))

@@ -12,13 +12,15 @@ the few promising ones are run closed loop on validation seeds.
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import json
 from pathlib import Path
 
 import numpy as np
 import torch
+
+from dt_gym.cli_args import OneLineParser
+from dt_gym.experiments.registry import run_experiment_main
 
 __all__ = ["rescore", "grid", "config_of", "to_markdown", "main"]
 
@@ -115,7 +117,7 @@ def to_markdown(rows: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = OneLineParser(prog="dt-gym exp rescore", description=__doc__.split("\n")[0])
     p.add_argument("runs", nargs="+", help="headroom output directories (with decisions.npz)")
     p.add_argument("--out", default="runs/rescore")
     args = p.parse_args(argv)
@@ -130,4 +132,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_experiment_main(main, name="rescore"))

@@ -10,11 +10,11 @@ N = 30. Every setting runs the same seeds. Writes ``sensitivity.md``/``.json`` a
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
-from dt_gym.cli_args import nonnegative_int, positive_int
+from dt_gym.cli_args import OneLineParser, nonnegative_int, positive_int
+from dt_gym.experiments.registry import run_experiment_main
 
 __all__ = ["main"]
 
@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     from dt_gym.policy import DreamTrajectoryPolicy
     from dt_gym.refine import RefinerConfig
 
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = OneLineParser(prog="dt-gym exp sensitivity", description=__doc__.split("\n")[0])
     p.add_argument("--bundle", default=None)
     p.add_argument("--task", nargs="+", default=["dt_gym/ArxLift-PickPlace-v0"])
     p.add_argument("--episodes", type=positive_int, default=50)
@@ -96,4 +96,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_experiment_main(main, name="sensitivity"))

@@ -19,6 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dt_gym.cli_args import OneLineParser
+from dt_gym.experiments.registry import run_experiment_main
+
 __all__ = ["architectures", "scaling", "main"]
 
 
@@ -109,7 +112,7 @@ def scaling(run: Path, out: Path, fractions=(0.125, 0.25, 0.5, 1.0), steps: int 
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = OneLineParser(prog="dt-gym exp world-models", description=__doc__.split("\n")[0])
     p.add_argument("experiment", choices=["architectures", "scaling"])
     p.add_argument("--run", required=True, help="a dt-gym reproduce output directory")
     p.add_argument("--out", required=True)
@@ -124,4 +127,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_experiment_main(main, name="world-models"))

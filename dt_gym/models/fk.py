@@ -79,13 +79,16 @@ class AnalyticalFKModel:
     """Open-loop kinematic rollout of candidate chunks.
 
     Args:
-        config: settings (default: ARX LIFT analogue, H = 16).
-        embodiment: the layout object if not the registered one of ``config.embodiment`` (same name required);
-            e.g. ``ARX_LIFT.replace(urdf="/path/to/arx_lift.urdf")`` to use another copy of the URDF.
+        config: settings (default: H = 16 for ``embodiment``, else the ARX LIFT analogue).
+        embodiment: any robot's :class:`~dt_gym.embodiment.Embodiment` (``AnalyticalFKModel(embodiment=E)``),
+            or the layout object to use instead of the registered one of ``config.embodiment`` (same name
+            required), e.g. ``ARX_LIFT.replace(urdf="/path/to/arx_lift.urdf")`` for another copy of the URDF.
     """
 
     def __init__(self, config: AnalyticalFKConfig | None = None, embodiment: Embodiment | None = None):
-        self.config = config = config or AnalyticalFKConfig()
+        if config is None:  # the embodiment given says which robot; its name is the config's
+            config = AnalyticalFKConfig(embodiment=embodiment.name) if embodiment is not None else AnalyticalFKConfig()
+        self.config = config
         emb = embodiment if embodiment is not None else get_embodiment(config.embodiment)
         if emb.name != config.embodiment:
             raise ValueError(f"embodiment {emb.name!r} does not match config.embodiment {config.embodiment!r}")

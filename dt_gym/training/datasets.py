@@ -31,14 +31,25 @@ class TrainingData:
                 "val_windows": 0 if self.val is None else len(self.val)}
 
 
-def read_episodes(path: str | Path, images: bool = True) -> list[Episode]:
-    """Every episode of ``path``; with ``images``, one that has no camera frames is an error naming the file."""
+def read_episodes(path: str | Path, images: bool = True, views: tuple[str, ...] = ()) -> list[Episode]:
+    """Every episode of ``path``; an empty file, and with ``images`` an episode without camera frames or without
+    one of ``views`` (the embodiment's camera views), is an error naming the file and the episodes."""
     episodes = open_episodes(path, images=images)
+    if not episodes:
+        raise DataFormatError(f"{path}: the file holds no episodes; record some (dt-gym collect) or drop it from "
+                              f"--data")
     bare = [i for i, ep in enumerate(episodes) if images and not ep.images]
     if bare:
         raise DataFormatError(f"{path}: episodes {bare[:8]}{' ...' if len(bare) > 8 else ''} have no camera images "
                               f"(no camera views): the file was recorded with obs_mode='state', and training "
                               f"needs images; record it again without \"obs_mode\": \"state\" in --env-kwargs")
+    lacking = {i: sorted(set(views) - set(ep.images)) for i, ep in enumerate(episodes) if images}
+    lacking = {i: v for i, v in lacking.items() if v}
+    if lacking:
+        first = next(iter(lacking))
+        raise DataFormatError(f"{path}: episodes {list(lacking)[:8]} lack the camera views {lacking[first]} the "
+                              f"embodiment needs (episode {first} has {sorted(episodes[first].images)}); record "
+                              f"every view of the embodiment's image_keys")
     return episodes
 
 
@@ -57,7 +68,8 @@ def load_training_data(paths: list[str | Path], horizon: int = 16, val_fraction:
     if len(names) != 1:
         raise DataFormatError(f"data files mix embodiments {sorted(names)}: " +
                               ", ".join(f"{p.name}={e.name}" for p, e in embs.items()))
-    episodes = [ep for p in paths for ep in read_episodes(p, images)]
+    views = next(iter(embs.values())).image_keys
+    episodes = [ep for p in paths for ep in read_episodes(p, images, views)]
     sizes = {img.shape[1:3] for ep in episodes for img in ep.images.values()}
     if len(sizes) > 1:
         raise DataFormatError(f"data files mix image sizes {sorted(sizes)}; record them with one image_size")
