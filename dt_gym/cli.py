@@ -46,7 +46,7 @@ COMMANDS = {
     "eval-wm": ("dt_gym.evaluation.world_model_accuracy", "world-model accuracy table on held-out windows"),
     "train-policy": ("dt_gym.training.train_policy", "train the flow-matching policy (Stage I)"),
     "eval-policy": ("dt_gym.evaluation.policy_offline", "offline policy metrics on held-out demonstrations"),
-    "eval": ("dt_gym.evaluation.closed_loop", "closed-loop success of policy variants"),
+    "eval": ("dt_gym.evaluation.eval_cli", "closed-loop success of policy variants (local or Ray)"),
     "demo": ("dt_gym.experiments.demo", "run DT with the shipped checkpoints (table, video, plot)"),
     "reproduce": ("dt_gym.experiments.reproduce", "regenerate the shipped checkpoints from scratch"),
     "envs": ("dt_gym.envs.listing", "list the registered environment ids"),

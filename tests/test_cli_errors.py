@@ -145,6 +145,7 @@ def test_training_refuses_an_existing_checkpoint_before_any_work(capsys, tmp_pat
 
 def test_eval_with_only_a_world_model_keeps_the_shipped_policies(capsys, tmp_path, monkeypatch):
     import dt_gym.evaluation.closed_loop as closed_loop
+    import dt_gym.evaluation.eval_cli as eval_cli
     from dt_gym.policy import DreamTrajectoryPolicy
 
     shipped = resolve_bundle()
@@ -160,7 +161,7 @@ def test_eval_with_only_a_world_model_keeps_the_shipped_policies(capsys, tmp_pat
         return real(cls, bundle, variant, **kw)
 
     monkeypatch.setattr(DreamTrajectoryPolicy, "from_bundle", classmethod(from_bundle))
-    monkeypatch.setattr(closed_loop, "evaluate_variant",
+    monkeypatch.setattr(eval_cli, "evaluate_variant",
                         lambda policy, env_id, *a, **k: closed_loop.VariantResult(env_id, policy.variant))
     out = tmp_path / "eval"
     argv = ["eval", "--env", ENV, "--variants", "dt,action_only", "--episodes", "1", "--env-kwargs", STATE,

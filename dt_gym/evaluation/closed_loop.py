@@ -17,25 +17,18 @@ batched call instead: faster on a GPU, but batched matmuls round differently and
 
 from __future__ import annotations
 
-import argparse
 import hashlib
-import json
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-from dt_gym.cli_args import UsageError, json_object, nonnegative_int, output_dir, positive_int
-from dt_gym.config_cli import add_config_arguments, config_from_args
 from dt_gym.evaluation.failures import EpisodeTrace, classify_failure
 from dt_gym.evaluation.plan_error import PlanErrorTracker
 from dt_gym.evaluation.stats import format_rate, mcnemar_exact, paired_by_seed, wilson_interval
 from dt_gym.policy import VARIANTS
-from dt_gym.refine import RefinerConfig
 
-__all__ = ["VARIANTS", "EpisodeResult", "evaluate_variant", "add_arguments", "add_refiner_arguments",
-           "refiner_from_args", "parse_variants", "run", "ablation_markdown"]
+__all__ = ["VARIANTS", "EpisodeResult", "VariantResult", "evaluate_variant", "ablation_markdown"]
 
 VARIANT_LABELS = {
     "action_only": "DT w/o trajectory guidance (action-only)",
@@ -270,95 +263,3 @@ def ablation_markdown(results: list[dict], task_names: dict[str, str] | None = N
         lines.append(f"\np: exact two-sided McNemar test against {VARIANT_LABELS.get(baseline, baseline)}, paired by "
                      "seed.")
     return "\n".join(lines)
-
-
-def add_refiner_arguments(p: argparse.ArgumentParser) -> None:
-    """One flag per :class:`RefinerConfig` field (``--num-candidates`` / ``--candidates``, ``--sigma``, ``--rho``,
-    ``--lam``, ``--eta``, ..., ``--refiner-seed``); the variant sets ``selection``."""
-    group = add_config_arguments(p, RefinerConfig, exclude=("selection",), rename={"seed": "refiner_seed"},
-                                 title="refiner (RefinerConfig; defaults are dt_gym's, the paper's rule is "
-                                       "--variants dt_paper)")
-    group.add_argument("--candidates", dest="num_candidates", type=int, help="alias of --num-candidates")
-
-
-def refiner_from_args(args: argparse.Namespace) -> RefinerConfig:
-    """The :class:`RefinerConfig` of the given flags (the others keep the dataclass defaults)."""
-    return config_from_args(args, RefinerConfig)
-
-
-def parse_variants(text: str) -> list[str]:
-    """``"action_only,traj,dt"`` -> the list; :class:`UsageError` for an empty list or an unknown name."""
-    variants = [v.strip() for v in text.split(",") if v.strip()]
-    if not variants:
-        raise UsageError(f"--variants {text!r} names no variant; give a comma-separated subset of {tuple(VARIANTS)}")
-    bad = [v for v in variants if v not in VARIANTS]
-    if bad:
-        raise UsageError(f"--variants: unknown variants {bad}; choose from {tuple(VARIANTS)}")
-    return variants
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--env", nargs="+", required=True, help="registered env id(s)")
-    p.add_argument("--policy", default=None, help="trajectory-guided policy checkpoint or bundle (default: the "
-                   "shipped one)")
-    p.add_argument("--action-only-policy", default=None, help="action-only checkpoint (default: the shipped one)")
-    p.add_argument("--world-model", default=None, help="world-model checkpoint (default: the shipped one)")
-    p.add_argument("--variants", default="action_only,traj,dt", help=f"comma-separated subset of {tuple(VARIANTS)}")
-    p.add_argument("--episodes", type=positive_int, default=100, help="episodes per task and variant")
-    p.add_argument("--num-envs", type=positive_int, default=2, help="parallel envs (AsyncVectorEnv)")
-    p.add_argument("--execute", type=positive_int, default=8, help="actions executed per chunk before replanning")
-    p.add_argument("--seed", type=nonnegative_int, default=1000,
-                   help="first evaluation seed (held out from training seeds)")
-    p.add_argument("--env-kwargs", type=json_object, default="{}", help="JSON kwargs for gym.make")
-    p.add_argument("--out", type=output_dir, default="runs/eval",
-                   help="output directory (results.json, results.md, videos)")
-    p.add_argument("--video", type=nonnegative_int, default=0, help="record this many episodes per task and variant")
-    p.add_argument("--threads", type=positive_int, default=None,
-                   help="torch CPU threads (1 when other jobs share the CPU)")
-    p.add_argument("--batch-inference", action="store_true",
-                   help="plan sub-envs that replan together in one batched call (faster on a GPU; batched matmuls "
-                        "round differently, so episodes may differ from a --num-envs 1 run). Default: one row at a "
-                        "time, every episode identical whatever --num-envs")
-    add_refiner_arguments(p)
-
-
-def run(args: argparse.Namespace) -> int:
-    from dt_gym.bundle import resolve_bundle
-    from dt_gym.envs.errors import check_env
-    from dt_gym.evaluation.video import EpisodeVideoRecorder
-    from dt_gym.policy import DreamTrajectoryPolicy
-
-    if args.threads:
-        import torch
-
-        torch.set_num_threads(args.threads)
-    variants = parse_variants(args.variants)
-    refiner = refiner_from_args(args)
-    env_kwargs = args.env_kwargs
-    for env_id in args.env:  # an unknown id, bad kwargs or a missing backend: before any checkpoint is loaded
-        check_env(env_id, env_kwargs)
-    bundle = resolve_bundle(args.policy, args.action_only_policy, args.world_model)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    results = []
-    for env_id in args.env:
-        for v in variants:
-            policy = DreamTrajectoryPolicy.from_bundle(bundle, v, refiner=refiner, execute=args.execute)
-            rec = None
-            if args.video:
-                rec = EpisodeVideoRecorder(out / "videos" / f"{env_id.split('/')[-1]}_{v}", args.video)
-            r = evaluate_variant(policy, env_id, args.episodes, args.seed, args.num_envs, env_kwargs,
-                                 recorder=rec, batch_inference=args.batch_inference)
-            if rec is not None:
-                rec.close()
-            results.append(r.to_dict())
-            pe = r.plan_error
-            plan_note = "" if not pe.get("count") else (f"; executed vs plan {pe['mean_mm']:.1f} mm (per waypoint: "
-                                                        f"{', '.join(f'{x:.0f}' for x in pe['per_waypoint_mm'])})")
-            print(f"{env_id} {v}: {format_rate(r.successes, len(r.episodes))}  timing/replan {r.timing_ms}{plan_note}")
-            (out / "results.json").write_text(json.dumps({"results": results, "args": vars(args),
-                                                          "refiner": refiner.to_dict()}, indent=1, default=str))
-    md = ablation_markdown(results)
-    (out / "results.md").write_text(md + "\n")
-    print(md)
-    return 0

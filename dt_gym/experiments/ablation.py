@@ -113,7 +113,7 @@ def merge(out: Path, parts: list[str], tasks: dict) -> list[dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from dt_gym.evaluation.closed_loop import add_refiner_arguments, parse_variants, refiner_from_args
+    from dt_gym.evaluation.eval_cli import add_refiner_arguments, parse_variants, refiner_from_args
 
     p = OneLineParser(prog="dt-gym exp ablation", description=__doc__.split("\n")[0])
     p.add_argument("--bundle", default=None, help="checkpoint bundle (default: the shipped ARX LIFT one)")
