@@ -33,11 +33,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dt_gym.backends import BACKENDS, make_backend
 from dt_gym.cli_args import OneLineParser, nonnegative_int, output_dir, positive_int
 from dt_gym.experiments.registry import run_experiment_main
+from dt_gym.safe_io import atomic_write_text
 from dt_gym.seeding import derive_seed, replan_generator
 
-__all__ = ["LabelSpec", "label_episode", "run_labels", "write_labels_h5", "check_env_can_label", "main"]
+__all__ = ["LabelSpec", "label_episode", "run_labels", "write_labels_h5", "headroom_summary", "check_env_can_label",
+           "main"]
 
 REQUIRED = ("save_state", "restore_state")
 
@@ -197,22 +200,49 @@ def _pad(x: np.ndarray, H: int) -> np.ndarray:
     return out
 
 
-def run_labels(spec: LabelSpec, seeds: list[int], out: str | Path, progress: bool = True) -> list[dict]:
+def run_labels(spec: LabelSpec, seeds: list[int], out: str | Path, progress: bool = True, backend=None) -> list[dict]:
     """Label ``seeds`` into the cell store at ``out`` (finished episodes are skipped; episodes another process is
-    running are left to it); returns the records of every finished episode of ``seeds``."""
+    running are left to it); ``backend``: a :mod:`dt_gym.backends` backend (Ray: one episode per task, the
+    cells written here as they arrive). Returns the records of every finished episode of ``seeds``."""
     from tqdm.auto import tqdm
 
     from dt_gym.experiments.cell_store import CellStore
 
     store = CellStore(out, spec.settings())
     todo = [s for s in seeds if not store.has(str(s))]
-    bar = tqdm(total=len(seeds), initial=len(seeds) - len(todo), desc=f"labels {spec.task.split('/')[-1]}",
-               disable=not progress, unit="ep")
-    for s in todo:
-        store.run(str(s), lambda s=s: label_episode(spec, s))
-        bar.update(1)
-    bar.close()
+    if backend is not None and backend.name != "local":
+        backend.run(label_episode, spec, todo, lambda s, res: store.put(str(s), *res),
+                    desc=f"labels {spec.task.split('/')[-1]}", progress=progress)
+    else:
+        bar = tqdm(total=len(seeds), initial=len(seeds) - len(todo), desc=f"labels {spec.task.split('/')[-1]}",
+                   disable=not progress, unit="ep")
+        for s in todo:
+            store.run(str(s), lambda s=s: label_episode(spec, s))
+            bar.update(1)
+        bar.close()
     return [store.get(str(s)) for s in seeds if store.has(str(s))]
+
+
+def headroom_summary(out: str | Path, seeds: list[int] | None = None) -> tuple[list[dict], str]:
+    """The luck-corrected headroom table (:mod:`dt_gym.evaluation.headroom_stats`) of the finished cells at
+    ``out`` (``seeds``: only those): ``(rows, markdown)``."""
+    from dt_gym.evaluation.headroom_stats import headroom_markdown, summarize_decisions
+    from dt_gym.experiments.cell_store import CellStore
+
+    meta = json.loads((Path(out) / "store.json").read_text())["settings"]
+    store = CellStore(out, meta)
+    decisions = []
+    for key in store.keys():
+        rec = store.get(key)
+        if seeds is not None and rec["seed"] not in seeds:
+            continue
+        arrays = store.arrays(key)
+        for i, d in enumerate(rec["decisions"]):
+            decisions.append({"t": d["t"], "outcomes": arrays["outcomes"][i], "picks": d["picks"]})
+    if not decisions:
+        raise ValueError(f"{out}: no labelled decisions yet")
+    rows = summarize_decisions(decisions)
+    return rows, headroom_markdown(rows)
 
 
 def write_labels_h5(out: str | Path, seeds: list[int] | None = None) -> Path:
@@ -250,6 +280,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--execute", type=positive_int, default=8)
     p.add_argument("--out", type=output_dir, required=True)
     p.add_argument("--threads", type=positive_int, default=1)
+    p.add_argument("--backend", choices=BACKENDS, default="local", help="local, or ray (one episode per task)")
+    p.add_argument("--address", default=None, help="Ray cluster address (--backend ray; default: a local instance)")
+    p.add_argument("--summary-only", action="store_true", help="only write the headroom table of the finished cells")
     args = p.parse_args(argv)
     from dt_gym.envs.errors import check_env_id
 
@@ -257,8 +290,19 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
     spec = LabelSpec(args.task, args.bundle, tuple(args.decisions), args.candidates, args.continuations,
                      args.execute)
-    run_labels(spec, list(range(args.seed, args.seed + args.episodes)), args.out)
-    print(f"wrote {write_labels_h5(args.out)}")
+    seeds = list(range(args.seed, args.seed + args.episodes))
+    if not args.summary_only:
+        backend = make_backend(args.backend, args.address)
+        try:
+            run_labels(spec, seeds, args.out, backend=backend)
+        finally:
+            backend.close()
+        print(f"wrote {write_labels_h5(args.out)}")
+    rows, md = headroom_summary(args.out, seeds)
+    atomic_write_text(Path(args.out) / "headroom.md", md + "\n")
+    atomic_write_text(Path(args.out) / "headroom.json", json.dumps({"rows": rows, "seeds": [seeds[0], seeds[-1]]},
+                                                                  indent=1))
+    print(md)
     return 0
 
 
