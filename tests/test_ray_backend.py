@@ -35,21 +35,34 @@ def _records(out: Path) -> list[tuple]:
 
 
 def test_a_ray_eval_gives_the_serial_runs_records_and_resumes_from_its_cells(ray_backend, tmp_path, capsys):
-    argv = ["eval", "--env", ENV, "--variants", "traj,dt", "--episodes", "3", "--seed", "300000", "--env-kwargs",
+    # the default refiner: policy noise, extra samples and world-model consensus all cross process boundaries
+    argv = ["eval", "--env", ENV, "--variants", "dt", "--episodes", "2", "--seed", "300000", "--env-kwargs",
             SHORT, "--threads", "1"]
     assert main([*argv, "--out", str(tmp_path / "serial"), "--num-envs", "2"]) == 0
     assert main([*argv, "--out", str(tmp_path / "ray"), "--backend", "ray"]) == 0
     serial, ray = _records(tmp_path / "serial"), _records(tmp_path / "ray")
-    assert len(serial) == 6 and serial == ray
-    assert len({r[-1] for r in ray}) == 6  # six different episodes, not one repeated
-    # resume: a rerun with more episodes runs only the new seed of each variant
+    assert len(serial) == 2 and serial == ray
+    assert len({r[-1] for r in ray}) == 2  # two different episodes, not one repeated
+    # resume: a rerun with more episodes runs only the new seed
     cells = tmp_path / "ray" / "cells"
     before = {p.name: p.stat().st_mtime_ns for p in cells.glob("*.json")}
-    argv[argv.index("--episodes") + 1] = "4"
+    argv[argv.index("--episodes") + 1] = "3"
     assert main([*argv, "--out", str(tmp_path / "ray"), "--backend", "ray"]) == 0
     after = {p.name: p.stat().st_mtime_ns for p in cells.glob("*.json")}
-    assert len(after) == 8 and all(after[k] == v for k, v in before.items())
-    assert len(_records(tmp_path / "ray")) == 8
+    assert len(after) == 3 and all(after[k] == v for k, v in before.items())
+    assert len(_records(tmp_path / "ray")) == 3
+
+
+def test_a_ray_collect_writes_the_file_a_local_collect_writes(ray_backend, tmp_path):
+    from dt_gym.data.hdf5 import open_episodes
+
+    argv = ["collect", "--env", ENV, "--episodes", "3", "--env-kwargs", '{"obs_mode": "state"}', "--noise", "high"]
+    assert main([*argv, "--out", str(tmp_path / "local.h5")]) == 0
+    assert main([*argv, "--out", str(tmp_path / "ray.h5"), "--backend", "ray"]) == 0
+    local, ray = open_episodes(tmp_path / "local.h5"), open_episodes(tmp_path / "ray.h5")
+    assert [e.meta["seed"] for e in ray] == [0, 1, 2]  # seed order, whatever order the tasks finished in
+    for a, b in zip(local, ray):
+        assert (a.actions == b.actions).all() and (a.state == b.state).all()
 
 
 def test_a_killed_workers_item_is_retried_and_delivered_once(ray_backend, tmp_path):

@@ -264,10 +264,12 @@ def _worker(args) -> Episode:
 def collect_episodes(env_id: str, num_episodes: int, out: str | Path, noise: ExpertNoise | None = None,
                      seed: int = 0, env_kwargs: dict | None = None, workers: int = 1, overwrite: bool = False,
                      progress: bool = True, policy: PolicySource | None = None,
-                     past_success: bool = False) -> CollectSummary:
+                     past_success: bool = False, backend=None) -> CollectSummary:
     """Record ``num_episodes`` episodes with seeds ``seed, seed + 1, ...`` into ``out`` (HDF5 + JSON), driven by
     the env's expert (with ``noise``; ``past_success``: on until its script ends) or, if ``policy`` is given, by
-    that policy."""
+    that policy. ``backend``: a Ray backend (:mod:`dt_gym.backends`) records the episodes as Ray tasks (one env
+    per worker) and this process writes them in seed order as they arrive; the file is the one a local run writes
+    (every episode depends only on its seed). A policy source's checkpoint path must exist on every Ray node."""
     for name, value in (("num_episodes", num_episodes), ("workers", workers)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"collect_episodes: {name} must be an int >= 1, got {value!r}")
@@ -283,10 +285,32 @@ def collect_episodes(env_id: str, num_episodes: int, out: str | Path, noise: Exp
     # one writer per file: a second collect into the same --out is refused here, before any env is built
     with exclusive_lock(out, "episode file"):
         return _record_all(env_id, num_episodes, out, source, seed, env_kwargs, workers, overwrite, progress,
-                           policy)
+                           policy, backend)
 
 
-def _record_all(env_id, num_episodes, out, source, seed, env_kwargs, workers, overwrite, progress, policy):
+def _remote_episode(shared, seed: int) -> Episode:
+    """What a Ray worker runs for ``collect``: one episode of ``shared = (env_id, env_kwargs, source)``."""
+    env_id, env_kwargs, source = shared
+    return _worker((env_id, env_kwargs, seed, source))
+
+
+def _collect_in_seed_order(backend, shared, seeds: list[int], write) -> None:
+    """Run the episodes on ``backend`` and ``write`` each in seed order, as soon as every earlier one arrived (a
+    stopped run keeps every episode up to the first one missing)."""
+    buffer, order = {}, iter(seeds)
+    state = {"next": next(order, None)}
+
+    def arrived(s, ep):
+        buffer[s] = ep
+        while state["next"] is not None and state["next"] in buffer:
+            write(buffer.pop(state["next"]))
+            state["next"] = next(order, None)
+
+    backend.run(_remote_episode, shared, seeds, arrived, desc="collect", progress=False)
+
+
+def _record_all(env_id, num_episodes, out, source, seed, env_kwargs, workers, overwrite, progress, policy,
+                backend=None):
     probe = _make_env(env_id, env_kwargs)
     if policy is None and env_attr(probe, "make_expert") is None:
         probe.close()
@@ -304,7 +328,10 @@ def _record_all(env_id, num_episodes, out, source, seed, env_kwargs, workers, ov
     try:
         with EpisodeWriter(out, env_info, layout, overwrite=overwrite, lock=False) as writer, _CtrlC() as ctrl_c:
             try:
-                if workers <= 1:
+                if backend is not None and backend.name != "local":
+                    probe.close()
+                    episodes = None
+                elif workers <= 1:
                     episodes = (_episode(probe, s, source) for s in seeds)
                 else:
                     probe.close()
@@ -312,13 +339,20 @@ def _record_all(env_id, num_episodes, out, source, seed, env_kwargs, workers, ov
                     pool = mp.get_context("spawn").Pool(workers, initializer=_ignore_sigint)
                     tasks = [(env_id, env_kwargs, s, source) for s in seeds]
                     episodes = _in_order(pool, tasks, ctrl_c, window=2 * workers)
-                for ep in episodes:
+                def write(ep):
+                    nonlocal successes, steps
                     writer.add(ep)
                     successes += ep.is_success
                     steps += ep.num_steps
                     bar.update(1)
                     bar.set_postfix(success=f"{successes}/{bar.n}")
-                    ctrl_c.check()
+
+                if backend is not None and backend.name != "local":
+                    _collect_in_seed_order(backend, (env_id, env_kwargs, source), seeds, write)
+                else:
+                    for ep in episodes:
+                        write(ep)
+                        ctrl_c.check()
                 finished = True
             except KeyboardInterrupt:
                 interrupted = True

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 
+from dt_gym.backends import BACKENDS, make_backend
 from dt_gym.cli_args import json_object, nonnegative_int, positive_int
 from dt_gym.data.collect import PolicySource, collect_episodes
+from dt_gym.data.hdf5 import check_output_file
 from dt_gym.experts import ExpertNoise
 
 __all__ = ["add_arguments", "run"]
@@ -24,6 +26,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=nonnegative_int, default=0,
                    help="seed of the first episode (episode i uses seed + i)")
     p.add_argument("--workers", type=positive_int, default=1, help="parallel worker processes")
+    p.add_argument("--backend", choices=BACKENDS, default="local",
+                   help="local (this machine, --workers processes) or ray (one episode per Ray task; the file is "
+                        "the one a local run writes)")
+    p.add_argument("--address", default=None, help="Ray cluster address (--backend ray; default: a local instance)")
     p.add_argument("--env-kwargs", type=json_object, default="{}",
                    help='JSON kwargs for gym.make, e.g. \'{"image_size": 64}\'')
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
@@ -37,9 +43,14 @@ def run(args: argparse.Namespace) -> int:
 
     source = PolicySource(args.policy, args.selection, sigma=args.sigma) if args.policy else None
     noise = None if source is not None else ExpertNoise.preset(args.noise)
-    summary = collect_episodes(args.env, args.episodes, args.out, noise, seed=args.seed, env_kwargs=args.env_kwargs,
-                               workers=args.workers, overwrite=args.overwrite, policy=source,
-                               past_success=args.past_success)
+    check_output_file(args.out, args.overwrite)  # before a Ray instance is started for nothing
+    backend = make_backend(args.backend, args.address)
+    try:
+        summary = collect_episodes(args.env, args.episodes, args.out, noise, seed=args.seed,
+                                   env_kwargs=args.env_kwargs, workers=args.workers, overwrite=args.overwrite,
+                                   policy=source, past_success=args.past_success, backend=backend)
+    finally:
+        backend.close()
     print(f"wrote {summary.episodes} episodes ({summary.steps} steps, {summary.successes} successes, "
           f"{100 * summary.success_rate:.1f}%) to {summary.path}")
     return 0

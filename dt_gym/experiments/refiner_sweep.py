@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dt_gym.backends import BACKENDS, make_backend
 from dt_gym.cli_args import OneLineParser, nonnegative_int, output_dir, positive_int
 from dt_gym.experiments.registry import run_experiment_main
 from dt_gym.refine.presets import SCORERS
@@ -101,7 +102,7 @@ def _key(task: str, name: str, seed: int) -> str:
     return f"{task.split('/')[-1]}__{name}__{seed}"
 
 
-def _run_group(store, bundle, task: str, name: str, seeds: list[int], num_envs: int) -> int:
+def _run_group(store, bundle, task: str, name: str, seeds: list[int], num_envs: int, backend=None) -> int:
     """Run the episodes of (task, configuration) that ``store`` lacks; each is stored the moment it ends.
     Returns how many ran (0 when another process holds this group: it is running them)."""
     from dt_gym.evaluation.closed_loop import evaluate_variant
@@ -117,13 +118,25 @@ def _run_group(store, bundle, task: str, name: str, seeds: list[int], num_envs: 
                 return 0
             policy = _policy(bundle, name)
             rc = policy.refiner_config.to_dict()
+            env_kwargs = {"image_size": policy.config.image_size[0]}
+            if backend is not None and backend.name != "local":
+                from dt_gym.evaluation.episode_job import job_for, run_episode
+
+                job = job_for(bundle, task, policy.variant, refiner_for(name), env_kwargs=env_kwargs)
+
+                def stored(seed, res):
+                    store.put(_key(task, name, seed), {"env_id": task, "config": name, "refiner": rc,
+                                                       **res["episode"], "timing_ms_per_replan": res["timing_ms"]})
+
+                backend.run(run_episode, job, todo, stored, desc=f"{name} {task.split('/')[-1]}")
+                return len(todo)
 
             def keep(ep):
                 store.put(_key(task, name, ep.seed), {"env_id": task, "config": name, "refiner": rc, **ep.__dict__,
                                                       "timing_ms_per_replan": dict(policy.last_timing)})
 
             evaluate_variant(policy, task, len(todo), num_envs=num_envs, seeds=todo, on_episode=keep,
-                             env_kwargs={"image_size": policy.config.image_size[0]})
+                             env_kwargs=env_kwargs)
             return len(todo)
     except CellBusy as e:
         print(f"{task} {name}: skipped, {e}", flush=True)
@@ -222,6 +235,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=output_dir, default="runs/refiner_sweep/validation")
     p.add_argument("--threads", type=positive_int, default=None)
     p.add_argument("--table-only", action="store_true", help="only write the table of the cells already run")
+    p.add_argument("--backend", choices=BACKENDS, default="local", help="local, or ray (one episode per task)")
+    p.add_argument("--address", default=None, help="Ray cluster address (--backend ray; default: a local instance)")
     args = p.parse_args(argv)
     if args.threads:
         import torch
@@ -243,11 +258,16 @@ def main(argv: list[str] | None = None) -> int:
     if not args.table_only:
         bundle = resolve_bundle(args.bundle)
         seeds = list(range(args.seed, args.seed + args.episodes))
-        for task in args.tasks:
-            for name in args.configs:
-                ran = _run_group(store, bundle, task, name, seeds, args.num_envs)
-                done = [store.get(_key(task, name, s)) for s in seeds if store.has(_key(task, name, s))]
-                print(f"{task} {name}: {sum(r['success'] for r in done)}/{len(done)} ({ran} run now)", flush=True)
+        backend = make_backend(args.backend, args.address)
+        try:
+            for task in args.tasks:
+                for name in args.configs:
+                    ran = _run_group(store, bundle, task, name, seeds, args.num_envs, backend)
+                    done = [store.get(_key(task, name, s)) for s in seeds if store.has(_key(task, name, s))]
+                    print(f"{task} {name}: {sum(r['success'] for r in done)}/{len(done)} ({ran} run now)",
+                          flush=True)
+        finally:
+            backend.close()
     md = sweep_markdown(old + (cells_from_store(store) if store is not None else []))
     atomic_write_text(out / "sweep.md", md + "\n")
     print(md)

@@ -30,6 +30,7 @@ from dataclasses import asdict, dataclass
 from importlib import resources
 from pathlib import Path
 
+from dt_gym.backends import BACKENDS, make_backend
 from dt_gym.cli_args import UsageError, output_dir, positive_int
 
 __all__ = ["Scale", "SCALES", "TASKS", "reproduce", "add_arguments", "run", "ship"]
@@ -94,7 +95,8 @@ def _recorded_past_success(path: Path) -> bool:
     return bool(episodes) and all(e.get("past_success", False) for e in episodes)
 
 
-def _collect(env_id: str, n: int, out: Path, noise: str, seed: int, workers: int, past_success: bool = False) -> Path:
+def _collect(env_id: str, n: int, out: Path, noise: str, seed: int, workers: int, past_success: bool = False,
+             backend=None) -> Path:
     from dt_gym.data.collect import collect_episodes
     from dt_gym.experts import ExpertNoise
 
@@ -104,7 +106,7 @@ def _collect(env_id: str, n: int, out: Path, noise: str, seed: int, workers: int
         print(f"re-recording {out}: it was recorded with past_success={not past_success}")
     tmp = out.with_name(out.stem + ".partial.h5")
     collect_episodes(env_id, n, tmp, ExpertNoise.preset(noise), seed=seed, env_kwargs={"image_size": IMAGE_SIZE},
-                     workers=workers, overwrite=True, past_success=past_success)
+                     workers=workers, overwrite=True, past_success=past_success, backend=backend)
     tmp.replace(out)
     tmp.with_suffix(".json").replace(out.with_suffix(".json"))
     return out
@@ -153,7 +155,8 @@ def _train_policies_in_parallel(todo: list[tuple[str, bool]], demos: list[Path],
 
 def reproduce(out: str | Path, scale: str = "shipped", workers: int = 1, progress: bool = True,
               threads: int | None = None, suite: str = "arx_lift", tasks: list[str] | None = None,
-              data_only: bool = False, jobs: int = 1, policies: tuple[str, ...] = ("traj", "action_only")) -> dict:
+              data_only: bool = False, jobs: int = 1, policies: tuple[str, ...] = ("traj", "action_only"),
+              backend=None) -> dict:
     """Run every stage; returns ``{"demos": [...], "wm_data": [...], "heldout": [...], checkpoint paths}``.
 
     ``tasks`` restricts the suite to some of its tasks (e.g. one Fetch subtask for a small end-to-end run);
@@ -180,14 +183,14 @@ def reproduce(out: str | Path, scale: str = "shipped", workers: int = 1, progres
     # "open" while the pull goes on), and windows padded past a cut episode teach the plan to stop while the action
     # labels keep moving (docs/results.md, "Why the plan was off")
     demos = [_collect(env, sc.demos[task], data / f"demos_{task}.h5", "none", SEEDS["demos"], workers,
-                      past_success=True) for task, env in suite_tasks.items()]
+                      past_success=True, backend=backend) for task, env in suite_tasks.items()]
     wm_data, heldout = [], []
     for k, noise in enumerate(NOISE_LEVELS):
         for task, env in sorted(suite_tasks.items()):  # file order fixes the seeded train/val split
             wm_data.append(_collect(env, sc.wm_per_noise, data / f"wm_{task}_{noise}.h5", noise,
-                                    SEEDS["wm"] + 10_000 * k, workers))
+                                    SEEDS["wm"] + 10_000 * k, workers, backend=backend))
             heldout.append(_collect(env, sc.heldout_per_noise, data / f"heldout_{task}_{noise}.h5", noise,
-                                    SEEDS["heldout"] + 1_000 * k, workers))
+                                    SEEDS["heldout"] + 1_000 * k, workers, backend=backend))
     t_data = time.time() - t0
     ckpts = {"policy_traj": out / "policy_traj", "policy_action_only": out / "policy_action_only",
              "world_model": out / "world_model"}
@@ -262,6 +265,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "gpu: what a user with one GPU would run (days on a CPU)")
     p.add_argument("--tasks", nargs="+", default=None, help="only these tasks of the suite")
     p.add_argument("--workers", type=positive_int, default=2, help="parallel collection processes")
+    p.add_argument("--backend", choices=BACKENDS, default="local",
+                   help="where the data stage's episodes run: local (--workers processes) or ray (one episode per "
+                        "task; the same files)")
+    p.add_argument("--address", default=None, help="Ray cluster address (--backend ray; default: a local instance)")
     p.add_argument("--threads", type=positive_int, default=None, help="torch CPU threads for training")
     p.add_argument("--ship", action="store_true", help="copy the checkpoints into dt_gym/assets/checkpoints")
     p.add_argument("--ship-components", nargs="+", default=list(SHIPPABLE), choices=SHIPPABLE,
@@ -276,8 +283,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.ship and args.data_only:
         raise UsageError("--ship needs trained checkpoints; drop --data-only")
-    summary = reproduce(args.out, args.scale, args.workers, threads=args.threads, suite=args.suite, tasks=args.tasks,
-                        data_only=args.data_only, jobs=args.jobs, policies=tuple(args.policies))
+    backend = make_backend(args.backend, args.address)
+    try:
+        summary = reproduce(args.out, args.scale, args.workers, threads=args.threads, suite=args.suite,
+                            tasks=args.tasks, data_only=args.data_only, jobs=args.jobs, policies=tuple(args.policies),
+                            backend=backend)
+    finally:
+        backend.close()
     print(json.dumps(summary["checkpoints"], indent=2))
     if args.ship:
         print(f"shipped {', '.join(args.ship_components)} to {ship(args.out, args.suite, tuple(args.ship_components))}")
