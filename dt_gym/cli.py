@@ -9,6 +9,7 @@
     dt-gym demo          DT with the shipped checkpoints on an ARX LIFT task: table, video, trajectory plot
     dt-gym reproduce     regenerate the shipped checkpoints from scratch
     dt-gym envs          list the registered environment ids
+    dt-gym export        write episode files as a LeRobot v3 dataset (--to lerobot)
     dt-gym exp NAME      run an experiment (ablation, refiner-sweep, label-candidates, headroom, ...)
 
 A user error (a bad flag, a missing or damaged file, an unknown env id) prints one line,
@@ -50,6 +51,7 @@ COMMANDS = {
     "demo": ("dt_gym.experiments.demo", "run DT with the shipped checkpoints (table, video, plot)"),
     "reproduce": ("dt_gym.experiments.reproduce", "regenerate the shipped checkpoints from scratch"),
     "envs": ("dt_gym.envs.listing", "list the registered environment ids"),
+    "export": ("dt_gym.data.export_cli", "write episode files as a LeRobot v3 dataset"),
     "exp": ("dt_gym.experiments.registry", "run an experiment (dt-gym exp --help lists them)"),
 }
 

@@ -10,7 +10,7 @@ from dt_gym.data.hdf5 import file_embodiment, open_episodes
 from dt_gym.data.windows import WindowDataset, split_episodes
 from dt_gym.embodiment import Embodiment
 
-__all__ = ["TrainingData", "load_training_data", "read_episodes"]
+__all__ = ["TrainingData", "load_training_data", "read_episodes", "is_lerobot", "data_embodiment"]
 
 
 @dataclass
@@ -31,10 +31,33 @@ class TrainingData:
                 "val_windows": 0 if self.val is None else len(self.val)}
 
 
+def is_lerobot(path) -> bool:
+    """Whether a ``--data`` entry names a LeRobot v3 dataset (``lerobot:DIR`` or ``lerobot:DIR#MAPPING.json``)."""
+    return str(path).startswith("lerobot:")
+
+
+def data_embodiment(path) -> Embodiment:
+    """The embodiment of a ``--data`` entry: an episode file's stored one, or a LeRobot dataset's mapping's."""
+    if is_lerobot(path):
+        from dt_gym.data.lerobot import MAPPING_FILE, LeRobotMapping, lerobot_info, parse_lerobot_path
+
+        root, mapping = parse_lerobot_path(str(path))
+        lerobot_info(root)
+        return LeRobotMapping.load(mapping or root / MAPPING_FILE).resolve_embodiment()
+    return file_embodiment(path)
+
+
 def read_episodes(path: str | Path, images: bool = True, views: tuple[str, ...] = ()) -> list[Episode]:
-    """Every episode of ``path``; an empty file, and with ``images`` an episode without camera frames or without
-    one of ``views`` (the embodiment's camera views), is an error naming the file and the episodes."""
-    episodes = open_episodes(path, images=images)
+    """Every episode of ``path`` (an episode file, or ``lerobot:DIR[#MAPPING.json]``); an empty file, and with
+    ``images`` an episode without camera frames or without one of ``views`` (the embodiment's camera views), is an
+    error naming the file and the episodes."""
+    if is_lerobot(path):
+        from dt_gym.data.lerobot import parse_lerobot_path, read_lerobot
+
+        root, mapping = parse_lerobot_path(str(path))
+        episodes = read_lerobot(root, mapping, images=images)
+    else:
+        episodes = open_episodes(path, images=images)
     if not episodes:
         raise DataFormatError(f"{path}: the file holds no episodes; record some (dt-gym collect) or drop it from "
                               f"--data")
@@ -62,12 +85,12 @@ def load_training_data(paths: list[str | Path], horizon: int = 16, val_fraction:
     """
     if not paths:
         raise ValueError("load_training_data: no data files given")
-    paths = [Path(p) for p in paths]
-    embs = {p: file_embodiment(p) for p in paths}
+    paths = [p if is_lerobot(p) else Path(p) for p in paths]
+    embs = {p: data_embodiment(p) for p in paths}
     names = {e.name for e in embs.values()}
     if len(names) != 1:
         raise DataFormatError(f"data files mix embodiments {sorted(names)}: " +
-                              ", ".join(f"{p.name}={e.name}" for p, e in embs.items()))
+                              ", ".join(f"{getattr(p, 'name', p)}={e.name}" for p, e in embs.items()))
     views = next(iter(embs.values())).image_keys
     episodes = [ep for p in paths for ep in read_episodes(p, images, views)]
     sizes = {img.shape[1:3] for ep in episodes for img in ep.images.values()}
