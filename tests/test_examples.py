@@ -17,7 +17,7 @@ def load(name):
 
 def test_every_example_has_a_test():
     tested = {"01_make_env_and_run_dt.py", "02_refine_a_foreign_policy.py", "03_stable_baselines3.py",
-              "04_gymnasium_wrapper_stack.py", "05_bring_your_own_robot.py"}
+              "04_gymnasium_wrapper_stack.py", "05_bring_your_own_robot.py", "06_refine_a_lerobot_policy.py"}
     assert {p.name for p in EXAMPLES.glob("*.py")} == tested
 
 
@@ -47,6 +47,13 @@ def test_gymnasium_wrapper_stack(tmp_path):
     info = load("04_gymnasium_wrapper_stack.py").main(["--max-chunks", "2", "--video-dir", str(tmp_path)])
     assert "is_success" in info
     assert list(tmp_path.glob("*.mp4")), "RecordVideo wrote no video"
+
+
+@pytest.mark.slow
+def test_refine_a_lerobot_policy(capsys):
+    info = load("06_refine_a_lerobot_policy.py").main(["--max-chunks", "2"])
+    out = capsys.readouterr().out
+    assert out.count("chose candidate") == 2 and "/8 " in out and "is_success" in info
 
 
 @pytest.fixture(autouse=True)
