@@ -34,7 +34,8 @@ LAYERS = [
     ("models and data formats", ("models", "data")),
     ("refiner", ("refine",)),
     ("policy, wrappers, training", ("policy", "wrappers", "training")),
-    ("evaluation and experiments", ("evaluation", "experiments", "cli", "data.collect", "data.collect_cli", "backends")),
+    ("evaluation and experiments", ("evaluation", "experiments", "cli", "data.collect", "data.collect_cli",
+                                    "backends")),
 ]
 ENVS_MAY_IMPORT = ("foundation", "models and data formats")
 
