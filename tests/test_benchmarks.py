@@ -97,3 +97,19 @@ def test_benchmarks_name_the_bf16_flags_they_ran_under(monkeypatch, tmp_path):
             assert bench.machine_description(torch.device("cpu")).endswith(f"bf16 CPU flags: {expect}")
     finally:
         precision._native_bf16.cache_clear()
+
+
+def test_the_reproducibility_table_is_what_its_committed_episodes_give(monkeypatch):
+    """docs/results/reproducibility: the table in docs/cluster.md comes from these per-episode records."""
+    monkeypatch.syspath_prepend(str(BENCH))
+    bench = importlib.import_module("reproducibility")
+    data = Path(__file__).resolve().parents[1] / "docs" / "results" / "reproducibility"
+    res = bench.main(["--runs", str(data)])
+    rows = res["rows"]
+    assert rows["ray vs serial"]["identical"] == rows["ray vs serial"]["episodes"] == 20
+    assert rows["--num-envs 3 vs serial"]["identical"] == 20
+    table = (data / "reproducibility.md").read_text()
+    for name, r in rows.items():
+        assert f"| {name} | {r['episodes']} | {r['identical']} | {r['same_outcome']} |" in table
+    speed = res["speed"]
+    assert f"{speed['serial_s'] / speed['ray_s']:.2f}x" in table
