@@ -34,7 +34,7 @@ from dt_gym.config_checks import check_numbers, check_range
 __all__ = ["RefinerConfig", "SELECTIONS", "SOURCES", "RULES"]
 
 SELECTIONS = ("world_model", "original", "random", "oracle")
-SOURCES = ("perturb", "policy", "renoise", "cem")
+SOURCES = ("perturb", "policy", "renoise", "cem")  # the shipped ones; dt_gym.refine.sources.SOURCES has every one
 RULES = ("argmax", "margin", "softmax")
 NONFINITE = ("raise", "fallback")
 
@@ -42,7 +42,8 @@ NONFINITE = ("raise", "fallback")
 @dataclass
 class RefinerConfig:
     selection: str = "world_model"  # who scores: world_model | original (no refinement) | random | oracle
-    source: str = "policy"  # candidates besides the proposal: perturb (paper) | policy | renoise | cem
+    source: str = "policy"  # candidates besides the proposal: perturb (paper) | policy | renoise | cem | any
+    # registered with dt_gym.refine.sources.register_source
     num_candidates: int = 8  # N, including the proposal (paper: 30)
     sigma: float = 0.05  # marginal std of the AR(1) perturbations, normalized action units (paper: 0.05)
     rho: float = 0.9  # lag-one correlation of the perturbations along the horizon (paper: 0.9)
@@ -76,7 +77,10 @@ class RefinerConfig:
                              f"{self.perturb_dims!r}")
         self.perturb_dims = tuple(int(d) for d in self.perturb_dims)
         check_numbers(self)  # every number finite: a NaN weight would make every score NaN at run time
-        for name, allowed in (("selection", SELECTIONS), ("source", SOURCES), ("rule", RULES),
+        from dt_gym.refine.sources import get_source
+
+        get_source(self.source)  # a registered candidate source (dt_gym.refine.sources.register_source adds one)
+        for name, allowed in (("selection", SELECTIONS), ("rule", RULES),
                               ("nonfinite", NONFINITE), ("sample_precision", ("fp32", "bf16", "auto"))):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"RefinerConfig.{name} must be one of {allowed}, got {getattr(self, name)!r}")
@@ -97,7 +101,7 @@ class RefinerConfig:
             raise ValueError("RefinerConfig.sigma_from_samples needs >= 2 samples for a spread (0 disables it)")
         if self.selection == "random" and self.num_candidates < 2:
             raise ValueError("RefinerConfig: selection='random' needs num_candidates >= 2")
-        if self.source == "cem" and self.cem_elites >= self.num_candidates:
+        if self.source == "cem" and self.cem_elites >= self.num_candidates:  # cem's own setting
             raise ValueError(f"RefinerConfig: cem_elites ({self.cem_elites}) must be < num_candidates "
                              f"({self.num_candidates})")
         if any(d < 0 for d in self.perturb_dims):
@@ -109,7 +113,10 @@ class RefinerConfig:
         """Whether refinement draws from the policy itself (a sampler must be bound)."""
         if self.selection == "original":
             return False
-        return self.source in ("policy", "renoise") or self.sigma_from_samples > 1
+        from dt_gym.refine.sources import get_source
+
+        src = get_source(self.source)
+        return src.needs_sampler or (src.uses_sample_spread and self.sigma_from_samples > 1)
 
     @property
     def needs_plan(self) -> bool:

@@ -1,8 +1,9 @@
 """Search-predict-score refinement of action chunks (paper, Sec. "Action Refinement with a Trajectory World
 Model"), with dt_gym's candidate sources, scores and acceptance rules (:class:`~dt_gym.refine.config.RefinerConfig`).
 
-1. Search: the proposal (candidate 0) plus ``N - 1`` candidates from the configured source
-   (:mod:`dt_gym.refine.perturb`, or a :mod:`~dt_gym.refine.sampler` of the policy itself), clipped to the bounds.
+1. Search: the proposal (candidate 0) plus ``N - 1`` candidates from the configured source (the registry of
+   :mod:`dt_gym.refine.sources`: AR(1) perturbations, policy samples, re-noised chunks, CEM, or one of yours),
+   checked against the action bounds.
 2. Predict: ONE batched world-model call for every candidate of every env (``encode`` once per observation,
    ``rollout`` on ``(B, N, H, A)``); ``cem`` repeats it once per round.
 3. Score: the weighted sum of :mod:`dt_gym.refine.score`'s terms; accept with :func:`dt_gym.refine.select.select`.
@@ -26,10 +27,10 @@ import numpy as np
 import torch
 
 from dt_gym.refine.config import RefinerConfig
-from dt_gym.refine.perturb import ar1_noise, make_candidates
 from dt_gym.refine.sampler import ChunkSampler, checked_samples, sampler_name
 from dt_gym.refine.score import weighted_scores
 from dt_gym.refine.select import select
+from dt_gym.refine.sources import SourceRequest, get_source
 from dt_gym.seeding import randint
 
 __all__ = ["RefinerConfig", "RefineResult", "TrajectoryRefiner", "check_plan", "DIAGNOSTIC_KEYS",
@@ -200,65 +201,29 @@ class TrajectoryRefiner:
             raise ValueError(f"refine: {len(generators)} generators for a batch of {B} chunks (one per row)")
         return generators
 
-    def _clip(self, chunks: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
-        return torch.maximum(torch.minimum(chunks, high), low)
+    def _request(self, actions, plan, low, high, sampler, gen) -> SourceRequest:
+        return SourceRequest(actions, plan, self.config.num_candidates - 1, low, high, sampler, gen, self.config)
 
     def _candidates(self, actions, plan, low, high, sampler: ChunkSampler | None, gen) -> torch.Tensor:
+        """The proposal plus ``N - 1`` candidates of the configured source (:mod:`dt_gym.refine.sources`), each
+        checked (shape, numbers, bounds, finiteness: :func:`~dt_gym.refine.sampler.checked_samples`)."""
         cfg, N = self.config, self.config.num_candidates
         if N == 1:
             return actions[:, None].clone()
-        if cfg.source in ("perturb", "cem"):
-            scale = None
-            if cfg.sigma_from_samples > 1:
-                B, H, A = actions.shape
-                spread, _ = checked_samples(self._require(sampler).sample(cfg.sigma_from_samples)[0],
-                                            (B, cfg.sigma_from_samples, H, A), low, high, sampler, "raise",
-                                            self.device)
-                scale = spread.std(dim=1) / max(float(spread.std()), 1e-6)  # unit mean spread: sigma keeps its size
-            return make_candidates(actions, N, cfg.sigma, cfg.rho, low, high, gen, cfg.perturb_dims, scale)
-        if cfg.source == "policy":
-            extra = self._require(sampler).sample(N - 1)[0]
-        else:  # renoise
-            renoise = getattr(self._require(sampler), "renoise", None)
-            if renoise is None:
-                raise ValueError("RefinerConfig(source='renoise') needs a sampler with renoise() (a dt_gym policy)")
-            extra = renoise(actions, plan, N - 1, cfg.renoise_time)[0]
+        src = get_source(cfg.source)
+        extra = src.draw(self._request(actions, plan, low, high, sampler, gen))
         B, H, A = actions.shape
-        extra, dropped = checked_samples(extra, (B, N - 1, H, A), low, high, sampler, cfg.nonfinite, self.device)
+        who = f"sampler {sampler_name(sampler)!r}" if src.needs_sampler else f"candidate source {src.name!r}"
+        extra, dropped = checked_samples(extra, (B, N - 1, H, A), low, high, sampler, cfg.nonfinite, self.device,
+                                         what=who)
         if bool((dropped == N - 1).any()):  # every sample of a row was dropped: the proposal fills its place
             rows = dropped == N - 1
             extra[rows] = actions[rows][:, None].expand(-1, N - 1, -1, -1).clone()
         if bool(dropped.any()):
             self.nonfinite_count += int(dropped.sum())
-            warnings.warn(f"refine: sampler {sampler_name(sampler)!r} returned {int(dropped.sum())} non-finite "
-                          f"samples; they were dropped (count so far: {self.nonfinite_count})", RuntimeWarning,
-                          stacklevel=3)
+            warnings.warn(f"refine: {who} returned {int(dropped.sum())} non-finite samples; they were dropped (count "
+                          f"so far: {self.nonfinite_count})", RuntimeWarning, stacklevel=3)
         return torch.cat([actions[:, None], extra], dim=1)
-
-    @staticmethod
-    def _require(sampler):
-        if sampler is None:
-            raise ValueError("this RefinerConfig draws from the policy itself (source policy / renoise or "
-                             "sigma_from_samples): pass sampler=... (DreamTrajectoryPolicy binds its own; wrappers "
-                             "take sampler=fn(obs, n) -> (n, H, A))")
-        return sampler
-
-    def _cem_round(self, cand, scores, proposal, low, high, gen) -> torch.Tensor:
-        """Refit the search distribution to the elites and draw the next ``N - 1`` candidates (+ the proposal)."""
-        cfg = self.config
-        B, N, H, A = cand.shape
-        top = scores.topk(cfg.cem_elites, dim=1).indices  # (B, k)
-        elites = cand[torch.arange(B, device=cand.device)[:, None], top]  # (B, k, H, A)
-        mean, std = elites.mean(1), elites.std(1, correction=0).clamp_min(1e-3)
-        noise = ar1_noise((B, N - 1, H, A), 1.0, cfg.rho, gen).to(cand) * std[:, None]
-        if cfg.perturb_dims:
-            mask = torch.zeros(A, device=cand.device)
-            mask[list(cfg.perturb_dims)] = 1.0
-            noise = noise * mask
-        new = mean[:, None] + noise
-        lo, hi = proposal[:, None] - cfg.trust_region, proposal[:, None] + cfg.trust_region
-        new = torch.minimum(torch.maximum(new, lo), hi)
-        return torch.cat([proposal[:, None], self._clip(new, low, high)], dim=1)
 
     # ------------------------------------------------------------------ score
     def _score(self, cand, pred, plan, prev, valid, remainder, remainder_mask, ctx) -> dict:
@@ -364,7 +329,8 @@ class TrajectoryRefiner:
         rem = None if remainder is None else _as_tensor(remainder, torch.float32, dev)
         rem_mask = None if remainder_mask is None else _as_tensor(remainder_mask, torch.bool, dev)
         t_pred, ctx = 0.0, None
-        rounds = cfg.cem_iterations if cfg.source == "cem" else 1
+        src = get_source(cfg.source)
+        rounds = src.rounds(cfg) if src.rounds is not None else 1
         for r in range(rounds):
             t1 = time.perf_counter()
             pred, ctx = self._predict(obs, cand, oracle, ctx)
@@ -373,8 +339,8 @@ class TrajectoryRefiner:
                 raise ValueError(f"refine: trajectory predictor returned {tuple(pred.shape)}, expected {(B, N, H, 7)}")
             nonfinite = self._finite(pred)
             terms = self._score(cand, torch.nan_to_num(pred), plan, prev, valid, rem, rem_mask, ctx)
-            if r + 1 < rounds:
-                cand = self._cem_round(cand, terms["scores"], actions, low, high, gen)
+            if r + 1 < rounds:  # an iterative source (cem) refits its search to the scores
+                cand = src.refit(self._request(actions, plan, low, high, sampler, gen), cand, terms["scores"])
         idx = select(terms["scores"], cfg.rule, self.margin, cfg.temperature, gen)
         idx = torch.where(nonfinite > 0, torch.zeros_like(idx), idx)  # an unreliable prediction: keep the proposal
         return done(idx, cand, terms, pred, t_pred, nonfinite)

@@ -30,7 +30,8 @@ def sampler_name(sampler) -> str:
 
 
 def checked_samples(samples, shape: tuple[int, ...], low: torch.Tensor, high: torch.Tensor, sampler,
-                    nonfinite: str = "raise", device=None) -> tuple[torch.Tensor, torch.Tensor]:
+                    nonfinite: str = "raise", device=None,
+                    what: str | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Check what a sampler returned before any of it becomes a candidate: ``((B, n, H, A) float32 chunks, (B,)
     count of dropped samples)``.
 
@@ -39,7 +40,7 @@ def checked_samples(samples, shape: tuple[int, ...], low: torch.Tensor, high: to
     ``nonfinite="fallback"``: it is then replaced by the row's first finite sample (or left for the caller to
     replace by the proposal when none is finite) and counted. Every error names the sampler.
     """
-    what = f"sampler {sampler_name(sampler)!r}"
+    what = what or f"sampler {sampler_name(sampler)!r}"
     if not torch.is_tensor(samples):
         arr = np.asarray(samples)
         if arr.dtype.kind not in "fiu":
@@ -56,8 +57,8 @@ def checked_samples(samples, shape: tuple[int, ...], low: torch.Tensor, high: to
     dropped = bad.sum(1)
     if bool(bad.any()):
         if nonfinite != "fallback":
-            raise ValueError(f"{what} returned NaN/inf in {int(bad.sum())} of {bad.numel()} samples; fix the sampler "
-                             f"or set RefinerConfig(nonfinite='fallback') to drop such samples")
+            raise ValueError(f"{what} returned NaN/inf in {int(bad.sum())} of {bad.numel()} samples; fix it or set "
+                             f"RefinerConfig(nonfinite='fallback') to drop such samples")
         x = x.clone()  # do not edit the sampler's own tensor
         for b in torch.nonzero(bad.any(1)).flatten().tolist():
             good = torch.nonzero(~bad[b]).flatten()
@@ -66,8 +67,8 @@ def checked_samples(samples, shape: tuple[int, ...], low: torch.Tensor, high: to
     outside = ((x < lo - 1e-5) | (x > hi + 1e-5)) & ~bad[..., None, None]
     if bool(outside.any()):
         worst = float(torch.maximum(lo - x, x - hi).max())
-        raise ValueError(f"{what} returned actions outside the action bounds (by up to {worst:.3g}); a sampler must "
-                         f"return chunks in the env's action space (clip them there if the policy may overshoot)")
+        raise ValueError(f"{what} returned actions outside the action bounds (by up to {worst:.3g}); candidates "
+                         f"must be chunks in the env's action space (clip them there if the policy may overshoot)")
     return x, dropped
 
 
