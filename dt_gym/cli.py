@@ -4,6 +4,7 @@
     dt-gym train-wm      train a trajectory world model (Stage II)
     dt-gym eval-wm       world-model accuracy table (FK, diffusion, transformer, cross-attention, GRU)
     dt-gym train-policy  train the trajectory-guided (or action-only) flow-matching policy (Stage I)
+    dt-gym train-verifier  train the same-state candidate verifier on counterfactual labels
     dt-gym eval-policy   offline policy metrics on held-out demos (action MSE, planned-trajectory ADE)
     dt-gym eval          closed-loop success of policy variants with Wilson intervals
     dt-gym demo          DT with the shipped checkpoints on an ARX LIFT task: table, video, trajectory plot
@@ -46,6 +47,7 @@ COMMANDS = {
     "train-wm": ("dt_gym.training.train_world_model", "train a trajectory world model (Stage II)"),
     "eval-wm": ("dt_gym.evaluation.world_model_accuracy", "world-model accuracy table on held-out windows"),
     "train-policy": ("dt_gym.training.train_policy", "train the flow-matching policy (Stage I)"),
+    "train-verifier": ("dt_gym.experiments.train_verifier", "train the same-state candidate verifier on labels"),
     "eval-policy": ("dt_gym.evaluation.policy_offline", "offline policy metrics on held-out demonstrations"),
     "eval": ("dt_gym.evaluation.eval_cli", "closed-loop success of policy variants (local or Ray)"),
     "demo": ("dt_gym.experiments.demo", "run DT with the shipped checkpoints (table, video, plot)"),

@@ -271,10 +271,10 @@ class Embodiment:
                 return text if len(text) <= 60 else text[:57] + "..."
 
             details = "; ".join(f"{k}: {what} has {short(getattr(other, k))}, expected {short(getattr(self, k))}"
-                                for k in diffs[:5])
-            more = f" (and {len(diffs) - 5} more fields)" if len(diffs) > 5 else ""
+                                for k in diffs[:4])
+            listed = f"differing fields {diffs}: " if len(diffs) > 4 else ""
             raise EmbodimentMismatchError(f"{what} was made for embodiment {other.name!r}, not {self.name!r} "
-                                          f"({details}){more}")
+                                          f"({listed}{details})")
 
     def replace(self, **changes) -> Embodiment:
         return dataclasses.replace(self, **changes)

@@ -48,7 +48,7 @@ from dt_gym.models.precision import resolve_precision
 from dt_gym.refine import RefinerConfig, TrajectoryRefiner
 from dt_gym.refine.context import RefinementContext, batch_observation
 from dt_gym.refine.presets import SCORERS, preset, scorer_config
-from dt_gym.refine.refiner import RefineResult
+from dt_gym.refine.refiner import RefineResult, attach_verifier
 from dt_gym.refine.sampler import PolicyChunkSampler
 
 __all__ = ["DreamTrajectoryPolicy", "VARIANTS"]
@@ -182,6 +182,10 @@ class DreamTrajectoryPolicy:
         needs_wm = rc.selection == "world_model"
         wm_dir = bundle.require("world_model", what) if needs_wm else None
         policy = cls.from_pretrained(bundle.require(component, what), wm_dir, refiner=rc, seed=seed, **kwargs)
+        if rc.w_verifier > 0:  # the same-state verifier scores with the world model's features
+            from dt_gym.models.world_models.verifier import load_verifier
+
+            attach_verifier(policy.world_model, load_verifier(bundle.require("verifier", what), wm_dir))
         policy.variant_name = variant
         return policy
 

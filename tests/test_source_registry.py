@@ -7,6 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from tiny_models import ENV, IMG, tiny_policy_model
 
 import dt_gym  # noqa: F401
 from dt_gym.cli import main
@@ -17,7 +18,6 @@ from dt_gym.refine import RefinerConfig
 from dt_gym.refine.sources import SOURCES, get_source, register_source
 from dt_gym.wrappers import ChunkedActionWrapper, DTRefineWrapper
 from dt_gym.wrappers import vector as vwrap
-from tiny_models import ENV, IMG, tiny_policy_model
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 

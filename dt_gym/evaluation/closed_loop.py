@@ -41,7 +41,7 @@ VARIANT_LABELS = {
     "random_policy": "traj + random policy sample",
     "random_renoise": "traj + random re-noised chunk",
     **{f"score_{n}": f"traj + default candidates, {n} score alone" for n in
-       ("paper", "plan", "smooth", "consensus", "coherence", "value")},
+       ("paper", "plan", "smooth", "consensus", "coherence", "value", "verifier")},
 }
 
 

@@ -34,7 +34,7 @@ def pack_bundle(bundle, components: tuple[str, ...]) -> dict:
     for comp in components:
         path = Path(bundle.require(comp, "evaluation"))
         files = {p.name: p.read_bytes() for p in sorted(path.iterdir()) if p.is_file()
-                 and p.name in ("config.json", "model.safetensors", "stats.json")}
+                 and p.suffix in (".json", ".safetensors")}
         out[comp] = {"digest": _digest_dir(path), "files": files}
     return out
 
@@ -48,10 +48,11 @@ def _unpack(packed: dict):
     paths = {}
     for comp, item in packed.items():
         d = Path(tempfile.gettempdir()) / "dt_gym_checkpoints" / f"{comp}-{item['digest']}"
-        if not (d / "model.safetensors").is_file():
+        if not (d / ".complete").is_file():
             d.mkdir(parents=True, exist_ok=True)
-            for name in sorted(item["files"], key=lambda n: n == "model.safetensors"):  # the weights last
+            for name in sorted(item["files"]):
                 atomic_write_bytes(d / name, item["files"][name])
+            atomic_write_bytes(d / ".complete", b"")  # last: another worker reads only a whole copy
         paths[comp] = d
     return CheckpointBundle(**paths)
 
@@ -87,6 +88,8 @@ def job_for(bundle, env_id: str, variant: str, refiner, execute: int = 8, env_kw
     component = VARIANTS[variant][0]
     rc = VARIANTS[variant][1](refiner)
     comps = (component, "world_model") if rc.selection == "world_model" else (component,)
+    if rc.w_verifier > 0:
+        comps = (*comps, "verifier")
     return EpisodeJob(env_id, variant, refiner.to_dict(), pack_bundle(bundle, comps), execute, dict(env_kwargs or {}),
                       seed)
 

@@ -58,6 +58,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "shipped one)")
     p.add_argument("--action-only-policy", default=None, help="action-only checkpoint (default: the shipped one)")
     p.add_argument("--world-model", default=None, help="world-model checkpoint (default: the shipped one)")
+    p.add_argument("--verifier", default=None,
+                   help="same-state verifier (dt-gym train-verifier) for --w-verifier > 0 or the score_verifier "
+                        "variant")
     p.add_argument("--variants", default="action_only,traj,dt", help=f"comma-separated subset of {tuple(VARIANTS)}")
     p.add_argument("--episodes", type=positive_int, default=100, help="episodes per task and variant")
     p.add_argument("--num-envs", type=positive_int, default=2, help="parallel envs (AsyncVectorEnv)")
@@ -101,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
     env_kwargs = args.env_kwargs
     for env_id in args.env:  # an unknown id, bad kwargs or a missing backend: before any checkpoint is loaded
         check_env(env_id, env_kwargs)
-    bundle = resolve_bundle(args.policy, args.action_only_policy, args.world_model)
+    bundle = resolve_bundle(args.policy, args.action_only_policy, args.world_model, args.verifier)
     backend = make_backend(args.backend, args.address)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

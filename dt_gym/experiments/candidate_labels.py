@@ -91,14 +91,14 @@ def _setup(spec: LabelSpec):
         import dt_gym  # noqa: F401  (registers the ids in a fresh worker)
         from dt_gym.policy import DreamTrajectoryPolicy
         from dt_gym.refine import RefinerConfig, TrajectoryRefiner
-        from dt_gym.refine.presets import SCORERS, scorer_config
+        from dt_gym.refine.presets import available_scorers, scorer_config
 
         if "env" in _CACHE:
             _CACHE["env"].close()
         dt = DreamTrajectoryPolicy.from_bundle(spec.bundle, "dt", execute=spec.execute)  # loads the world model
         wm = dt.world_model
         src = RefinerConfig.paper(source="policy", num_candidates=spec.num_candidates)
-        names = [s for s in (spec.scorers or SCORERS) if s != "value" or getattr(wm, "has_value_head", False)]
+        names = [s for s in (spec.scorers or available_scorers(wm)) if s in available_scorers(wm)]
         env = gym.make(spec.task, image_size=dt.config.image_size[0])
         check_env_can_label(env)
         _CACHE.update(key=key, env=env, dt=dt, wm=wm,

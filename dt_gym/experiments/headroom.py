@@ -62,7 +62,7 @@ def run_headroom(task: str, episodes: int, seed: int, decisions: list[int], sour
     import dt_gym  # noqa: F401  (registers the ids)
     from dt_gym.policy import DreamTrajectoryPolicy
     from dt_gym.refine import RefinerConfig, TrajectoryRefiner
-    from dt_gym.refine.presets import SCORERS, scorer_config
+    from dt_gym.refine.presets import available_scorers, scorer_config
 
     policy = DreamTrajectoryPolicy.from_bundle(bundle, "dt", execute=execute)  # loads the world model
     wm = policy.world_model
@@ -70,7 +70,7 @@ def run_headroom(task: str, episodes: int, seed: int, decisions: list[int], sour
     cont = DreamTrajectoryPolicy(policy.model, execute=execute)
     src = RefinerConfig.paper(source=source, num_candidates=num_candidates)
     src_refiner = TrajectoryRefiner(wm, src)
-    names = [s for s in (scorers or SCORERS) if s != "value" or getattr(wm, "has_value_head", False)]
+    names = [s for s in (scorers or available_scorers(wm)) if s in available_scorers(wm)]
     pickers = {n: TrajectoryRefiner(wm, scorer_config(n, src)) for n in names}
     size = policy.config.image_size
     probe = gym.make(task, image_size=size[0])

@@ -8,17 +8,27 @@ from __future__ import annotations
 
 from dt_gym.refine.config import RefinerConfig
 
-__all__ = ["SCORERS", "PRESETS", "scorer_config", "preset"]
+__all__ = ["SCORERS", "PRESETS", "scorer_config", "preset", "available_scorers"]
 
 # each score term alone (other weights zero); "paper" is the paper's objective
+_OFF = {"lam": 0.0, "eta": 0.0, "w_consensus": 0.0, "w_coherence": 0.0, "w_value": 0.0, "w_verifier": 0.0}
 SCORERS: dict[str, dict] = {
-    "paper": {"lam": 0.5, "eta": 1e-3, "w_consensus": 0.0, "w_coherence": 0.0, "w_value": 0.0},
-    "plan": {"lam": 1.0, "eta": 0.0, "w_consensus": 0.0, "w_coherence": 0.0, "w_value": 0.0},
-    "smooth": {"lam": 0.0, "eta": 1.0, "w_consensus": 0.0, "w_coherence": 0.0, "w_value": 0.0},
-    "consensus": {"lam": 0.0, "eta": 0.0, "w_consensus": 1.0, "w_coherence": 0.0, "w_value": 0.0},
-    "coherence": {"lam": 0.0, "eta": 0.0, "w_consensus": 0.0, "w_coherence": 1.0, "w_value": 0.0},
-    "value": {"lam": 0.0, "eta": 0.0, "w_consensus": 0.0, "w_coherence": 0.0, "w_value": 1.0},
+    "paper": {**_OFF, "lam": 0.5, "eta": 1e-3},
+    "plan": {**_OFF, "lam": 1.0},
+    "smooth": {**_OFF, "eta": 1.0},
+    "consensus": {**_OFF, "w_consensus": 1.0},
+    "coherence": {**_OFF, "w_coherence": 1.0},
+    "value": {**_OFF, "w_value": 1.0},  # needs a world model with a value head
+    "verifier": {**_OFF, "w_verifier": 1.0},  # needs a same-state verifier (dt-gym train-verifier)
 }
+# the scorers that need more than a world model's predictions
+NEEDS = {"value": "has_value_head", "verifier": "verifier"}
+
+
+def available_scorers(world_model) -> list[str]:
+    """The :data:`SCORERS` this world model can score with (the value head and a verifier are optional)."""
+    return [n for n in SCORERS if n not in NEEDS or getattr(world_model, NEEDS[n], None)]
+
 
 PRESETS: dict[str, dict] = {
     "paper": {},  # RefinerConfig.paper()

@@ -34,9 +34,9 @@ from dt_gym.refine.sources import SourceRequest, get_source
 from dt_gym.seeding import randint
 
 __all__ = ["RefinerConfig", "RefineResult", "TrajectoryRefiner", "check_plan", "DIAGNOSTIC_KEYS",
-           "unbatch_diagnostics"]
+           "unbatch_diagnostics", "attach_verifier"]
 
-SCORE_TERMS = ("s_traj", "s_smooth", "s_consensus", "s_coherence", "s_value")
+SCORE_TERMS = ("s_traj", "s_smooth", "s_consensus", "s_coherence", "s_value", "s_verifier")
 
 
 @dataclass
@@ -55,6 +55,7 @@ class RefineResult:
     s_coherence: torch.Tensor | None = None  # (B, N)
     s_value: torch.Tensor | None = None  # (B, N) success-to-go estimates
     nonfinite: torch.Tensor | None = None  # (B,) candidates with non-finite predictions (fallback mode)
+    s_verifier: torch.Tensor | None = None  # (B, N) the same-state verifier's logits
     extra: dict = field(default_factory=dict)
 
     @classmethod
@@ -110,6 +111,14 @@ def unbatch_diagnostics(diagnostics: dict, i: int = 0) -> dict:
         else:
             out[k] = v[i]
     return out
+
+
+def attach_verifier(world_model, verifier) -> None:
+    """Give ``world_model`` a same-state verifier head (``RefinerConfig(w_verifier > 0)`` scores with it); it moves
+    with the model (a registered submodule) but is not part of the world model's checkpoint."""
+    if verifier is not None and not callable(verifier):
+        raise TypeError(f"attach_verifier: expected a VerifierHead, got {type(verifier).__name__}")
+    world_model.verifier = verifier
 
 
 def check_plan(plan: torch.Tensor, batch: int, horizon: int, tol: float) -> torch.Tensor:
@@ -227,10 +236,24 @@ class TrajectoryRefiner:
 
     # ------------------------------------------------------------------ score
     def _score(self, cand, pred, plan, prev, valid, remainder, remainder_mask, ctx) -> dict:
-        if self.config.w_value > 0 and ctx is None:
-            raise ValueError("RefinerConfig.w_value > 0 needs world-model predictions (not the oracle)")
+        if (self.config.w_value > 0 or self.config.w_verifier > 0) and ctx is None:
+            raise ValueError("RefinerConfig.w_value / w_verifier > 0 need world-model predictions (not the oracle)")
         return weighted_scores(self.config, cand, pred, plan, prev, valid, remainder, remainder_mask,
-                               value=lambda: self.world_model.value(ctx, cand))
+                               value=lambda: self.world_model.value(ctx, cand),
+                               verifier=lambda: self._verifier_scores(ctx, cand, pred))
+
+    def _verifier_scores(self, ctx, cand: torch.Tensor, pred: torch.Tensor) -> torch.Tensor:
+        """The attached same-state verifier's ``(B, N)`` logits (:func:`attach_verifier`)."""
+        from dt_gym.models.world_models.verifier import verifier_features
+
+        head = getattr(self.world_model, "verifier", None)
+        if head is None:
+            raise ValueError("RefinerConfig.w_verifier > 0 needs a verifier attached to the world model: "
+                             "dt_gym.refine.refiner.attach_verifier(world_model, dt_gym.experiments.train_verifier"
+                             ".load_verifier(DIR)), or --verifier DIR on dt-gym eval")
+        B, N = cand.shape[:2]
+        a_n = self.world_model.normalizer.normalize("actions", cand.reshape(B * N, *cand.shape[2:])).reshape(cand.shape)
+        return head(verifier_features(ctx.vector.float(), a_n, pred.float(), ctx.ee_pose.float()))
 
     def _predict(self, obs, cand, oracle, ctx):
         if self.config.selection == "oracle":
@@ -303,7 +326,8 @@ class TrajectoryRefiner:
             terms = terms or {}
             return RefineResult(chosen, idx, cand, terms.get("scores"), terms.get("s_traj"), terms.get("s_smooth"),
                                 pred, {"predict": 1e3 * t_pred, "total": 1e3 * (time.perf_counter() - t0)},
-                                terms.get("s_consensus"), terms.get("s_coherence"), terms.get("s_value"), nonfinite)
+                                terms.get("s_consensus"), terms.get("s_coherence"), terms.get("s_value"), nonfinite,
+                                s_verifier=terms.get("s_verifier"))
 
         gen = self._gen(generators, B)
         if cfg.selection == "original" or cfg.num_candidates == 1:

@@ -130,19 +130,22 @@ def combined_score(s_traj: torch.Tensor, s_smooth: torch.Tensor, lam: float = 0.
 def weighted_scores(cfg, cand: torch.Tensor, pred: torch.Tensor, plan: torch.Tensor | None = None,
                     prev: torch.Tensor | None = None, valid: torch.Tensor | None = None,
                     remainder: torch.Tensor | None = None, remainder_mask: torch.Tensor | None = None,
-                    value: torch.Tensor | Callable[[], torch.Tensor] | None = None) -> dict:
+                    value: torch.Tensor | Callable[[], torch.Tensor] | None = None,
+                    verifier: torch.Tensor | Callable[[], torch.Tensor] | None = None) -> dict:
     """The refiner's objective for a :class:`~dt_gym.refine.config.RefinerConfig` ``cfg``: ``(B, N, H, A)``
     candidates and their ``(B, N, H, 7)`` predicted trajectories -> ``{"scores": (B, N), "s_traj", "s_smooth",
     "s_consensus", "s_coherence", "s_value"}`` (a term is None when its weight is zero).
 
     ``scores = lam * S_traj + (1 - lam) * eta * S_smooth + w_consensus * S_consensus + w_coherence * S_coherence
-    + w_value * V`` (the first two: paper Eq. refinement_objective), with ``S_traj`` and ``S_consensus`` over the
-    first ``cfg.score_steps`` waypoints (0: all). ``value`` is the world model's ``(B, N)`` success-to-go estimate
-    or a callable computing it, called only when ``w_value > 0``. The refiner and the offline re-scorer
+    + w_value * V + w_verifier * S_verifier`` (the first two: paper Eq. refinement_objective), with ``S_traj`` and
+    ``S_consensus`` over the first ``cfg.score_steps`` waypoints (0: all). ``value`` is the world model's ``(B, N)``
+    success-to-go estimate or a callable computing it, called only when ``w_value > 0``; ``verifier`` the same-state
+    verifier's ``(B, N)`` logits (:mod:`dt_gym.models.world_models.verifier`), called only when
+    ``w_verifier > 0``. The refiner and the offline re-scorer
     (:mod:`dt_gym.experiments.rescore`) both score through here, so they cannot drift apart.
     """
     k = cfg.score_steps
-    terms = {"s_traj": None, "s_consensus": None, "s_coherence": None, "s_value": None}
+    terms = {"s_traj": None, "s_consensus": None, "s_coherence": None, "s_value": None, "s_verifier": None}
     pred_k, cand_k = (pred[:, :, :k], cand[:, :, :k]) if k else (pred, cand)
     total = torch.zeros(cand.shape[:2], device=cand.device)
     if cfg.lam > 0 and plan is not None:
@@ -162,5 +165,11 @@ def weighted_scores(cfg, cand: torch.Tensor, pred: torch.Tensor, plan: torch.Ten
         v = value() if callable(value) else value
         terms["s_value"] = torch.as_tensor(v, dtype=torch.float32, device=cand.device)
         total = total + cfg.w_value * terms["s_value"]
+    if getattr(cfg, "w_verifier", 0.0) > 0:
+        if verifier is None:
+            raise ValueError("RefinerConfig.w_verifier > 0 needs a same-state verifier (dt-gym train-verifier)")
+        v = verifier() if callable(verifier) else verifier
+        terms["s_verifier"] = torch.as_tensor(v, dtype=torch.float32, device=cand.device)
+        total = total + cfg.w_verifier * terms["s_verifier"]
     terms["scores"] = total
     return terms

@@ -1,0 +1,151 @@
+"""Every success number the docs and README show is what the committed per-episode data give.
+
+* every generated table (ablations, refiner sweeps, the demo) equals the table its committed JSON regenerates;
+* the README's "Results at a glance" rows are rebuilt from the ablation's and the held-out sweep's per-episode
+  records (counts, Wilson intervals, paired McNemar p);
+* every docs/results.md row copied from a generated table is in that table verbatim;
+* every "rate [Wilson 95%] (k/n)" cell anywhere in README and docs/results.md is self-consistent (a hand-edited
+  count or interval fails).
+
+``check_results(root)`` returns the problems; a test shows it catches a hand-edited number.
+"""
+
+import json
+import re
+import shutil
+from pathlib import Path
+
+from dt_gym.evaluation.closed_loop import ablation_markdown
+from dt_gym.evaluation.stats import mcnemar_exact, paired_by_seed, wilson_interval
+from dt_gym.experiments.refiner_sweep import merge_cells, sweep_markdown
+
+ROOT = Path(__file__).resolve().parents[1]
+ABLATIONS = ("ablation_arx", "ablation_arx_first_release", "ablation_fetch", "ablation_fetch_first_budget")
+SWEEPS = ("heldout", "validation", "validation_v2")
+TASKS = ("ArxLift-PickPlace-v0", "ArxLift-OpenDrawer-v0", "ArxLift-CloseDrawer-v0")
+RATE = re.compile(r"(\d+(?:\.\d+)?)% \[(\d+(?:\.\d+)?), (\d+(?:\.\d+)?)\] \((\d+)/(\d+)\)")
+
+
+def _generated(root: Path) -> dict[Path, str]:
+    """Committed generated table -> what its committed data regenerate."""
+    out = {}
+    res = root / "docs" / "results"
+    for d in ABLATIONS:
+        data = json.loads((res / d / "ablation.json").read_text())
+        out[res / d / "ablation.md"] = ablation_markdown(data["results"], data.get("tasks"))
+    for d in SWEEPS:
+        out[res / "refiner_sweep" / d / "sweep.md"] = sweep_markdown(
+            json.loads((res / "refiner_sweep" / d / "cells.json").read_text()))
+    demo = json.loads((res / "demo" / "results.json").read_text())
+    out[res / "demo" / "results.md"] = ablation_markdown(demo["results"])
+    return out
+
+
+def _pct(k: int, n: int) -> str:
+    return f"{round(100 * k / n)}%"
+
+
+def _wilson(k: int, n: int) -> str:
+    lo, hi = wilson_interval(k, n)
+    return f"[{100 * lo:.1f}, {100 * hi:.1f}]"
+
+
+def _p(a: dict, b: dict) -> float:
+    x, y = paired_by_seed(a, b)
+    return mcnemar_exact(x, y)
+
+
+def _fmt_p(p: float) -> str:
+    """The README's p format: < 0.001, three decimals below 0.1, two above, 1.0."""
+    if p < 0.001:
+        return "p < 0.001"
+    if p >= 0.995:
+        return "p = 1.0"
+    return f"p = {p:.3f}" if p < 0.1 else f"p = {p:.2f}"
+
+
+def headline_rows(root: Path) -> list[str]:
+    """The README's "Results at a glance" rows that rest on per-episode data, rebuilt from it."""
+    res = root / "docs" / "results"
+    abl = {(r["env_id"].split("/")[-1], r["variant"]): r
+           for r in json.loads((res / "ablation_arx" / "ablation.json").read_text())["results"]}
+    rows = []
+    for label, variant, with_p in (("action-only policy, unrefined (100)", "action_only", False),
+                                   ("trajectory-guided policy, unrefined (100)", "traj", False),
+                                   ("+ dt_gym's default refiner (100; paired McNemar p vs unrefined)", "dt", True),
+                                   ("+ the paper's refiner (100)", "dt_paper", True),
+                                   ("control: a random one of the default's 8 candidates (100)", "random", False)):
+        cells = []
+        for t in TASKS:
+            r = abl[(t, variant)]
+            cell = f"{_pct(r['successes'], r['episodes'])} {_wilson(r['successes'], r['episodes'])}"
+            if with_p:
+                cell += f", {_fmt_p(_p(r, abl[(t, 'traj')]))}"
+            cells.append(cell)
+        rows.append(f"| {label} | " + " | ".join(cells) + " |")
+    sweep = {(c["env_id"].split("/")[-1], c["config"]): c for c in merge_cells(
+        json.loads((res / "refiner_sweep" / "heldout" / "cells.json").read_text()))}
+    cells = []
+    for t in TASKS:
+        base, ref = sweep[(t, "unrefined")], sweep[(t, "policy8_consensus_bf16")]
+        cells.append(f"{_pct(base['successes'], base['episodes'])} -> {_pct(ref['successes'], ref['episodes'])}, "
+                     f"{_fmt_p(_p(ref, base))}")
+    rows.append("| the first release's policy, unrefined -> + the default refiner (100) | " + " | ".join(cells) + " |")
+    return rows
+
+
+def _strip_bold(line: str) -> str:
+    return line.replace("**", "")
+
+
+def check_results(root: Path) -> list[str]:
+    """Every disagreement between the committed tables, README and docs/results.md and the committed data."""
+    problems = []
+    generated = _generated(root)
+    for path, table in generated.items():
+        if path.read_text().strip() != table.strip():
+            problems.append(f"{path.relative_to(root)} is not what its data generate")
+    readme = (root / "README.md").read_text()
+    glance = [_strip_bold(line) for line in readme.split("## Results at a glance", 1)[1].split("\n\n* ", 1)[0]
+              .splitlines() if line.startswith("|")]
+    for row in headline_rows(root):
+        if row not in glance:
+            problems.append(f"README 'Results at a glance' lacks the data's row: {row}")
+    results_md = (root / "docs" / "results.md").read_text()
+    copied = [line for line in results_md.splitlines() if line.startswith("| ArxLift-")]
+    tables = "\n".join(generated.values())
+    for line in copied:
+        if line not in tables:
+            problems.append(f"docs/results.md row is in no generated table: {line[:100]}")
+    for name, text in (("README.md", readme), ("docs/results.md", results_md)):
+        for m in RATE.finditer(text):
+            pct, lo, hi, k, n = float(m[1]), float(m[2]), float(m[3]), int(m[4]), int(m[5])
+            wl, wh = wilson_interval(k, n)
+            if abs(pct - 100 * k / n) > 0.051 or abs(lo - 100 * wl) > 0.051 or abs(hi - 100 * wh) > 0.051:
+                problems.append(f"{name}: '{m[0]}' is not self-consistent (k/n = {100 * k / n:.1f}%, Wilson "
+                                f"[{100 * wl:.1f}, {100 * wh:.1f}])")
+    return problems
+
+
+def test_every_table_and_headline_number_is_what_the_committed_data_give():
+    assert check_results(ROOT) == []
+
+
+def test_a_hand_edited_number_fails_the_check(tmp_path):
+    for rel in ("README.md", "docs"):
+        src = ROOT / rel
+        (shutil.copytree if src.is_dir() else shutil.copy)(src, tmp_path / rel)
+    readme = tmp_path / "README.md"
+    text = readme.read_text()
+    edited = text.replace("| 56% [46.2, 65.3] |", "| 58% [46.2, 65.3] |", 1)
+    assert edited != text
+    readme.write_text(edited)
+    assert any("lacks the data's row" in p for p in check_results(tmp_path))
+    readme.write_text(text)
+    sweep = tmp_path / "docs" / "results" / "refiner_sweep" / "heldout" / "sweep.md"
+    sweep.write_text(sweep.read_text().replace("(60/100)", "(61/100)"))
+    problems = check_results(tmp_path)
+    assert any("heldout/sweep.md is not what its data generate" in p for p in problems)
+    results = tmp_path / "docs" / "results.md"
+    results.write_text(results.read_text().replace("56.0% [46.2, 65.3] (56/100)", "56.0% [46.2, 65.3] (57/100)", 1))
+    assert any("is not self-consistent" in p for p in check_results(tmp_path))
