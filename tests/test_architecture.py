@@ -1,6 +1,5 @@
 """The package's structure: no import cycles (module-level or lazy), the layering the README describes, small
-files, every module importable in a fresh interpreter, the core usable without Gymnasium, and old import paths
-that warn instead of breaking."""
+files, every module importable in a fresh interpreter, and the core usable without Gymnasium."""
 
 import ast
 import subprocess
@@ -11,25 +10,11 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 FOLDERS = {"dt_gym": ROOT / "dt_gym", "dt_gym.wrappers": ROOT / "wrappers", "dt_gym.envs": ROOT / "envs"}
-# old import paths kept for one release (each re-exports its new home and warns)
-SHIMS = {
-    "dt_gym.data.experts": "dt_gym.experts",
-    "dt_gym.models.world_model": "dt_gym.models.world_models",
-    "dt_gym.models.wm_gru": "dt_gym.models.world_models.gru",
-    "dt_gym.models.wm_transformer": "dt_gym.models.world_models.transformer",
-    "dt_gym.models.wm_cross_attention": "dt_gym.models.world_models.cross_attention",
-    "dt_gym.models.wm_diffusion": "dt_gym.models.world_models.diffusion",
-    "dt_gym.models.wm_config": "dt_gym.models.world_models.config",
-    "dt_gym.models.wm_targets": "dt_gym.models.world_models.targets",
-    "dt_gym.models.trajectory_metrics": "dt_gym.evaluation.trajectory_metrics",
-    "dt_gym.odometry": "dt_gym.envs.pybullet.odometry",
-    "dt_gym.evaluation.variants": "dt_gym.bundle",
-}
 # Layers, bottom to top: a module may import its own layer and the ones below, never above. Lazy (function-level)
 # imports count too. Collection drives envs, experts and policies, so it sits at the top with the CLI.
 LAYERS = [
     ("foundation", ("geometry", "geometry_torch", "embodiment", "kinematics", "normalize", "checkpoint",
-                    "config_cli", "cli_args", "_deprecated", "assets", "experts", "bundle", "safe_io", "seeding",
+                    "config_cli", "cli_args", "assets", "experts", "bundle", "safe_io", "seeding",
                     "config_checks", "child_process")),
     ("models and data formats", ("models", "data")),
     ("refiner", ("refine",)),
@@ -116,7 +101,7 @@ def test_layering():
     graph = import_graph()
     upward, env_violations, core_imports_envs = [], [], []
     for m, deps in graph.items():
-        if m in SHIMS or m == "dt_gym":
+        if m == "dt_gym":
             continue
         lm = layer_of(m)
         for d in deps:
@@ -195,27 +180,3 @@ print(len(dt_gym.ENV_IDS) > 10, policy.last_diagnostics["scores"].shape)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split() == ["True", "(1,", "4)"]
-
-
-def test_old_import_paths_warn_and_still_work():
-    """Each old path, imported once in a fresh interpreter, warns naming its new home and re-exports its names."""
-    code = f"""
-import importlib, json, warnings
-out = {{}}
-for old, new in {SHIMS!r}.items():
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        o = importlib.import_module(old)
-    n = importlib.import_module(new)
-    msgs = [str(w.message) for w in caught if issubclass(w.category, DeprecationWarning)]
-    same = all(getattr(o, k) is getattr(n, k) for k in o.__all__ if hasattr(n, k))
-    out[old] = [any(new in m for m in msgs), same, len(o.__all__)]
-print(json.dumps(out))
-"""
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr[-1500:]
-    import json
-
-    result = json.loads(out.stdout.splitlines()[-1])
-    assert {old: r[:2] for old, r in result.items()} == {old: [True, True] for old in SHIMS}
-    assert all(r[2] > 0 for r in result.values())

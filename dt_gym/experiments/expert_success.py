@@ -110,6 +110,7 @@ def main(argv: list[str] | None = None) -> str:
     parser.add_argument("--seed0", type=int, default=0, help="first seed")
     parser.add_argument("--obs-mode", default="state", choices=["state", "rgb"])
     parser.add_argument("--realism", default="on", choices=["on", "off"], help="the env's realism knobs")
+    parser.add_argument("--out", default=None, help="also write expert_success.json (every episode) and .md here")
     args = parser.parse_args(argv)
     results = []
     t0 = time.perf_counter()
@@ -118,9 +119,22 @@ def main(argv: list[str] | None = None) -> str:
             results += run_expert_episodes(env_id, args.episodes, noise, args.seed0,
                                            {"obs_mode": args.obs_mode, "realism": args.realism})
     table = success_table(results)
-    print(f"Expert success, seeds {args.seed0}..{args.seed0 + args.episodes - 1}, realism {args.realism}, "
-          f"obs_mode {args.obs_mode}; {platform.platform()}, {time.perf_counter() - t0:.0f} s total\n")
+    head = (f"Expert success, seeds {args.seed0}..{args.seed0 + args.episodes - 1}, realism {args.realism}, "
+            f"obs_mode {args.obs_mode}; {platform.platform()}, {time.perf_counter() - t0:.0f} s total\n")
+    print(head)
     print(table)
+    if args.out:
+        import json
+        from dataclasses import asdict
+        from pathlib import Path
+
+        from dt_gym.safe_io import atomic_write_text
+
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out / "expert_success.json", json.dumps(
+            {"args": vars(args), "episodes": [asdict(r) for r in results]}, indent=1))
+        atomic_write_text(out / "expert_success.md", head + "\n" + table + "\n")
     return table
 
 
