@@ -124,3 +124,9 @@ def test_training_data_errors_name_the_file(tmp_path):
     with pytest.raises(ValueError, match="check --data"):
         WindowDataset([], horizon=16)
     assert np.isfinite(0.0)
+
+
+def test_eval_takes_a_device_and_checks_it_before_any_work(capsys, tmp_path):
+    line = one_line(capsys, ["eval", "--env", ENV, "--episodes", "1", "--device", "cuda:7", "--out",
+                             str(tmp_path / "e")])
+    assert "--device" in line and not (tmp_path / "e").exists()

@@ -69,10 +69,11 @@ class EpisodeJob:
     execute: int = 8
     env_kwargs: dict = field(default_factory=dict)
     seed: int = 0  # the policy's run seed (its noise streams derive from it and each episode's seed)
+    device: str = "cpu"  # where the worker runs the policy and refiner
 
     def key(self) -> str:
         ident = {"env_id": self.env_id, "variant": self.variant, "refiner": self.refiner, "execute": self.execute,
-                 "env_kwargs": self.env_kwargs, "seed": self.seed,
+                 "env_kwargs": self.env_kwargs, "seed": self.seed, "device": self.device,
                  "checkpoints": {c: v["digest"] for c, v in sorted(self.checkpoints.items())}}
         return hashlib.sha1(json.dumps(ident, sort_keys=True, default=str).encode()).hexdigest()[:10]
 
@@ -81,7 +82,7 @@ class EpisodeJob:
 
 
 def job_for(bundle, env_id: str, variant: str, refiner, execute: int = 8, env_kwargs: dict | None = None,
-            seed: int = 0) -> EpisodeJob:
+            seed: int = 0, device: str = "cpu") -> EpisodeJob:
     """The job of ``variant`` on ``env_id`` with the checkpoints of ``bundle`` it loads."""
     from dt_gym.policy import VARIANTS
 
@@ -91,7 +92,7 @@ def job_for(bundle, env_id: str, variant: str, refiner, execute: int = 8, env_kw
     if rc.w_verifier > 0:
         comps = (*comps, "verifier")
     return EpisodeJob(env_id, variant, refiner.to_dict(), pack_bundle(bundle, comps), execute, dict(env_kwargs or {}),
-                      seed)
+                      seed, str(device))
 
 
 _POLICIES: dict = {}  # per worker process: the policy of the job last used
@@ -106,7 +107,7 @@ def _policy(job: EpisodeJob):
         _POLICIES.clear()
         _POLICIES[key] = DreamTrajectoryPolicy.from_bundle(_unpack(job.checkpoints), job.variant,
                                                            refiner=RefinerConfig.from_dict(job.refiner),
-                                                           execute=job.execute, seed=job.seed)
+                                                           execute=job.execute, seed=job.seed, device=job.device)
     return _POLICIES[key]
 
 

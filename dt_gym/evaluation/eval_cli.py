@@ -17,7 +17,8 @@ import json
 from pathlib import Path
 
 from dt_gym.backends import BACKENDS
-from dt_gym.cli_args import UsageError, json_object, nonnegative_int, output_dir, positive_int
+from dt_gym.cli_args import UsageError, check_device, json_object, nonnegative_int, output_dir, positive_int
+from dt_gym.cli_args import device as device_arg
 from dt_gym.config_cli import add_config_arguments, config_from_args
 from dt_gym.evaluation.closed_loop import ablation_markdown, evaluate_variant
 from dt_gym.evaluation.stats import format_rate
@@ -73,6 +74,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--video", type=nonnegative_int, default=0, help="record this many episodes per task and variant")
     p.add_argument("--threads", type=positive_int, default=None,
                    help="torch CPU threads (1 when other jobs share the CPU)")
+    p.add_argument("--device", type=device_arg, default="cpu",
+                   help="where the policy, world model and refiner run: cpu, cuda, cuda:N or mps (checked before any "
+                        "work)")
     p.add_argument("--backend", choices=BACKENDS, default="local",
                    help="where episodes run: this process (vector envs of --num-envs) or Ray tasks (one episode, one "
                         "env and one torch thread each; pip install 'dt-gym[ray]')")
@@ -99,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     variants = parse_variants(args.variants)
     refiner = refiner_from_args(args)
+    check_device(args.device)  # a CUDA device on a CPU-only torch: one line now, not after the envs start
     if args.backend == "ray" and (args.video or args.batch_inference):
         raise UsageError("--video and --batch-inference need --backend local (Ray runs one episode per task)")
     env_kwargs = args.env_kwargs
@@ -141,13 +146,14 @@ def _evaluate(bundle, env_id: str, variant: str, refiner, args, store, backend):
     from dt_gym.evaluation.video import EpisodeVideoRecorder
     from dt_gym.policy import DreamTrajectoryPolicy
 
-    job = job_for(bundle, env_id, variant, refiner, args.execute, args.env_kwargs)
+    job = job_for(bundle, env_id, variant, refiner, args.execute, args.env_kwargs, device=args.device)
     seeds = list(range(args.seed, args.seed + args.episodes))
     todo = [s for s in seeds if not store.has(job.cell(s))]
     t0 = time.perf_counter()
     fresh = None
     if todo and backend.name == "local":
-        policy = DreamTrajectoryPolicy.from_bundle(bundle, variant, refiner=refiner, execute=args.execute)
+        policy = DreamTrajectoryPolicy.from_bundle(bundle, variant, refiner=refiner, execute=args.execute,
+                                                   device=args.device)
         rec = None
         if args.video:
             rec = EpisodeVideoRecorder(Path(args.out) / "videos" / f"{env_id.split('/')[-1]}_{variant}", args.video)

@@ -49,7 +49,7 @@ class WorldModelConfig:
     embodiment: str = "arx_lift_analogue"  # dt_gym.embodiment name; fixes action width A and state width S
     horizon: int = 16  # H: actions per candidate chunk = waypoints per predicted trajectory
     image_size: tuple[int, int] = (96, 96)  # (height, width) of the camera images the model accepts (an int: square)
-    relative: bool = True  # predict waypoints as offsets from the current EE pose (see wm_targets)
+    relative: bool = True  # predict waypoints as offsets from the current EE pose (see world_models.targets)
     kinematic_prior: bool = False  # predict the deviation from the chunk's open-loop FK rollout, also an input
     value_head: bool = False  # also predict success-to-go (the refiner's value score), trained on the trials
     value_discount: float = 0.99  # gamma of the success-to-go target gamma ** (steps to success)
