@@ -20,7 +20,7 @@ LAYERS = [
     ("refiner", ("refine",)),
     ("policy, wrappers, training", ("policy", "wrappers", "training")),
     ("evaluation and experiments", ("evaluation", "experiments", "cli", "data.collect", "data.collect_cli",
-                                    "backends")),
+                                    "backends", "contract")),
 ]
 ENVS_MAY_IMPORT = ("foundation", "models and data formats")
 
