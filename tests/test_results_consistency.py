@@ -69,7 +69,13 @@ def headline_rows(root: Path) -> list[str]:
     res = root / "docs" / "results"
     abl = {(r["env_id"].split("/")[-1], r["variant"]): r
            for r in json.loads((res / "ablation_arx" / "ablation.json").read_text())["results"]}
-    rows = []
+    experts = json.loads((res / "experts" / "heldout" / "expert_success.json").read_text())["episodes"]
+    cells = []
+    for t in TASKS:
+        eps = [e for e in experts if e["env_id"].endswith(t) and 100_000 <= e["seed"] < 100_100]
+        k = sum(e["success"] for e in eps)
+        cells.append(f"{_pct(k, len(eps))} {_wilson(k, len(eps))}")
+    rows = [f"| scripted expert ({len(eps)}) | " + " | ".join(cells) + " |"]
     for label, variant, with_p in (("action-only policy, unrefined (100)", "action_only", False),
                                    ("trajectory-guided policy, unrefined (100)", "traj", False),
                                    ("+ dt_gym's default refiner (100; paired McNemar p vs unrefined)", "dt", True),
