@@ -19,7 +19,8 @@ from dt_gym.refine.context import RefinementContext
 from dt_gym.refine.refiner import unbatch_diagnostics
 from dt_gym.refine.sampler import CallableSampler
 
-__all__ = ["DTRefineWrapper", "resolve_planner", "check_world_model_fits", "model_image_keys", "parse_action"]
+__all__ = ["DTRefineWrapper", "resolve_planner", "check_world_model_fits", "model_image_keys", "parse_action",
+           "setup_refinement"]
 
 TRAJ_BOUND = 50.0  # metres: finite bounds for the planned-trajectory Box (quaternion entries stay in [-1, 1])
 
@@ -92,6 +93,29 @@ def parse_action(action, shape: tuple[int, ...], what: str) -> tuple[np.ndarray,
     return actions, plan
 
 
+def setup_refinement(wrapper, what: str, space: gym.spaces.Box, env_emb, observation_space, world_model, planner,
+                     config: RefinerConfig | None, obs_adapter, device, sampler, oracle) -> None:
+    """What both refine wrappers set up alike: the config (dt_gym's default, or its sampler-free twin), the checks
+    that the world model fits, the planner, the sampler, the refiner and its per-env context."""
+    wrapper.horizon, wrapper.action_dim = space.shape
+    wrapper.config = config or RefinerConfig.for_sampler(sampler is not None)
+    check_world_model_fits(world_model, wrapper.horizon, wrapper.action_dim, env_emb,
+                           None if obs_adapter is not None else observation_space)
+    wrapper.world_model = world_model
+    wrapper.planner = resolve_planner(planner, env_emb or getattr(world_model, "embodiment", None), wrapper.horizon)
+    wrapper.obs_adapter = obs_adapter
+    if wrapper.config.needs_sampler and sampler is None:
+        raise ValueError(f"{what}: RefinerConfig(source={wrapper.config.source!r}) draws candidates from the policy: "
+                         f"pass sampler=fn(obs, n) -> (n, H, A) (n more chunks of your policy)")
+    if sampler is not None and not callable(sampler):
+        raise TypeError(f"{what}: sampler must be a function (obs, n) -> (n, H, A) chunks, got "
+                        f"{type(sampler).__name__}")
+    wrapper.sampler = sampler
+    wrapper.refiner = TrajectoryRefiner(world_model, wrapper.config, space.low[0], space.high[0], device=device)
+    wrapper.context = RefinementContext(wrapper.refiner, model_image_keys(world_model, env_emb), wrapper.action_dim,
+                                        oracle=oracle)
+
+
 class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
     """Refine each chunk against its planned trajectory (paper: search-predict-score) before executing it.
 
@@ -152,25 +176,10 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         if len(space.shape) != 2:
             raise ValueError(f"DTRefineWrapper needs a chunked env with a Box(H, A) action space, got shape "
                              f"{space.shape}; wrap the env with dt_gym.wrappers.ChunkedActionWrapper first")
-        self.horizon, self.action_dim = space.shape
-        # no config: dt_gym's default, or its sampler-free twin when the upstream policy cannot be sampled
-        self.config = config or RefinerConfig.for_sampler(sampler is not None)
-        env_emb = env_attr(env, "embodiment")
-        check_world_model_fits(world_model, self.horizon, self.action_dim, env_emb,
-                               None if obs_adapter is not None else env.observation_space)
-        self.world_model = world_model
-        self.planner = resolve_planner(planner, env_emb or getattr(world_model, "embodiment", None), self.horizon)
-        self.obs_adapter = obs_adapter
-        if self.config.needs_sampler and sampler is None:
-            raise ValueError(f"DTRefineWrapper: RefinerConfig(source={self.config.source!r}) draws candidates from "
-                             f"the policy: pass sampler=fn(obs, n) -> (n, H, A) (n more chunks of your policy)")
-        if sampler is not None and not callable(sampler):
-            raise TypeError(f"DTRefineWrapper: sampler must be a function (obs, n) -> (n, H, A) chunks, got "
-                            f"{type(sampler).__name__}")
-        self.sampler = sampler
-        self.refiner = TrajectoryRefiner(world_model, self.config, space.low[0], space.high[0], device=device)
-        self.context = RefinementContext(self.refiner, model_image_keys(world_model, env_emb), self.action_dim,
-                                         oracle=env if self.config.selection == "oracle" else None)
+        selection = (config or RefinerConfig()).selection
+        setup_refinement(self, "DTRefineWrapper", space, env_attr(env, "embodiment"), env.observation_space,
+                         world_model, planner, config, obs_adapter, device, sampler,
+                         oracle=env if selection == "oracle" else None)
         if self.planner is None:
             self.action_space = gym.spaces.Dict({
                 "actions": space,

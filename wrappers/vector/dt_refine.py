@@ -9,16 +9,9 @@ import numpy as np
 import torch
 
 from dt_gym.env_attrs import env_attr
-from dt_gym.refine import RefinerConfig, TrajectoryRefiner
-from dt_gym.refine.context import RefinementContext
+from dt_gym.refine import RefinerConfig
 from dt_gym.refine.sampler import CallableSampler
-from dt_gym.wrappers.dt_refine import (
-    TRAJ_BOUND,
-    check_world_model_fits,
-    model_image_keys,
-    parse_action,
-    resolve_planner,
-)
+from dt_gym.wrappers.dt_refine import TRAJ_BOUND, parse_action, setup_refinement
 
 __all__ = ["DTRefineWrapper"]
 
@@ -59,32 +52,16 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
         if not isinstance(space, gym.spaces.Box) or len(space.shape) != 2:
             raise ValueError(f"vector DTRefineWrapper needs sub-envs with a Box(H, A) action space (wrap them with "
                              f"ChunkedActionWrapper), got {space}")
-        self.horizon, self.action_dim = space.shape
-        # no config: dt_gym's default, or its sampler-free twin when the upstream policy cannot be sampled
-        self.config = config or RefinerConfig.for_sampler(sampler is not None)
         # an AsyncVectorEnv has no sub-env here: check from the spaces (and the embodiment when we can see it)
         probe = env.envs[0] if hasattr(env, "envs") else None
-        env_emb = env_attr(probe, "embodiment") if probe is not None else None
-        check_world_model_fits(world_model, self.horizon, self.action_dim, env_emb,
-                               None if obs_adapter is not None else env.single_observation_space)
-        self.world_model = world_model
-        self.planner = resolve_planner(planner, env_emb or getattr(world_model, "embodiment", None), self.horizon)
-        self.obs_adapter = obs_adapter
-        if self.config.needs_sampler and sampler is None:
-            raise ValueError(f"vector DTRefineWrapper: RefinerConfig(source={self.config.source!r}) needs "
-                             f"sampler=fn(obs, n) -> (n, H, A) (called per sub-env with its observation)")
-        if sampler is not None and not callable(sampler):
-            raise TypeError(f"vector DTRefineWrapper: sampler must be a function (obs, n) -> (n, H, A) chunks, got "
-                            f"{type(sampler).__name__}")
-        self.sampler = sampler
-        self.refiner = TrajectoryRefiner(world_model, self.config, space.low[0], space.high[0], device=device)
         oracle = None
-        if self.config.selection == "oracle":
+        if (config or RefinerConfig()).selection == "oracle":
             if probe is None:
                 raise ValueError("selection='oracle' needs a SyncVectorEnv (candidates are replayed in each sub-env)")
             oracle = list(env.envs)
-        self.context = RefinementContext(self.refiner, model_image_keys(world_model, env_emb), self.action_dim,
-                                         oracle=oracle)
+        setup_refinement(self, "vector DTRefineWrapper", space, env_attr(probe, "embodiment") if probe else None,
+                         env.single_observation_space, world_model, planner, config, obs_adapter, device, sampler,
+                         oracle)
         if self.planner is None:
             n = env.num_envs
             self.single_action_space = gym.spaces.Dict({
