@@ -48,7 +48,8 @@ def main(argv: list[str] | None = None) -> dict:
         rows[f"--batch-inference vs rows one at a time ({variant}, --num-envs 3)"] = compare(
             pick(eps["batched3"]), pick(eps["exact3"]))
     speed = json.loads((runs / "speed.json").read_text())
-    lines = ["| comparison (same seeds) | episodes | identical (action digest) | same outcome | successes (first / second) |",
+    lines = ["| comparison (same seeds) | episodes | identical (action digest) | same outcome "
+             "| successes (first / second) |",
              "|---|---|---|---|---|"]
     for name, r in rows.items():
         lines.append(f"| {name} | {r['episodes']} | {r['identical']} | {r['same_outcome']} | "

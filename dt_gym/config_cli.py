@@ -15,18 +15,22 @@ import re
 import types
 import typing
 
-__all__ = ["add_config_arguments", "config_from_args", "field_help"]
+__all__ = ["add_config_arguments", "config_from_args", "given_fields", "field_help"]
 
 
 def field_help(cls: type) -> dict[str, str]:
-    """``{field: trailing comment}`` read from the dataclass source (empty if the source is unavailable)."""
-    try:
-        source = inspect.getsource(cls)
-    except (OSError, TypeError):
-        return {}
+    """``{field: trailing comment}`` read from the dataclass source, the class's own comment first, then its
+    bases' (empty where the source is unavailable)."""
     out = {}
-    for m in re.finditer(r"^\s+(\w+)\s*:[^=\n]*=[^#\n]*#\s*(.+)$", source, re.MULTILINE):
-        out.setdefault(m.group(1), m.group(2).strip())
+    for klass in cls.__mro__:
+        if not dataclasses.is_dataclass(klass):
+            continue
+        try:
+            source = inspect.getsource(klass)
+        except (OSError, TypeError):
+            continue
+        for m in re.finditer(r"^\s+(\w+)\s*:[^=\n]*=[^#\n]*#\s*(.+)$", source, re.MULTILINE):
+            out.setdefault(m.group(1), m.group(2).strip())
     return out
 
 
@@ -86,3 +90,8 @@ def config_from_args(args: argparse.Namespace, cls: type, prefix: str = "", **fi
             values[f.name] = tuple(v) if isinstance(v, list) else v
     values.update(fixed)
     return cls(**values)
+
+
+def given_fields(args: argparse.Namespace, cls: type, prefix: str = "") -> list[str]:
+    """The fields of ``cls`` whose flag was given on the command line (the others keep the dataclass default)."""
+    return [f.name for f in dataclasses.fields(cls) if getattr(args, _dest(f.name, prefix), None) is not None]

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -47,29 +47,12 @@ from dt_gym.models.encoders import resize_images
 from dt_gym.models.precision import resolve_precision
 from dt_gym.refine import RefinerConfig, TrajectoryRefiner
 from dt_gym.refine.context import RefinementContext, batch_observation
-from dt_gym.refine.presets import SCORERS, preset, scorer_config
+from dt_gym.refine.presets import named_config
 from dt_gym.refine.refiner import RefineResult, attach_verifier
 from dt_gym.refine.sampler import PolicyChunkSampler
+from dt_gym.variants import POLICY_COMPONENTS, VARIANTS, variant_refiner
 
 __all__ = ["DreamTrajectoryPolicy", "VARIANTS"]
-
-def _scored(name: str):
-    return lambda base: scorer_config(name, base)
-
-
-# variant -> (bundle component holding the policy, the refinement it runs given the base RefinerConfig)
-VARIANTS: dict[str, tuple[str, Callable[[RefinerConfig], RefinerConfig]]] = {
-    "action_only": ("policy_action_only", lambda base: base.replace(selection="original")),
-    "traj": ("policy_traj", lambda base: base.replace(selection="original")),
-    "dt": ("policy_traj", lambda base: base.replace(selection="world_model")),  # the base refiner (dt_gym's default)
-    "dt_paper": ("policy_traj", lambda base: RefinerConfig.paper(seed=base.seed)),  # the paper's rule
-    "random": ("policy_traj", lambda base: base.replace(selection="random")),  # a random candidate of base's source
-    "oracle": ("policy_traj", lambda base: base.replace(selection="oracle")),  # base's candidates, true rollouts
-    **{f"random_{src}": ("policy_traj", lambda base, src=src: preset(f"random_{src}", seed=base.seed))
-       for src in ("perturb", "policy", "renoise")},
-    **{f"score_{name}": ("policy_traj", _scored(name)) for name in SCORERS},  # base's candidates, one score
-}
-
 
 class DreamTrajectoryPolicy:
     """A trajectory-guided (or action-only) flow-matching policy, optionally refined by a world model.
@@ -163,31 +146,54 @@ class DreamTrajectoryPolicy:
         return cls(model, wm, refiner, **kwargs)
 
     @classmethod
-    def from_bundle(cls, bundle: str | Path | CheckpointBundle | None = None, variant: str = "dt",
-                    refiner: RefinerConfig | None = None, seed: int = 0, **kwargs) -> DreamTrajectoryPolicy:
-        """One ablation variant (:data:`VARIANTS`) from a checkpoint bundle (default: the shipped one).
+    def from_bundle(cls, bundle: str | Path | CheckpointBundle | None = None, variant: str | None = None,
+                    refiner: RefinerConfig | str | None = None, seed: int = 0, policy: str | None = None,
+                    **kwargs) -> DreamTrajectoryPolicy:
+        """A policy from a checkpoint bundle (default: the shipped one), in one of two ways:
 
-        ``refiner`` is the base refinement (default :class:`RefinerConfig` with ``seed=seed``, dt_gym's default);
-        each variant derives its own from it (``traj``: none, ``dt_paper``: the paper's rule, ``score_consensus``:
-        the base's candidates scored by consensus alone, ...). Other keyword arguments go to the constructor
-        (``execute``, ``oracle``, ``device``...).
+        * ``variant`` (:data:`dt_gym.variants.VARIANTS`, default ``"dt"``): a named setting; ``refiner`` is the
+          base refinement (default ``RefinerConfig(seed=seed)``) each variant derives its own from (``traj``:
+          none, ``dt_paper``: the paper's rule, ``score_consensus``: the base's candidates scored by consensus
+          alone, ...);
+        * ``policy="traj" | "action_only"`` with ``refiner`` a :class:`RefinerConfig` or a name of
+          :data:`dt_gym.refine.presets.NAMED_CONFIGS`: that exact configuration, unchanged.
+
+        Other keyword arguments go to the constructor (``execute``, ``oracle``, ``device``...).
         """
-        if variant not in VARIANTS:
-            raise ValueError(f"unknown variant {variant!r}; choose from {tuple(VARIANTS)}")
+        if policy is not None:
+            if variant is not None:
+                raise ValueError("from_bundle: give variant= (a named setting) or policy= with refiner= (an exact "
+                                 "configuration), not both")
+            if policy not in POLICY_COMPONENTS:
+                raise ValueError(f"unknown policy {policy!r}; choose from {tuple(POLICY_COMPONENTS)}")
+            if refiner is None:
+                raise ValueError("from_bundle(policy=...) runs the refiner configuration given: pass refiner= (a "
+                                 "RefinerConfig or a configuration name)")
+            component, rc, name = POLICY_COMPONENTS[policy], refiner, None
+            if isinstance(rc, str):
+                rc, name = named_config(rc, seed), rc
+        else:
+            variant = variant or "dt"
+            if isinstance(refiner, str):
+                raise ValueError("from_bundle: a refiner configuration name needs policy= (it runs as named); a "
+                                 "variant takes a base RefinerConfig")
+            rc = variant_refiner(variant, refiner or RefinerConfig(seed=seed))
+            component, name = VARIANTS[variant].component, variant
+        if not isinstance(rc, RefinerConfig):
+            raise TypeError(f"from_bundle: refiner must be a RefinerConfig or a configuration name, got "
+                            f"{type(rc).__name__}")
         if bundle is None or not isinstance(bundle, CheckpointBundle):
             bundle = resolve_bundle() if bundle is None else read_bundle(bundle) or CheckpointBundle(Path(bundle))
-        component, make = VARIANTS[variant]
-        rc = make(refiner or RefinerConfig(seed=seed))
-        what = f"variant {variant!r}"
+        what = f"variant {name!r}" if name else f"policy {policy!r} with {rc.selection} selection"
         needs_wm = rc.selection == "world_model"
         wm_dir = bundle.require("world_model", what) if needs_wm else None
-        policy = cls.from_pretrained(bundle.require(component, what), wm_dir, refiner=rc, seed=seed, **kwargs)
+        out = cls.from_pretrained(bundle.require(component, what), wm_dir, refiner=rc, seed=seed, **kwargs)
         if rc.w_verifier > 0:  # the same-state verifier scores with the world model's features
             from dt_gym.models.world_models.verifier import load_verifier
 
-            attach_verifier(policy.world_model, load_verifier(bundle.require("verifier", what), wm_dir))
-        policy.variant_name = variant
-        return policy
+            attach_verifier(out.world_model, load_verifier(bundle.require("verifier", what), wm_dir))
+        out.variant_name = variant if policy is None else None
+        return out
 
     @property
     def variant(self) -> str:

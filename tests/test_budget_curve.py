@@ -55,3 +55,29 @@ def test_snapshots_on_other_seeds_or_tasks_do_not_compete_and_tables_list_every_
     md = tables(cells)
     assert "| p | ArxLift-OpenDrawer-v0 | 6000 | 384,000 | 16.7% [7.3, 33.6] (5/30) | missed handle 25 |" in md
     assert len(md.splitlines()) == 2 + len(cells)
+
+
+def test_the_cli_resumes_through_its_cell_store_and_refuses_a_retrained_snapshot(tmp_path, monkeypatch):
+    import dt_gym.experiments.budget_curve as bc
+
+    snap = tmp_path / "run" / "policy_traj" / "step_100"
+    snap.mkdir(parents=True)
+    (snap / "config.json").write_text('{"v": 1}')
+    calls = []
+
+    def fake_eval(sdir, task, episodes, seed):
+        calls.append((task, episodes, seed))
+        return cell("policy_traj", 100, task, 1, n=episodes, seed=seed)
+
+    monkeypatch.setattr(bc, "evaluate_cell", fake_eval)
+    argv = ["--run", str(tmp_path / "run"), "--policies", "policy_traj", "--tasks", *TASKS, "--episodes", "3",
+            "--out", str(tmp_path / "out")]
+    assert bc.main(argv) == 0
+    assert calls == [(TASKS[0], 3, 300_000), (TASKS[1], 3, 300_000)]
+    assert (tmp_path / "out" / "budget_curve.md").is_file() and (tmp_path / "out" / "budget_curve.png").is_file()
+    assert bc.main(argv) == 0 and len(calls) == 2  # resumed: nothing evaluated twice
+    (snap / "config.json").write_text('{"v": 2}')  # retrained into the same folder
+    with pytest.raises(ValueError, match="use another --out"):
+        bc.main(argv)
+    with pytest.raises(ValueError, match="seed"):
+        bc.main(argv + ["--seed", "300100"])

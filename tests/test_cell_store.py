@@ -4,7 +4,6 @@ cell, settings cannot be mixed, and the refiner sweep on top of it (duplicate ru
 import json
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -63,17 +62,20 @@ def _sweep(out, episodes, **kw):
 
 @pytest.mark.slow
 def test_two_sweeps_of_one_cell_run_it_once_and_a_resume_with_more_episodes_adds_only_the_missing(tmp_path):
+    from dt_gym.experiments.cell_store import CellStore
+
     out = tmp_path / "sweep"
-    first = _sweep(out, 2)
-    lock = out / "cells" / ".ArxLift-CloseDrawer-v0__unrefined__running.lock"
-    deadline = time.time() + 120
-    while not (lock.is_file() and "pid" in lock.read_text()) and time.time() < deadline:
-        time.sleep(0.1)
-    second = _sweep(out, 2)
-    out2, err2 = second.communicate(timeout=600)
+    # another process is running the group: hold its lock here (deterministic, unlike racing two sweeps), and a
+    # sweep of the same group skips it and runs nothing
+    store = CellStore(out, {"bundle": "None"})
+    with store.claim("ArxLift-CloseDrawer-v0__unrefined__running"):
+        second = _sweep(out, 2)
+        out2, err2 = second.communicate(timeout=600)
+    assert second.returncode == 0 and "skipped" in out2, err2[-1500:]
+    assert not list((out / "cells").glob("*.json"))
+    first = _sweep(out, 2)  # the lock released: the group runs
     out1, err1 = first.communicate(timeout=600)
-    assert first.returncode == 0 and second.returncode == 0, err1[-1500:] + err2[-1500:]
-    assert "skipped" in out2 and "(2 run now)" in out1
+    assert first.returncode == 0 and "(2 run now)" in out1, err1[-1500:]
     cells = sorted(p.name for p in (out / "cells").glob("*.json"))
     assert cells == ["ArxLift-CloseDrawer-v0__unrefined__300000.json",
                      "ArxLift-CloseDrawer-v0__unrefined__300001.json"]

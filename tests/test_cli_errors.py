@@ -29,7 +29,7 @@ def one_line_error(capsys, argv) -> str:
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2, err
     assert len(err) == 1 and "Traceback" not in err[0], err
-    assert err[0].startswith(f"dt-gym {argv[0]}: error: ")
+    assert err[0].startswith(f"dt-gym {argv[0]}") and ": error: " in err[0]  # "dt-gym exp NAME: error: ..."
     return err[0]
 
 
@@ -71,6 +71,9 @@ def test_env_ids_that_cannot_be_made_are_one_line(capsys, tmp_path, no_mshab, co
     (["eval", "--env", ENV, "--variants", ""], "--variants '' names no variant"),
     (["eval", "--env", ENV, "--variants", " , "], "names no variant"),
     (["eval", "--env", ENV, "--env-kwargs", "[1]"], "--env-kwargs: must be a JSON object"),
+    (["eval", "--env", ENV, "--variants", "traj,dt_paper", "--source", "policy"],
+     "--variants dt_paper: variant 'dt_paper' sets source='policy' -> 'perturb' itself"),
+    (["exp", "ablation", "--variants", "random_policy", "--num-candidates", "8"], "sets num_candidates=8 -> 16"),
     (["collect", "--env", ENV, "--episodes", "1", "--out", "x.h5", "--workers", "0"], "--workers: must be an int"),
     (["collect", "--env", ENV, "--episodes", "1", "--out", "x.h5", "--env-kwargs", "[1]"], "a JSON list"),
     (["collect", "--env", ENV, "--episodes", "1", "--out", "x.h5", "--env-kwargs", '{"colour": 1}'],

@@ -265,14 +265,41 @@ def test_sweep_cells_over_disjoint_seed_ranges_pool_and_a_repeated_seed_is_refus
         merge_cells([cell(0, [True, False]), other])
 
 
-@pytest.mark.parametrize("name", ["unrefined", "paper", "random_policy8", "policy8_consensus"])
-def test_every_sweep_configuration_runs_exactly_as_named(name):
-    from dt_gym.experiments.refiner_sweep import _VARIANT_OF_SELECTION, refiner_for
-    from dt_gym.policy import VARIANTS
+@pytest.mark.parametrize("name", ["unrefined", "paper", "random_policy8", "policy8_consensus", "oracle_policy8"])
+def test_every_sweep_configuration_runs_exactly_as_named(name, tmp_path):
+    from tiny_models import tiny_policy_model, tiny_world_model
 
+    from dt_gym.experiments.refiner_sweep import refiner_for
+    from dt_gym.policy import DreamTrajectoryPolicy
+
+    tiny_policy_model().save_pretrained(tmp_path / "policy_traj")
+    tiny_world_model().save_pretrained(tmp_path / "world_model")
     rc = refiner_for(name)
-    component, make = VARIANTS[_VARIANT_OF_SELECTION[rc.selection]]
-    assert component == "policy_traj" and make(rc) == rc  # e.g. "random" is not turned into world-model scoring
+    policy = DreamTrajectoryPolicy.from_bundle(tmp_path, policy="traj", refiner=name)
+    assert policy.refiner_config == rc  # e.g. "random" is not turned into world-model scoring
+
+
+def test_a_variant_refuses_a_flag_it_would_replace_and_from_bundle_takes_one_form(tmp_path):
+    from tiny_models import tiny_policy_model
+
+    from dt_gym.policy import DreamTrajectoryPolicy
+    from dt_gym.refine import RefinerConfig
+    from dt_gym.variants import register_variant, variant_refiner
+
+    base = RefinerConfig(source="policy", num_candidates=8)
+    assert variant_refiner("dt_paper", base).source == "perturb"  # the paper's rule has its own source ...
+    with pytest.raises(ValueError, match=r"sets source='policy' -> 'perturb'"):
+        variant_refiner("dt_paper", base, given=["source"])  # ... so a user's --source is refused, not dropped
+    assert variant_refiner("random", base, given=["source", "num_candidates"]).source == "policy"  # kept
+    with pytest.raises(ValueError, match="registered already"):
+        register_variant("dt", "policy_traj", lambda b: b, "x")
+    tiny_policy_model().save_pretrained(tmp_path / "policy_traj")
+    with pytest.raises(ValueError, match="not both"):
+        DreamTrajectoryPolicy.from_bundle(tmp_path, "traj", policy="traj", refiner=base)
+    with pytest.raises(ValueError, match="needs policy="):
+        DreamTrajectoryPolicy.from_bundle(tmp_path, "traj", refiner="paper")
+    exact = RefinerConfig(source="policy", num_candidates=4, selection="random")
+    assert DreamTrajectoryPolicy.from_bundle(tmp_path, policy="traj", refiner=exact).refiner_config == exact
 
 
 def test_ablation_table_pairs_every_variant_with_the_unrefined_one_by_seed():

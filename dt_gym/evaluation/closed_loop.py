@@ -26,23 +26,12 @@ import numpy as np
 from dt_gym.evaluation.failures import EpisodeTrace, classify_failure
 from dt_gym.evaluation.plan_error import PlanErrorTracker
 from dt_gym.evaluation.stats import format_rate, mcnemar_exact, paired_by_seed, wilson_interval
-from dt_gym.policy import VARIANTS
+from dt_gym.variants import VARIANTS, variant_label
 
 __all__ = ["VARIANTS", "EpisodeResult", "VariantResult", "evaluate_variant", "ablation_markdown"]
 
-VARIANT_LABELS = {
-    "action_only": "DT w/o trajectory guidance (action-only)",
-    "traj": "DT w/o refiner (trajectory-guided)",
-    "dt": "DT (trajectory-guided + world-model refiner)",
-    "dt_paper": "DT, the paper's refiner (AR(1) perturbations, plan agreement, argmax)",
-    "random": "traj + random candidate of the default's source",
-    "oracle": "traj + oracle selection (true simulator rollouts)",
-    "random_perturb": "traj + random AR(1)-perturbed candidate",
-    "random_policy": "traj + random policy sample",
-    "random_renoise": "traj + random re-noised chunk",
-    **{f"score_{n}": f"traj + default candidates, {n} score alone" for n in
-       ("paper", "plan", "smooth", "consensus", "coherence", "value", "verifier")},
-}
+# the table labels live with the variants (dt_gym.variants); kept under this name for older callers
+VARIANT_LABELS = {name: v.label for name, v in VARIANTS.items()}
 
 
 @dataclass
@@ -258,8 +247,8 @@ def ablation_markdown(results: list[dict], task_names: dict[str, str] | None = N
             tested |= p is not None
             rates.append(r["success_rate"])
         avg = f"{100 * np.mean(rates):.1f}%" if rates else "-"
-        lines.append(f"| {VARIANT_LABELS.get(v, v)} | " + " | ".join(cells) + f" | {avg} |")
+        lines.append(f"| {variant_label(v)} | " + " | ".join(cells) + f" | {avg} |")
     if tested:
-        lines.append(f"\np: exact two-sided McNemar test against {VARIANT_LABELS.get(baseline, baseline)}, paired by "
+        lines.append(f"\np: exact two-sided McNemar test against {variant_label(baseline)}, paired by "
                      "seed.")
     return "\n".join(lines)

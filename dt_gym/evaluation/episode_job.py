@@ -16,7 +16,7 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["EpisodeJob", "pack_bundle", "run_episode", "merge_episode_results", "job_for"]
+__all__ = ["EpisodeJob", "pack_bundle", "checkpoint_digests", "run_episode", "merge_episode_results", "job_for"]
 
 
 def _digest_dir(path: Path) -> str:
@@ -25,6 +25,14 @@ def _digest_dir(path: Path) -> str:
         h.update(f.name.encode())
         h.update(f.read_bytes())
     return h.hexdigest()[:16]
+
+
+def checkpoint_digests(bundle) -> dict[str, str]:
+    """``{component: content digest}`` of every checkpoint ``bundle`` holds (a CheckpointBundle): what an
+    experiment's cells depend on, so retrained weights in the same directory never resume old cells."""
+    from dt_gym.bundle import COMPONENTS
+
+    return {c: _digest_dir(Path(getattr(bundle, c))) for c in COMPONENTS if getattr(bundle, c, None) is not None}
 
 
 def pack_bundle(bundle, components: tuple[str, ...]) -> dict:
@@ -84,10 +92,10 @@ class EpisodeJob:
 def job_for(bundle, env_id: str, variant: str, refiner, execute: int = 8, env_kwargs: dict | None = None,
             seed: int = 0, device: str = "cpu") -> EpisodeJob:
     """The job of ``variant`` on ``env_id`` with the checkpoints of ``bundle`` it loads."""
-    from dt_gym.policy import VARIANTS
+    from dt_gym.variants import VARIANTS, variant_refiner
 
-    component = VARIANTS[variant][0]
-    rc = VARIANTS[variant][1](refiner)
+    component = VARIANTS[variant].component
+    rc = variant_refiner(variant, refiner)
     comps = (component, "world_model") if rc.selection == "world_model" else (component,)
     if rc.w_verifier > 0:
         comps = (*comps, "verifier")

@@ -19,13 +19,14 @@ from pathlib import Path
 from dt_gym.backends import BACKENDS
 from dt_gym.cli_args import UsageError, check_device, json_object, nonnegative_int, output_dir, positive_int
 from dt_gym.cli_args import device as device_arg
-from dt_gym.config_cli import add_config_arguments, config_from_args
+from dt_gym.config_cli import add_config_arguments, config_from_args, given_fields
 from dt_gym.evaluation.closed_loop import ablation_markdown, evaluate_variant
 from dt_gym.evaluation.stats import format_rate
-from dt_gym.policy import VARIANTS
 from dt_gym.refine import RefinerConfig
+from dt_gym.variants import VARIANTS, variant_refiner
 
-__all__ = ["add_arguments", "add_refiner_arguments", "refiner_from_args", "parse_variants", "run"]
+__all__ = ["add_arguments", "add_refiner_arguments", "refiner_from_args", "check_variants_keep_flags", "parse_variants",
+           "run"]
 
 
 def add_refiner_arguments(p: argparse.ArgumentParser) -> None:
@@ -40,6 +41,17 @@ def add_refiner_arguments(p: argparse.ArgumentParser) -> None:
 def refiner_from_args(args: argparse.Namespace) -> RefinerConfig:
     """The :class:`RefinerConfig` of the given flags (the others keep the dataclass defaults)."""
     return config_from_args(args, RefinerConfig)
+
+
+def check_variants_keep_flags(variants: list[str], args: argparse.Namespace) -> None:
+    """:class:`UsageError` if a variant would replace a refiner flag the user gave (``--variants dt_paper
+    --source policy``: the paper's rule has its own source), before any work; never a silently dropped flag."""
+    base, given = refiner_from_args(args), given_fields(args, RefinerConfig)
+    for v in variants:
+        try:
+            variant_refiner(v, base, given)
+        except ValueError as e:
+            raise UsageError(f"--variants {v}: {e}") from None
 
 
 def parse_variants(text: str) -> list[str]:
@@ -102,6 +114,7 @@ def run(args: argparse.Namespace) -> int:
 
         torch.set_num_threads(args.threads)
     variants = parse_variants(args.variants)
+    check_variants_keep_flags(variants, args)
     refiner = refiner_from_args(args)
     check_device(args.device)  # a CUDA device on a CPU-only torch: one line now, not after the envs start
     if args.backend == "ray" and (args.video or args.batch_inference):

@@ -18,14 +18,16 @@ held-out evaluation: the last snapshot, unless an earlier one is better with a p
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from dt_gym.cli_args import OneLineParser
+from dt_gym.bundle import CheckpointBundle
+from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
 from dt_gym.experiments.registry import run_experiment_main
 
-__all__ = ["snapshots", "select_snapshot", "selection_table", "main"]
+__all__ = ["BudgetCurveArgs", "snapshots", "select_snapshot", "selection_table", "main"]
 
 TASKS = ("dt_gym/ArxLift-PickPlace-v0", "dt_gym/ArxLift-OpenDrawer-v0", "dt_gym/ArxLift-CloseDrawer-v0")
 
@@ -156,44 +158,58 @@ def selection_table(cells: list[dict], alpha: float = 0.05) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = OneLineParser(prog="dt-gym exp budget-curve", description=__doc__.split("\n")[0])
-    p.add_argument("--run", default="runs/reproduce", help="directory holding the policies' checkpoint folders")
-    p.add_argument("--policies", nargs="+", default=["policy_traj", "policy_action_only"])
-    p.add_argument("--steps", type=int, nargs="*", default=None, help="only these snapshots (default: all)")
-    p.add_argument("--tasks", nargs="+", default=list(TASKS))
-    p.add_argument("--episodes", type=int, default=50)
-    p.add_argument("--seed", type=int, default=300_000, help="validation seeds (never the held-out 100000+)")
-    p.add_argument("--out", default="runs/budget_curve")
-    p.add_argument("--threads", type=int, default=None)
-    p.add_argument("--batch-size", type=int, default=64, help="training batch, while a run has no summary yet")
-    p.add_argument("--plot-only", action="store_true", help="only draw the cells already evaluated")
-    args = p.parse_args(argv)
-    if args.threads:
-        import torch
+@dataclass
+class BudgetCurveArgs(ExperimentArgs):
+    """Flags of ``dt-gym exp budget-curve``."""
 
-        torch.set_num_threads(args.threads)
-    out = Path(args.out)
-    (out / "cells").mkdir(parents=True, exist_ok=True)
+    out: str = "runs/budget_curve"  # output directory: cells/, budget_curve.md, budget_curve.png
+    episodes: int = 50  # validation episodes per (policy, snapshot, task)
+    seed: int = 300_000  # validation seeds (never the held-out 100000+)
+    run: str = "runs/reproduce"  # directory holding the policies' checkpoint folders
+    policies: tuple[str, ...] = ("policy_traj", "policy_action_only")  # policy folders under --run
+    steps: tuple[int, ...] = ()  # only these snapshots (default: all)
+    tasks: tuple[str, ...] = TASKS  # env ids
+    batch_size: int = 64  # training batch, while a run has no summary yet
+    plot_only: bool = False  # only draw the cells already evaluated
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    from dt_gym.evaluation.episode_job import checkpoint_digests
+
+    args = parse_experiment_args(BudgetCurveArgs, argv, "dt-gym exp budget-curve", __doc__.split("\n")[0])
+    output = ExperimentOutput(args.out, "budget_curve")
+    # one store per output directory; a cell is one (policy, snapshot, task) on these seeds, and records the
+    # snapshot's digest so a retrained run in the same folder is refused instead of resumed
+    store = output.store({"seed": args.seed, "run": str(Path(args.run).resolve())})
     if not args.plot_only:
         for pol in args.policies:
             pdir = Path(args.run) / pol
             batch = _batch_size(pdir, args.batch_size)
-            for step, sdir in snapshots(pdir, args.steps).items():
+            for step, sdir in snapshots(pdir, list(args.steps) or None).items():
+                digest = checkpoint_digests(CheckpointBundle(policy_traj=sdir))["policy_traj"]
                 for task in args.tasks:
-                    cell = out / "cells" / f"{pol}_{step}_{task.split('/')[-1]}.json"
-                    if cell.is_file():
-                        continue
-                    r = evaluate_cell(sdir, task, args.episodes, args.seed)
-                    r.update(policy=pol, step=step, samples=step * batch, snapshot=str(sdir))
-                    cell.write_text(json.dumps(r, indent=1))
-                    print(f"{pol} step {step} {task}: {r['successes']}/{r['episodes']} {r['failures']}", flush=True)
-    cells = [json.loads(f.read_text()) for f in sorted((out / "cells").glob("*.json"))]
+                    def work(sdir=sdir, task=task, step=step, digest=digest, pol=pol, batch=batch):
+                        r = evaluate_cell(sdir, task, args.episodes, args.seed)
+                        r.update(policy=pol, step=step, samples=step * batch, snapshot=str(sdir), digest=digest)
+                        print(f"{pol} step {step} {task}: {r['successes']}/{r['episodes']} {r['failures']}",
+                              flush=True)
+                        return r, None
+
+                    r = store.run(f"{pol}_{step}_{task.split('/')[-1]}", work)
+                    if r is not None and (r["episodes"] != args.episodes or r.get("digest", digest) != digest):
+                        raise ValueError(f"{store.cells}: the {pol} step {step} {task} cell was evaluated with "
+                                         f"{r['episodes']} episodes of snapshot {r.get('digest')}; this run asks "
+                                         f"{args.episodes} of {digest}: use another --out")
+    cells = store.records()
     if not cells:
-        raise FileNotFoundError(f"no evaluated cells under {out / 'cells'}")
-    plot(cells, out / "budget_curve.png")
+        raise FileNotFoundError(f"no evaluated cells under {store.cells}")
     md = tables(cells) + "\n\nSelection (validation cells only; rule: `select_snapshot`):\n\n" + selection_table(cells)
-    (out / "budget_curve.md").write_text(md + "\n")
+    output.write(markdown=md, figure=lambda path: plot(cells, path))
     print(md)
     return 0
 

@@ -26,76 +26,21 @@ import numpy as np
 from dt_gym.backends import BACKENDS, make_backend
 from dt_gym.cli_args import OneLineParser, nonnegative_int, output_dir, positive_int
 from dt_gym.experiments.registry import run_experiment_main
-from dt_gym.refine.presets import SCORERS
+from dt_gym.refine.presets import NAMED_CONFIGS, named_config
 
 __all__ = ["CONFIGS", "refiner_for", "merge_cells", "sweep_markdown", "cells_from_store", "main"]
 
 TASKS = ("dt_gym/ArxLift-PickPlace-v0", "dt_gym/ArxLift-OpenDrawer-v0", "dt_gym/ArxLift-CloseDrawer-v0")
 
-_POLICY16 = {"source": "policy", "num_candidates": 16}
-_CONSENSUS = {"lam": 0.0, "eta": 0.0, "w_consensus": 1.0}
-# name -> RefinerConfig field changes on the paper's rule (None: the unrefined policy; "default": RefinerConfig())
-CONFIGS: dict[str, dict | None] = {
-    "unrefined": None,
-    "paper": {},
-    "default": "default",
-    "random_perturb30": {"selection": "random"},
-    "random_policy16": {"selection": "random", **_POLICY16},
-    "random_policy8": {"selection": "random", "source": "policy", "num_candidates": 8},
-    "perturb30_consensus": {**_CONSENSUS},
-    "policy16_paper": {**_POLICY16},
-    "policy16_consensus": {**_POLICY16, **_CONSENSUS},
-    "policy16_consensus_margin": {**_POLICY16, **_CONSENSUS, "rule": "margin"},
-    "policy8_consensus": {**_CONSENSUS, "source": "policy", "num_candidates": 8},
-    "policy8_consensus_k4": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "sample_steps": 4},
-    "policy16_consensus_k4": {**_POLICY16, **_CONSENSUS, "sample_steps": 4},
-    "policy8_consensus_bf16": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "sample_precision": "bf16"},
-    "policy16_consensus_bf16": {**_POLICY16, **_CONSENSUS, "sample_precision": "bf16"},
-    "policy16_consensus_k5_bf16": {**_POLICY16, **_CONSENSUS, "sample_steps": 5, "sample_precision": "bf16"},
-    "renoise16_consensus_bf16": {**_CONSENSUS, "source": "renoise", "num_candidates": 16, "sample_precision": "bf16"},
-    "policy16_coherence": {**_POLICY16, "lam": 0.0, "eta": 0.0, "w_coherence": 1.0},
-    "policy16_consensus_coherence": {**_POLICY16, **_CONSENSUS, "w_coherence": 1.0},
-    "renoise16_consensus": {**_CONSENSUS, "source": "renoise", "num_candidates": 16},
-    "policy16_value": {**_POLICY16, "lam": 0.0, "eta": 0.0, "w_value": 1.0},
-    "policy16_consensus_value": {**_POLICY16, **_CONSENSUS, "w_value": 1.0},
-    "perturb30_value": {"lam": 0.0, "eta": 0.0, "w_value": 1.0},
-    "random_renoise16": {"selection": "random", "source": "renoise", "num_candidates": 16},
-    # the default's candidates (the proposal + 7 policy samples) under true simulator rollouts: what a perfect
-    # world model would make of the same score
-    "oracle_policy8": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "selection": "oracle"},
-}
-# each score term of dt_gym.refine.presets.SCORERS alone on the default's candidates: policy8_plan, ...
-CONFIGS.update({f"policy8_{name}": {"source": "policy", "num_candidates": 8, **terms}
-                for name, terms in SCORERS.items() if name not in ("paper", "consensus")})
-
-
-# the from_bundle variant that runs a RefinerConfig unchanged, by its selection
-_VARIANT_OF_SELECTION = {"original": "traj", "world_model": "dt", "random": "random", "oracle": "oracle"}
-
-
-def refiner_for(name: str, seed: int = 0):
-    """The :class:`~dt_gym.refine.RefinerConfig` of configuration ``name`` (``selection="original"`` for unrefined)."""
-    from dt_gym.refine import RefinerConfig
-
-    if name not in CONFIGS:
-        raise ValueError(f"unknown refiner configuration {name!r}; choose from {sorted(CONFIGS)}")
-    changes = CONFIGS[name]
-    if changes is None:
-        return RefinerConfig(selection="original", seed=seed)
-    if changes == "default":
-        return RefinerConfig(seed=seed)
-    # a name without "_bf16" was measured with fp32 extra samples: pin it, whatever the library default becomes
-    return RefinerConfig.paper(seed=seed, **{"sample_precision": "fp32", **changes})
+# the sweep's configurations live with the refiner's presets (from_bundle runs them by name too)
+CONFIGS = NAMED_CONFIGS
+refiner_for = named_config
 
 
 def _policy(bundle, name: str):
     from dt_gym.policy import DreamTrajectoryPolicy
 
-    rc = refiner_for(name)
-    policy = DreamTrajectoryPolicy.from_bundle(bundle, _VARIANT_OF_SELECTION[rc.selection], refiner=rc)
-    if policy.refiner_config != rc:  # the variant must run exactly the configuration named
-        raise RuntimeError(f"{name}: the policy runs {policy.refiner_config}, not {rc}")
-    return policy
+    return DreamTrajectoryPolicy.from_bundle(bundle, policy="traj", refiner=name)  # exactly as named
 
 
 def _key(task: str, name: str, seed: int) -> str:

@@ -1,14 +1,16 @@
-"""Named refinement settings: the scorers on their own and the configurations the ablation compares.
+"""Named refinement settings: the scorers on their own and the configurations the tables compare.
 
 ``scorer_config("consensus")`` is "the consensus score alone" on top of any base config; :data:`PRESETS` are the
-full refiners the closed-loop tables name (the paper's rule, the random-candidate controls of each source, ...).
+full refiners the ablation's variants name (the paper's rule, the random-candidate controls of each source, ...);
+:data:`NAMED_CONFIGS` are the exact configurations of the refiner sweep (``named_config("policy8_consensus")``),
+which ``DreamTrajectoryPolicy.from_bundle(bundle, policy="traj", refiner="policy8_consensus")`` runs as named.
 """
 
 from __future__ import annotations
 
 from dt_gym.refine.config import RefinerConfig
 
-__all__ = ["SCORERS", "PRESETS", "scorer_config", "preset", "available_scorers"]
+__all__ = ["SCORERS", "PRESETS", "NAMED_CONFIGS", "scorer_config", "preset", "named_config", "available_scorers"]
 
 # each score term alone (other weights zero); "paper" is the paper's objective
 _OFF = {"lam": 0.0, "eta": 0.0, "w_consensus": 0.0, "w_coherence": 0.0, "w_value": 0.0, "w_verifier": 0.0}
@@ -50,3 +52,54 @@ def preset(name: str, **changes) -> RefinerConfig:
     if name not in PRESETS:
         raise ValueError(f"unknown refiner preset {name!r}; choose from {sorted(PRESETS)}")
     return RefinerConfig.paper(**{**PRESETS[name], **changes})
+
+
+_POLICY16 = {"source": "policy", "num_candidates": 16}
+_CONSENSUS = {"lam": 0.0, "eta": 0.0, "w_consensus": 1.0}
+# name -> RefinerConfig field changes on the paper's rule (None: the unrefined policy; "default": RefinerConfig())
+NAMED_CONFIGS: dict[str, dict | str | None] = {
+    "unrefined": None,
+    "paper": {},
+    "default": "default",
+    "random_perturb30": {"selection": "random"},
+    "random_policy16": {"selection": "random", **_POLICY16},
+    "random_policy8": {"selection": "random", "source": "policy", "num_candidates": 8},
+    "perturb30_consensus": {**_CONSENSUS},
+    "policy16_paper": {**_POLICY16},
+    "policy16_consensus": {**_POLICY16, **_CONSENSUS},
+    "policy16_consensus_margin": {**_POLICY16, **_CONSENSUS, "rule": "margin"},
+    "policy8_consensus": {**_CONSENSUS, "source": "policy", "num_candidates": 8},
+    "policy8_consensus_k4": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "sample_steps": 4},
+    "policy16_consensus_k4": {**_POLICY16, **_CONSENSUS, "sample_steps": 4},
+    "policy8_consensus_bf16": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "sample_precision": "bf16"},
+    "policy16_consensus_bf16": {**_POLICY16, **_CONSENSUS, "sample_precision": "bf16"},
+    "policy16_consensus_k5_bf16": {**_POLICY16, **_CONSENSUS, "sample_steps": 5, "sample_precision": "bf16"},
+    "renoise16_consensus_bf16": {**_CONSENSUS, "source": "renoise", "num_candidates": 16, "sample_precision": "bf16"},
+    "policy16_coherence": {**_POLICY16, "lam": 0.0, "eta": 0.0, "w_coherence": 1.0},
+    "policy16_consensus_coherence": {**_POLICY16, **_CONSENSUS, "w_coherence": 1.0},
+    "renoise16_consensus": {**_CONSENSUS, "source": "renoise", "num_candidates": 16},
+    "policy16_value": {**_POLICY16, "lam": 0.0, "eta": 0.0, "w_value": 1.0},
+    "policy16_consensus_value": {**_POLICY16, **_CONSENSUS, "w_value": 1.0},
+    "perturb30_value": {"lam": 0.0, "eta": 0.0, "w_value": 1.0},
+    "random_renoise16": {"selection": "random", "source": "renoise", "num_candidates": 16},
+    # the default's candidates (the proposal + 7 policy samples) under true simulator rollouts: what a perfect
+    # world model would make of the same score
+    "oracle_policy8": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "selection": "oracle"},
+}
+# each score term of SCORERS alone on the default's candidates: policy8_plan, ...
+NAMED_CONFIGS.update({f"policy8_{name}": {"source": "policy", "num_candidates": 8, **terms}
+                      for name, terms in SCORERS.items() if name not in ("paper", "consensus")})
+
+
+def named_config(name: str, seed: int = 0) -> RefinerConfig:
+    """The exact :class:`RefinerConfig` of configuration ``name`` of :data:`NAMED_CONFIGS` (``selection="original"``
+    for ``unrefined``)."""
+    if name not in NAMED_CONFIGS:
+        raise ValueError(f"unknown refiner configuration {name!r}; choose from {sorted(NAMED_CONFIGS)}")
+    changes = NAMED_CONFIGS[name]
+    if changes is None:
+        return RefinerConfig(selection="original", seed=seed)
+    if changes == "default":
+        return RefinerConfig(seed=seed)
+    # a name without "_bf16" was measured with fp32 extra samples: pin it, whatever the library default becomes
+    return RefinerConfig.paper(seed=seed, **{"sample_precision": "fp32", **changes})

@@ -1,0 +1,109 @@
+"""The experiment harness: flags from an Args dataclass, one cell store per output directory (resume, refuse
+another configuration, merge), atomic outputs; the ablation runs on it."""
+
+import json
+from dataclasses import dataclass
+
+import pytest
+from tiny_models import ENV, IMG, tiny_policy_model
+
+import dt_gym.evaluation.closed_loop as closed_loop
+from dt_gym.experiments import ablation
+from dt_gym.experiments.cell_store import StoreMismatch
+from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+@dataclass
+class _Args(ExperimentArgs):
+    out: str = "runs/x"  # where it goes
+    variants: tuple[str, ...] = ("traj", "dt")  # the variants
+    strict: bool = False  # a switch
+
+
+def test_flags_come_from_the_args_dataclass_with_its_defaults_and_checks(capsys):
+    args = parse_experiment_args(_Args, ["--episodes", "3", "--variants", "dt", "--strict"], prog="t")
+    assert (args.episodes, args.variants, args.strict, args.seed, args.out) == (3, ("dt",), True, 300_000, "runs/x")
+    assert parse_experiment_args(_Args, [], prog="t") == _Args()
+    with pytest.raises(SystemExit) as e:
+        parse_experiment_args(_Args, ["--episodes", "0"], prog="t")
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "episodes must be >= 1, got 0" in err and len(err.strip().splitlines()) == 1
+    with pytest.raises(TypeError, match="not an ExperimentArgs"):
+        parse_experiment_args(dict, [], prog="t")
+
+
+def test_help_reads_each_fields_comment_including_the_base_class_ones(capsys):
+    with pytest.raises(SystemExit):
+        parse_experiment_args(_Args, ["--help"], prog="t")
+    out = capsys.readouterr().out
+    assert "where it goes" in out and "torch CPU threads" in out and "episodes (seeds) per cell" in out
+
+
+def test_outputs_are_written_whole_and_the_figure_gets_a_png_path(tmp_path):
+    output = ExperimentOutput(tmp_path / "o", "study")
+
+    def draw(path):
+        assert path.suffix == ".png"
+        path.write_bytes(b"png")
+
+    written = output.write({"a": 1}, "| x |", draw)
+    assert [p.name for p in written] == ["study.json", "study.md", "study.png"]
+    assert json.loads(output.path(".json").read_text()) == {"a": 1}
+    assert output.path(".md").read_text() == "| x |\n" and output.path(".png").read_bytes() == b"png"
+
+    def broken(path):
+        path.write_bytes(b"half")
+        raise RuntimeError("drawing failed")
+
+    with pytest.raises(RuntimeError):
+        output.write(figure=broken)
+    assert output.path(".png").read_bytes() == b"png"  # the old figure stays, no temporary file is left
+    assert sorted(p.name for p in output.out.iterdir()) == ["study.json", "study.md", "study.png"]
+
+
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bundle")
+    tiny_policy_model().save_pretrained(root / "policy_traj")
+    return root
+
+
+def _run(bundle, out, seed=100, episodes=2):
+    return ablation.run_ablation(str(bundle), {ENV: "Open drawer"}, ["traj"], episodes, 1, out, seed=seed,
+                                 num_envs=1, env_kwargs={"max_episode_steps": 16, "image_size": IMG})
+
+
+def test_ablation_resumes_from_its_cells_and_refuses_another_configuration(bundle, tmp_path, monkeypatch):
+    out = tmp_path / "abl"
+    first = _run(bundle, out)
+    assert [(r["env_id"], r["variant"], r["episodes"]) for r in first] == [(ENV, "traj", 2)]
+    assert (out / "cells" / "ArxLift-OpenDrawer-v0_traj.json").is_file()
+    assert json.loads((out / "ablation.json").read_text())["results"] == first
+    assert (out / "ablation.md").is_file() and (out / "ablation.png").is_file()
+
+    def no_work(*a, **k):
+        raise AssertionError("a finished cell was evaluated again")
+
+    monkeypatch.setattr(closed_loop, "evaluate_variant", no_work)
+    assert _run(bundle, out) == first  # resumed: nothing re-run
+    with pytest.raises(StoreMismatch, match="seed"):
+        _run(bundle, out, seed=200)  # other seeds never pool with these cells
+    with pytest.raises(ValueError, match="holds 2 episodes, this run asks 3"):
+        _run(bundle, out, episodes=3)
+
+
+def test_ablation_takes_over_a_directory_from_before_the_cell_store_and_merges_parts(bundle, tmp_path):
+    a = tmp_path / "a"
+    rec = _run(bundle, a)[0]
+    legacy = tmp_path / "legacy"
+    legacy.mkdir()
+    other = dict(rec, variant="dt", successes=0)
+    (legacy / "ablation.json").write_text(json.dumps({"results": [other]}))
+    merged = ablation.merge(tmp_path / "m", [str(a), str(legacy)], {ENV: "Open drawer"})
+    assert sorted(r["variant"] for r in merged) == ["dt", "traj"]
+    assert "Open drawer" in (tmp_path / "m" / "ablation.md").read_text()
+    with pytest.raises(FileNotFoundError, match="no cells"):
+        ablation.merge(tmp_path / "m2", [str(tmp_path / "nothing")], {})
