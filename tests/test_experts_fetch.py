@@ -12,7 +12,7 @@ from dt_gym.experts import ExpertNoise, ScriptedExpert
 pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore:__array_wrap__:DeprecationWarning"),
               pytest.mark.skipif(render_device_unavailable() is not None, reason=str(render_device_unavailable()))]
 
-# one seed per subtask (the full 50-seed table comes from dt_gym.experiments.fetch_expert_success)
+# one seed per subtask (the full 50-seed table comes from dt_gym.experiments.expert_success --suite fetch)
 CASES = [("PickApple", 0), ("PickBowl", 0), ("OpenFridge", 1), ("CloseFridge", 1), ("OpenDrawer", 0),
          ("CloseDrawer", 0)]
 

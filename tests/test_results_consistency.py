@@ -1,6 +1,7 @@
 """Every success number the docs and README show is what the committed per-episode data give.
 
-* every generated table (ablations, refiner sweeps, the demo) equals the table its committed JSON regenerates;
+* every generated table (ablations, refiner sweeps, the demo, the experts) equals the table its committed JSON
+  regenerates;
 * the README's "Results at a glance" rows are rebuilt from the ablation's and the held-out sweep's per-episode
   records (counts, Wilson intervals, paired McNemar p);
 * every docs/results.md row copied from a generated table is in that table verbatim;
@@ -17,11 +18,13 @@ from pathlib import Path
 
 from dt_gym.evaluation.closed_loop import ablation_markdown
 from dt_gym.evaluation.stats import mcnemar_exact, paired_by_seed, wilson_interval
+from dt_gym.experiments.expert_success import EpisodeResult, success_table
 from dt_gym.experiments.refiner_sweep import merge_cells, sweep_markdown
 
 ROOT = Path(__file__).resolve().parents[1]
 ABLATIONS = ("ablation_arx", "ablation_arx_first_release", "ablation_fetch", "ablation_fetch_first_budget")
 SWEEPS = ("heldout", "validation", "validation_v2")
+EXPERTS = ("heldout", "fetch", "arx", "arx_noise")  # docs/results/experts/<name>/expert_success.{json,md}
 TASKS = ("ArxLift-PickPlace-v0", "ArxLift-OpenDrawer-v0", "ArxLift-CloseDrawer-v0")
 RATE = re.compile(r"(\d+(?:\.\d+)?)% \[(\d+(?:\.\d+)?), (\d+(?:\.\d+)?)\] \((\d+)/(\d+)\)")
 
@@ -38,6 +41,12 @@ def _generated(root: Path) -> dict[Path, str]:
             json.loads((res / "refiner_sweep" / d / "cells.json").read_text()))
     demo = json.loads((res / "demo" / "results.json").read_text())
     out[res / "demo" / "results.md"] = ablation_markdown(demo["results"])
+    for d in EXPERTS:
+        data = json.loads((res / "experts" / d / "expert_success.json").read_text())
+        md = res / "experts" / d / "expert_success.md"
+        # the file's first line is its provenance (seeds, machine, wall time); the table follows
+        out[md] = md.read_text().split("\n\n", 1)[0] + "\n\n" + success_table(
+            [EpisodeResult(**e) for e in data["episodes"]])
     return out
 
 
@@ -118,7 +127,7 @@ def check_results(root: Path) -> list[str]:
         if row not in glance:
             problems.append(f"README 'Results at a glance' lacks the data's row: {row}")
     results_md = (root / "docs" / "results.md").read_text()
-    copied = [line for line in results_md.splitlines() if line.startswith("| ArxLift-")]
+    copied = [line for line in results_md.splitlines() if line.startswith(("| ArxLift-", "| dt_gym/"))]
     tables = "\n".join(generated.values())
     for line in copied:
         if line not in tables:
@@ -155,3 +164,17 @@ def test_a_hand_edited_number_fails_the_check(tmp_path):
     results = tmp_path / "docs" / "results.md"
     results.write_text(results.read_text().replace("56.0% [46.2, 65.3] (56/100)", "56.0% [46.2, 65.3] (57/100)", 1))
     assert any("is not self-consistent" in p for p in check_results(tmp_path))
+
+
+def test_an_expert_table_or_row_that_drifted_from_its_episodes_fails(tmp_path):
+    shutil.copytree(ROOT / "docs", tmp_path / "docs")
+    shutil.copy(ROOT / "README.md", tmp_path / "README.md")
+    table = tmp_path / "docs" / "results" / "experts" / "fetch" / "expert_success.md"
+    table.write_text(table.read_text().replace("(46/50) | 106.1", "(47/50) | 106.1"))
+    assert any("fetch/expert_success.md is not what its data generate" in p for p in check_results(tmp_path))
+    results = tmp_path / "docs" / "results.md"
+    text = results.read_text()
+    row = next(line for line in text.splitlines() if line.startswith("| dt_gym/FetchSetTable-PickBowl"))
+    results.write_text(text.replace(row, row.replace("| 113.8 |", "| 112.0 |")))
+    assert any("docs/results.md row is in no generated table: | dt_gym/FetchSetTable-PickBowl" in p
+               for p in check_results(tmp_path))
