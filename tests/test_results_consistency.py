@@ -16,6 +16,8 @@ import re
 import shutil
 from pathlib import Path
 
+import pytest
+
 from dt_gym.evaluation.closed_loop import ablation_markdown
 from dt_gym.evaluation.stats import mcnemar_exact, paired_by_seed, wilson_interval
 from dt_gym.experiments.expert_success import EpisodeResult, success_table
@@ -178,3 +180,16 @@ def test_an_expert_table_or_row_that_drifted_from_its_episodes_fails(tmp_path):
     results.write_text(text.replace(row, row.replace("| 113.8 |", "| 112.0 |")))
     assert any("docs/results.md row is in no generated table: | dt_gym/FetchSetTable-PickBowl" in p
                for p in check_results(tmp_path))
+
+
+def test_the_results_index_is_what_the_result_directories_give(tmp_path):
+    from dt_gym.experiments.results_index import episode_records, index_markdown
+
+    res = ROOT / "docs" / "results"
+    assert (res / "README.md").read_text() == index_markdown(res)  # rerun `dt-gym exp results-index` if not
+    experts = episode_records(res / "experts")
+    assert len(experts) == 300 + 270 + 300 + 300  # ARX 3 x 100, noise 3 x 3 x 30, held-out 3 x 100, Fetch 6 x 50
+    shutil.copytree(res, tmp_path / "results")
+    (tmp_path / "results" / "new_study").mkdir()
+    with pytest.raises(ValueError, match=r"no STUDIES entry .*new_study"):
+        index_markdown(tmp_path / "results")

@@ -28,6 +28,7 @@ EXPERIMENTS: dict[str, tuple[str, str]] = {
     "plan-execution": ("dt_gym.experiments.plan_execution", "how closely execution follows the policy's plan"),
     "precision-curves": ("dt_gym.experiments.precision_curves", "fp32 vs bf16 training loss curves"),
     "refiner-sweep": ("dt_gym.experiments.refiner_sweep", "named refiner configurations, paired by seed"),
+    "results-index": ("dt_gym.experiments.results_index", "regenerate docs/results/README.md from the result dirs"),
     "rescore": ("dt_gym.experiments.rescore", "re-score saved candidate sets with other scorers offline"),
     "sensitivity": ("dt_gym.experiments.sensitivity", "sensitivity of DT to its refiner hyperparameters"),
     "world-models": ("dt_gym.experiments.world_models", "world-model accuracy table across architectures"),

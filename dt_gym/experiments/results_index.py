@@ -1,0 +1,176 @@
+"""The index of committed results (``docs/results/README.md``), generated from the result directories themselves.
+
+    dt-gym exp results-index            # rewrites docs/results/README.md
+    dt-gym exp results-index --check    # exit 1 if the committed index is not what the directories give
+
+One row per study directory under ``docs/results``: what it measures, the command that made it, the section of
+``docs/results.md`` that discusses it, and what its files hold, read from them: how many per-episode records
+(a record is a JSON object with a ``seed`` and a ``success``) over which seeds, or "no per-episode data" where a
+study is a timing, an offline metric or an older table without episodes. A test keeps the committed index equal
+to the generated one, so a new directory without a row, or a row whose data changed, fails CI.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from dt_gym.experiments.harness import ExperimentArgs, parse_experiment_args
+from dt_gym.experiments.registry import run_experiment_main
+
+__all__ = ["STUDIES", "episode_records", "index_markdown", "main"]
+
+# directory -> (what it measures, command, docs/results.md anchor)
+STUDIES: dict[str, tuple[str, str, str]] = {
+    "experts": ("scripted-expert success (ARX 0..99, noise levels, held-out 100000+, Fetch 0..49)",
+                "dt-gym exp expert-success", "scripted-experts"),
+    "policy_offline_arx": ("policy offline metrics on held-out demo windows", "dt-gym eval-policy",
+                           "policy-offline-metrics"),
+    "world_models_arx": ("world-model accuracy across architectures, ARX", "dt-gym exp world-models",
+                         "world-model-accuracy"),
+    "world_models_fetch": ("world-model accuracy, Fetch scene", "dt-gym exp world-models", "world-model-accuracy"),
+    "wm_scaling_arx": ("world-model accuracy against data size", "dt-gym exp world-models",
+                       "world-model-accuracy"),
+    "wm_onpolicy": ("world-model accuracy on the policy's own rollouts", "dt-gym eval-wm", "world-model-accuracy"),
+    "eval_wm_value": ("the world model's value head (AUC)", "dt-gym eval-wm", "world-model-accuracy"),
+    "ablation_arx": ("the closed-loop ablation, ARX, shipped checkpoints, held-out seeds", "dt-gym exp ablation",
+                     "closed-loop-ablation-arx-lift-analogue"),
+    "ablation_arx_first_release": ("the same, the first release's checkpoints", "dt-gym exp ablation",
+                                   "closed-loop-ablation-arx-lift-analogue"),
+    "ablation_fetch": ("the closed-loop ablation, Fetch drawers", "bash scripts/fetch_budget.sh",
+                       "fetch-set-table-scene"),
+    "ablation_fetch_first_budget": ("the same at the first Fetch budget", "bash scripts/fetch_drawers.sh",
+                                    "fetch-set-table-scene"),
+    "fetch_budget": ("Fetch validation curve and world-model table", "bash scripts/fetch_budget.sh",
+                     "fetch-set-table-scene"),
+    "efficiency_arx": ("refinement overhead per replan", "dt-gym exp efficiency", "efficiency"),
+    "bench_refiner": ("refiner speed benchmark", "python benchmarks/bench_refiner.py", "efficiency"),
+    "bench_training": ("training-step speed, fp32 vs bf16", "python benchmarks/bench_training.py", "efficiency"),
+    "precision_curves": ("fp32 vs bf16 training loss curves", "dt-gym exp precision-curves", "efficiency"),
+    "sensitivity_arx": ("refiner hyperparameter sensitivity", "dt-gym exp sensitivity", "refiner-sensitivity"),
+    "plan_execution": ("how closely execution follows the plan", "dt-gym exp plan-execution",
+                       "why-the-plan-was-off-plan-bias"),
+    "label_noise": ("how odometry noise enters the trajectory labels", "dt-gym exp label-noise",
+                    "why-the-plan-was-off-plan-bias"),
+    "label_consistency": ("trajectory vs action labels of the demos", "dt-gym exp label-consistency",
+                          "why-the-plan-was-off-plan-bias"),
+    "budget_curve": ("success of training snapshots (validation) and the held-out check", "dt-gym exp budget-curve",
+                     "training-budget"),
+    "refiner_sweep": ("named refiner configurations, validation then held-out", "dt-gym exp refiner-sweep",
+                      "making-refinement-help"),
+    "headroom": ("candidate set vs scorer: where refinement's limit is", "dt-gym exp headroom",
+                 "making-refinement-help"),
+    "headroom_v2": ("the same on the retrained policy", "dt-gym exp headroom", "making-refinement-help"),
+    "rescore": ("saved candidate sets re-scored offline", "dt-gym exp rescore", "making-refinement-help"),
+    "pick_cube": ("ManiSkill PickCube through ForeignEnvAdapter", "dt-gym eval", "bring-your-own-env-maniskills-pickcube"),
+    "demo": ("the README's demo run", "dt-gym demo", "closed-loop-ablation-arx-lift-analogue"),
+    "reproducibility": ("the same episode alone, in vector envs, batched, on Ray", "bash scripts/measure_reproducibility.sh",
+                        "closed-loop-ablation-arx-lift-analogue"),
+    "soak": ("memory over 1000 episodes and 500 refinements", "python benchmarks/soak_memory.py", "efficiency"),
+}
+
+
+_IDENTITY = ("env_id", "variant", "config", "policy", "step", "noise")
+
+
+def _ranges(seeds: list[int]) -> str:
+    """``[0, 1, 2, 5]`` -> ``"0..2, 5"`` (the contiguous runs, at most four shown)."""
+    runs: list[list[int]] = []
+    for s in seeds:
+        if runs and s == runs[-1][1] + 1:
+            runs[-1][1] = s
+        else:
+            runs.append([s, s])
+    text = [f"{a}..{b}" if b > a else str(a) for a, b in runs]
+    return ", ".join(text[:4]) + (f" and {len(text) - 4} more ranges" if len(text) > 4 else "")
+
+
+def episode_records(directory: Path) -> list[dict]:
+    """Every per-episode record (a JSON object with ``seed`` and ``success``) in the JSON files under
+    ``directory``; a record repeated in two files of one study (a merged table and its parts) counts once per
+    (file stem, seed)."""
+    found: dict[tuple, dict] = {}
+
+    def walk(x, stem: str, context: str):
+        if isinstance(x, dict):
+            if "seed" in x and "success" in x and isinstance(x["seed"], int):
+                own = tuple(str(x.get(k, "")) for k in _IDENTITY)  # expert records name their env and noise
+                found.setdefault((stem, context, own, x["seed"]), x)
+                return
+            ctx = "/".join(str(x.get(k, "")) for k in _IDENTITY)
+            for v in x.values():
+                walk(v, stem, ctx if ctx.strip("/") else context)
+        elif isinstance(x, list):
+            for v in x:
+                walk(v, stem, context)
+
+    for path in sorted(directory.rglob("*.json")):
+        if "cells" in path.relative_to(directory).parts:
+            continue  # a cell store's cells are also in the study's merged JSON
+        try:
+            walk(json.loads(path.read_text()), str(path.relative_to(directory).with_suffix("")), "")
+        except ValueError:
+            continue
+    return list(found.values())
+
+
+def _describe(directory: Path) -> str:
+    records = episode_records(directory)
+    if not records:
+        return "no per-episode data"
+    return f"{len(records)} episodes, seeds {_ranges(sorted({r['seed'] for r in records}))}"
+
+
+def index_markdown(results: Path) -> str:
+    """``docs/results/README.md`` for the study directories under ``results``; a directory without a
+    :data:`STUDIES` entry raises (every committed study needs its row)."""
+    dirs = sorted(p.name for p in results.iterdir() if p.is_dir())
+    unknown = [d for d in dirs if d not in STUDIES]
+    if unknown:
+        raise ValueError(f"{results}: no STUDIES entry (dt_gym/experiments/results_index.py) for {unknown}")
+    lines = ["# Committed results", "",
+             "Generated by `dt-gym exp results-index` from the directories beside this file (a test keeps it "
+             "current). Every success number in README.md and [results.md](../results.md) comes from one of "
+             "these; the tables generated from per-episode data are checked against it by "
+             "`tests/test_results_consistency.py`. Seeds 100000+ are the held-out range, 300000+ validation, "
+             "400000+ label collection.", "",
+             "| study | what it measures | command | per-episode data | discussed in |", "|---|---|---|---|---|"]
+    for d in dirs:
+        what, command, anchor = STUDIES[d]
+        lines.append(f"| [{d}]({d}/) | {what} | `{command}` | {_describe(results / d)} | "
+                     f"[results.md](../results.md#{anchor}) |")
+    missing = [d for d in STUDIES if d not in dirs]
+    if missing:
+        raise ValueError(f"STUDIES names directories that are not under {results}: {missing}")
+    return "\n".join(lines) + "\n"
+
+
+@dataclass
+class ResultsIndexArgs(ExperimentArgs):
+    """Flags of ``dt-gym exp results-index``."""
+
+    out: str = "docs/results"  # the results directory; its README.md is written
+    check: bool = False  # only compare: exit 1 if the committed README.md differs
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_experiment_args(ResultsIndexArgs, argv, "dt-gym exp results-index", __doc__.split("\n")[0])
+    from dt_gym.safe_io import atomic_write_text
+
+    results = Path(args.out)
+    if not results.is_dir():
+        raise FileNotFoundError(f"{results} is not a directory")
+    text = index_markdown(results)
+    target = results / "README.md"
+    if args.check:
+        same = target.is_file() and target.read_text() == text
+        print(f"{target}: {'current' if same else 'differs from what the directories give'}")
+        return 0 if same else 1
+    atomic_write_text(target, text)
+    print(f"wrote {target}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(run_experiment_main(main, name="results-index"))
