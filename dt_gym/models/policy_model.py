@@ -30,17 +30,16 @@ from torch import nn
 
 from dt_gym.checkpoint import CheckpointError, PretrainedModel
 from dt_gym.embodiment import Embodiment, get_embodiment
-from dt_gym.geometry_torch import quat_normalize
 from dt_gym.models.attention import group_causal_markers, make_attention_mask
 from dt_gym.models.encoders import MLP, ImageEncoder
-from dt_gym.models.flow_matching import euler_integrate, interpolate, sample_time_beta, time_embedding
+from dt_gym.models.flow_matching import interpolate, sample_time_beta, time_embedding
 from dt_gym.models.policy_config import PolicyModelConfig
 from dt_gym.models.policy_inputs import align_trajectory_quaternions, check_labels, check_observation
+from dt_gym.models.policy_sampling import integrate_chunks
 from dt_gym.models.precision import inference_copy
 from dt_gym.models.text import LearnedTextEncoder, TextEncoder
-from dt_gym.models.transformer import ExpertTransformer, attention_bias
+from dt_gym.models.transformer import ExpertTransformer
 from dt_gym.normalize import Normalizer
-from dt_gym.seeding import randn
 
 __all__ = ["PolicyModelConfig", "TrajectoryGuidedPolicyModel", "CHECKPOINT_KIND"]
 
@@ -347,55 +346,8 @@ class TrajectoryGuidedPolicyModel(nn.Module, PretrainedModel):
             quaternions, or ``None`` without trajectory guidance; ``(B, n, H, ...)`` for ``num_samples = n > 1``.
             Call ``.eval()`` first if ``dropout > 0``.
         """
-        cfg = self.config
-        tokens, pad = self.encode_observation(obs) if prefix is None else prefix
-        B = tokens.shape[0]
-        n = int(num_samples)
-        if n < 1:
-            raise ValueError(f"sample: num_samples must be >= 1, got {num_samples}")
-        M = B * n
-        if noise is None:
-            dims = self._stream_dims()
-            noise = {s: randn((M, cfg.horizon, dims[s]), generator, device=self.device) for s in self.streams}
-        x1 = self._check_streams(noise, M, "noise")
-        K = cfg.num_inference_steps if num_steps is None else num_steps
-        if init is not None:
-            if "trajectory" not in init and cfg.trajectory_guidance:
-                raise ValueError("sample: init needs 'trajectory' (the plan) for a trajectory-guided policy")
-            x_init = self._check_streams({s: init[s] for s in self.streams}, M, "init")
-            x1 = {s: start_time * x1[s] + (1.0 - start_time) * self.normalizer.normalize(s, x_init[s])
-                  for s in self.streams}
-            K = max(1, round(K * start_time))
-        expert = self._expert_in(precision)
-        dtype = next(expert.parameters()).dtype
-        prefix = tokens.to(dtype)
-        mask = self._attention_mask(pad)
-        Np = prefix.shape[1]
-        if use_cache:
-            cache = expert.prefill(prefix, mask[:, :Np, :Np])
-            bias = attention_bias(mask[:, Np:], dtype)  # once, not at every layer of every step
-            if n > 1:  # the prefix is encoded once per observation; its keys/values serve all n samples
-                cache = [(k.repeat_interleave(n, 0), v.repeat_interleave(n, 0)) for k, v in cache]
-                bias = bias.repeat_interleave(n, 0)
-
-            def velocity(x, t):
-                e = self.embed_suffix(x, t)
-                return self._heads(expert.forward_suffix(e.to(dtype), cache, bias).to(e.dtype))
-        else:
-            prefix, mask = prefix.repeat_interleave(n, 0), mask.repeat_interleave(n, 0)
-
-            def velocity(x, t):
-                e = self.embed_suffix(x, t)
-                return self._heads(expert(torch.cat([prefix, e.to(dtype)], 1), mask)[:, Np:].to(e.dtype))
-
-        x0 = euler_integrate(velocity, x1, K, start_time=start_time if init is not None else 1.0)
-        shape = (B, n) if n > 1 else (B,)
-        actions = self.normalizer.unnormalize("actions", x0["actions"]).reshape(*shape, cfg.horizon, -1)
-        if not cfg.trajectory_guidance:
-            return actions, None
-        traj = self.normalizer.unnormalize("trajectory", x0["trajectory"])
-        traj = torch.cat([traj[..., :3], quat_normalize(traj[..., 3:])], -1)
-        return actions, traj.reshape(*shape, cfg.horizon, 7)
+        return integrate_chunks(self, obs, num_steps, generator, noise, use_cache, num_samples, init, start_time,
+                                precision, prefix)
 
     # ------------------------------------------------------------------------------------------ checkpoints
     # save_pretrained / from_pretrained(directory, embodiment=None, map_location="cpu", text_encoder=None) /
