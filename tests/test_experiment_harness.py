@@ -107,3 +107,30 @@ def test_ablation_takes_over_a_directory_from_before_the_cell_store_and_merges_p
     assert "Open drawer" in (tmp_path / "m" / "ablation.md").read_text()
     with pytest.raises(FileNotFoundError, match="no cells"):
         ablation.merge(tmp_path / "m2", [str(tmp_path / "nothing")], {})
+
+
+def test_sensitivity_runs_the_papers_rule_at_each_setting_once_and_resumes(bundle, tmp_path, monkeypatch):
+    from tiny_models import tiny_world_model
+
+    from dt_gym.evaluation.closed_loop import EpisodeResult, VariantResult
+    from dt_gym.experiments import sensitivity
+
+    tiny_world_model().save_pretrained(bundle / "world_model")
+    seen = []
+
+    def fake_eval(policy, task, episodes, seed, num_envs, env_kwargs):
+        rc = policy.refiner_config
+        seen.append((rc.num_candidates, rc.sigma, rc.source, rc.lam))
+        eps = [EpisodeResult(seed + i, i == 0, 10, 2) for i in range(episodes)]
+        return VariantResult(task, "x", eps, {"policy": 1.0, "world_model": 2.0, "refiner": 0.5})
+
+    monkeypatch.setattr(closed_loop, "evaluate_variant", fake_eval)
+    argv = ["--bundle", str(bundle), "--task", ENV, "--episodes", "2", "--candidates", "1", "30", "--sigmas", "0.02",
+            "--out", str(tmp_path / "s")]
+    assert sensitivity.main(argv) == 0
+    assert [s[:2] for s in seen] == [(1, 0.05), (30, 0.05), (30, 0.02)]
+    # each with the paper's rule (AR(1) perturbations, plan weight 0.5), not dt_gym's default policy samples
+    assert all(s[2] == "perturb" and s[3] == 0.5 for s in seen)
+    rows = json.loads((tmp_path / "s" / "sensitivity.json").read_text())["rows"]
+    assert [len(r["per_episode"]) for r in rows] == [2, 2, 2]
+    assert sensitivity.main(argv) == 0 and len(seen) == 3  # resumed from its cells
