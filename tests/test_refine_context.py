@@ -263,3 +263,31 @@ def test_a_refined_replan_encodes_its_observation_once(env, monkeypatch):
         policy.predict(obs)
         # the proposal and the 3 extra samples (or re-noisings) share one encoding of the images and words
         assert calls == [1] and policy.last_refine.candidates.shape == (1, 4, 16, 11)
+
+
+def test_refine_replans_refines_an_episodes_first_replans_only_and_restarts_with_the_episode(env):
+    obs, _ = env.reset(seed=4)
+    cfg = RefinerConfig(source="policy", num_candidates=5, sample_steps=2, refine_replans=2, seed=0)
+    policy = DreamTrajectoryPolicy(tiny_policy_model(), AnalyticalFKModel(embodiment=ARX_LIFT), cfg, execute=4,
+                                   instruction="open the drawer")
+    shapes = []
+    policy.reset(seed=4)
+    for _ in range(4 * 4):  # four replans, one every `execute` steps
+        if policy.needs_replan(0):
+            policy.predict(obs)
+            shapes.append(tuple(policy.last_refine.candidates.shape[:2]))
+        else:
+            policy.predict(obs)
+    assert shapes == [(1, 5), (1, 5), (1, 1), (1, 1)]  # two refined replans, then the proposals run as drawn
+    assert policy.last_refine.index.tolist() == [0]
+    policy.reset(seed=5)  # a new episode: its first replans are refined again
+    policy.predict(obs)
+    assert policy.last_refine.candidates.shape[1] == 5
+    refiner = TrajectoryRefiner(AnalyticalFKModel(embodiment=ARX_LIFT), RefinerConfig(num_candidates=4,
+                                                                                     selection="random",
+                                                                                     source="perturb"))
+    acts = torch.zeros(2, 16, 11)
+    res = refiner.refine({"state": torch.zeros(2, ARX_LIFT.state_dim)}, acts, active=[True, False])
+    assert res.index[1].item() == 0 and res.candidates.shape[1] == 4  # the inactive row keeps its proposal
+    with pytest.raises(ValueError, match=r"active must be \(2,\) bools"):
+        refiner.refine({"state": torch.zeros(2, ARX_LIFT.state_dim)}, acts, active=[True])

@@ -69,6 +69,7 @@ class RefinerConfig:
     margin: float = -1.0  # rule=margin: score gain needed to leave the proposal (< 0: the world model's error)
     temperature: float = 0.005  # rule=softmax: temperature in score units
     nonfinite: str = "raise"  # non-finite predictions: raise | fallback (execute the proposal, warn, count)
+    refine_replans: int = 0  # refine an episode's first k replans only, later chunks run as proposed (0: all)
     seed: int | None = 0  # seed of the candidate / softmax generator (None: nondeterministic)
     quat_tolerance: float = 0.1  # plan quaternions with | |q| - 1 | <= tol are normalized, others rejected
 
@@ -88,7 +89,7 @@ class RefinerConfig:
                 raise ValueError(f"RefinerConfig.{name} must be one of {allowed}, got {getattr(self, name)!r}")
         for name in ("num_candidates", "cem_iterations", "cem_elites"):
             check_range(self, name, 1)
-        for name in ("sigma_from_samples", "sample_steps", "score_steps"):
+        for name in ("sigma_from_samples", "sample_steps", "score_steps", "refine_replans"):
             check_range(self, name, 0)
         for name in ("sigma", "eta", "rot_weight", "w_consensus", "w_coherence", "w_value", "w_verifier",
                      "trust_region"):

@@ -229,5 +229,9 @@ class RefinementContext:
 
         rest, rest_mask = self.remainders(idx) if self.refiner.config.w_coherence > 0 else (None, None)
         gens = self.generators(idx, self.refiner.config.seed, "refiner")
+        k = self.refiner.config.refine_replans
+        # the chunk effect is at an episode's first decisions (docs/results.md): later ones can run as proposed
+        active = None if k == 0 else [replan < k for _, replan in self.replan_keys(idx)]
         return self.refiner.refine(obs, actions, plan, prev_action=prev, prev_valid=valid, oracle=oracle,
-                                   sampler=sampler, remainder=rest, remainder_mask=rest_mask, generators=gens)
+                                   sampler=sampler, remainder=rest, remainder_mask=rest_mask, generators=gens,
+                                   active=active)

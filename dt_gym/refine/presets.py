@@ -82,6 +82,9 @@ NAMED_CONFIGS: dict[str, dict | str | None] = {
     "policy16_consensus_value": {**_POLICY16, **_CONSENSUS, "w_value": 1.0},
     "perturb30_value": {"lam": 0.0, "eta": 0.0, "w_value": 1.0},
     "random_renoise16": {"selection": "random", "source": "renoise", "num_candidates": 16},
+    # the default's refinement at an episode's first replan only (the chunk effect is at t = 0: issue 25 labels)
+    "policy8_consensus_first1": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "refine_replans": 1},
+    "policy8_consensus_first2": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "refine_replans": 2},
     # the default's candidates (the proposal + 7 policy samples) under true simulator rollouts: what a perfect
     # world model would make of the same score
     "oracle_policy8": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "selection": "oracle"},

@@ -283,7 +283,7 @@ class TrajectoryRefiner:
     @torch.no_grad()
     def refine(self, obs: Mapping, actions, plan=None, prev_action=None, prev_valid=None,
                oracle: Callable[[torch.Tensor], torch.Tensor] | None = None, sampler: ChunkSampler | None = None,
-               remainder=None, remainder_mask=None, candidates=None, generators=None) -> RefineResult:
+               remainder=None, remainder_mask=None, candidates=None, generators=None, active=None) -> RefineResult:
         """Pick, per env, the candidate the configured score and rule prefer.
 
         Args:
@@ -302,6 +302,9 @@ class TrajectoryRefiner:
             generators: ``B`` torch generators, one per row, for every random draw of this call (perturbations,
                 CEM rounds, the random and softmax rules): each env's refinement then depends on its own episode's
                 stream only (:mod:`dt_gym.seeding`). Default: the refiner's one generator for the whole batch.
+            active: ``(B,)`` bool, the rows to refine (``RefinerConfig.refine_replans``: an episode past its first
+                replans runs its proposal); the others keep candidate 0. A batch with no active row draws and scores
+                nothing.
 
         Returns:
             a :class:`RefineResult` with every tensor on :attr:`device`.
@@ -330,7 +333,11 @@ class TrajectoryRefiner:
                                 s_verifier=terms.get("s_verifier"))
 
         gen = self._gen(generators, B)
-        if cfg.selection == "original" or cfg.num_candidates == 1:
+        if active is not None:
+            active = torch.as_tensor(np.asarray(active, dtype=bool), device=dev)
+            if active.shape != (B,):
+                raise ValueError(f"refine: active must be ({B},) bools, got {tuple(active.shape)}")
+        if cfg.selection == "original" or cfg.num_candidates == 1 or (active is not None and not active.any()):
             return done(torch.zeros(B, dtype=torch.long, device=dev), actions[:, None])
         if plan is not None:
             plan = check_plan(_as_tensor(plan, torch.float32, dev), B, H, cfg.quat_tolerance)
@@ -346,8 +353,9 @@ class TrajectoryRefiner:
                 raise ValueError(f"refine: candidates must be (B={B}, N, {H}, {A}) with the proposal first, got "
                                  f"{tuple(cand.shape)}")
         N = cand.shape[1]
+        keep = (lambda i: i) if active is None else (lambda i: torch.where(active, i, torch.zeros_like(i)))
         if cfg.selection == "random":
-            return done(randint(1, N, (B,), gen, device=dev), cand)
+            return done(keep(randint(1, N, (B,), gen, device=dev)), cand)
         prev = None if prev_action is None else _as_tensor(prev_action, torch.float32, dev)
         valid = None if prev_valid is None else _as_tensor(prev_valid, torch.bool, dev)
         rem = None if remainder is None else _as_tensor(remainder, torch.float32, dev)
@@ -367,4 +375,4 @@ class TrajectoryRefiner:
                 cand = src.refit(self._request(actions, plan, low, high, sampler, gen), cand, terms["scores"])
         idx = select(terms["scores"], cfg.rule, self.margin, cfg.temperature, gen)
         idx = torch.where(nonfinite > 0, torch.zeros_like(idx), idx)  # an unreliable prediction: keep the proposal
-        return done(idx, cand, terms, pred, t_pred, nonfinite)
+        return done(keep(idx), cand, terms, pred, t_pred, nonfinite)
