@@ -59,11 +59,14 @@ def _argument_type(hint) -> tuple[type, dict]:
 
 
 def add_config_arguments(parser: argparse.ArgumentParser, cls: type, prefix: str = "", exclude=(),
-                         rename: dict[str, str] | None = None, title: str | None = None):
+                         rename: dict[str, str] | None = None, title: str | None = None,
+                         types: dict | None = None, defaults: dict | None = None, choices: dict | None = None):
     """One flag per field of dataclass ``cls`` (except ``exclude``); ``rename`` maps a field to another flag name
     (e.g. ``{"seed": "refiner_seed"}`` where ``--seed`` is taken). Defaults print in the help, but the parsed
-    value is ``None`` unless the flag is given. Returns the argument group (to add aliases to)."""
-    rename = rename or {}
+    value is ``None`` unless the flag is given. ``types`` gives a field a validating argument type (e.g.
+    ``positive_int``), ``choices`` its allowed values, ``defaults`` the default the help shows where a command
+    passes its own to :func:`config_from_args`. Returns the argument group (to add aliases to)."""
+    rename, types, defaults, choices = rename or {}, types or {}, defaults or {}, choices or {}
     hints = typing.get_type_hints(cls)
     helps = field_help(cls)
     group = parser.add_argument_group(title or f"{cls.__name__} (defaults: the dataclass's)")
@@ -72,11 +75,14 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type, prefix: str
             continue
         elem, extra = _argument_type(hints[f.name])
         default = f.default if f.default is not dataclasses.MISSING else None
+        default = defaults.get(f.name, default)
         text = f"{helps.get(f.name, f.name)} (default: {default!r})".replace("%", "%%")
         kwargs = {"dest": _dest(f.name, prefix), "default": None, "help": text, **extra}
         if "action" not in extra:
-            kwargs["type"] = elem
+            kwargs["type"] = types.get(f.name, elem)
             kwargs["metavar"] = elem.__name__.upper()
+            if f.name in choices:
+                kwargs["choices"] = choices[f.name]
         group.add_argument(_flag(f.name, prefix, rename), **kwargs)
     return group
 

@@ -2,6 +2,7 @@
 
 import json
 
+import pytest
 import torch
 from torch.utils.data import TensorDataset
 from training_toys import DictDataset, Linear  # noqa: I001  (tests/ helper)
@@ -136,3 +137,25 @@ def test_tensor_dataset_of_wrong_kind_is_rejected_clearly(tmp_path):
         train(Linear(), DictDataset(8), None, TrainConfig(steps=5, batch_size=32, image_shift=0), tmp_path,
               progress=False)
     assert TensorDataset  # imported for symmetry with users' datasets
+
+
+def test_training_flags_are_generated_from_train_config_with_each_stages_defaults():
+    import argparse
+    import dataclasses
+
+    from dt_gym.training.loop import TrainConfig, add_train_arguments, train_config_from_args
+
+    def parse(argv, **stage):
+        p = argparse.ArgumentParser()
+        add_train_arguments(p, **stage)
+        return p, train_config_from_args(p.parse_args(["--out", "x", *argv]))
+
+    p, tc = parse([], steps=6000, lr=3e-4, val_every=500)
+    assert (tc.steps, tc.lr, tc.val_every, tc.patience, tc.weight_decay) == (6000, 3e-4, 500, 0, 1e-4)
+    flags = {a.dest for a in p._actions}
+    assert {f.name for f in dataclasses.fields(TrainConfig)} <= flags  # every field is a flag
+    _, tc = parse(["--weight-decay", "0.01", "--steps", "7", "--no-compile", "--precision", "fp32"], steps=4000,
+                  lr=1e-3, val_every=500, patience=4)
+    assert (tc.weight_decay, tc.steps, tc.patience, tc.compile, tc.precision) == (0.01, 7, 4, False, "fp32")
+    with pytest.raises(SystemExit):
+        parse(["--precision", "fp16"], steps=1, lr=1e-3, val_every=1)

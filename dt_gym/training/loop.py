@@ -27,6 +27,7 @@ from tqdm.auto import tqdm
 from dt_gym.cli_args import device as device_arg
 from dt_gym.cli_args import nonnegative_int, positive_int
 from dt_gym.config_checks import check_numbers
+from dt_gym.config_cli import add_config_arguments, config_from_args
 from dt_gym.models.precision import (
     PRECISION_CHOICES,
     autocast,
@@ -48,15 +49,15 @@ class TrainConfig:
     lr: float = 3e-4  # peak learning rate
     weight_decay: float = 1e-4  # AdamW weight decay
     warmup_steps: int = 100  # linear warmup, then cosine decay to lr * min_lr_ratio
-    min_lr_ratio: float = 0.05
+    min_lr_ratio: float = 0.05  # the cosine decay ends at lr * min_lr_ratio
     grad_clip: float = 1.0  # global grad-norm clip (0 disables)
     ema_decay: float = 0.995  # EMA of the weights, used for validation and saving (0 disables)
     val_every: int = 200  # validate (and maybe checkpoint) every this many steps
     patience: int = 0  # early stopping: stop after this many validations without improvement (0 = never)
     image_shift: int = 4  # random-shift augmentation in pixels (DrQ-style pad + crop); 0 disables
-    seed: int = 0
+    seed: int = 0  # seed of the weights' init, the batches and the augmentation
     num_workers: int = 0  # DataLoader workers (0 is fastest for in-memory windows on 2 cores)
-    log_every: int = 20
+    log_every: int = 20  # print the training loss every this many steps
     threads: int | None = None  # torch intra-op threads; 1 avoids oversubscription when other jobs share the CPU
     precision: str = "auto"  # forward pass: auto (bf16 where the device computes it natively, else fp32) | fp32 |
     # bf16 (autocast, fp32 weights and loss; emulated and up to 11x slower on CPUs without AMX / AVX-512 BF16)
@@ -117,39 +118,34 @@ def check_output_dir(out: str | Path, overwrite: bool = False, resume: bool = Fa
     return out
 
 
+# TrainConfig fields whose flag takes a validating type (the one-line errors name the flag)
+_FLAG_TYPES = {"steps": positive_int, "batch_size": positive_int, "val_every": positive_int,
+               "patience": nonnegative_int, "seed": nonnegative_int, "threads": positive_int,
+               "save_every": nonnegative_int, "warmup_steps": nonnegative_int, "num_workers": nonnegative_int,
+               "log_every": positive_int, "image_shift": nonnegative_int}
+
+
 def add_train_arguments(p, steps: int, lr: float, val_every: int, patience: int = 0) -> None:
-    """The command-line flags both training commands share (defaults per stage)."""
+    """The command-line flags both training commands share: one per :class:`TrainConfig` field (generated, so
+    the dataclass is the one source of defaults and help), with this stage's ``steps`` / ``lr`` / ``val_every`` /
+    ``patience`` defaults, plus the run's ``--out``, ``--overwrite``, ``--resume``, ``--val-fraction`` and
+    ``--device``."""
     p.add_argument("--out", required=True, help="checkpoint directory (new, or an existing run with --overwrite / "
                    "--resume)")
     p.add_argument("--overwrite", action="store_true", help="replace the checkpoint and logs already in --out")
-    p.add_argument("--steps", type=positive_int, default=steps, help="optimizer steps")
-    p.add_argument("--batch-size", type=positive_int, default=64)
-    p.add_argument("--lr", type=float, default=lr, help="peak learning rate")
-    p.add_argument("--val-fraction", type=float, default=0.1, help="episodes held out for validation")
-    p.add_argument("--val-every", type=positive_int, default=val_every)
-    p.add_argument("--patience", type=nonnegative_int, default=patience,
-                   help="early stopping after this many flat validations (0: never)")
-    p.add_argument("--seed", type=nonnegative_int, default=0)
-    p.add_argument("--threads", type=positive_int, default=None,
-                   help="torch CPU threads (use 1 when other jobs share the machine: oversubscription is slow)")
-    p.add_argument("--device", type=device_arg, default="cpu", help="cpu, cuda, cuda:N or mps")
     p.add_argument("--resume", action="store_true", help="continue from OUT/train_state.pt")
-    p.add_argument("--precision", choices=PRECISION_CHOICES, default="auto",
-                   help="forward-pass precision: auto (default: bf16 where the device computes it natively, i.e. "
-                        "CPUs with AMX / AVX-512 BF16 and bf16 GPUs, else fp32), fp32, or bf16 (autocast with fp32 "
-                        "weights and loss; 1.6x faster on an AMX CPU, 11x slower on one without native bf16, see "
-                        "benchmarks/bench_training.py)")
-    p.add_argument("--compile", action="store_true",
-                   help="torch.compile the loss (experimental: ~10%% faster steps on a fixed batch shape, but batches "
-                        "whose instruction lengths differ recompile, which can cost more than it saves)")
-    p.add_argument("--save-every", type=int, default=0,
-                   help="also keep the EMA weights every this many steps in OUT/step_<N>/ (for a budget curve)")
+    p.add_argument("--val-fraction", type=float, default=0.1, help="episodes held out for validation")
+    p.add_argument("--device", type=device_arg, default="cpu", help="cpu, cuda, cuda:N or mps")
+    stage = {"steps": steps, "lr": lr, "val_every": val_every, "patience": patience}
+    add_config_arguments(p, TrainConfig, title="training (TrainConfig)", types=_FLAG_TYPES, defaults=stage,
+                         choices={"precision": PRECISION_CHOICES})
+    p.set_defaults(_stage_defaults=stage)
 
 
 def train_config_from_args(args) -> TrainConfig:
-    return TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, val_every=args.val_every,
-                       patience=args.patience, seed=args.seed, threads=args.threads, precision=args.precision,
-                       save_every=args.save_every, compile=args.compile)
+    """The :class:`TrainConfig` of the given flags; the others keep this stage's defaults, then the dataclass's."""
+    stage = {k: v for k, v in getattr(args, "_stage_defaults", {}).items() if getattr(args, k, None) is None}
+    return config_from_args(args, TrainConfig, **stage)
 
 
 @dataclass
