@@ -85,6 +85,7 @@ NAMED_CONFIGS: dict[str, dict | str | None] = {
     # the default's refinement at an episode's first replan only (the chunk effect is at t = 0: issue 25 labels)
     "policy8_consensus_first1": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "refine_replans": 1},
     "policy8_consensus_first2": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "refine_replans": 2},
+    "policy16_consensus_first1": {**_POLICY16, **_CONSENSUS, "refine_replans": 1},
     # the default's candidates (the proposal + 7 policy samples) under true simulator rollouts: what a perfect
     # world model would make of the same score
     "oracle_policy8": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "selection": "oracle"},
