@@ -1,4 +1,5 @@
-"""The env layer's error type, :class:`EnvError`, and the checked ``gym.make`` for ids and kwargs that come from users.
+"""The env layer's error types, :class:`EnvError` and :class:`LabelUnavailable` (every expert labeller's), and the
+checked ``gym.make`` for ids and kwargs that come from users.
 
 Gymnasium reports an unknown id with its own exception family (``gymnasium.error.NameNotFound``, ...), a bad
 keyword as a ``TypeError`` from the env's constructor, and a missing backend in whatever way the backend fails.
@@ -8,11 +9,20 @@ one line. Importing this module imports nothing heavy (gymnasium loads on first 
 
 from __future__ import annotations
 
-__all__ = ["EnvError", "check_env_id", "make_env", "check_env"]
+__all__ = ["EnvError", "LabelUnavailable", "check_env_id", "make_env", "check_env"]
 
 
 class EnvError(RuntimeError):
     """An env cannot be made: an unknown id, kwargs it does not take, or a backend (or its data) that is missing."""
+
+
+class LabelUnavailable(RuntimeError):
+    """An expert labeller (``env.unwrapped.make_labeller()``) cannot say what the expert would do at this state:
+    ``reason`` is a short key callers count (``"fruit_off_table"``, ...); the state is skipped, never guessed."""
+
+    def __init__(self, reason: str, detail: str = ""):
+        self.reason = reason
+        super().__init__(f"{reason}: {detail}" if detail else reason)
 
 
 def check_env_id(env_id: str) -> None:

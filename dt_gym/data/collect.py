@@ -145,6 +145,7 @@ class ExpertSource:
 
     noise: ExpertNoise
     past_success: bool = False
+    meta: dict | None = None  # stamped into every episode's meta (e.g. a DAgger round's provenance)
 
 
 def _expert_episode(env, seed: int, source: ExpertSource) -> Episode:
@@ -164,7 +165,8 @@ def _expert_episode(env, seed: int, source: ExpertSource) -> Episode:
         return "expert" in holder and holder["expert"].done
 
     return record_episode(env, act, seed, done=done, past_success=source.past_success,
-                          meta={"noise": noise.to_dict(), "source": "expert", "past_success": source.past_success})
+                          meta={"noise": noise.to_dict(), "source": "expert", "past_success": source.past_success,
+                                **(source.meta or {})})
 
 
 _POLICIES: dict = {}
@@ -264,12 +266,13 @@ def _worker(args) -> Episode:
 def collect_episodes(env_id: str, num_episodes: int, out: str | Path, noise: ExpertNoise | None = None,
                      seed: int = 0, env_kwargs: dict | None = None, workers: int = 1, overwrite: bool = False,
                      progress: bool = True, policy: PolicySource | None = None,
-                     past_success: bool = False, backend=None) -> CollectSummary:
+                     past_success: bool = False, backend=None, meta: dict | None = None) -> CollectSummary:
     """Record ``num_episodes`` episodes with seeds ``seed, seed + 1, ...`` into ``out`` (HDF5 + JSON), driven by
     the env's expert (with ``noise``; ``past_success``: on until its script ends) or, if ``policy`` is given, by
     that policy. ``backend``: a Ray backend (:mod:`dt_gym.backends`) records the episodes as Ray tasks (one env
     per worker) and this process writes them in seed order as they arrive; the file is the one a local run writes
-    (every episode depends only on its seed). A policy source's checkpoint path must exist on every Ray node."""
+    (every episode depends only on its seed). A policy source's checkpoint path must exist on every Ray node.
+    ``meta`` (expert sources): entries added to every episode's meta, e.g. its provenance."""
     for name, value in (("num_episodes", num_episodes), ("workers", workers)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"collect_episodes: {name} must be an int >= 1, got {value!r}")
@@ -277,7 +280,7 @@ def collect_episodes(env_id: str, num_episodes: int, out: str | Path, noise: Exp
         raise ValueError("collect_episodes: give either expert noise or a policy source, not both")
     if policy is not None and past_success:
         raise ValueError("collect_episodes: past_success applies to the scripted expert, not to a policy")
-    source = policy if policy is not None else ExpertSource(noise or ExpertNoise(), past_success)
+    source = policy if policy is not None else ExpertSource(noise or ExpertNoise(), past_success, meta)
     env_kwargs = dict(env_kwargs or {})
     check_output_file(out, overwrite)  # before the env is built: a bad --out must not cost an env and a bar
     if policy is not None:

@@ -9,8 +9,12 @@ paper's chunk-local labels (:func:`dt_gym.geometry.chunk_targets`).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:  # labels import the HDF5 readers, which import this module
+    from dt_gym.data.labels import EpisodeLabels
 
 __all__ = ["Episode", "DataFormatError"]
 
@@ -36,6 +40,8 @@ class Episode:
         task: the task name (e.g. ``"pick_place"``), used for per-task statistics.
         rewards, terminated, truncated: ``(T,)`` as returned by ``env.step``.
         meta: free JSON-serialisable metadata (env id, seed, noise level, ...).
+        labels: the expert's chunk from every visited state (:class:`dt_gym.data.labels.EpisodeLabels`) of a
+            relabelled (DAgger) rollout, ``None`` otherwise: ``actions`` stay what was executed.
     """
 
     state: np.ndarray
@@ -52,6 +58,7 @@ class Episode:
     truncated: np.ndarray | None = None
     meta: dict = field(default_factory=dict)
     images: dict = field(default_factory=dict)
+    labels: EpisodeLabels | None = None
 
     def __post_init__(self):
         self.images = dict(self.images)
@@ -94,4 +101,7 @@ class Episode:
         for name in ("state", "actions", "ee_pose_base", "base_pose"):
             if not np.all(np.isfinite(getattr(self, name))):
                 raise DataFormatError(f"{where}: {name} contains NaN or inf")
+        bad = None if self.labels is None else self.labels.problem(T, self.actions.shape[1])
+        if bad:
+            raise DataFormatError(f"{where}: {bad}")
         return self

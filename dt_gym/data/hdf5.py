@@ -10,6 +10,8 @@ Layout (``T`` actions, ``T + 1`` observations)::
       traj_<i>/success, terminated, truncated   (T,) bool;  rewards (T,) float32
       traj_<i>/ee_pose_base      (T+1, 7) float64 EE pose in the instantaneous base frame (w, x, y, z quats)
       traj_<i>/base_pose         (T+1, 3) float64 planar odometry (x, y, yaw)
+      traj_<i>/labels/{actions, ee_pose_base, base_pose, valid}   (T, H, ...) the expert's chunk from every visited
+                                 state of a relabelled rollout (optional; dt_gym.data.labels)
       traj_<i> attrs: instruction, task, meta (JSON)
     FILE.json  {"format", "schema_version", "env_info": {"env_id", "env_kwargs", "max_episode_steps"},
                 "embodiment", "episodes": [{"episode_id", "episode_seed", "success", "elapsed_steps",
@@ -38,6 +40,7 @@ import numpy as np
 
 from dt_gym.data.episode import DataFormatError, Episode
 from dt_gym.data.h5read import episode_keys, group, has, member_names, open_h5, read_array, read_attr, read_json_attr
+from dt_gym.data.labels import read_labels, write_labels
 from dt_gym.embodiment import EMBODIMENTS, Embodiment, get_embodiment, resolve_embodiment
 from dt_gym.safe_io import atomic_write_text, exclusive_lock, is_disk_full
 
@@ -192,6 +195,7 @@ class EpisodeWriter:
         HDF5's end of allocation, which readers ignore and the next close trims."""
         need = sum(np.asarray(v).nbytes for v in (episode.state, episode.actions, episode.ee_pose_base,
                                                   episode.base_pose, *episode.images.values()) if v is not None)
+        need += episode.labels.nbytes() if episode.labels is not None else 0
         need = int(need * 1.1) + (64 << 10)  # + HDF5's own headers and the chunk indexes
         size = self.path.stat().st_size
         fd = os.open(self.path, os.O_WRONLY)
@@ -226,6 +230,8 @@ class EpisodeWriter:
             g.create_dataset(name, **_checked(np.zeros(T, dtype) if val is None else np.asarray(val, dtype)))
         g.create_dataset("ee_pose_base", **_checked(episode.ee_pose_base.astype(np.float64)))
         g.create_dataset("base_pose", **_checked(episode.base_pose.astype(np.float64)))
+        if episode.labels is not None:
+            write_labels(g, episode.labels, _checked)
         g.attrs["instruction"] = episode.instruction
         g.attrs["task"] = episode.task
         g.attrs["meta"] = json.dumps(episode.meta)
@@ -300,7 +306,7 @@ class EpisodeFile:
             state=read_array(obs, "state", self.path), images=cams,
             instruction=str(read_attr(g, "instruction", self.path, "")),
             task=str(read_attr(g, "task", self.path, "")),
-            meta=meta,
+            meta=meta, labels=read_labels(g, self.path),
             **arrays,
         )
         return ep.validate(where=f"{self.path}:{key}")

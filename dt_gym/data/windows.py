@@ -16,6 +16,7 @@ import torch
 from torch.utils.data import Dataset
 
 from dt_gym.data.episode import DataFormatError, Episode
+from dt_gym.data.labels import label_windows
 from dt_gym.geometry import base_to_world, quat_align_sign, to_chunk_local
 from dt_gym.normalize import compute_stats
 
@@ -63,6 +64,10 @@ class WindowDataset(Dataset):
         pad_end: also start windows in the last ``H - 1`` steps, padding past the end with the last action and
             pose; ``item["valid"]`` marks the real steps.
         images: include the camera views (every episode must have the same ones).
+        labels: for an episode with expert labels (a relabelled rollout, :mod:`dt_gym.data.labels`), take each
+            window's actions and trajectory from the expert's chunk at that state instead of the executed steps,
+            and skip the states it could not label (the policy trains on labels; a world model, which must
+            learn what the executed actions did, leaves this off).
 
     Items are dicts: one ``(Hi, Wi, 3)`` uint8 entry per camera view (e.g. ``head_rgb``, ``wrist_rgb``), ``state``
     ``(S,)`` float32, ``actions``
@@ -73,7 +78,7 @@ class WindowDataset(Dataset):
     """
 
     def __init__(self, episodes: Sequence[Episode], horizon: int = 16, stride: int = 1, pad_end: bool = False,
-                 images: bool = True):
+                 images: bool = True, labels: bool = False):
         if horizon < 1 or stride < 1:
             raise ValueError(f"WindowDataset: horizon and stride must be >= 1, got {horizon}, {stride}")
         if not episodes:
@@ -93,8 +98,9 @@ class WindowDataset(Dataset):
             elif (ep.state.shape[1], ep.actions.shape[1]) != dims:
                 raise DataFormatError(f"episode {e}: state/action widths {(ep.state.shape[1], ep.actions.shape[1])}"
                                       f" differ from the first episode's {dims}")
-            last = T - 1 if pad_end else T - horizon
-            if last < 0:
+            relabel = labels and ep.labels is not None
+            last = T - 1 if pad_end or relabel else T - horizon
+            if last < 0 or (relabel and not ep.labels.valid[:, 0].any()):
                 continue
             if images and not ep.images:
                 raise DataFormatError(
@@ -105,11 +111,20 @@ class WindowDataset(Dataset):
                                       f"{list(self.views)}")
             if images:
                 self.views = tuple(sorted(ep.images))
-            starts = np.arange(0, last + 1, stride)
-            steps = np.minimum(starts[:, None] + np.arange(horizon)[None, :], T - 1)
-            actions.append(ep.actions[steps].astype(np.float32))
-            valid.append(starts[:, None] + np.arange(horizon)[None, :] < T)
-            trajs.append(window_trajectories(ep, starts, horizon).astype(np.float32))
+            if relabel:
+                starts, chunk, traj, ok = label_windows(ep.labels, ep.ee_pose_base, ep.base_pose, horizon)
+                keep = starts % stride == 0
+                starts, chunk, traj, ok = starts[keep], chunk[keep], traj[keep], ok[keep]
+                if not len(starts):
+                    continue
+            else:
+                starts = np.arange(0, last + 1, stride)
+                steps = np.minimum(starts[:, None] + np.arange(horizon)[None, :], T - 1)
+                chunk, ok = ep.actions[steps], starts[:, None] + np.arange(horizon)[None, :] < T
+                traj = window_trajectories(ep, starts, horizon)
+            actions.append(chunk.astype(np.float32))
+            valid.append(ok)
+            trajs.append(traj.astype(np.float32))
             hits = np.flatnonzero(np.asarray(ep.success, bool))
             first = int(hits[0]) if hits.size else -1
             to_go.append(np.where((first >= 0) & (starts <= first), first - starts, -1).astype(np.int64))

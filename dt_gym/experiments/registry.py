@@ -17,6 +17,7 @@ __all__ = ["EXPERIMENTS", "add_arguments", "run", "run_experiment_main"]
 EXPERIMENTS: dict[str, tuple[str, str]] = {
     "ablation": ("dt_gym.experiments.ablation", "the paper's closed-loop ablation table (variants x tasks)"),
     "budget-curve": ("dt_gym.experiments.budget_curve", "success of training snapshots on validation seeds"),
+    "dagger": ("dt_gym.experiments.dagger", "DART + DAgger rounds: relabelled policy rollouts, fine-tuning"),
     "efficiency": ("dt_gym.experiments.efficiency", "refinement overhead per replan against the policy alone"),
     "expert-success": ("dt_gym.experiments.expert_success",
                        "scripted-expert success per task and noise level (--suite arx | fetch)"),
@@ -28,6 +29,8 @@ EXPERIMENTS: dict[str, tuple[str, str]] = {
     "plan-execution": ("dt_gym.experiments.plan_execution", "how closely execution follows the policy's plan"),
     "precision-curves": ("dt_gym.experiments.precision_curves", "fp32 vs bf16 training loss curves"),
     "refiner-sweep": ("dt_gym.experiments.refiner_sweep", "named refiner configurations, paired by seed"),
+    "relabel-check": ("dt_gym.experiments.relabel_check",
+                      "state-only expert labels: agreement with the expert, recovery from perturbed states"),
     "results-index": ("dt_gym.experiments.results_index", "regenerate docs/results/README.md from the result dirs"),
     "rescore": ("dt_gym.experiments.rescore", "re-score saved candidate sets with other scorers offline"),
     "sensitivity": ("dt_gym.experiments.sensitivity", "sensitivity of DT to its refiner hyperparameters"),

@@ -63,10 +63,11 @@ STUDIES: dict[str, tuple[str, str, str]] = {
                  "making-refinement-help"),
     "headroom_v2": ("the same on the retrained policy", "dt-gym exp headroom", "making-refinement-help"),
     "rescore": ("saved candidate sets re-scored offline", "dt-gym exp rescore", "making-refinement-help"),
-    "pick_cube": ("ManiSkill PickCube through ForeignEnvAdapter", "dt-gym eval", "bring-your-own-env-maniskills-pickcube"),
+    "pick_cube": ("ManiSkill PickCube through ForeignEnvAdapter", "dt-gym eval",
+                  "bring-your-own-env-maniskills-pickcube"),
     "demo": ("the README's demo run", "dt-gym demo", "closed-loop-ablation-arx-lift-analogue"),
-    "reproducibility": ("the same episode alone, in vector envs, batched, on Ray", "bash scripts/measure_reproducibility.sh",
-                        "closed-loop-ablation-arx-lift-analogue"),
+    "reproducibility": ("the same episode alone, in vector envs, batched, on Ray",
+                        "bash scripts/measure_reproducibility.sh", "closed-loop-ablation-arx-lift-analogue"),
     "soak": ("memory over 1000 episodes and 500 refinements", "python benchmarks/soak_memory.py", "efficiency"),
 }
 

@@ -77,11 +77,14 @@ def read_episodes(path: str | Path, images: bool = True, views: tuple[str, ...] 
 
 
 def load_training_data(paths: list[str | Path], horizon: int = 16, val_fraction: float = 0.1, seed: int = 0,
-                       images: bool = True, pad_end: bool = False, max_episodes: int | None = None) -> TrainingData:
+                       images: bool = True, pad_end: bool = False, max_episodes: int | None = None,
+                       labels: bool = False) -> TrainingData:
     """Read every episode of ``paths``, split by episode, and build window datasets.
 
     All files must share one embodiment (checked against each file's stored layout) and one image size.
     ``max_episodes`` keeps the first episodes of the (seeded) training split only: the data-scaling curve uses it.
+    ``labels``: windows of relabelled (DAgger) episodes take the expert's chunks (the policy's targets), see
+    :class:`~dt_gym.data.windows.WindowDataset`.
     """
     if not paths:
         raise ValueError("load_training_data: no data files given")
@@ -99,8 +102,8 @@ def load_training_data(paths: list[str | Path], horizon: int = 16, val_fraction:
     train_eps, val_eps = split_episodes(episodes, val_fraction, seed)
     if max_episodes is not None:
         train_eps = train_eps[:max_episodes]
-    train = WindowDataset(train_eps, horizon, pad_end=pad_end, images=images)
-    val = WindowDataset(val_eps, horizon, pad_end=pad_end, images=images) if val_eps else None
+    train = WindowDataset(train_eps, horizon, pad_end=pad_end, images=images, labels=labels)
+    val = WindowDataset(val_eps, horizon, pad_end=pad_end, images=images, labels=labels) if val_eps else None
     size = next(iter(sizes))[0] if sizes else None
     return TrainingData(train, val, next(iter(embs.values())), size, [str(p) for p in paths], len(train_eps),
                         len(val_eps), sum(ep.is_success for ep in episodes))

@@ -263,6 +263,13 @@ class ArxLiftEnv(gym.Env):
 
         return make_expert(self, noise=noise, seed=seed)
 
+    def make_labeller(self):
+        """The expert's state-only labeller (:mod:`dt_gym.envs.pybullet.expert_labels`): ``label()`` is the clean
+        expert's action at the current state, whatever led there (DAgger); raises ``LabelUnavailable``."""
+        from dt_gym.envs.pybullet.expert_labels import make_labeller
+
+        return make_labeller(self)
+
     def _require_open(self) -> None:
         if self.sim is None:
             raise RuntimeError("ArxLiftEnv is closed")

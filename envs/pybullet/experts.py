@@ -135,6 +135,11 @@ class WholeBodyExpert(ScriptedExpert):
         """``(3,)`` odometry estimate ``(x, y, yaw)`` of the latest info."""
         return np.asarray(self._info["base_pose"], dtype=np.float64)
 
+    def observe(self, info: dict) -> None:
+        """Read the base pose of ``info`` for the next :meth:`command`, without running the script (the state-only
+        labeller, :mod:`dt_gym.envs.pybullet.expert_labels`, drives the controller this way)."""
+        self._info = info
+
     def _hold(self) -> np.ndarray:
         a = np.zeros(ARX_LIFT.action_dim)
         a[10] = self._grip
