@@ -11,6 +11,7 @@
 ``check_results(root)`` returns the problems; a test shows it catches a hand-edited number.
 """
 
+import functools
 import json
 import re
 import shutil
@@ -25,7 +26,7 @@ from dt_gym.experiments.refiner_sweep import merge_cells, sweep_markdown
 
 ROOT = Path(__file__).resolve().parents[1]
 ABLATIONS = ("ablation_arx", "ablation_arx_first_release", "ablation_fetch", "ablation_fetch_first_budget")
-SWEEPS = ("heldout", "validation", "validation_v2")
+SWEEPS = ("heldout", "validation", "validation_v2", "validation_first")
 EXPERTS = ("heldout", "fetch", "arx", "arx_noise")  # docs/results/experts/<name>/expert_success.{json,md}
 TASKS = ("ArxLift-PickPlace-v0", "ArxLift-OpenDrawer-v0", "ArxLift-CloseDrawer-v0")
 RATE = re.compile(r"(\d+(?:\.\d+)?)% \[(\d+(?:\.\d+)?), (\d+(?:\.\d+)?)\] \((\d+)/(\d+)\)")
@@ -43,6 +44,9 @@ def _generated(root: Path) -> dict[Path, str]:
             json.loads((res / "refiner_sweep" / d / "cells.json").read_text()))
     demo = json.loads((res / "demo" / "results.json").read_text())
     out[res / "demo" / "results.md"] = ablation_markdown(demo["results"])
+    for d in ("val_full", "val_t0"):  # counterfactual labels: the headroom tables from every decision's outcomes
+        out[res / "labels_open_drawer" / d / "headroom.md"] = _headroom_table(
+            (res / "labels_open_drawer" / d / "decisions.json").read_text())
     for d in EXPERTS:
         data = json.loads((res / "experts" / d / "expert_success.json").read_text())
         md = res / "experts" / d / "expert_success.md"
@@ -50,6 +54,19 @@ def _generated(root: Path) -> dict[Path, str]:
         out[md] = md.read_text().split("\n\n", 1)[0] + "\n\n" + success_table(
             [EpisodeResult(**e) for e in data["episodes"]])
     return out
+
+
+@functools.lru_cache(maxsize=8)
+def _headroom_table(decisions_json: str) -> str:
+    """The headroom table of a decisions.json's text (cached: its permutation test takes seconds, and the
+    hand-edit tests check copies of the same files)."""
+    import numpy as np
+
+    from dt_gym.evaluation.headroom_stats import headroom_markdown, summarize_decisions
+
+    data = json.loads(decisions_json)["decisions"]
+    return headroom_markdown(summarize_decisions(
+        [{"t": r["t"], "outcomes": np.asarray(r["outcomes"]), "picks": r["picks"]} for r in data]))
 
 
 def _pct(k: int, n: int) -> str:

@@ -63,6 +63,8 @@ STUDIES: dict[str, tuple[str, str, str]] = {
                  "making-refinement-help"),
     "headroom_v2": ("the same on the retrained policy", "dt-gym exp headroom", "making-refinement-help"),
     "rescore": ("saved candidate sets re-scored offline", "dt-gym exp rescore", "making-refinement-help"),
+    "labels_open_drawer": ("counterfactual candidate labels, OpenDrawer validation: where the chunk effect is",
+                           "dt-gym exp label-candidates", "where-the-gain-is-the-first-chunk"),
     "pick_cube": ("ManiSkill PickCube through ForeignEnvAdapter", "dt-gym eval",
                   "bring-your-own-env-maniskills-pickcube"),
     "demo": ("the README's demo run", "dt-gym demo", "closed-loop-ablation-arx-lift-analogue"),
@@ -72,7 +74,7 @@ STUDIES: dict[str, tuple[str, str, str]] = {
 }
 
 
-_IDENTITY = ("env_id", "variant", "config", "policy", "step", "noise")
+_IDENTITY = ("env_id", "variant", "config", "policy", "step", "noise", "t")
 
 
 def _ranges(seeds: list[int]) -> str:
@@ -88,14 +90,15 @@ def _ranges(seeds: list[int]) -> str:
 
 
 def episode_records(directory: Path) -> list[dict]:
-    """Every per-episode record (a JSON object with ``seed`` and ``success``) in the JSON files under
+    """Every per-episode record (a JSON object with ``seed`` and ``success``, or a labelled decision with ``seed``
+    and ``outcomes``) in the JSON files under
     ``directory``; a record repeated in two files of one study (a merged table and its parts) counts once per
     (file stem, seed)."""
     found: dict[tuple, dict] = {}
 
     def walk(x, stem: str, context: str):
         if isinstance(x, dict):
-            if "seed" in x and "success" in x and isinstance(x["seed"], int):
+            if "seed" in x and ("success" in x or "outcomes" in x) and isinstance(x["seed"], int):
                 own = tuple(str(x.get(k, "")) for k in _IDENTITY)  # expert records name their env and noise
                 found.setdefault((stem, context, own, x["seed"]), x)
                 return
@@ -120,7 +123,10 @@ def _describe(directory: Path) -> str:
     records = episode_records(directory)
     if not records:
         return "no per-episode data"
-    return f"{len(records)} episodes, seeds {_ranges(sorted({r['seed'] for r in records}))}"
+    decisions = [r for r in records if "outcomes" in r]  # counterfactual labels: one record per decision point
+    kinds = ([f"{len(records) - len(decisions)} episodes"] if len(decisions) < len(records) else []) + (
+        [f"{len(decisions)} labelled decisions"] if decisions else [])
+    return f"{', '.join(kinds)}, seeds {_ranges(sorted({r['seed'] for r in records}))}"
 
 
 def index_markdown(results: Path) -> str:
