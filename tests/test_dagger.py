@@ -148,7 +148,7 @@ class _Killed(Exception):
     pass
 
 
-def test_the_dagger_loop_resumes_per_round_and_counts_provenance(tmp_path):
+def test_the_dagger_loop_resumes_per_round_and_counts_provenance(tmp_path, monkeypatch):
     init = tmp_path / "init"
     tiny_policy_model().save_pretrained(init)
     cfg = DaggerConfig(env_ids=(DRAWER,), rounds=2, episodes=1, dart_episodes=1, dart_noise="low", dart_labels=True,
@@ -182,6 +182,15 @@ def test_the_dagger_loop_resumes_per_round_and_counts_provenance(tmp_path):
     # a kill during round 2's training: its data is kept, only training reruns
     (round_dir(out, 2) / "DONE").unlink()
     data = (round_dir(out, 2) / "rollouts.json").read_text()
+    import dt_gym.training.train_policy as tp
+    calls, real = [], tp.train_policy
+
+    def spy(*a, **kw):
+        calls.append((kw["resume"], kw["overwrite"]))
+        return real(*a, **kw)
+
+    monkeypatch.setattr(tp, "train_policy", spy)
     again = run_dagger(cfg, out, progress=False)
+    assert calls == [(True, False)]  # training goes on from the round's train_state.pt, not over
     assert (round_dir(out, 2) / "rollouts.json").read_text() == data and again[2]["episodes"] == 1
     assert json.loads((round_dir(out, 2) / "DONE").read_text())["aggregate"] == s2["aggregate"]

@@ -19,8 +19,9 @@ Output: ``OUT/round_NN/`` holds the round's episode files (``dart_<task>.h5`` / 
 episode's provenance in its meta: ``source``, ``round``, ``beta``, ``labelled`` and the unlabelable steps it
 skipped), ``policy/`` and ``summary.json`` (episodes, steps, labelled and unlabelable steps by reason, the
 rollouts' success, the aggregate's provenance counts, training). Resuming: ``rollouts.json`` marks a round's data
-as complete and ``DONE`` the whole round (both written atomically); a rerun skips finished rounds, retrains a round
-whose data is complete, and starts any other round over.
+as complete and ``DONE`` the whole round (both written atomically); a rerun skips finished rounds, goes on training
+a round whose data is complete (from its ``policy/train_state.pt`` where one was written), and starts any other
+round over.
 """
 
 from __future__ import annotations
@@ -241,8 +242,12 @@ def _train(cfg: DaggerConfig, files: list[str], out: Path, init_from: str | None
 
     tc = TrainConfig(steps=cfg.steps, batch_size=cfg.batch_size, lr=cfg.lr, threads=cfg.threads,
                      val_every=max(1, min(500, cfg.steps)), warmup_steps=min(100, cfg.steps))
+    # A round killed while training continues from its last train_state.pt (written at each validation)
+    # rather than starting the round's fine-tuning over.
+    resume = any((out / name).is_file() for name in ("train_state.pt", "train_state.prev.pt"))
     _, result, data = train_policy(files, out, cfg.trajectory_guidance, cfg.preset, tc, cfg.val_fraction,
-                                   device=cfg.device, progress=progress, overwrite=True, init_from=init_from)
+                                   resume=resume, device=cfg.device, progress=progress, overwrite=not resume,
+                                   init_from=init_from)
     return {"steps": result.steps, "best_val_loss": result.best_val_loss, "seconds": round(result.seconds, 1),
             "init_from": init_from, "train_windows": data["train_windows"]}
 
