@@ -134,3 +134,26 @@ def test_sensitivity_runs_the_papers_rule_at_each_setting_once_and_resumes(bundl
     rows = json.loads((tmp_path / "s" / "sensitivity.json").read_text())["rows"]
     assert [len(r["per_episode"]) for r in rows] == [2, 2, 2]
     assert sensitivity.main(argv) == 0 and len(seen) == 3  # resumed from its cells
+
+
+def test_plan_execution_keeps_one_cell_per_task_and_controller_and_resumes_from_them(bundle, tmp_path, monkeypatch):
+    from dt_gym.experiments import plan_execution
+
+    out = tmp_path / "pe"
+    argv = ["--tasks", ENV, "--episodes", "1", "--seed", "300000", "--bundle", str(bundle), "--max-steps", "16",
+            "--out", str(out)]
+    assert plan_execution.main(argv) == 0
+    cells = sorted(p.name for p in (out / "cells").glob("*.json"))
+    task = ENV.split("/")[-1]
+    assert cells == [f"{task}__chunk.json", f"{task}__plan.json"]
+    first = json.loads((out / "plan_execution.json").read_text())["results"]
+    assert [r["controller"] for r in first] == ["chunk", "plan"] and all(len(r["episodes"]) == 1 for r in first)
+
+    def must_not_run(*a, **kw):
+        raise AssertionError("a finished cell was run again")
+
+    monkeypatch.setattr(plan_execution, "run_controller", must_not_run)
+    assert plan_execution.main(argv) == 0  # resumed from the cells
+    assert json.loads((out / "plan_execution.json").read_text())["results"] == first
+    with pytest.raises(StoreMismatch, match="max_steps"):
+        plan_execution.main([*argv[:-4], "--max-steps", "8", "--out", str(out)])

@@ -1,6 +1,6 @@
 """Plan-execution test: is the trajectory-guided policy's *plan* or its *chunk* the better half of the policy?
 
-    python -m dt_gym.experiments.plan_execution --tasks dt_gym/ArxLift-OpenDrawer-v0 dt_gym/ArxLift-CloseDrawer-v0 \\
+    dt-gym exp plan-execution --tasks dt_gym/ArxLift-OpenDrawer-v0 dt_gym/ArxLift-CloseDrawer-v0 \\
         --episodes 20 --seed 300000 --out runs/plan_execution
 
 Same seeds, same sampling noise per episode, two controllers of the same policy samples:
@@ -13,22 +13,21 @@ Same seeds, same sampling noise per episode, two controllers of the same policy 
 
 If tracking the plan succeeds more often, the plan is worth meeting and refinement should move the chunk toward
 it; if less, refinement should trust the chunk. Also reports how closely each controller's executed motion
-follows the plan (per-waypoint error). ARX LIFT analogue only (the tracking controller is its expert's).
+follows the plan (per-waypoint error). ARX LIFT analogue only (the tracking controller is its expert's). One
+resumable cell per (task, controller) in ``OUT/cells/``; writes ``plan_execution.json`` and ``.md``.
 """
 
 from __future__ import annotations
 
-import json
 import time
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
-import torch
 
-from dt_gym.cli_args import OneLineParser
+from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
 from dt_gym.experiments.registry import run_experiment_main
 
-__all__ = ["run_controller", "main"]
+__all__ = ["PlanExecutionArgs", "run_controller", "main"]
 
 
 def run_controller(task: str, controller: str, episodes: int, seed: int, bundle=None, execute: int = 8,
@@ -77,26 +76,48 @@ def run_controller(task: str, controller: str, episodes: int, seed: int, bundle=
             "successes": sum(o["success"] for o in outcomes), "plan_error": tracker.summary()}
 
 
+@dataclass
+class PlanExecutionArgs(ExperimentArgs):
+    """Flags of ``dt-gym exp plan-execution``."""
+
+    out: str = "runs/plan_execution"  # output directory: cells/, plan_execution.json and .md
+    episodes: int = 20  # episodes (seeds) per (task, controller)
+    tasks: tuple[str, ...] = ("dt_gym/ArxLift-OpenDrawer-v0", "dt_gym/ArxLift-CloseDrawer-v0")  # ARX LIFT env ids
+    bundle: str = ""  # checkpoint bundle ("": the shipped one)
+    max_steps: int = 0  # episode step limit (0: the task's own)
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not self.tasks:
+            raise ValueError("tasks must name at least one env id")
+        if self.max_steps < 0:
+            raise ValueError(f"max_steps must be >= 0, got {self.max_steps}")
+
+
 def main(argv: list[str] | None = None) -> int:
+    from dt_gym.bundle import resolve_bundle
+    from dt_gym.evaluation.episode_job import checkpoint_digests
     from dt_gym.evaluation.stats import format_rate, mcnemar_exact
 
-    p = OneLineParser(prog="dt-gym exp plan-execution", description=__doc__.split("\n")[0])
-    p.add_argument("--tasks", nargs="+", default=["dt_gym/ArxLift-OpenDrawer-v0", "dt_gym/ArxLift-CloseDrawer-v0"])
-    p.add_argument("--bundle", default=None)
-    p.add_argument("--episodes", type=int, default=20)
-    p.add_argument("--seed", type=int, default=300_000, help="validation seeds (never the held-out 100000+)")
-    p.add_argument("--out", default="runs/plan_execution")
-    p.add_argument("--threads", type=int, default=None)
-    args = p.parse_args(argv)
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    args = parse_experiment_args(PlanExecutionArgs, argv, "dt-gym exp plan-execution", __doc__.split("\n")[0])
+    bundle = resolve_bundle(args.bundle or None)
+    output = ExperimentOutput(args.out, "plan_execution")
+    # one cell per (task, controller), resumed through the experiment store; seeds and step limit define it
+    store = output.store({"checkpoints": checkpoint_digests(bundle), "seed": args.seed, "episodes": args.episodes,
+                          "max_steps": args.max_steps})
     t0, rows = time.time(), []
     lines = ["| task | controller | success | executed vs plan, mean (mm) | paired vs chunk (McNemar p) |",
              "|---|---|---|---|---|"]
     for task in args.tasks:
-        res = {c: run_controller(task, c, args.episodes, args.seed, args.bundle) for c in ("chunk", "plan")}
+        res = {}
+        for c in ("chunk", "plan"):
+            def work(task=task, c=c):
+                return run_controller(task, c, args.episodes, args.seed, bundle,
+                                      max_steps=args.max_steps or None), None
+
+            res[c] = store.run(f"{task.split('/')[-1]}__{c}", work)
+        if any(r is None for r in res.values()):
+            continue  # another process is running one of them; its rerun writes the table
         a = [o["success"] for o in res["chunk"]["episodes"]]
         b = [o["success"] for o in res["plan"]["episodes"]]
         for c, r in res.items():
@@ -105,9 +126,7 @@ def main(argv: list[str] | None = None) -> int:
                          f"{r['plan_error']['mean_mm']} | {pval} |")
             rows.append(r)
     md = "\n".join(lines)
-    (out / "plan_execution.md").write_text(md + "\n")
-    (out / "plan_execution.json").write_text(json.dumps({"args": vars(args), "results": rows,
-                                                         "wall_s": round(time.time() - t0, 1)}, indent=1))
+    output.write({"args": args.to_dict(), "results": rows, "wall_s": round(time.time() - t0, 1)}, md)
     print(md)
     return 0
 
