@@ -4,6 +4,7 @@ another configuration, merge), atomic outputs; the ablation runs on it."""
 import json
 from dataclasses import dataclass
 
+import numpy as np
 import pytest
 from tiny_models import ENV, IMG, tiny_policy_model
 
@@ -157,3 +158,18 @@ def test_plan_execution_keeps_one_cell_per_task_and_controller_and_resumes_from_
     assert json.loads((out / "plan_execution.json").read_text())["results"] == first
     with pytest.raises(StoreMismatch, match="max_steps"):
         plan_execution.main([*argv[:-4], "--max-steps", "8", "--out", str(out)])
+
+
+def test_label_noise_stores_each_tasks_errors_as_arrays_and_resumes(tmp_path, monkeypatch):
+    from dt_gym.experiments import label_noise
+
+    out = tmp_path / "ln"
+    argv = ["--tasks", ENV, "--episodes", "1", "--out", str(out)]
+    assert label_noise.main(argv) == 0
+    (row,) = json.loads((out / "label_noise.json").read_text())["rows"]
+    errors = np.load(out / "cells" / f"{ENV.split('/')[-1]}.npz")["errors_m"]
+    assert errors.ndim == 2 and errors.shape == (row["chunks"], 16) and np.isfinite(errors).all()
+    assert row["ade_mm"] == pytest.approx(1e3 * errors.mean(), abs=1e-3) and row["ade_mm"] > 0
+    monkeypatch.setattr(label_noise, "label_noise", lambda *a, **kw: pytest.fail("a finished task was run again"))
+    assert label_noise.main(argv) == 0
+    assert json.loads((out / "label_noise.json").read_text())["rows"] == [row]

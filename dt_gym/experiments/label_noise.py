@@ -1,21 +1,24 @@
 """How much noise the odometry puts into chunk-local trajectory labels (a floor for world-model accuracy).
 
-    python -m dt_gym.experiments.label_noise --episodes 5
+    dt-gym exp label-noise --episodes 5
 
 Labels (``dt_gym.geometry.chunk_targets``) are built from the *estimated* base pose (``info["base_pose"]``,
 noisy odometry fused by the Kalman filter), as a real robot must. This script records clean expert episodes and
 compares every chunk's labels with the labels the *true* base pose would give: the difference is error that no
-world model can remove when it is scored against recorded labels.
+world model can remove when it is scored against recorded labels. One resumable cell per task in ``OUT/cells/``
+(its per-chunk errors as arrays); writes ``label_noise.json`` and ``.md``.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from dt_gym.cli_args import OneLineParser
+from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
 from dt_gym.experiments.registry import run_experiment_main
 
-__all__ = ["label_noise", "main"]
+__all__ = ["LabelNoiseArgs", "label_noise", "main"]
 
 TASKS = ("dt_gym/ArxLift-PickPlace-v0", "dt_gym/ArxLift-OpenDrawer-v0", "dt_gym/ArxLift-CloseDrawer-v0")
 
@@ -47,19 +50,47 @@ def label_noise(env_id: str, episodes: int, horizon: int = 16, stride: int = 4, 
     return np.stack(errs)
 
 
+@dataclass
+class LabelNoiseArgs(ExperimentArgs):
+    """Flags of ``dt-gym exp label-noise``."""
+
+    out: str = "runs/label_noise"  # output directory: cells/, label_noise.json and .md
+    episodes: int = 5  # clean expert episodes per task
+    seed: int = 0  # first expert seed
+    tasks: tuple[str, ...] = TASKS  # ARX LIFT env ids
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not self.tasks:
+            raise ValueError("tasks must name at least one env id")
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = OneLineParser(prog="dt-gym exp label-noise", description=__doc__.split("\n")[0])
-    p.add_argument("--episodes", type=int, default=5, help="clean expert episodes per task")
-    p.add_argument("--tasks", nargs="+", default=list(TASKS))
-    args = p.parse_args(argv)
-    all_errs = []
-    print("| task | chunks | label ADE (mm) | label FDE (mm) |\n|---|---|---|---|")
+    args = parse_experiment_args(LabelNoiseArgs, argv, "dt-gym exp label-noise", __doc__.split("\n")[0])
+    output = ExperimentOutput(args.out, "label_noise")
+    store = output.store({"seed": args.seed, "episodes": args.episodes})  # one cell per task: its (n, H) errors
+    lines = ["| task | chunks | label ADE (mm) | label FDE (mm) |", "|---|---|---|---|"]
+    rows, all_errs = [], []
     for task in args.tasks:
-        e = label_noise(task, args.episodes)
-        all_errs.append(e)
-        print(f"| {task.split('/')[-1]} | {len(e)} | {1e3 * e.mean():.2f} | {1e3 * e[:, -1].mean():.2f} |")
-    e = np.concatenate(all_errs)
-    print(f"| all | {len(e)} | {1e3 * e.mean():.2f} | {1e3 * e[:, -1].mean():.2f} |")
+        key = task.split("/")[-1]
+
+        def work(task=task):
+            e = label_noise(task, args.episodes, seed=args.seed)
+            return {"task": task, "chunks": len(e), "ade_mm": round(1e3 * float(e.mean()), 3),
+                    "fde_mm": round(1e3 * float(e[:, -1].mean()), 3)}, {"errors_m": e}
+
+        row = store.run(key, work)
+        if row is None:
+            continue  # another process is running it
+        all_errs.append(store.arrays(key)["errors_m"])
+        rows.append(row)
+        lines.append(f"| {key} | {row['chunks']} | {row['ade_mm']:.2f} | {row['fde_mm']:.2f} |")
+    if all_errs:
+        e = np.concatenate(all_errs)
+        lines.append(f"| all | {len(e)} | {1e3 * e.mean():.2f} | {1e3 * e[:, -1].mean():.2f} |")
+    md = "\n".join(lines)
+    output.write({"args": args.to_dict(), "rows": rows}, md)
+    print(md)
     return 0
 
 
