@@ -173,3 +173,18 @@ def test_label_noise_stores_each_tasks_errors_as_arrays_and_resumes(tmp_path, mo
     monkeypatch.setattr(label_noise, "label_noise", lambda *a, **kw: pytest.fail("a finished task was run again"))
     assert label_noise.main(argv) == 0
     assert json.loads((out / "label_noise.json").read_text())["rows"] == [row]
+
+
+def test_label_consistency_keeps_one_cell_per_task_with_both_recording_modes(tmp_path, monkeypatch):
+    from dt_gym.experiments import label_consistency
+
+    out = tmp_path / "lc"
+    argv = ["--tasks", ENV, "--episodes", "1", "--out", str(out)]
+    assert label_consistency.main(argv) == 0
+    rows = json.loads((out / "label_consistency.json").read_text())["rows"]
+    assert [r["mode"] for r in rows] == ["cut", "past_success"] and all(r["windows"] > 0 for r in rows)
+    assert (out / "cells" / f"{ENV.split('/')[-1]}.json").is_file()
+    monkeypatch.setattr(label_consistency, "run", lambda *a, **kw: pytest.fail("a finished task was run again"))
+    assert label_consistency.main(argv) == 0
+    assert json.loads((out / "label_consistency.json").read_text())["rows"] == rows
+    assert label_consistency.to_markdown(rows) == (out / "label_consistency.md").read_text()

@@ -1,6 +1,6 @@
 """Are the policy's two training labels consistent? The trajectory label vs what the action label really does.
 
-    python -m dt_gym.experiments.label_consistency --tasks dt_gym/ArxLift-OpenDrawer-v0 \\
+    dt-gym exp label-consistency --tasks dt_gym/ArxLift-OpenDrawer-v0 \\
         dt_gym/ArxLift-CloseDrawer-v0 --episodes 8 --seed 60000 --out runs/label_consistency
 
 A Stage I window starting at ``t`` carries two labels of the same motion: the action chunk ``a_{t:t+H}`` and the
@@ -15,19 +15,19 @@ also reports how far the arm still moves per step at the recording's end.
 
 The first release's policies were trained on ``cut`` recordings with a loss that also counted padded steps; the
 planned trajectory then lagged the chunk along the approach axis (docs/results.md, "Why the plan was off").
+One resumable cell per task in ``OUT/cells/``; writes ``label_consistency.json`` and ``.md``.
 """
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
 
-from dt_gym.cli_args import OneLineParser
+from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
 from dt_gym.experiments.registry import run_experiment_main
 
-__all__ = ["padded_window_gaps", "main"]
+__all__ = ["LabelConsistencyArgs", "padded_window_gaps", "run", "main"]
 
 MODES = ("cut", "past_success")
 
@@ -140,20 +140,37 @@ def to_markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+@dataclass
+class LabelConsistencyArgs(ExperimentArgs):
+    """Flags of ``dt-gym exp label-consistency``."""
+
+    out: str = "runs/label_consistency"  # output directory: cells/, label_consistency.json and .md
+    episodes: int = 8  # clean expert episodes per task and recording mode
+    seed: int = 60_000  # first expert seed
+    tasks: tuple[str, ...] = ("dt_gym/ArxLift-OpenDrawer-v0", "dt_gym/ArxLift-CloseDrawer-v0",
+                              "dt_gym/ArxLift-PickPlace-v0")  # ARX LIFT env ids
+    horizon: int = 16  # chunk length H of the windows
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not self.tasks:
+            raise ValueError("tasks must name at least one env id")
+        if self.horizon < 2:
+            raise ValueError(f"horizon must be >= 2, got {self.horizon}")
+
+
 def main(argv=None) -> int:
-    p = OneLineParser(prog="dt-gym exp label-consistency", description=__doc__.split("\n")[0])
-    p.add_argument("--tasks", nargs="+", default=["dt_gym/ArxLift-OpenDrawer-v0", "dt_gym/ArxLift-CloseDrawer-v0",
-                                                  "dt_gym/ArxLift-PickPlace-v0"])
-    p.add_argument("--episodes", type=int, default=8)
-    p.add_argument("--seed", type=int, default=60000)
-    p.add_argument("--horizon", type=int, default=16)
-    p.add_argument("--out", default="runs/label_consistency")
-    args = p.parse_args(argv)
-    rows = run(args.tasks, args.episodes, args.seed, args.horizon)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "label_consistency.json").write_text(json.dumps({"args": vars(args), "rows": rows}, indent=1))
-    (out / "table.md").write_text(to_markdown(rows))
+    args = parse_experiment_args(LabelConsistencyArgs, argv, "dt-gym exp label-consistency",
+                                 __doc__.split("\n")[0])
+    output = ExperimentOutput(args.out, "label_consistency")
+    store = output.store({"seed": args.seed, "episodes": args.episodes, "horizon": args.horizon})
+    rows = []
+    for task in args.tasks:  # one resumable cell per task (both recording modes)
+        cell = store.run(task.split("/")[-1],
+                         lambda task=task: ({"rows": run([task], args.episodes, args.seed, args.horizon)}, None))
+        if cell is not None:
+            rows += cell["rows"]
+    output.write({"args": args.to_dict(), "rows": rows}, to_markdown(rows))
     print(to_markdown(rows))
     return 0
 
