@@ -188,3 +188,32 @@ def test_label_consistency_keeps_one_cell_per_task_with_both_recording_modes(tmp
     assert label_consistency.main(argv) == 0
     assert json.loads((out / "label_consistency.json").read_text())["rows"] == rows
     assert label_consistency.to_markdown(rows) == (out / "label_consistency.md").read_text()
+
+
+def test_headroom_runs_one_cell_per_episode_and_more_episodes_extend_the_store(bundle, tmp_path, monkeypatch):
+    from tiny_models import tiny_world_model
+
+    from dt_gym.experiments import headroom
+
+    tiny_world_model().save_pretrained(bundle / "world_model")
+    out = tmp_path / "h"
+    argv = ["--task", ENV, "--bundle", str(bundle), "--decisions", "0", "8", "--candidates", "2", "--max-steps", "16",
+            "--seed", "300000", "--out", str(out)]
+    assert headroom.main([*argv, "--episodes", "2"]) == 0
+    records = json.loads((out / "headroom.json").read_text())["records"]
+    assert sorted({(r["seed"], r["t"]) for r in records}) == [(s, t) for s in (300000, 300001) for t in (0, 8)]
+    with np.load(out / "decisions.npz") as d:
+        assert d["outcomes"].shape == (4, 2) and d["candidates"].shape[:2] == (4, 2)
+    ran, real = [], headroom.run_headroom
+
+    def spy(task, episodes, seed, *a, **kw):
+        ran.append(seed)
+        return real(task, episodes, seed, *a, **kw)
+
+    monkeypatch.setattr(headroom, "run_headroom", spy)
+    assert headroom.main([*argv, "--episodes", "3"]) == 0
+    assert ran == [300002]  # the two finished episodes come from their cells
+    with np.load(out / "decisions.npz") as d:
+        assert d["outcomes"].shape == (6, 2)
+    with pytest.raises(StoreMismatch, match="decisions"):
+        headroom.main([*argv, "--episodes", "1", "--decisions", "0"])

@@ -1,6 +1,6 @@
 """Headroom: is a task's refinement limit the candidate set or the scorer?
 
-    python -m dt_gym.experiments.headroom --task dt_gym/ArxLift-OpenDrawer-v0 --episodes 20 --seed 300000 \\
+    dt-gym exp headroom --task dt_gym/ArxLift-OpenDrawer-v0 --episodes 20 --seed 300000 \\
         --decisions 0 16 32 --source policy --candidates 16 --out runs/headroom/open_policy
 
 The unrefined trajectory-guided policy runs each episode. At each decision step (a replanning step in
@@ -14,22 +14,23 @@ P(a random candidate succeeds), and P(the candidate a scorer picks succeeds) for
 Everything needed to re-score the candidates offline is saved (``decisions.npz``: candidates, world-model
 predictions, plan, previous action and chunk remainder, value estimates, outcomes), so new scorers and weights
 can be compared without re-running the simulator. Continuations use their own seeded noise, identical for every
-candidate of a decision, so outcome differences come from the candidates.
+candidate of a decision, so outcome differences come from the candidates. One resumable cell per episode seed in
+``OUT/cells/`` (records + arrays); ``headroom.json``, ``.md`` and ``decisions.npz`` are rebuilt from them.
 """
 
 from __future__ import annotations
 
-import json
 import time
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from dt_gym.cli_args import OneLineParser
+from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
 from dt_gym.experiments.registry import run_experiment_main
+from dt_gym.safe_io import atomic_path
 
-__all__ = ["run_headroom", "summarize", "main"]
+__all__ = ["HeadroomArgs", "run_headroom", "summarize", "main"]
 
 
 def _continue(env, first: np.ndarray, t0: int, max_steps: int, execute: int, policy, seed: int,
@@ -160,34 +161,62 @@ def summarize(records: list[dict]) -> str:
     return "\n".join(lines)
 
 
+@dataclass
+class HeadroomArgs(ExperimentArgs):
+    """Flags of ``dt-gym exp headroom``."""
+
+    out: str = "runs/headroom"  # output directory: cells/, headroom.json, .md and decisions.npz
+    episodes: int = 20  # episodes (seeds)
+    task: str = "dt_gym/ArxLift-OpenDrawer-v0"  # env id
+    bundle: str = ""  # checkpoint bundle ("": the shipped one)
+    decisions: tuple[int, ...] = (0, 16, 32)  # replanning steps to branch at
+    source: str = "policy"  # candidate source: policy | perturb | renoise
+    candidates: int = 16  # candidates per decision
+    execute: int = 8  # steps executed per chunk
+    max_steps: int = 0  # episode step limit (0: the task's own)
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.source not in ("policy", "perturb", "renoise"):
+            raise ValueError(f"source must be policy, perturb or renoise, got {self.source!r}")
+        if self.candidates < 2 or self.execute < 1 or self.max_steps < 0:
+            raise ValueError("candidates must be >= 2, execute >= 1 and max_steps >= 0")
+        bad = [t for t in self.decisions if t < 0 or t % self.execute]
+        if not self.decisions or bad:
+            raise ValueError(f"decisions {bad or '()'} are not replanning steps (multiples of execute {self.execute})")
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = OneLineParser(prog="dt-gym exp headroom", description=__doc__.split("\n")[0])
-    p.add_argument("--task", default="dt_gym/ArxLift-OpenDrawer-v0")
-    p.add_argument("--bundle", default=None, help="checkpoint bundle (default: the shipped one)")
-    p.add_argument("--episodes", type=int, default=20)
-    p.add_argument("--seed", type=int, default=300_000, help="first episode seed (validation range: 300000+)")
-    p.add_argument("--decisions", type=int, nargs="+", default=[0, 16, 32], help="replanning steps to branch at")
-    p.add_argument("--source", default="policy", choices=["policy", "perturb", "renoise"])
-    p.add_argument("--candidates", type=int, default=16)
-    p.add_argument("--execute", type=int, default=8)
-    p.add_argument("--out", default="runs/headroom")
-    p.add_argument("--threads", type=int, default=None)
-    args = p.parse_args(argv)
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    bad = [t for t in args.decisions if t % args.execute]
-    if bad:
-        raise ValueError(f"--decisions {bad} are not replanning steps (multiples of --execute {args.execute})")
-    t0 = time.time()
-    records, arrays = run_headroom(args.task, args.episodes, args.seed, args.decisions, args.source,
-                                   args.candidates, args.bundle, args.execute)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    from dt_gym.bundle import resolve_bundle
+    from dt_gym.evaluation.episode_job import checkpoint_digests
+
+    args = parse_experiment_args(HeadroomArgs, argv, "dt-gym exp headroom", __doc__.split("\n")[0])
+    bundle = resolve_bundle(args.bundle or None)
+    output = ExperimentOutput(args.out, "headroom")
+    # one cell per episode seed: more --episodes later extends the same store
+    store = output.store({"checkpoints": checkpoint_digests(bundle), "task": args.task,
+                          "decisions": list(args.decisions), "source": args.source, "candidates": args.candidates,
+                          "execute": args.execute, "max_steps": args.max_steps})
+    t0, records, parts = time.time(), [], []
+    for ep_seed in range(args.seed, args.seed + args.episodes):
+        def work(ep_seed=ep_seed):
+            recs, arrays = run_headroom(args.task, 1, ep_seed, list(args.decisions), args.source, args.candidates,
+                                        bundle, args.execute, progress=False, max_steps=args.max_steps or None)
+            return {"seed": ep_seed, "records": recs}, arrays
+
+        cell = store.run(f"seed{ep_seed}", work)
+        if cell is None:
+            continue  # another process is running this episode
+        records += cell["records"]
+        if cell["records"]:
+            parts.append(store.arrays(f"seed{ep_seed}"))
+        print(f"headroom seed {ep_seed}: {len(cell['records'])} decisions", flush=True)
     md = summarize(records)
-    (out / "headroom.md").write_text(md + "\n")
-    (out / "headroom.json").write_text(json.dumps({"args": vars(args), "records": records,
-                                                   "wall_s": round(time.time() - t0, 1)}, indent=1))
-    np.savez_compressed(out / "decisions.npz", **arrays)
+    output.write({"args": args.to_dict(), "records": records, "wall_s": round(time.time() - t0, 1)}, md)
+    if parts:
+        with atomic_path(output.out / "decisions.npz") as tmp:
+            with open(tmp, "wb") as f:
+                np.savez_compressed(f, **{k: np.concatenate([p[k] for p in parts]) for k in parts[0]})
     print(md)
     return 0
 
