@@ -217,3 +217,14 @@ def test_headroom_runs_one_cell_per_episode_and_more_episodes_extend_the_store(b
         assert d["outcomes"].shape == (6, 2)
     with pytest.raises(StoreMismatch, match="decisions"):
         headroom.main([*argv, "--episodes", "1", "--decisions", "0"])
+    # rescoring the saved decisions offline: one cell per input file, redone only when the file changes
+    from dt_gym.experiments import rescore
+
+    rs = ["--runs", str(out), "--out", str(tmp_path / "r")]
+    assert rescore.main(rs) == 0
+    rows = json.loads((tmp_path / "r" / "rescore.json").read_text())["rows"]
+    assert {r["decisions"] for r in rows} == {6} and rows[0]["name"] == "proposal"
+    assert rows[0]["picked_success_rate"] == rows[0]["proposal_rate"]
+    monkeypatch.setattr(rescore, "rescore", lambda *a, **kw: pytest.fail("an unchanged input was rescored"))
+    assert rescore.main(rs) == 0
+    assert json.loads((tmp_path / "r" / "rescore.json").read_text())["rows"] == rows

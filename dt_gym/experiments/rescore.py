@@ -1,28 +1,29 @@
 """Score candidate sets offline: which scorer (and weights, rule) would have picked chunks that succeed?
 
-    python -m dt_gym.experiments.rescore runs/headroom/open_policy runs/headroom/close_policy --out runs/rescore
+    dt-gym exp rescore --runs runs/headroom/open_policy runs/headroom/close_policy --out runs/rescore
 
 Reads the ``decisions.npz`` the headroom diagnostic saved (:mod:`dt_gym.experiments.headroom`: per decision the
 candidates, their world-model predictions and value estimates, the plan, the previous action and chunk remainder,
 and whether each candidate succeeded when executed and continued by the unrefined policy), scores every decision
 with each configuration of a grid (score weights x acceptance rule), and reports P(the picked candidate succeeds)
 per configuration next to P(proposal) and P(best). It costs no simulation, so weights can be swept widely before
-the few promising ones are run closed loop on validation seeds.
+the few promising ones are run closed loop on validation seeds. One cell per input (its directory name and the
+digest of its ``decisions.npz``); writes ``rescore.json`` (``{"args", "rows"}``) and ``rescore.md``.
 """
 
 from __future__ import annotations
 
 import itertools
-import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from dt_gym.cli_args import OneLineParser
+from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
 from dt_gym.experiments.registry import run_experiment_main
 
-__all__ = ["rescore", "grid", "config_of", "to_markdown", "main"]
+__all__ = ["RescoreArgs", "rescore", "grid", "config_of", "to_markdown", "main"]
 
 
 def grid() -> list[dict]:
@@ -78,7 +79,7 @@ def rescore(dirs: list[str], configs: list[dict] | None = None) -> list[dict]:
     for run in dirs:
         path = Path(run) / "decisions.npz"
         if not path.is_file():
-            raise FileNotFoundError(f"{path}: not found (run dt_gym.experiments.headroom with --out {run} first)")
+            raise FileNotFoundError(f"{path}: not found (run dt-gym exp headroom with --out {run} first)")
         data = np.load(path)
         n = len(data["outcomes"])
         decisions = [{k: data[k][i] for k in data.files} for i in range(n)]
@@ -116,17 +117,42 @@ def to_markdown(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+@dataclass
+class RescoreArgs(ExperimentArgs):
+    """Flags of ``dt-gym exp rescore``."""
+
+    out: str = "runs/rescore"  # output directory: cells/, rescore.json and .md
+    runs: tuple[str, ...] = ()  # headroom output directories (each with its decisions.npz)
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not self.runs:
+            raise ValueError("runs must name at least one headroom output directory (--runs DIR ...)")
+
+
+def _cell_key(run: str) -> str:
+    """A run's cell: its directory name and the digest of its ``decisions.npz``, so a re-made file is rescored."""
+    import hashlib
+    import re
+
+    path = Path(run) / "decisions.npz"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: not found (run dt-gym exp headroom with --out {run} first)")
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
+    return f"{re.sub(r'[^A-Za-z0-9_.=+-]', '_', Path(run).resolve().name)}-{digest}"
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = OneLineParser(prog="dt-gym exp rescore", description=__doc__.split("\n")[0])
-    p.add_argument("runs", nargs="+", help="headroom output directories (with decisions.npz)")
-    p.add_argument("--out", default="runs/rescore")
-    args = p.parse_args(argv)
-    rows = rescore(args.runs)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "rescore.json").write_text(json.dumps(rows, indent=1))
+    args = parse_experiment_args(RescoreArgs, argv, "dt-gym exp rescore", __doc__.split("\n")[0])
+    output = ExperimentOutput(args.out, "rescore")
+    store = output.store({"grid": [e["name"] for e in grid()]})
+    rows = []
+    for run in args.runs:
+        cell = store.run(_cell_key(run), lambda run=run: ({"rows": rescore([run])}, None))
+        if cell is not None:
+            rows += cell["rows"]
     md = to_markdown(rows)
-    (out / "rescore.md").write_text(md + "\n")
+    output.write({"args": args.to_dict(), "rows": rows}, md)
     print(md)
     return 0
 
