@@ -228,3 +228,20 @@ def test_headroom_runs_one_cell_per_episode_and_more_episodes_extend_the_store(b
     monkeypatch.setattr(rescore, "rescore", lambda *a, **kw: pytest.fail("an unchanged input was rescored"))
     assert rescore.main(rs) == 0
     assert json.loads((tmp_path / "r" / "rescore.json").read_text())["rows"] == rows
+
+
+def test_relabel_check_keeps_one_cell_per_env_id_and_resumes(tmp_path, monkeypatch):
+    from dt_gym.experiments import relabel_check
+
+    out = tmp_path / "rc"
+    argv = ["--ids", ENV, "--episodes", "1", "--out", str(out)]
+    assert relabel_check.main(argv) == 0
+    report = json.loads((out / "relabel_check.json").read_text())
+    (ag,) = report["agreement"]
+    assert ag["steps"] > 0 and 0.0 <= ag["grip"] <= 1.0
+    assert len(report["recovery"][ENV]["episodes_detail"]) == 1
+    monkeypatch.setattr(relabel_check, "agreement", lambda *a, **kw: pytest.fail("a finished env id was run again"))
+    assert relabel_check.main(argv) == 0
+    assert json.loads((out / "relabel_check.json").read_text())["recovery"] == report["recovery"]
+    with pytest.raises(SystemExit):  # k_max below k_min: one usage line
+        relabel_check.main([*argv, "--k-min", "60"])

@@ -2,37 +2,36 @@
 
     dt-gym exp relabel-check --episodes 20 --out runs/relabel_check
 
-* **Agreement** (clean expert episodes, seeds from ``--seed0``): before the expert acts on a state, the labeller
+* **Agreement** (clean expert episodes, seeds from ``--seed``): before the expert acts on a state, the labeller
   (``env.unwrapped.make_labeller()``) labels the same state. A step agrees on the grip when both grip commands have
   the same sign, and on the motion when every base, lift and arm channel is within ``--tol`` (normalized units) of
   the expert's. The expert's fixed waits (settle, close, release) are where the two part: the labeller ends a wait
   when the state says it is over (the arm has caught up, the fingers have stopped), one to three steps apart.
-* **Recovery** (seeds from ``--recovery-seed0``): the noise-injected expert (``--noise``) acts for ``K ~ U[--k-min,
+* **Recovery** (seeds from ``--recovery-seed``): the noise-injected expert (``--noise``) acts for ``K ~ U[--k-min,
   --k-max]`` steps, then ``--random-steps`` smooth random motions (the grip held, as :class:`ExpertNoise`'s
   perturbations do), then the labeller alone until success or the env's step limit. On a state it cannot label the
   robot holds still (grip unchanged) and waits; ``--patience`` such steps in a row end the episode as a failure.
   Episodes that succeed before the switch are reported apart, not counted. With ``--policy CKPT`` a learned policy
   drives the steps before the switch instead (``--random-steps 0``): the labeller then takes over from the states
   DAgger rollouts visit (a missed grasp, a handle lost mid-pull).
+
+One resumable cell per env id in ``OUT/cells/``; writes ``relabel_check.json`` (every episode) and ``.md``.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
 from collections import Counter, defaultdict
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
 
-from dt_gym.cli_args import OneLineParser, nonnegative_int, positive_int
 from dt_gym.evaluation.stats import format_rate
+from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
 from dt_gym.experiments.registry import run_experiment_main
 
-__all__ = ["agreement", "recovery", "RecoveryEpisode", "main", "DEFAULT_IDS"]
+__all__ = ["RelabelCheckArgs", "agreement", "recovery", "RecoveryEpisode", "main", "DEFAULT_IDS"]
 
 DEFAULT_IDS = ("dt_gym/ArxLift-PickPlace-v0", "dt_gym/ArxLift-OpenDrawer-v0", "dt_gym/ArxLift-CloseDrawer-v0")
 
@@ -164,27 +163,42 @@ def recovery_row(episodes: list[RecoveryEpisode]) -> dict:
             "failures": dict(Counter(e.failure for e in counted if not e.success))}
 
 
+@dataclass
+class RelabelCheckArgs(ExperimentArgs):
+    """Flags of ``dt-gym exp relabel-check``."""
+
+    out: str = "runs/relabel_check"  # output directory: cells/, relabel_check.json and .md
+    episodes: int = 20  # episodes per task for each check
+    seed: int = 300_000  # first seed of the agreement episodes
+    recovery_seed: int = 310_000  # first seed of the recoveries
+    ids: tuple[str, ...] = DEFAULT_IDS  # env ids with a state-only labeller
+    tol: float = 0.3  # motion agreement tolerance (normalized action units)
+    noise: str = "high"  # ExpertNoise preset before the switch
+    k_min: int = 5  # fewest steps before the switch
+    k_max: int = 50  # most steps before the switch
+    random_steps: int = 8  # smooth random motions after the noisy expert
+    random_scale: float = 0.5  # their scale (normalized action units)
+    patience: int = 10  # unlabelable steps in a row that end a recovery as a failure
+    policy: str = ""  # a policy checkpoint that drives the steps before the switch instead of the noisy expert
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not self.ids:
+            raise ValueError("ids must name at least one env id")
+        if min(self.recovery_seed, self.k_min, self.k_max, self.random_steps) < 0 or self.patience < 1:
+            raise ValueError("recovery_seed, k_min, k_max and random_steps must be >= 0 and patience >= 1")
+        if self.k_max < max(self.k_min, self.random_steps):
+            raise ValueError("k_max must be >= k_min and >= random_steps")
+        if not (self.tol > 0 and self.random_scale >= 0):
+            raise ValueError(f"tol must be > 0 and random_scale >= 0, got {self.tol}, {self.random_scale}")
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = OneLineParser(prog="dt-gym exp relabel-check", description=__doc__,
-                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--ids", nargs="+", default=list(DEFAULT_IDS), help="env ids with a state-only labeller")
-    p.add_argument("--episodes", type=positive_int, default=20, help="episodes per task for each check")
-    p.add_argument("--seed0", type=nonnegative_int, default=300_000, help="first seed of the agreement episodes")
-    p.add_argument("--recovery-seed0", type=nonnegative_int, default=310_000, help="first seed of the recoveries")
-    p.add_argument("--tol", type=float, default=0.3, help="motion agreement tolerance (normalized action units)")
-    p.add_argument("--noise", default="high", help="ExpertNoise preset before the switch")
-    p.add_argument("--k-min", type=nonnegative_int, default=5)
-    p.add_argument("--k-max", type=nonnegative_int, default=50)
-    p.add_argument("--random-steps", type=nonnegative_int, default=8)
-    p.add_argument("--random-scale", type=float, default=0.5)
-    p.add_argument("--patience", type=positive_int, default=10)
-    p.add_argument("--policy", default=None, help="a policy checkpoint that drives the steps before the switch "
-                   "instead of the noisy expert (the labeller then recovers from a learned policy's states)")
-    p.add_argument("--out", default=None, help="also write relabel_check.json (every episode) here")
-    args = p.parse_args(argv)
-    if args.k_max < max(args.k_min, args.random_steps):
-        p.error("--k-max must be >= --k-min and >= --random-steps")
-    t0, report = time.perf_counter(), {"args": vars(args), "agreement": [], "recovery": {}}
+    args = parse_experiment_args(RelabelCheckArgs, argv, "dt-gym exp relabel-check", __doc__)
+    output = ExperimentOutput(args.out, "relabel_check")
+    settings = {k: v for k, v in args.to_dict().items() if k not in ("out", "threads", "ids")}
+    store = output.store(settings)  # one cell per env id: its agreement and every recovery episode
+    t0, report = time.perf_counter(), {"args": args.to_dict(), "agreement": [], "recovery": {}}
     policy = None
     if args.policy:
         from dt_gym.policy import DreamTrajectoryPolicy
@@ -193,13 +207,20 @@ def main(argv: list[str] | None = None) -> int:
     lines = ["| env id | agreement steps | grip sign | motion within tol | motion within 0.1 | unlabelable | "
              "recovery success [Wilson 95%] | solved before switch | failures |", "|---" * 9 + "|"]
     for env_id in args.ids:
-        ag = agreement(env_id, range(args.seed0, args.seed0 + args.episodes), args.tol)
-        seeds = range(args.recovery_seed0, args.recovery_seed0 + args.episodes)
-        eps = recovery(env_id, seeds, args.noise, (args.k_min, args.k_max), args.random_steps, args.random_scale,
-                       args.patience, progress=True, policy=policy)
-        row = recovery_row(eps)
+        def work(env_id=env_id):
+            ag = agreement(env_id, range(args.seed, args.seed + args.episodes), args.tol)
+            seeds = range(args.recovery_seed, args.recovery_seed + args.episodes)
+            eps = recovery(env_id, seeds, args.noise, (args.k_min, args.k_max), args.random_steps,
+                           args.random_scale, args.patience, progress=True, policy=policy)
+            return {"agreement": ag, "recovery": {**recovery_row(eps), "episodes_detail": [asdict(e) for e in eps]}}, \
+                None
+
+        cell = store.run(env_id.replace("/", "_"), work)
+        if cell is None:
+            continue  # another process is running this env id
+        ag, row = cell["agreement"], cell["recovery"]
         report["agreement"].append(ag)
-        report["recovery"][env_id] = {**row, "episodes_detail": [asdict(e) for e in eps]}
+        report["recovery"][env_id] = row
         lines.append(f"| {env_id} | {ag['steps']} | {100 * ag['grip']:.1f}% | {100 * ag['motion']:.1f}% | "
                      f"{100 * ag['motion_0.1']:.1f}% | {sum(ag['unlabelable'].values())} | {row['rate']} | "
                      f"{row['solved_before_switch']} | {row['failures'] or '-'} |")
@@ -207,13 +228,7 @@ def main(argv: list[str] | None = None) -> int:
     before = f"policy {args.policy}" if args.policy else f"noise {args.noise}"
     print(f"relabel check, {args.episodes} episodes per task and check, tol {args.tol}, {before} before the switch, "
           f"{time.perf_counter() - t0:.0f} s\n\n{table}")
-    if args.out:
-        from dt_gym.safe_io import atomic_write_text
-
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(out / "relabel_check.json", json.dumps(report, indent=1))
-        atomic_write_text(out / "relabel_check.md", table + "\n")
+    output.write(report, table)
     return 0
 
 
