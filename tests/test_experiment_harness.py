@@ -245,3 +245,15 @@ def test_relabel_check_keeps_one_cell_per_env_id_and_resumes(tmp_path, monkeypat
     assert json.loads((out / "relabel_check.json").read_text())["recovery"] == report["recovery"]
     with pytest.raises(SystemExit):  # k_max below k_min: one usage line
         relabel_check.main([*argv, "--k-min", "60"])
+
+
+def test_efficiency_measures_every_row_in_one_run(tmp_path):
+    from dt_gym.experiments import efficiency
+
+    out = tmp_path / "e"
+    argv = ["--presets", "small", "--repeats", "1", "--candidates", "2", "--image-size", "32", "--out", str(out)]
+    assert efficiency.main(argv) == 0
+    data = json.loads((out / "efficiency.json").read_text())
+    assert data["rows"] and all(r["preset"] == "small" for r in data["rows"])
+    assert not (out / "cells").exists()  # timings are never resumed from another run's load
+    assert (out / "efficiency.md").read_text().startswith("|")

@@ -1,29 +1,29 @@
 """Efficiency table (paper, "Computational Efficiency"): added parameters and added latency per replanning step.
 
-    python -m dt_gym.experiments.efficiency --presets small paper --out docs/results/efficiency
+    dt-gym exp efficiency --presets small paper --out docs/results/efficiency
 
 Rows, per preset: the action-only policy (the baseline's own cost), the trajectory head (trajectory-guided
 minus action-only policy at equal size: parameters and sampling latency), the trajectory world model + refiner
-(GRU ``encode`` once + ``rollout`` of N = 30 candidates + scoring, through :class:`TrajectoryRefiner`) and the
-complete DT. Latency is the median of repeated runs for one observation (batch 1), on this machine's CPU
-(and on CUDA when available). Weights are random: latency does not depend on their values.
+(GRU ``encode`` once + ``rollout`` of N = 30 perturbed candidates + scoring: the paper's refiner,
+:meth:`RefinerConfig.paper`, through :class:`TrajectoryRefiner`) and the complete DT. Latency is the median
+of repeated runs for one observation (batch 1), on this machine's CPU (and on CUDA when available). Weights are
+random: latency does not depend on their values.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import statistics
 import time
-from pathlib import Path
+from dataclasses import dataclass
 
 import torch
 
-from dt_gym.cli_args import OneLineParser, positive_int
+from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
 from dt_gym.experiments.registry import run_experiment_main
 
-__all__ = ["measure", "main"]
+__all__ = ["EfficiencyArgs", "measure", "main"]
 
 
 def _median_ms(fn, repeats: int, warmup: int = 2) -> float:
@@ -73,7 +73,9 @@ def measure(preset: str, device: str = "cpu", repeats: int = 20, num_candidates:
     wm_cfg = WorldModelConfig(arch="gru", preset=preset, image_size=size)
     wstats = {"state": pstats["state"], "actions": pstats["actions"], "trajectory": pstats["trajectory"]}
     wm = build_world_model(wm_cfg, wstats).to(device).eval()
-    refiner = TrajectoryRefiner(wm, RefinerConfig(num_candidates=num_candidates))
+    # the paper's refiner (AR(1) perturbations of the proposal, no policy sampler): the cost the paper's table
+    # reports, pinned so that a change of dt_gym's default cannot change what this row measures
+    refiner = TrajectoryRefiner(wm, RefinerConfig.paper(num_candidates=num_candidates))
     obs = _obs(emb, size, device)
     obs_p = {**obs, "instruction": ["open the drawer"]}
     with torch.no_grad():
@@ -112,27 +114,34 @@ def _markdown(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+@dataclass
+class EfficiencyArgs(ExperimentArgs):
+    """Flags of ``dt-gym exp efficiency``."""
+
+    out: str = "docs/results/efficiency"  # output directory: efficiency.json and .md
+    presets: tuple[str, ...] = ("small", "paper")  # model presets
+    repeats: int = 20  # timed runs per latency (the median is reported)
+    candidates: int = 30  # candidates the refiner scores
+    image_size: int = 0  # camera resolution (0: the presets')
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not self.presets or self.repeats < 1 or self.candidates < 1 or self.image_size < 0:
+            raise ValueError("presets must be non-empty, repeats and candidates >= 1, image_size >= 0")
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = OneLineParser(prog="dt-gym exp efficiency", description=__doc__.split("\n")[0])
-    p.add_argument("--presets", nargs="+", default=["small", "paper"])
-    p.add_argument("--repeats", type=positive_int, default=20)
-    p.add_argument("--candidates", type=positive_int, default=30)
-    p.add_argument("--image-size", type=positive_int, default=None, help="override the presets' camera resolution")
-    p.add_argument("--threads", type=positive_int, default=None, help="torch CPU threads (default: torch's)")
-    p.add_argument("--out", default="docs/results/efficiency")
-    args = p.parse_args(argv)
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    # No cell store on purpose: latencies are compared as ratios measured in one run under one machine load, so a
+    # resumed run would pair numbers measured under different loads. Every row is measured again.
+    args = parse_experiment_args(EfficiencyArgs, argv, "dt-gym exp efficiency", __doc__.split("\n")[0])
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
-    rows = [measure(pr, d, args.repeats, args.candidates, args.image_size) for pr in args.presets for d in devices]
+    rows = [measure(pr, d, args.repeats, args.candidates, args.image_size or None)
+            for pr in args.presets for d in devices]
     machine = {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count(),
                "torch_threads": torch.get_num_threads(), "torch": torch.__version__,
                "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "efficiency.json").write_text(json.dumps({"machine": machine, "rows": rows}, indent=2))
     md = _markdown(rows)
-    (out / "efficiency.md").write_text(md + f"\n\nMachine: {machine}\n")
+    ExperimentOutput(args.out, "efficiency").write({"machine": machine, "rows": rows}, md + f"\n\nMachine: {machine}")
     print(md)
     print(machine)
     return 0
