@@ -257,3 +257,32 @@ def test_efficiency_measures_every_row_in_one_run(tmp_path):
     assert data["rows"] and all(r["preset"] == "small" for r in data["rows"])
     assert not (out / "cells").exists()  # timings are never resumed from another run's load
     assert (out / "efficiency.md").read_text().startswith("|")
+
+
+def test_precision_curves_keeps_one_cell_per_training_run_and_plots_from_the_cells(tmp_path, monkeypatch):
+    from dt_gym.experiments import precision_curves
+
+    (tmp_path / "rep" / "data").mkdir(parents=True)
+    (tmp_path / "rep" / "data" / "demos_x.h5").write_bytes(b"")
+    trained = []
+
+    def fake_train(kind, data, out, precision, steps, val_every, threads, gelu="none"):
+        # stands in for a real training run: writes the validation history a run writes
+        trained.append((kind, precision, gelu))
+        out.mkdir(parents=True)
+        loss = {"fp32": 1.0, "bf16": 1.1}[precision]
+        (out / "metrics.jsonl").write_text("\n".join(json.dumps(
+            {"step": s, "val_loss": loss / s, "train_loss": loss / s, "seconds": float(s)}) for s in (1, 2)))
+
+    monkeypatch.setattr(precision_curves, "_train", fake_train)
+    argv = ["--run", str(tmp_path / "rep"), "--steps", "2", "--val-every", "1", "--out", str(tmp_path / "pc")]
+    assert precision_curves.main(argv) == 0
+    assert sorted(trained) == [("policy", "bf16", "none"), ("policy", "fp32", "none"), ("policy", "fp32", "tanh"),
+                               ("world_model", "bf16", "none"), ("world_model", "fp32", "none")]
+    summary = json.loads((tmp_path / "pc" / "precision_curves.json").read_text())
+    assert summary["policy"]["bf16"]["final_val_loss"] == pytest.approx(0.55)
+    assert set(summary["world_model"]) == {"fp32", "bf16"} and (tmp_path / "pc" / "precision_curves.png").is_file()
+    trained.clear()
+    assert precision_curves.main(argv) == 0 and trained == []  # every run comes from its cell
+    with pytest.raises(FileNotFoundError, match="demos_"):
+        precision_curves.main(["--run", str(tmp_path / "none"), "--out", str(tmp_path / "pc2")])

@@ -1,7 +1,7 @@
 """fp32 vs bf16 training, same data, seed and budget: do the loss curves agree? (issue: faster training at
 unchanged loss).
 
-    python -m dt_gym.experiments.precision_curves --run runs/reproduce --steps 1000 --out runs/precision_curves
+    dt-gym exp precision-curves --run runs/reproduce --steps 1000 --out runs/precision_curves
 
 Trains the trajectory-guided policy (Stage I demos) and the kinematic-prior GRU world model (Stage II trials)
 twice each, ``--precision fp32`` and ``bf16``, validating every ``--val-every`` steps on the same held-out
@@ -15,12 +15,13 @@ cores (compare wall times only between runs made under the same load).
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
-from dt_gym.cli_args import OneLineParser
+from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
 from dt_gym.experiments.registry import run_experiment_main
 
-__all__ = ["main"]
+__all__ = ["PrecisionCurvesArgs", "plot", "main"]
 
 
 def _history(run: Path) -> list[dict]:
@@ -50,17 +51,19 @@ def _train(kind: str, data: list[str], out: Path, precision: str, steps: int, va
         train_world_model(data, out, "gru", "small", tc, overwrite=True, kinematic_prior=True)
 
 
-def plot(runs: dict[str, dict[str, Path]], path: Path) -> dict:
+def plot(histories: dict[str, dict[str, list[dict]]], path: Path) -> dict:
+    """Draw ``histories[kind][label]`` (validation records of each run) into ``path``; returns each run's final and
+    best validation loss, seconds and steps."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(runs), figsize=(5.5 * len(runs), 3.6), squeeze=False)
+    fig, axes = plt.subplots(1, len(histories), figsize=(5.5 * len(histories), 3.6), squeeze=False)
     summary = {}
-    for ax, (kind, by_prec) in zip(axes[0], runs.items()):
+    for ax, (kind, by_prec) in zip(axes[0], histories.items()):
         for prec, style in (("before", ":"), ("fp32", "-"), ("bf16", "--")):
-            h = _history(by_prec[prec]) if prec in by_prec else []
+            h = by_prec.get(prec) or []
             if not h:
                 continue
             ax.plot([r["step"] for r in h], [r["val_loss"] for r in h], style, label=f"{prec} val")
@@ -80,30 +83,52 @@ def plot(runs: dict[str, dict[str, Path]], path: Path) -> dict:
     return summary
 
 
+@dataclass
+class PrecisionCurvesArgs(ExperimentArgs):
+    """Flags of ``dt-gym exp precision-curves``."""
+
+    out: str = "runs/precision_curves"  # output directory: cells/, the training runs, precision_curves.json, .png
+    run: str = "runs/reproduce"  # a dt-gym reproduce run (its data/ is used)
+    steps: int = 1000  # optimizer steps per training run
+    val_every: int = 100  # validate every this many steps
+    models: tuple[str, ...] = ("policy", "world_model")  # what to train: policy and/or world_model
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not self.models or set(self.models) - {"policy", "world_model"}:
+            raise ValueError(f"models must be policy and/or world_model, got {self.models}")
+        if self.steps < 1 or self.val_every < 1:
+            raise ValueError("steps and val_every must be >= 1")
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = OneLineParser(prog="dt-gym exp precision-curves", description=__doc__.split("\n")[0])
-    p.add_argument("--run", default="runs/reproduce", help="a dt-gym reproduce run (its data/ is used)")
-    p.add_argument("--steps", type=int, default=1000)
-    p.add_argument("--val-every", type=int, default=100)
-    p.add_argument("--models", nargs="+", default=["policy", "world_model"], choices=["policy", "world_model"])
-    p.add_argument("--threads", type=int, default=None)
-    p.add_argument("--out", default="runs/precision_curves")
-    args = p.parse_args(argv)
+    args = parse_experiment_args(PrecisionCurvesArgs, argv, "dt-gym exp precision-curves", __doc__.split("\n")[0])
     data = Path(args.run) / "data"
     demos = sorted(str(f) for f in data.glob("demos_*.h5"))
     trials = sorted(str(f) for f in data.glob("wm_*.h5")) + demos
     if not demos:
         raise FileNotFoundError(f"{data} has no demos_*.h5 (run `dt-gym reproduce --data-only --out {args.run}`)")
+    output = ExperimentOutput(args.out, "precision_curves")
+    # one cell per training run: its validation history (the run directory itself resumes an interrupted run)
+    store = output.store({"run": str(Path(args.run).resolve()), "steps": args.steps, "val_every": args.val_every})
     out = Path(args.out)
     runs = {kind: {label: out / f"{kind}_{label}" for label in VARIANTS if kind == "policy" or label != "before"}
             for kind in args.models}
+    histories = {}
     for kind, by_label in runs.items():
         for label, run in by_label.items():
-            precision, gelu = VARIANTS[label]
-            _train(kind, demos if kind == "policy" else trials, run, precision, args.steps, args.val_every,
-                   args.threads, gelu)
-    summary = plot(runs, out / "precision_curves.png")
-    (out / "precision_curves.json").write_text(json.dumps(summary, indent=1))
+            def work(kind=kind, label=label, run=run):
+                precision, gelu = VARIANTS[label]
+                _train(kind, demos if kind == "policy" else trials, run, precision, args.steps, args.val_every,
+                       args.threads or None, gelu)
+                return {"history": _history(run)}, None
+
+            cell = store.run(f"{kind}_{label}", work)
+            if cell is not None:
+                histories.setdefault(kind, {})[label] = cell["history"]
+    summary = {}
+    output.write(figure=lambda path: summary.update(plot(histories, path)))
+    output.write(summary)
     print(json.dumps(summary, indent=1))
     return 0
 
