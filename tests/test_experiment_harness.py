@@ -286,3 +286,38 @@ def test_precision_curves_keeps_one_cell_per_training_run_and_plots_from_the_cel
     assert precision_curves.main(argv) == 0 and trained == []  # every run comes from its cell
     with pytest.raises(FileNotFoundError, match="demos_"):
         precision_curves.main(["--run", str(tmp_path / "none"), "--out", str(tmp_path / "pc2")])
+
+
+def test_world_models_trains_each_architecture_once_and_resumes_from_the_cells(tmp_path, monkeypatch):
+    import dt_gym.training.train_world_model as twm
+    from dt_gym.experiments import world_models
+
+    run = tmp_path / "rep"
+    run.mkdir()
+    (run / "reproduce_summary.json").write_text(json.dumps(
+        {"wm_data": ["wm.h5"], "demos": ["d.h5"], "heldout": ["h.h5"],
+         "scale": {"wm_steps": 3, "wm_batch": 4, "val_every": 1}}))
+    trained, evaluated = [], []
+
+    def fake_train(files, out, arch, preset, cfg, overwrite=False, **kw):
+        # stands in for a training run: leaves the summary a finished run leaves
+        trained.append((arch, cfg.steps))
+        out.mkdir(parents=True)
+        (out / "train_summary.json").write_text(json.dumps({"arch": arch}))
+
+    def fake_eval(models, heldout, windows, out):
+        evaluated.append((tuple(models), tuple(heldout), windows))
+        return {"summary": {m: {"xyz_ade": 0.01} for m in models}}
+
+    monkeypatch.setattr(twm, "train_world_model", fake_train)
+    monkeypatch.setattr(world_models, "_evaluate", fake_eval)
+    argv = ["architectures", "--run", str(run), "--windows", "8", "--out", str(tmp_path / "wm")]
+    assert world_models.main(argv) == 0
+    assert [a for a, _ in trained] == ["diffusion", "transformer", "cross_attention", "gru"]
+    assert {s for _, s in trained} == {3}  # the run's own world-model budget
+    assert evaluated[0][0][0] == "fk" and len(evaluated[0][0]) == 5 and evaluated[0][1:] == (("h.h5",), 8)
+    trained.clear()
+    evaluated.clear()
+    assert world_models.main(argv) == 0 and trained == [] and evaluated == []
+    with pytest.raises(StoreMismatch, match="windows"):
+        world_models.main([*argv[:-4], "--windows", "16", "--out", str(tmp_path / "wm")])
