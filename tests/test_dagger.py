@@ -2,7 +2,9 @@
 steps, windows train on those chunks, ``train-policy --init-from`` fine-tunes, and ``dt-gym exp dagger`` resumes
 round by round with every episode's provenance recorded."""
 
+import dataclasses
 import json
+import shutil
 
 import gymnasium as gym
 import numpy as np
@@ -10,6 +12,7 @@ import pytest
 from tiny_models import tiny_policy_model
 
 import dt_gym  # noqa: F401
+from dt_gym.cli_args import UsageError
 from dt_gym.data import Episode
 from dt_gym.data.collect import collect_episodes, record_episode
 from dt_gym.data.hdf5 import EpisodeFile, EpisodeWriter
@@ -162,12 +165,14 @@ def test_the_dagger_loop_resumes_per_round_and_counts_provenance(tmp_path, monke
 
     with pytest.raises(_Killed):
         run_dagger(cfg, out, progress=False, on_episode=kill_round_2)
-    assert (round_dir(out, 1) / "DONE").is_file() and not (round_dir(out, 2) / "DONE").is_file()
-    stamps = {r: (round_dir(out, r) / "DONE").stat().st_mtime_ns for r in (0, 1)}
+    cells = out / "cells"
+    assert (cells / "round_01.json").is_file() and not (cells / "round_02.json").is_file()
+    assert not (cells / "round_02_data.json").is_file()  # killed while recording: round 2 starts over
+    stamps = {r: (cells / f"round_{r:02d}.json").stat().st_mtime_ns for r in (0, 1)}
     weights = (round_dir(out, 1) / "policy" / "model.safetensors").read_bytes()
     summaries = run_dagger(cfg, out, progress=False)  # the rerun redoes round 2 only
     assert [s["round"] for s in summaries] == [0, 1, 2]
-    assert {r: (round_dir(out, r) / "DONE").stat().st_mtime_ns for r in (0, 1)} == stamps
+    assert {r: (cells / f"round_{r:02d}.json").stat().st_mtime_ns for r in (0, 1)} == stamps
     assert (round_dir(out, 1) / "policy" / "model.safetensors").read_bytes() == weights
     s0, s1, s2 = summaries
     assert (s0["source"], s1["beta"], s2["beta"]) == ("dart", 0.5, 0.0)
@@ -180,8 +185,8 @@ def test_the_dagger_loop_resumes_per_round_and_counts_provenance(tmp_path, monke
     assert (meta["source"], meta["round"], meta["beta"], meta["labelled"]) == ("dagger", 2, 0.0, True)
     assert count_provenance(s2["aggregate"]["files"]) == {"dagger": 2, "dart": 1}
     # a kill during round 2's training: its data is kept, only training reruns
-    (round_dir(out, 2) / "DONE").unlink()
-    data = (round_dir(out, 2) / "rollouts.json").read_text()
+    (cells / "round_02.json").unlink()
+    data = (cells / "round_02_data.json").read_text()
     import dt_gym.training.train_policy as tp
     calls, real = [], tp.train_policy
 
@@ -192,5 +197,16 @@ def test_the_dagger_loop_resumes_per_round_and_counts_provenance(tmp_path, monke
     monkeypatch.setattr(tp, "train_policy", spy)
     again = run_dagger(cfg, out, progress=False)
     assert calls == [(True, False)]  # training goes on from the round's train_state.pt, not over
-    assert (round_dir(out, 2) / "rollouts.json").read_text() == data and again[2]["episodes"] == 1
-    assert json.loads((round_dir(out, 2) / "DONE").read_text())["aggregate"] == s2["aggregate"]
+    assert (cells / "round_02_data.json").read_text() == data and again[2]["episodes"] == 1
+    assert json.loads((cells / "round_02.json").read_text())["aggregate"] == s2["aggregate"]
+    # another config into the same directory is refused in one line, naming the field
+    with pytest.raises(UsageError, match="beta0"):
+        run_dagger(dataclasses.replace(cfg, beta0=0.25), out, progress=False)
+    # a directory from before the cell store (DONE / rollouts.json markers) is taken over, not redone
+    legacy = tmp_path / "legacy"
+    shutil.copytree(out, legacy, ignore=shutil.ignore_patterns("cells", "store.json"))
+    for r in (0, 1, 2):
+        (round_dir(legacy, r) / "DONE").write_text((cells / f"round_{r:02d}.json").read_text())
+    monkeypatch.setattr(tp, "train_policy", lambda *a, **kw: pytest.fail("a finished legacy round was retrained"))
+    assert [s["round"] for s in run_dagger(cfg, legacy, progress=False)] == [0, 1, 2]
+    assert (legacy / "cells" / "round_02.json").is_file()

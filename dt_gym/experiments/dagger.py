@@ -18,10 +18,10 @@
 Output: ``OUT/round_NN/`` holds the round's episode files (``dart_<task>.h5`` / ``dagger_<task>.h5``, each
 episode's provenance in its meta: ``source``, ``round``, ``beta``, ``labelled`` and the unlabelable steps it
 skipped), ``policy/`` and ``summary.json`` (episodes, steps, labelled and unlabelable steps by reason, the
-rollouts' success, the aggregate's provenance counts, training). Resuming: ``rollouts.json`` marks a round's data
-as complete and ``DONE`` the whole round (both written atomically); a rerun skips finished rounds, goes on training
-a round whose data is complete (from its ``policy/train_state.pt`` where one was written), and starts any other
-round over.
+rollouts' success, the aggregate's provenance counts, training). Resuming goes through the experiment cell store
+(``OUT/cells/``): the cell ``round_NN_data`` marks a round's data as complete and ``round_NN`` the whole round; a
+rerun skips finished rounds, goes on training a round whose data is complete (from its ``policy/train_state.pt``
+where one was written), and starts any other round over. A second process on the same ``OUT`` is refused.
 """
 
 from __future__ import annotations
@@ -40,6 +40,7 @@ from tqdm.auto import tqdm
 from dt_gym.cli_args import OneLineParser, UsageError
 from dt_gym.config_checks import check_numbers
 from dt_gym.evaluation.stats import format_rate
+from dt_gym.experiments.cell_store import CellBusy, CellStore, StoreMismatch
 from dt_gym.experiments.registry import run_experiment_main
 from dt_gym.safe_io import atomic_write_text
 
@@ -116,18 +117,31 @@ def _task(env_id: str) -> str:
     return env_id.split("/")[-1].removesuffix("-v0")
 
 
-def _check_config(out: Path, cfg: DaggerConfig) -> None:
-    """A rerun into ``out`` continues it: its config must be the one it started with (``rounds`` may grow; where
-    it runs, ``threads`` / ``device``, may change)."""
-    path = out / "dagger_config.json"
-    if path.is_file():
-        saved = json.loads(path.read_text())
-        mine = cfg.to_dict()
-        diff = sorted(k for k in mine if k not in ("rounds", "threads", "device") and saved.get(k) != mine[k])
+def _store(out: Path, cfg: DaggerConfig):
+    """The run's cell store: ``round_NN_data`` (a round's episodes are complete) and ``round_NN`` (the round is
+    done) cells. A rerun into ``out`` continues it: its config must be the one it started with (``rounds`` may
+    grow; where it runs, ``threads`` / ``device``, may change)."""
+    legacy = out / "dagger_config.json"  # a run from before the cell store kept its config here
+    if legacy.is_file() and not (out / "store.json").is_file():
+        saved, mine = json.loads(legacy.read_text()), cfg.to_dict()
+        diff = sorted(k for k in mine if k not in _VOLATILE and saved.get(k) != mine[k])
         if diff:
             raise UsageError(f"{out} was started with another DAgger config (differs in {', '.join(diff)}); use "
                              f"those settings to continue it, or another --out")
-    atomic_write_text(path, json.dumps(cfg.to_dict(), indent=1))
+    try:
+        return CellStore(out, cfg.to_dict(), volatile=_VOLATILE)
+    except StoreMismatch as e:
+        raise UsageError(f"{e} (a DAgger run continues only with the config it started with)") from None
+
+
+_VOLATILE = ("rounds", "threads", "device")
+
+
+def _adopt_legacy_markers(store, d: Path, key: str) -> None:
+    """A round finished before the cell store left ``rollouts.json`` / ``DONE`` files: take them as its cells."""
+    for name, cell in (("rollouts.json", f"{key}_data"), ("DONE", key)):
+        if (d / name).is_file() and not store.has(cell):
+            store.put(cell, json.loads((d / name).read_text()))
 
 
 def _collect_round0(cfg: DaggerConfig, d: Path, progress: bool) -> list[str]:
@@ -273,52 +287,66 @@ def run_dagger(cfg: DaggerConfig, out: str | Path, progress: bool = True,
                on_episode: Callable[[int, str, int], None] | None = None) -> list[dict]:
     """Run (or continue) every round into ``out``; returns the rounds' summaries. ``on_episode(round, env_id, i)``
     is called after each rollout episode is written (tests interrupt a round there)."""
-    from dt_gym.experiments.relabel import count_provenance
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    _check_config(out, cfg)
     missing = [p for p in (*cfg.demos, *([cfg.init_policy] if cfg.init_policy else [])) if not Path(p).exists()]
     if missing:
         raise UsageError(f"dagger: {missing} do not exist")
+    store = _store(out, cfg)
     summaries, files, policy = [], [], cfg.init_policy
     for r in range(cfg.rounds + 1):
-        d = round_dir(out, r)
-        done = d / "DONE"
-        if done.is_file():  # finished in an earlier run: reuse it as it is
-            summary = json.loads(done.read_text())
+        d, key = round_dir(out, r), f"round_{r:02d}"
+        _adopt_legacy_markers(store, d, key)
+        if store.has(key):  # finished in an earlier run: reuse it as it is
+            summary = _record(store.get(key))
             summaries.append(summary)
             files, policy = summary["aggregate"]["files"], summary["policy"]
             continue
-        t0 = time.time()
-        marker = d / "rollouts.json"
-        if marker.is_file():  # the data is complete; only training was interrupted
-            stats = json.loads(marker.read_text())
-        else:
-            if d.exists():
-                shutil.rmtree(d)  # a round interrupted while recording starts over
-            d.mkdir(parents=True)
-            if r == 0:
-                round_files = list(cfg.demos) or _collect_round0(cfg, d, progress)
-                stats = {"files": round_files, **_episode_stats(round_files),
-                         "source": "demo" if cfg.demos else "dart"}
-            else:
-                stats = {**_rollouts(cfg, r, policy, d, progress, on_episode), "source": "dagger"}
-            stats["seconds"] = round(time.time() - t0, 1)
-            atomic_write_text(marker, json.dumps(stats, indent=1))
-        files = [*files, *stats["files"]]
-        if r == 0 and cfg.init_policy:
-            train = {"skipped": f"round 0's policy is --init-policy {cfg.init_policy}"}
-        else:
-            train = _train(cfg, files, d / "policy", policy, progress)
-            policy = str(d / "policy")
-        summary = {"round": r, "beta": cfg.beta(r), **stats, "policy": policy, "train": train,
-                   "aggregate": {"files": files, "provenance": count_provenance(files)},
-                   "round_seconds": round(time.time() - t0, 1)}
-        atomic_write_text(d / "summary.json", json.dumps(summary, indent=1))
-        atomic_write_text(done, json.dumps(summary, indent=1))
+        try:
+            with store.claim(key):
+                summary = _run_round(cfg, store, r, d, key, files, policy, progress, on_episode)
+        except CellBusy:
+            raise UsageError(f"{out}: round {r} is being run by another process; wait for it or use another "
+                             f"--out") from None
         summaries.append(summary)
+        files, policy = summary["aggregate"]["files"], summary["policy"]
     return summaries
+
+
+def _record(cell: dict) -> dict:
+    return {k: v for k, v in cell.items() if k != "code"}
+
+
+def _run_round(cfg: DaggerConfig, store, r: int, d: Path, key: str, files: list[str], policy: str | None,
+               progress: bool, on_episode) -> dict:
+    from dt_gym.experiments.relabel import count_provenance
+
+    t0 = time.time()
+    if store.has(f"{key}_data"):  # the data is complete; only training was interrupted
+        stats = _record(store.get(f"{key}_data"))
+    else:
+        if d.exists():
+            shutil.rmtree(d)  # a round interrupted while recording starts over
+        d.mkdir(parents=True)
+        if r == 0:
+            round_files = list(cfg.demos) or _collect_round0(cfg, d, progress)
+            stats = {"files": round_files, **_episode_stats(round_files), "source": "demo" if cfg.demos else "dart"}
+        else:
+            stats = {**_rollouts(cfg, r, policy, d, progress, on_episode), "source": "dagger"}
+        stats["seconds"] = round(time.time() - t0, 1)
+        store.put(f"{key}_data", stats)
+    files = [*files, *stats["files"]]
+    if r == 0 and cfg.init_policy:
+        train = {"skipped": f"round 0's policy is --init-policy {cfg.init_policy}"}
+    else:
+        train = _train(cfg, files, d / "policy", policy, progress)
+        policy = str(d / "policy")
+    summary = {"round": r, "beta": cfg.beta(r), **stats, "policy": policy, "train": train,
+               "aggregate": {"files": files, "provenance": count_provenance(files)},
+               "round_seconds": round(time.time() - t0, 1)}
+    atomic_write_text(d / "summary.json", json.dumps(summary, indent=1))
+    store.put(key, summary)
+    return summary
 
 
 def main(argv: list[str] | None = None) -> int:
