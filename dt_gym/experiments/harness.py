@@ -25,6 +25,7 @@ Usage (an experiment module)::
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import os
@@ -32,7 +33,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from dt_gym.cli_args import OneLineParser
+from dt_gym.cli_args import OneLineParser, output_dir
 from dt_gym.config_checks import check_numbers
 from dt_gym.config_cli import add_config_arguments, config_from_args
 from dt_gym.experiments.cell_store import CellStore
@@ -61,6 +62,10 @@ class ExperimentArgs:
             raise ValueError(f"threads must be >= 0, got {self.threads}")
         if not str(self.out).strip():
             raise ValueError("out must name a directory")
+        try:  # a file there or a read-only directory is refused now, not after the experiment ran
+            output_dir(str(self.out))
+        except argparse.ArgumentTypeError as e:
+            raise ValueError(f"out {e}") from None
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -69,8 +74,6 @@ class ExperimentArgs:
 def experiment_parser(cls: type, prog: str, description: str | None = None, epilog: str | None = None):
     """An argument parser with one flag per field of the ``ExperimentArgs`` subclass ``cls`` (type from the
     annotation, help from the field's comment, default the dataclass's); add other flags to it before parsing."""
-    import argparse
-
     if not (isinstance(cls, type) and dataclasses.is_dataclass(cls) and issubclass(cls, ExperimentArgs)):
         raise TypeError(f"experiment_parser: {cls!r} is not an ExperimentArgs dataclass")
     parser = OneLineParser(prog=prog, description=description, epilog=epilog,

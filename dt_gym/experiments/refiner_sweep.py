@@ -1,10 +1,10 @@
 """Closed-loop comparison of named refiner configurations, paired by seed against the unrefined policy.
 
     # choose on validation seeds (300000+) ...
-    python -m dt_gym.experiments.refiner_sweep --configs unrefined paper policy16_consensus ... \\
+    dt-gym exp refiner-sweep --configs unrefined paper policy16_consensus ... \\
         --episodes 20 --seed 300000 --out runs/refiner_sweep/validation
     # ... report on held-out seeds (100000+) that no choice looked at
-    python -m dt_gym.experiments.refiner_sweep --configs unrefined paper default random_policy16 \\
+    dt-gym exp refiner-sweep --configs unrefined paper default random_policy16 \\
         --episodes 30 --seed 100000 --out runs/refiner_sweep/heldout
 
 Every (task, configuration) cell runs the same episode seeds with the trajectory-guided policy of ``--bundle``
@@ -19,16 +19,17 @@ McNemar p-value of the discordant pairs, and the mean policy + refiner time per 
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from dt_gym.backends import BACKENDS, make_backend
-from dt_gym.cli_args import OneLineParser, nonnegative_int, output_dir, positive_int
+from dt_gym.experiments.harness import ExperimentArgs, parse_experiment_args
 from dt_gym.experiments.registry import run_experiment_main
 from dt_gym.refine.presets import NAMED_CONFIGS, named_config
 
-__all__ = ["CONFIGS", "refiner_for", "merge_cells", "sweep_markdown", "cells_from_store", "main"]
+__all__ = ["RefinerSweepArgs", "CONFIGS", "refiner_for", "merge_cells", "sweep_markdown", "cells_from_store", "main"]
 
 TASKS = ("dt_gym/ArxLift-PickPlace-v0", "dt_gym/ArxLift-OpenDrawer-v0", "dt_gym/ArxLift-CloseDrawer-v0")
 
@@ -168,25 +169,34 @@ def sweep_markdown(cells: list[dict], configs: list[str] | None = None) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = OneLineParser(prog="dt-gym exp refiner-sweep", description=__doc__.split("\n")[0])
-    p.add_argument("--bundle", default=None, help="checkpoint bundle (default: the shipped ARX LIFT one)")
-    p.add_argument("--configs", nargs="+", default=["unrefined", "paper", "default"], choices=sorted(CONFIGS))
-    p.add_argument("--tasks", nargs="+", default=list(TASKS))
-    p.add_argument("--episodes", type=positive_int, default=20)
-    p.add_argument("--seed", type=nonnegative_int, default=300_000,
-                   help="first episode seed: validation 300000+ to choose, held-out 100000+ to report")
-    p.add_argument("--num-envs", type=positive_int, default=1)
-    p.add_argument("--out", type=output_dir, default="runs/refiner_sweep/validation")
-    p.add_argument("--threads", type=positive_int, default=None)
-    p.add_argument("--table-only", action="store_true", help="only write the table of the cells already run")
-    p.add_argument("--backend", choices=BACKENDS, default="local", help="local, or ray (one episode per task)")
-    p.add_argument("--address", default=None, help="Ray cluster address (--backend ray; default: a local instance)")
-    args = p.parse_args(argv)
-    if args.threads:
-        import torch
+@dataclass
+class RefinerSweepArgs(ExperimentArgs):
+    """Flags of ``dt-gym exp refiner-sweep``."""
 
-        torch.set_num_threads(args.threads)
+    out: str = "runs/refiner_sweep/validation"  # output directory: cells/ and sweep.md
+    episodes: int = 20  # episodes (seeds) per (task, configuration)
+    seed: int = 300_000  # first episode seed: validation 300000+ to choose, held-out 100000+ to report
+    bundle: str = ""  # checkpoint bundle ("": the shipped ARX LIFT one)
+    configs: tuple[str, ...] = ("unrefined", "paper", "default")  # named configurations (dt_gym.refine.presets)
+    tasks: tuple[str, ...] = TASKS  # env ids
+    num_envs: int = 1  # vector envs per evaluation
+    table_only: bool = False  # only write the table of the cells already run
+    backend: str = "local"  # local, or ray (one episode per task)
+    address: str = ""  # Ray cluster address (--backend ray; "": a local instance)
+
+    def __post_init__(self):
+        super().__post_init__()
+        unknown = [c for c in self.configs if c not in CONFIGS]
+        if unknown or not self.configs:
+            raise ValueError(f"configs {unknown or '()'}: choose from {', '.join(sorted(CONFIGS))}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+        if not self.tasks or self.num_envs < 1:
+            raise ValueError("tasks must be non-empty and num_envs >= 1")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_experiment_args(RefinerSweepArgs, argv, "dt-gym exp refiner-sweep", __doc__.split("\n")[0])
     from dt_gym.bundle import resolve_bundle
     from dt_gym.envs.errors import check_env_id
     from dt_gym.experiments.cell_store import CellStore
@@ -199,11 +209,11 @@ def main(argv: list[str] | None = None) -> int:
     legacy = out / "cells.json"  # sweeps before the cell store kept one JSON of whole cells (read, never written)
     old = json.loads(legacy.read_text()) if legacy.is_file() else []
     store = None if args.table_only and not (out / "store.json").is_file() else CellStore(
-        out, {"bundle": str(args.bundle)})
+        out, {"bundle": str(args.bundle or None)})
     if not args.table_only:
-        bundle = resolve_bundle(args.bundle)
+        bundle = resolve_bundle(args.bundle or None)
         seeds = list(range(args.seed, args.seed + args.episodes))
-        backend = make_backend(args.backend, args.address)
+        backend = make_backend(args.backend, args.address or None)
         try:
             for task in args.tasks:
                 for name in args.configs:
