@@ -75,3 +75,16 @@ def test_label_continuations_replay_a_restored_state_exactly_and_draw_independen
     for run in (runs[0][0], runs[1][0]):  # both continue the same candidate: its 8 actions first
         np.testing.assert_array_equal(run[:8, :11], chunk[:8].astype(np.float32))
     env.close()
+
+
+def test_label_candidates_flags_come_from_its_args_and_bad_ones_are_one_usage_line(tmp_path, capsys):
+    from dt_gym.experiments.candidate_labels import CandidateLabelsArgs, main
+
+    with pytest.raises(SystemExit) as e:
+        main(["--backend", "nope", "--out", str(tmp_path / "l")])
+    assert e.value.code == 2 and "backend must be one of" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--continuations", "0", "--out", str(tmp_path / "l")])
+    assert not (tmp_path / "l").exists()  # refused before any work
+    args = CandidateLabelsArgs()
+    assert (args.threads, args.seed, args.decisions, args.candidates) == (1, 400_000, (0, 8, 16, 24), 16)

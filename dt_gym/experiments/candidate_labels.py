@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 from dt_gym.backends import BACKENDS, make_backend
-from dt_gym.cli_args import OneLineParser, nonnegative_int, output_dir, positive_int
+from dt_gym.experiments.harness import ExperimentArgs, parse_experiment_args
 from dt_gym.experiments.registry import run_experiment_main
 from dt_gym.safe_io import atomic_write_text
 from dt_gym.seeding import derive_seed, replan_generator
@@ -267,32 +267,42 @@ def write_labels_h5(out: str | Path, seeds: list[int] | None = None) -> Path:
     return path
 
 
+@dataclass
+class CandidateLabelsArgs(ExperimentArgs):
+    """Flags of ``dt-gym exp label-candidates``."""
+
+    out: str = "runs/labels/candidates"  # output directory: cells/, labels.h5, headroom.json and .md
+    episodes: int = 40  # episodes (seeds)
+    seed: int = 400_000  # first episode seed (labels to train on: 400000+; validation decision points: 300000+)
+    threads: int = 1  # torch CPU threads (1: two label jobs share two cores)
+    task: str = "dt_gym/ArxLift-OpenDrawer-v0"  # env id
+    bundle: str = ""  # checkpoint bundle ("": the shipped one)
+    decisions: tuple[int, ...] = (0, 8, 16, 24)  # replanning steps to label
+    candidates: int = 16  # candidates per decision (the proposal + fresh policy samples)
+    continuations: int = 3  # independent continuations R of each candidate
+    execute: int = 8  # steps executed per chunk
+    backend: str = "local"  # local, or ray (one episode per task)
+    address: str = ""  # Ray cluster address (--backend ray; "": a local instance)
+    summary_only: bool = False  # only write the headroom table of the finished cells
+
+    def __post_init__(self):
+        super().__post_init__()
+        if min(self.candidates, self.continuations, self.execute) < 1 or min(self.decisions, default=-1) < 0:
+            raise ValueError("candidates, continuations and execute must be >= 1 and decisions non-empty, >= 0")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = OneLineParser(prog="dt-gym exp label-candidates", description=__doc__.split("\n")[0])
-    p.add_argument("--task", default="dt_gym/ArxLift-OpenDrawer-v0")
-    p.add_argument("--bundle", default=None, help="checkpoint bundle (default: the shipped one)")
-    p.add_argument("--episodes", type=positive_int, default=40)
-    p.add_argument("--seed", type=nonnegative_int, default=400_000,
-                   help="first episode seed (labels to train on: 400000+; validation decision points: 300000+)")
-    p.add_argument("--decisions", type=nonnegative_int, nargs="+", default=[0, 8, 16, 24])
-    p.add_argument("--candidates", type=positive_int, default=16)
-    p.add_argument("--continuations", type=positive_int, default=3)
-    p.add_argument("--execute", type=positive_int, default=8)
-    p.add_argument("--out", type=output_dir, required=True)
-    p.add_argument("--threads", type=positive_int, default=1)
-    p.add_argument("--backend", choices=BACKENDS, default="local", help="local, or ray (one episode per task)")
-    p.add_argument("--address", default=None, help="Ray cluster address (--backend ray; default: a local instance)")
-    p.add_argument("--summary-only", action="store_true", help="only write the headroom table of the finished cells")
-    args = p.parse_args(argv)
+    args = parse_experiment_args(CandidateLabelsArgs, argv, "dt-gym exp label-candidates", __doc__.split("\n")[0])
     from dt_gym.envs.errors import check_env_id
 
     check_env_id(args.task)
-    torch.set_num_threads(args.threads)
-    spec = LabelSpec(args.task, args.bundle, tuple(args.decisions), args.candidates, args.continuations,
+    spec = LabelSpec(args.task, args.bundle or None, tuple(args.decisions), args.candidates, args.continuations,
                      args.execute)
     seeds = list(range(args.seed, args.seed + args.episodes))
     if not args.summary_only:
-        backend = make_backend(args.backend, args.address)
+        backend = make_backend(args.backend, args.address or None)
         try:
             run_labels(spec, seeds, args.out, backend=backend)
         finally:
