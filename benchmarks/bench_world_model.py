@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> None:
 
 def bench_fk(args, inputs: dict) -> str:
     """Table row of the analytical FK baseline (CPU, numpy + Pinocchio)."""
-    from dt_gym.models.fk import AnalyticalFKConfig, AnalyticalFKModel
+    from dt_gym.models.world_models.fk import AnalyticalFKConfig, AnalyticalFKModel
 
     model = AnalyticalFKModel(AnalyticalFKConfig(embodiment=args.embodiment))
     cpu = torch.device("cpu")

@@ -28,7 +28,7 @@ _LAZY = {
     "WorldModelConfig": "dt_gym.models.world_models",
     "build_world_model": "dt_gym.models.world_models",
     "load_world_model": "dt_gym.models.world_models",
-    "AnalyticalFKModel": "dt_gym.models.fk",
+    "AnalyticalFKModel": "dt_gym.models.world_models.fk",
     "Embodiment": "dt_gym.embodiment",
     "get_embodiment": "dt_gym.embodiment",
     "CheckpointBundle": "dt_gym.bundle",

@@ -98,7 +98,7 @@ class ForeignEnvAdapter(gym.Wrapper):
             self.make_expert = lambda noise=None, seed=None: make_expert(self, noise, seed)
         self._fk = None
         if ee_pose == "fk" or (not callable(state) and any(s == EE_POSE for s in state)):
-            from dt_gym.models.fk import AnalyticalFKConfig, AnalyticalFKModel
+            from dt_gym.models.world_models.fk import AnalyticalFKConfig, AnalyticalFKModel
 
             self._fk = AnalyticalFKModel(AnalyticalFKConfig(embodiment=embodiment.name), embodiment)
         spaces = {v: gym.spaces.Box(0, 255, (*self._view_shape(v, image_shape), 3), np.uint8) for v in views}

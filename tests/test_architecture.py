@@ -156,7 +156,7 @@ sys.modules["gymnasium"] = None  # import gymnasium now raises ImportError
 import numpy as np, torch
 import dt_gym
 from dt_gym.embodiment import ARX_LIFT
-from dt_gym.models.fk import AnalyticalFKModel
+from dt_gym.models.world_models.fk import AnalyticalFKModel
 from dt_gym.models.policy_config import PolicyModelConfig
 from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
 from dt_gym.models.text import TextConfig

@@ -10,7 +10,7 @@ import torch
 
 from dt_gym.cli import main
 from dt_gym.embodiment import ARX_LIFT
-from dt_gym.models.fk import AnalyticalFKModel
+from dt_gym.models.world_models.fk import AnalyticalFKModel
 from dt_gym.refine import RefinerConfig, TrajectoryRefiner
 from dt_gym.refine.sampler import CallableSampler
 from dt_gym.training.loop import TrainConfig

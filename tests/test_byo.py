@@ -151,7 +151,7 @@ def test_foreign_env_adapter_builds_dt_gym_observations_and_infos():
     assert env.observation_space["front"].shape == (12, 12, 3) and env.observation_space["state"].shape == (21,)
     obs, info = env.reset(seed=0)
     assert obs["front"].shape == (12, 12, 3) and obs["state"].dtype == np.float32
-    from dt_gym.models.fk import AnalyticalFKConfig, AnalyticalFKModel
+    from dt_gym.models.world_models.fk import AnalyticalFKConfig, AnalyticalFKModel
 
     fk = AnalyticalFKModel(AnalyticalFKConfig(embodiment=emb.name), emb)
     np.testing.assert_allclose(info["ee_pose_base"], fk.ee_from_state(obs["state"][None].astype(float))[0], atol=1e-5)

@@ -94,7 +94,7 @@ def test_a_view_path_typo_names_the_path_not_image_shape():
 def test_fk_model_of_a_users_embodiment_needs_no_config():
     from test_byo import arm
 
-    from dt_gym.models.fk import AnalyticalFKModel
+    from dt_gym.models.world_models.fk import AnalyticalFKModel
 
     model = AnalyticalFKModel(embodiment=arm())
     assert model.embodiment.name == "bolted_arm" and model.config.embodiment == "bolted_arm"

@@ -230,7 +230,7 @@ def test_the_default_refiner_is_the_configuration_chosen_on_validation_seeds():
     import dt_gym  # noqa: F401
     from dt_gym.embodiment import ARX_LIFT
     from dt_gym.experiments.refiner_sweep import refiner_for
-    from dt_gym.models.fk import AnalyticalFKModel
+    from dt_gym.models.world_models.fk import AnalyticalFKModel
     from dt_gym.refine import RefinerConfig
     from dt_gym.wrappers import ChunkedActionWrapper, DTRefineWrapper
 

@@ -11,7 +11,7 @@ import torch
 
 from dt_gym import geometry as G
 from dt_gym.embodiment import ARX_LIFT, FETCH
-from dt_gym.models.fk import AnalyticalFKConfig, AnalyticalFKModel
+from dt_gym.models.world_models.fk import AnalyticalFKConfig, AnalyticalFKModel
 
 H = 16
 PROTOTYPE_URDF = Path("/work/shared/prototypes/pybullet_arx_lift/arx_lift.urdf")

@@ -8,10 +8,10 @@ import torch
 
 import dt_gym  # noqa: F401
 from dt_gym.embodiment import ARX_LIFT
-from dt_gym.models.fk import AnalyticalFKModel
 from dt_gym.models.policy_config import PolicyModelConfig
 from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
 from dt_gym.models.text import TextConfig
+from dt_gym.models.world_models.fk import AnalyticalFKModel
 from dt_gym.policy import DreamTrajectoryPolicy
 from dt_gym.refine import RefinerConfig
 

@@ -17,7 +17,7 @@ from dt_gym.bundle import resolve_bundle
 from dt_gym.checkpoint import SCHEMA_VERSION, migrate
 from dt_gym.config_cli import add_config_arguments, config_from_args
 from dt_gym.embodiment import ARX_LIFT
-from dt_gym.models.fk import AnalyticalFKModel
+from dt_gym.models.world_models.fk import AnalyticalFKModel
 from dt_gym.policy import DreamTrajectoryPolicy
 from dt_gym.refine import RefinerConfig, TrajectoryRefiner
 from dt_gym.refine.refiner import DIAGNOSTIC_KEYS

@@ -9,7 +9,7 @@ from tiny_models import ENV, IMG, tiny_policy_model
 import dt_gym  # noqa: F401
 from dt_gym.embodiment import ARX_LIFT
 from dt_gym.evaluation.closed_loop import evaluate_variant
-from dt_gym.models.fk import AnalyticalFKModel
+from dt_gym.models.world_models.fk import AnalyticalFKModel
 from dt_gym.policy import DreamTrajectoryPolicy
 from dt_gym.refine import RefinerConfig
 from dt_gym.seeding import derive_seed, randn, replan_generator

@@ -12,7 +12,7 @@ from tiny_models import ENV, IMG, tiny_policy_model
 import dt_gym  # noqa: F401
 from dt_gym.cli import main
 from dt_gym.embodiment import ARX_LIFT
-from dt_gym.models.fk import AnalyticalFKModel
+from dt_gym.models.world_models.fk import AnalyticalFKModel
 from dt_gym.policy import DreamTrajectoryPolicy
 from dt_gym.refine import RefinerConfig
 from dt_gym.refine.sources import SOURCES, get_source, register_source

@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from dt_gym.embodiment import ARX_LIFT
-from dt_gym.models.fk import AnalyticalFKModel
 from dt_gym.models.world_models import ARCHS, build_world_model, compute_world_model_stats, load_world_model
+from dt_gym.models.world_models.fk import AnalyticalFKModel
 
 _spec = importlib.util.spec_from_file_location("twm", Path(__file__).with_name("test_world_model.py"))
 twm = importlib.util.module_from_spec(_spec)

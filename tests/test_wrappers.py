@@ -9,7 +9,7 @@ import pytest
 
 import dt_gym  # noqa: F401
 from dt_gym.embodiment import ARX_LIFT, FETCH, EmbodimentMismatchError
-from dt_gym.models.fk import AnalyticalFKConfig, AnalyticalFKModel
+from dt_gym.models.world_models.fk import AnalyticalFKConfig, AnalyticalFKModel
 from dt_gym.refine import RefinerConfig
 from dt_gym.wrappers import ChunkedActionWrapper, DTRefineWrapper
 from dt_gym.wrappers import vector as vwrap

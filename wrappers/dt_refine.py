@@ -29,14 +29,14 @@ def resolve_planner(planner, embodiment, horizon: int) -> Callable | None:
     """``None`` | ``"fk"`` | callable ``(obs_batch, actions (B, H, A)) -> (B, H, 7)`` | object with ``predict``.
 
     ``"fk"`` plans the open-loop kinematic trajectory of the proposed chunk (Pinocchio FK of the integrated
-    commands, :class:`dt_gym.models.fk.AnalyticalFKModel`) for ``embodiment``: for a policy that plans no
+    commands, :class:`dt_gym.models.world_models.fk.AnalyticalFKModel`) for ``embodiment``: for a policy that plans no
     trajectory, the intended motion is what its commands would do on an ideal robot; the world model then
     predicts what really happens.
     """
     if planner is None or callable(planner):
         return planner
     if planner == "fk":
-        from dt_gym.models.fk import AnalyticalFKConfig, AnalyticalFKModel
+        from dt_gym.models.world_models.fk import AnalyticalFKConfig, AnalyticalFKModel
 
         if embodiment is None:
             raise ValueError("planner='fk' needs the embodiment: an env whose unwrapped env exposes `embodiment`, "
@@ -149,7 +149,7 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         >>> import gymnasium as gym, numpy as np, dt_gym
         >>> from dt_gym.wrappers import ChunkedActionWrapper, DTRefineWrapper
         >>> from dt_gym.refine import RefinerConfig
-        >>> from dt_gym.models.fk import AnalyticalFKModel
+        >>> from dt_gym.models.world_models.fk import AnalyticalFKModel
         >>> from dt_gym.embodiment import ARX_LIFT
         >>> base = ChunkedActionWrapper(gym.make("dt_gym/ArxLift-OpenDrawer-v0", obs_mode="state"), 16, 8)
         >>> wm = AnalyticalFKModel(embodiment=ARX_LIFT)  # any world model; a trained GRU in practice

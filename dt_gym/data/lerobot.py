@@ -247,7 +247,7 @@ def read_lerobot(root: str | Path, mapping: LeRobotMapping | str | Path | None =
     data = {}
     fk = None
     if mapping.ee_pose == "fk":
-        from dt_gym.models.fk import AnalyticalFKModel
+        from dt_gym.models.world_models.fk import AnalyticalFKModel
 
         fk = AnalyticalFKModel(embodiment=emb)
     videos: dict[tuple, tuple] = {}

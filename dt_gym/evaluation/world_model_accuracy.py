@@ -54,7 +54,7 @@ def load_predictor(spec: str, embodiment, horizon: int = 16):
     """``"fk"`` or a world-model checkpoint directory -> (row name: the arch, ``_prior`` for a kinematic prior;
     model)."""
     if spec == "fk":
-        from dt_gym.models.fk import AnalyticalFKConfig, AnalyticalFKModel
+        from dt_gym.models.world_models.fk import AnalyticalFKConfig, AnalyticalFKModel
 
         return "fk", AnalyticalFKModel(AnalyticalFKConfig(embodiment=embodiment.name, horizon=horizon), embodiment)
     from dt_gym.models.world_models import load_world_model

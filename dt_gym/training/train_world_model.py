@@ -33,7 +33,7 @@ def _fk_rollouts(embodiment, horizon: int, state, actions, chunk: int = 2048):
     import torch
     from tqdm.auto import tqdm
 
-    from dt_gym.models.fk import AnalyticalFKConfig, AnalyticalFKModel
+    from dt_gym.models.world_models.fk import AnalyticalFKConfig, AnalyticalFKModel
 
     fk = AnalyticalFKModel(AnalyticalFKConfig(embodiment=embodiment.name, horizon=horizon), embodiment)
     out = []

@@ -28,7 +28,7 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
         >>> import gymnasium as gym, numpy as np, dt_gym
         >>> from dt_gym.wrappers import ChunkedActionWrapper
         >>> from dt_gym.wrappers.vector import DTRefineWrapper
-        >>> from dt_gym.models.fk import AnalyticalFKModel
+        >>> from dt_gym.models.world_models.fk import AnalyticalFKModel
         >>> from dt_gym.embodiment import ARX_LIFT
         >>> from dt_gym.refine import RefinerConfig
         >>> venv = gym.vector.SyncVectorEnv([lambda: ChunkedActionWrapper(

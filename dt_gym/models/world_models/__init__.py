@@ -1,7 +1,8 @@
 """Trajectory world models ``W(cameras, state, actions[H, A]) -> trajectory[H, 7]`` (paper, "Action Refinement
 with a Trajectory World Model"): the shared base (:mod:`.base`), one module per architecture (:mod:`.gru`, the
 paper's; :mod:`.transformer`, :mod:`.cross_attention`, :mod:`.diffusion`), their config (:mod:`.config`), what
-they predict (:mod:`.targets`) and :mod:`.factory` to build or load any of them.
+they predict (:mod:`.targets`), the checks of their inputs (:mod:`.inputs`), the analytical forward-kinematics
+model that needs no training (:mod:`.fk`) and :mod:`.factory` to build or load any of them.
 """
 
 from dt_gym.models.world_models.base import CHECKPOINT_KIND, ObservationEncoder, TrajectoryWorldModel, WorldModelContext

@@ -31,8 +31,8 @@ from dt_gym import geometry_torch as GT
 from dt_gym.checkpoint import CheckpointError, PretrainedModel
 from dt_gym.embodiment import Embodiment, get_embodiment
 from dt_gym.models.encoders import MLP, ImageEncoder
-from dt_gym.models.wm_inputs import check_actions, check_obs, check_trajectory
 from dt_gym.models.world_models.config import ARCHS, WorldModelConfig
+from dt_gym.models.world_models.inputs import check_actions, check_obs, check_trajectory
 from dt_gym.models.world_models.targets import check_stats, target_to_trajectory, trajectory_to_target
 from dt_gym.models.world_models.value import ValueHead, success_to_go
 from dt_gym.normalize import Normalizer
@@ -146,7 +146,7 @@ class TrajectoryWorldModel(nn.Module, PretrainedModel, abc.ABC):
         self.normalizer = Normalizer({k: stats[k] for k in names})
         self.kinematics = None
         if config.kinematic_prior:
-            from dt_gym.models.fk import AnalyticalFKConfig, AnalyticalFKModel
+            from dt_gym.models.world_models.fk import AnalyticalFKConfig, AnalyticalFKModel
 
             self.kinematics = AnalyticalFKModel(AnalyticalFKConfig(embodiment=emb.name, horizon=config.horizon), emb)
         self.observation = ObservationEncoder(config, emb.state_dim, emb.image_keys)

@@ -19,8 +19,8 @@ from torch import nn
 
 from dt_gym.models.encoders import MLP
 from dt_gym.models.flow_matching import euler_integrate, interpolate, sample_time_beta, time_embedding
-from dt_gym.models.wm_inputs import as_tensor
 from dt_gym.models.world_models.base import TrajectoryWorldModel, WorldModelContext
+from dt_gym.models.world_models.inputs import as_tensor
 from dt_gym.models.world_models.transformer import transformer_encoder
 
 __all__ = ["DiffusionWorldModel"]

@@ -10,7 +10,7 @@ With ``relative=True`` (default) the models predict offsets from ``e_t``, both e
 outputs the mean offset predicts "the EE stays near where it is" and base yaw appears as a pure ``z`` rotation.
 With ``relative=False`` they predict ``[p_h, q_h]`` directly. With a *kinematic prior*
 (``WorldModelConfig.kinematic_prior``) the reference is per waypoint: the open-loop FK rollout ``f_h`` of the
-same chunk (:class:`dt_gym.models.fk.AnalyticalFKModel`), so the model predicts only the deviation
+same chunk (:class:`dt_gym.models.world_models.fk.AnalyticalFKModel`), so the model predicts only the deviation
 ``dp_h = p_h - f_h``, ``dq_h = q_h * qf_h^-1`` that kinematics cannot explain (actuator lag, slip, contacts).
 Either way the quaternion part is put on the ``w >= 0`` half of the double cover and the 7 target dimensions
 are standardized independently with training-set statistics (paper, Stage II), the ``"trajectory"`` entry of

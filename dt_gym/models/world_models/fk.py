@@ -32,7 +32,7 @@ from dt_gym import geometry as G
 from dt_gym.config_checks import check_numbers
 from dt_gym.embodiment import Embodiment, get_embodiment
 from dt_gym.kinematics import RobotKinematics
-from dt_gym.models.wm_inputs import check_actions, check_obs
+from dt_gym.models.world_models.inputs import check_actions, check_obs
 
 __all__ = ["AnalyticalFKConfig", "AnalyticalFKContext", "AnalyticalFKModel"]
 
