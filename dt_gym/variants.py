@@ -85,17 +85,17 @@ def _scored(name: str):
     return lambda base: scorer_config(name, base)
 
 
-register_variant("action_only", "policy_action_only", lambda base: base.replace(selection="original"),
+register_variant("action_only", "policy_action_only", lambda base: base.replace(predictor="none"),
                  "DT w/o trajectory guidance (action-only)")
-register_variant("traj", "policy_traj", lambda base: base.replace(selection="original"),
+register_variant("traj", "policy_traj", lambda base: base.replace(predictor="none"),
                  "DT w/o refiner (trajectory-guided)")
-register_variant("dt", "policy_traj", lambda base: base.replace(selection="world_model"),  # dt_gym's default
+register_variant("dt", "policy_traj", lambda base: base.replace(predictor="world_model"),  # dt_gym's default
                  "DT (trajectory-guided + world-model refiner)")
 register_variant("dt_paper", "policy_traj", lambda base: RefinerConfig.paper(seed=base.seed),
                  "DT, the paper's refiner (AR(1) perturbations, plan agreement, argmax)")
-register_variant("random", "policy_traj", lambda base: base.replace(selection="random"),
+register_variant("random", "policy_traj", lambda base: base.replace(predictor="none", rule="random"),
                  "traj + random candidate of the default's source")
-register_variant("oracle", "policy_traj", lambda base: base.replace(selection="oracle"),
+register_variant("oracle", "policy_traj", lambda base: base.replace(predictor="oracle"),
                  "traj + oracle selection (true simulator rollouts)")
 for _src, _label in (("perturb", "random AR(1)-perturbed candidate"), ("policy", "random policy sample"),
                      ("renoise", "random re-noised chunk")):

@@ -74,6 +74,8 @@ def test_env_ids_that_cannot_be_made_are_one_line(capsys, tmp_path, no_mshab, co
     (["eval", "--env", ENV, "--variants", "traj,dt_paper", "--source", "policy"],
      "--variants dt_paper: variant 'dt_paper' sets source='policy' -> 'perturb' itself"),
     (["exp", "ablation", "--variants", "random_policy", "--num-candidates", "8"], "sets num_candidates=8 -> 16"),
+    (["eval", "--env", ENV, "--variants", "random", "--rule", "margin"], "sets rule='margin' -> 'random' itself"),
+    (["eval", "--env", ENV, "--variants", "dt", "--rule", "random"], "rule='random' picks without predictions"),
     (["collect", "--env", ENV, "--episodes", "1", "--out", "x.h5", "--workers", "0"], "--workers: must be an int"),
     (["collect", "--env", ENV, "--episodes", "1", "--out", "x.h5", "--env-kwargs", "[1]"], "a JSON list"),
     (["collect", "--env", ENV, "--episodes", "1", "--out", "x.h5", "--env-kwargs", '{"colour": 1}'],

@@ -154,3 +154,26 @@ def test_bad_input_is_rejected_before_the_world_model_runs():
     assert wm.encode_calls == 1
     with pytest.raises(ValueError, match="selection"):
         RefinerConfig(selection="best")
+
+
+def test_selection_is_split_into_a_predictor_and_a_rule_and_the_old_names_still_work():
+    from dt_gym.refine.config import PREDICTORS
+
+    assert PREDICTORS == ("world_model", "oracle", "none")
+    pairs = {"world_model": ("world_model", "argmax"), "oracle": ("oracle", "argmax"),
+             "original": ("none", "argmax"), "random": ("none", "random")}
+    for name, (predictor, rule) in pairs.items():
+        cfg = RefinerConfig(selection=name, num_candidates=4)
+        assert (cfg.predictor, cfg.rule, cfg.selection) == (predictor, rule, name)
+        legacy = {k: v for k, v in cfg.to_dict().items() if k not in ("predictor", "rule")}
+        assert RefinerConfig.from_dict({**legacy, "selection": name}) == cfg  # a config saved before the split
+    assert "selection" not in RefinerConfig().to_dict()
+    margin = RefinerConfig(rule="margin", margin=0.01)
+    assert margin.replace(selection="oracle").rule == "margin"  # the old axis leaves the acceptance rule alone
+    assert RefinerConfig(selection="random").replace(selection="world_model").rule == "argmax"
+    with pytest.raises(ValueError, match="rule='random' picks without predictions"):
+        RefinerConfig(rule="random")  # the default predictor would run for nothing
+    with pytest.raises(ValueError, match="predictor must be one of"):
+        RefinerConfig(predictor="simulator")
+    with pytest.raises(ValueError, match="selection must be one of"):
+        RefinerConfig(selection="best")

@@ -31,8 +31,8 @@ __all__ = ["add_arguments", "add_refiner_arguments", "refiner_from_args", "check
 
 def add_refiner_arguments(p: argparse.ArgumentParser) -> None:
     """One flag per :class:`RefinerConfig` field (``--num-candidates`` / ``--candidates``, ``--sigma``, ``--rho``,
-    ``--lam``, ``--eta``, ..., ``--refiner-seed``); the variant sets ``selection``."""
-    group = add_config_arguments(p, RefinerConfig, exclude=("selection",), rename={"seed": "refiner_seed"},
+    ``--lam``, ``--eta``, ..., ``--refiner-seed``); the variant sets ``predictor``."""
+    group = add_config_arguments(p, RefinerConfig, exclude=("predictor",), rename={"seed": "refiner_seed"},
                                  title="refiner (RefinerConfig; defaults are dt_gym's, the paper's rule is "
                                        "--variants dt_paper)")
     group.add_argument("--candidates", dest="num_candidates", type=int, help="alias of --num-candidates")

@@ -54,7 +54,7 @@ def evaluate_cell(policy_dir: Path, task: str, episodes: int, seed: int) -> dict
     from dt_gym.policy import DreamTrajectoryPolicy
     from dt_gym.refine import RefinerConfig
 
-    policy = DreamTrajectoryPolicy.from_pretrained(policy_dir, refiner=RefinerConfig(selection="original"))
+    policy = DreamTrajectoryPolicy.from_pretrained(policy_dir, refiner=RefinerConfig(predictor="none"))
     return evaluate_variant(policy, task, episodes, seed, 1, {"image_size": policy.config.image_size[0]}).to_dict()
 
 

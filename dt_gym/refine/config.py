@@ -7,12 +7,19 @@ A refinement is search -> predict -> score -> accept:
   of the policy itself), ``"renoise"`` (the proposal re-noised to flow time ``renoise_time`` and re-integrated: a
   local search on the policy's own manifold) or ``"cem"`` (a few cross-entropy rounds that move the chunk toward a
   higher score inside a trust region around the proposal);
-* **predict**: one batched world-model call for all candidates;
+* **predict** (``predictor``): one batched world-model call for all candidates (``"world_model"``), true
+  simulator rollouts from the saved state (``"oracle"``, a baseline) or nothing (``"none"``: no refinement, or a
+  random candidate under ``rule="random"``);
 * **score**: ``lam * S_plan + (1 - lam) * eta * S_smooth + w_consensus * S_consensus + w_coherence * S_coherence
   + w_value * S_value + w_verifier * S_verifier`` (:mod:`dt_gym.refine.score`; the paper's objective is the first
   two terms);
 * **accept** (``rule``): ``"argmax"`` (the paper's), ``"margin"`` (leave the proposal only when the winner beats
-  it by more than ``margin``) or ``"softmax"``.
+  it by more than ``margin``), ``"softmax"`` or ``"random"`` (a uniformly random candidate: the control that
+  asks whether a score beats luck; it needs no predictor).
+
+``selection`` is the pair's one-word name, kept for labels and old code: ``"world_model"`` (DT), ``"oracle"``,
+``"original"`` (no refinement: ``predictor="none"``) and ``"random"``; ``RefinerConfig(selection=...)`` and
+``from_dict`` of a config saved with it still work and set the two fields.
 
 ``RefinerConfig.paper()`` is the paper's rule (perturb, plan + smooth, argmax, N = 30, sigma 0.05, rho 0.9,
 lambda 0.5, eta 1e-3). The dataclass defaults are dt_gym's default, chosen on validation seeds 300000+ of the ARX
@@ -27,22 +34,25 @@ is the same scoring over the paper's perturbations, for upstream policies that c
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import numbers
 from dataclasses import asdict, dataclass
 
 from dt_gym.config_checks import check_numbers, check_range
 
-__all__ = ["RefinerConfig", "SELECTIONS", "SOURCES", "RULES"]
+__all__ = ["RefinerConfig", "SELECTIONS", "PREDICTORS", "SOURCES", "RULES"]
 
-SELECTIONS = ("world_model", "original", "random", "oracle")
+SELECTIONS = ("world_model", "original", "random", "oracle")  # the one-word names of (predictor, rule) pairs
+PREDICTORS = ("world_model", "oracle", "none")
 SOURCES = ("perturb", "policy", "renoise", "cem")  # the shipped ones; dt_gym.refine.sources.SOURCES has every one
-RULES = ("argmax", "margin", "softmax")
+RULES = ("argmax", "margin", "softmax", "random")
 NONFINITE = ("raise", "fallback")
 
 
 @dataclass
 class RefinerConfig:
-    selection: str = "world_model"  # who scores: world_model | original (no refinement) | random | oracle
+    predictor: str = "world_model"  # what predicts each candidate's trajectory: world_model | oracle (true
+    # simulator rollouts) | none (no prediction: the proposal runs, or a random candidate under rule="random")
     source: str = "policy"  # candidates besides the proposal: perturb (paper) | policy | renoise | cem | any
     # registered with dt_gym.refine.sources.register_source
     num_candidates: int = 8  # N, including the proposal (paper: 30)
@@ -65,7 +75,7 @@ class RefinerConfig:
     w_verifier: float = 0.0  # weight of the same-state verifier's logits (needs one: dt-gym train-verifier)
     rot_weight: float = 0.1  # metres per radian of orientation error inside trajectory distances
     score_steps: int = 0  # score only the first this many waypoints / actions (0: all H)
-    rule: str = "argmax"  # accept: argmax (paper) | margin | softmax
+    rule: str = "argmax"  # accept: argmax (paper) | margin | softmax | random (a random candidate, no predictor)
     margin: float = -1.0  # rule=margin: score gain needed to leave the proposal (< 0: the world model's error)
     temperature: float = 0.005  # rule=softmax: temperature in score units
     nonfinite: str = "raise"  # non-finite predictions: raise | fallback (execute the proposal, warn, count)
@@ -83,7 +93,7 @@ class RefinerConfig:
         from dt_gym.refine.sources import get_source
 
         get_source(self.source)  # a registered candidate source (dt_gym.refine.sources.register_source adds one)
-        for name, allowed in (("selection", SELECTIONS), ("rule", RULES),
+        for name, allowed in (("predictor", PREDICTORS), ("rule", RULES),
                               ("nonfinite", NONFINITE), ("sample_precision", ("fp32", "bf16", "auto"))):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"RefinerConfig.{name} must be one of {allowed}, got {getattr(self, name)!r}")
@@ -103,14 +113,25 @@ class RefinerConfig:
             raise ValueError(f"RefinerConfig.seed must be None or an int >= 0, got {self.seed!r}")
         if self.sigma_from_samples == 1:
             raise ValueError("RefinerConfig.sigma_from_samples needs >= 2 samples for a spread (0 disables it)")
-        if self.selection == "random" and self.num_candidates < 2:
-            raise ValueError("RefinerConfig: selection='random' needs num_candidates >= 2")
+        if self.rule == "random" and self.predictor != "none":
+            raise ValueError(f"RefinerConfig: rule='random' picks without predictions, so predictor="
+                             f"{self.predictor!r} would be computed for nothing; set predictor='none'")
+        if self.rule == "random" and self.num_candidates < 2:
+            raise ValueError("RefinerConfig: rule='random' needs num_candidates >= 2")
         if self.source == "cem" and self.cem_elites >= self.num_candidates:  # cem's own setting
             raise ValueError(f"RefinerConfig: cem_elites ({self.cem_elites}) must be < num_candidates "
                              f"({self.num_candidates})")
         if any(d < 0 for d in self.perturb_dims):
             raise ValueError(f"RefinerConfig.perturb_dims must be action channel indices >= 0, got "
                              f"{self.perturb_dims}")
+
+    @property
+    def selection(self) -> str:
+        """The one-word name of (predictor, rule): ``"world_model"``, ``"oracle"``, ``"random"`` or ``"original"``
+        (no refinement)."""
+        if self.rule == "random":
+            return "random"
+        return "original" if self.predictor == "none" else self.predictor
 
     @property
     def needs_sampler(self) -> bool:
@@ -125,7 +146,7 @@ class RefinerConfig:
     @property
     def needs_plan(self) -> bool:
         """Whether the score compares predictions with a planned trajectory."""
-        return self.selection in ("world_model", "oracle") and self.lam > 0
+        return self.predictor in ("world_model", "oracle") and self.lam > 0
 
     def replace(self, **changes) -> RefinerConfig:
         return dataclasses.replace(self, **changes)
@@ -137,7 +158,7 @@ class RefinerConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> RefinerConfig:
-        unknown = sorted(set(d) - {f.name for f in dataclasses.fields(cls)})
+        unknown = sorted(set(d) - {f.name for f in dataclasses.fields(cls)} - {"selection"})  # selection: legacy
         if unknown:
             raise ValueError(f"RefinerConfig.from_dict: unknown fields {unknown}")
         return cls(**d)
@@ -159,8 +180,33 @@ class RefinerConfig:
         """The paper's rule: N = 30 AR(1) perturbations (sigma 0.05, rho 0.9) of the proposal, scored by
         ``0.5 * S_traj + 0.5 * 1e-3 * S_smooth``, argmax (Sec. "Action Refinement with a Trajectory World
         Model")."""
-        base = cls(selection="world_model", source="perturb", num_candidates=30, sigma=0.05, rho=0.9, lam=0.5,
+        base = cls(predictor="world_model", source="perturb", num_candidates=30, sigma=0.05, rho=0.9, lam=0.5,
                    eta=1e-3, w_consensus=0.0, w_coherence=0.0, w_value=0.0, w_verifier=0.0, score_steps=0,
                    rule="argmax",
                    perturb_dims=(), sigma_from_samples=0)
         return base.replace(**changes)
+
+
+def _legacy_selection(selection: str, fields: dict) -> dict:
+    """``predictor`` and ``rule`` for an old ``selection`` name (a random rule is kept only by ``"random"``)."""
+    if selection not in SELECTIONS:
+        raise ValueError(f"RefinerConfig.selection must be one of {SELECTIONS}, got {selection!r}")
+    rule = fields.get("rule", "argmax")
+    if selection == "random":
+        return {"predictor": "none", "rule": "random"}
+    return {"predictor": "none" if selection == "original" else selection,
+            "rule": "argmax" if rule == "random" else rule}
+
+
+_dataclass_init = RefinerConfig.__init__
+
+
+def _init(self, *args, selection: str | None = None, **fields):
+    if selection is not None:  # the old one-word axis: set the two fields it names
+        fields.update(_legacy_selection(selection, fields))
+    _dataclass_init(self, *args, **fields)
+
+
+_init.__doc__ = _dataclass_init.__doc__
+_init.__signature__ = inspect.signature(_dataclass_init)
+RefinerConfig.__init__ = _init

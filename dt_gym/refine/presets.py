@@ -34,9 +34,9 @@ def available_scorers(world_model) -> list[str]:
 
 PRESETS: dict[str, dict] = {
     "paper": {},  # RefinerConfig.paper()
-    "random_perturb": {"selection": "random", "source": "perturb"},
-    "random_policy": {"selection": "random", "source": "policy", "num_candidates": 16},
-    "random_renoise": {"selection": "random", "source": "renoise", "num_candidates": 16},
+    "random_perturb": {"predictor": "none", "rule": "random", "source": "perturb"},
+    "random_policy": {"predictor": "none", "rule": "random", "source": "policy", "num_candidates": 16},
+    "random_renoise": {"predictor": "none", "rule": "random", "source": "renoise", "num_candidates": 16},
 }
 
 
@@ -61,9 +61,9 @@ NAMED_CONFIGS: dict[str, dict | str | None] = {
     "unrefined": None,
     "paper": {},
     "default": "default",
-    "random_perturb30": {"selection": "random"},
-    "random_policy16": {"selection": "random", **_POLICY16},
-    "random_policy8": {"selection": "random", "source": "policy", "num_candidates": 8},
+    "random_perturb30": {"predictor": "none", "rule": "random"},
+    "random_policy16": {"predictor": "none", "rule": "random", **_POLICY16},
+    "random_policy8": {"predictor": "none", "rule": "random", "source": "policy", "num_candidates": 8},
     "perturb30_consensus": {**_CONSENSUS},
     "policy16_paper": {**_POLICY16},
     "policy16_consensus": {**_POLICY16, **_CONSENSUS},
@@ -81,14 +81,14 @@ NAMED_CONFIGS: dict[str, dict | str | None] = {
     "policy16_value": {**_POLICY16, "lam": 0.0, "eta": 0.0, "w_value": 1.0},
     "policy16_consensus_value": {**_POLICY16, **_CONSENSUS, "w_value": 1.0},
     "perturb30_value": {"lam": 0.0, "eta": 0.0, "w_value": 1.0},
-    "random_renoise16": {"selection": "random", "source": "renoise", "num_candidates": 16},
+    "random_renoise16": {"predictor": "none", "rule": "random", "source": "renoise", "num_candidates": 16},
     # the default's refinement at an episode's first replan only (the chunk effect is at t = 0: issue 25 labels)
     "policy8_consensus_first1": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "refine_replans": 1},
     "policy8_consensus_first2": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "refine_replans": 2},
     "policy16_consensus_first1": {**_POLICY16, **_CONSENSUS, "refine_replans": 1},
     # the default's candidates (the proposal + 7 policy samples) under true simulator rollouts: what a perfect
     # world model would make of the same score
-    "oracle_policy8": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "selection": "oracle"},
+    "oracle_policy8": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "predictor": "oracle"},
 }
 # each score term of SCORERS alone on the default's candidates: policy8_plan, ...
 NAMED_CONFIGS.update({f"policy8_{name}": {"source": "policy", "num_candidates": 8, **terms}
@@ -96,13 +96,13 @@ NAMED_CONFIGS.update({f"policy8_{name}": {"source": "policy", "num_candidates": 
 
 
 def named_config(name: str, seed: int = 0) -> RefinerConfig:
-    """The exact :class:`RefinerConfig` of configuration ``name`` of :data:`NAMED_CONFIGS` (``selection="original"``
+    """The exact :class:`RefinerConfig` of configuration ``name`` of :data:`NAMED_CONFIGS` (``predictor="none"``
     for ``unrefined``)."""
     if name not in NAMED_CONFIGS:
         raise ValueError(f"unknown refiner configuration {name!r}; choose from {sorted(NAMED_CONFIGS)}")
     changes = NAMED_CONFIGS[name]
     if changes is None:
-        return RefinerConfig(selection="original", seed=seed)
+        return RefinerConfig(predictor="none", seed=seed)
     if changes == "default":
         return RefinerConfig(seed=seed)
     # a name without "_bf16" was measured with fp32 extra samples: pin it, whatever the library default becomes
