@@ -119,10 +119,10 @@ def run(args: argparse.Namespace) -> int:
     check_device(args.device)  # a CUDA device on a CPU-only torch: one line now, not after the envs start
     if args.backend == "ray" and (args.video or args.batch_inference):
         raise UsageError("--video and --batch-inference need --backend local (Ray runs one episode per task)")
-    env_kwargs = args.env_kwargs
     for env_id in args.env:  # an unknown id, bad kwargs or a missing backend: before any checkpoint is loaded
-        check_env(env_id, env_kwargs)
+        check_env(env_id, args.env_kwargs)
     bundle = resolve_bundle(args.policy, args.action_only_policy, args.world_model, args.verifier)
+    env_kwargs = {env_id: _camera_kwargs(bundle, env_id, args.env_kwargs, variants) for env_id in args.env}
     backend = make_backend(args.backend, args.address)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -131,14 +131,15 @@ def run(args: argparse.Namespace) -> int:
     try:
         for env_id in args.env:
             for v in variants:
-                r = _evaluate(bundle, env_id, v, refiner, args, store, backend)
+                r = _evaluate(bundle, env_id, v, refiner, args, env_kwargs[env_id], store, backend)
                 results.append(r.to_dict())
                 pe = r.plan_error
                 plan_note = "" if not pe.get("count") else f"; executed vs plan {pe['mean_mm']:.1f} mm"
                 print(f"{env_id} {v}: {format_rate(r.successes, len(r.episodes))}  timing/replan {r.timing_ms}"
                       f"{plan_note}")
                 atomic_write_text(out / "results.json", json.dumps(
-                    {"results": results, "args": vars(args), "refiner": refiner.to_dict()}, indent=1, default=str))
+                    {"results": results, "args": vars(args), "env_kwargs": env_kwargs, "refiner": refiner.to_dict()},
+                    indent=1, default=str))
     except KeyboardInterrupt:
         raise KeyboardInterrupt(f"dt-gym eval: interrupted; {len(store.keys())} finished episodes are kept in "
                                 f"{store.cells}: rerun the same command to continue") from None
@@ -150,16 +151,44 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _evaluate(bundle, env_id: str, variant: str, refiner, args, store, backend):
-    """One (task, variant) of ``dt-gym eval``: the episodes the store lacks run on ``backend`` and are stored as
-    they end; the result covers every requested seed."""
+def _camera_kwargs(bundle, env_id: str, env_kwargs: dict, variants: list[str]) -> dict:
+    """``env_kwargs`` plus ``image_size`` = the policies' camera resolution where the env takes one and none was
+    given: an env rendering at its own default would hand the policy resized images, a shift every experiment
+    (and the training data) avoids by rendering at the policy's size. Policies of two resolutions are refused."""
+    from dt_gym.envs.errors import EnvError, check_env
+
+    if "image_size" in env_kwargs:
+        return dict(env_kwargs)
+    sizes = {}
+    for v in variants:
+        path = getattr(bundle, VARIANTS[v].component, None)
+        if path is not None and (Path(path) / "config.json").is_file():
+            size = json.loads((Path(path) / "config.json").read_text()).get("config", {}).get("image_size")
+            if size:
+                sizes[v] = int(size[0] if isinstance(size, (list, tuple)) else size)
+    if not sizes:
+        return dict(env_kwargs)
+    if len(set(sizes.values())) > 1:
+        raise UsageError(f"--variants {', '.join(sizes)}: the policies see {sizes} px images; evaluate them in "
+                         f"separate runs or give --env-kwargs '{{\"image_size\": N}}'")
+    kwargs = {**env_kwargs, "image_size": next(iter(sizes.values()))}
+    try:
+        check_env(env_id, kwargs)
+    except EnvError:  # an env without a camera-size option renders as it does
+        return dict(env_kwargs)
+    return kwargs
+
+
+def _evaluate(bundle, env_id: str, variant: str, refiner, args, env_kwargs: dict, store, backend):
+    """One (task, variant) of ``dt-gym eval`` (``env_kwargs``: this env's, camera size included): the episodes the
+    store lacks run on ``backend`` and are stored as they end; the result covers every requested seed."""
     import time
 
     from dt_gym.evaluation.episode_job import job_for, merge_episode_results, run_episode
     from dt_gym.evaluation.video import EpisodeVideoRecorder
     from dt_gym.policy import DreamTrajectoryPolicy
 
-    job = job_for(bundle, env_id, variant, refiner, args.execute, args.env_kwargs, device=args.device)
+    job = job_for(bundle, env_id, variant, refiner, args.execute, env_kwargs, device=args.device)
     seeds = list(range(args.seed, args.seed + args.episodes))
     todo = [s for s in seeds if not store.has(job.cell(s))]
     t0 = time.perf_counter()
@@ -170,7 +199,7 @@ def _evaluate(bundle, env_id: str, variant: str, refiner, args, store, backend):
         rec = None
         if args.video:
             rec = EpisodeVideoRecorder(Path(args.out) / "videos" / f"{env_id.split('/')[-1]}_{variant}", args.video)
-        fresh = evaluate_variant(policy, env_id, len(todo), num_envs=args.num_envs, env_kwargs=args.env_kwargs,
+        fresh = evaluate_variant(policy, env_id, len(todo), num_envs=args.num_envs, env_kwargs=env_kwargs,
                                  recorder=rec, batch_inference=args.batch_inference, seeds=todo,
                                  on_episode=lambda ep: store.put(job.cell(ep.seed), {"episode": dict(ep.__dict__)}))
         if rec is not None:
