@@ -28,6 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 ABLATIONS = ("ablation_arx", "ablation_arx_first_release", "ablation_fetch", "ablation_fetch_first_budget")
 SWEEPS = ("heldout", "validation", "validation_v2", "validation_first")
 EXPERTS = ("heldout", "fetch", "arx", "arx_noise")  # docs/results/experts/<name>/expert_success.{json,md}
+CONFIRMED = ("first_replan_consensus",)  # docs/preregistration/<name>.md, run into docs/results/confirm_<name>/
 TASKS = ("ArxLift-PickPlace-v0", "ArxLift-OpenDrawer-v0", "ArxLift-CloseDrawer-v0")
 RATE = re.compile(r"(\d+(?:\.\d+)?)% \[(\d+(?:\.\d+)?), (\d+(?:\.\d+)?)\] \((\d+)/(\d+)\)")
 
@@ -47,6 +48,8 @@ def _generated(root: Path) -> dict[Path, str]:
     for d in ("val_full", "val_t0"):  # counterfactual labels: the headroom tables from every decision's outcomes
         out[res / "labels_open_drawer" / d / "headroom.md"] = _headroom_table(
             (res / "labels_open_drawer" / d / "decisions.json").read_text())
+    for name in CONFIRMED:  # pre-registered runs: the analysis of every committed episode cell, under the plan
+        out[res / f"confirm_{name}" / "confirm.md"] = _confirmed_table(root, name)
     for d in EXPERTS:
         data = json.loads((res / "experts" / d / "expert_success.json").read_text())
         md = res / "experts" / d / "expert_success.md"
@@ -54,6 +57,18 @@ def _generated(root: Path) -> dict[Path, str]:
         out[md] = md.read_text().split("\n\n", 1)[0] + "\n\n" + success_table(
             [EpisodeResult(**e) for e in data["episodes"]])
     return out
+
+
+def _confirmed_table(root: Path, name: str) -> str:
+    """The confirmatory table ``dt-gym exp confirm --analyse-only`` writes, from the committed plan and cells."""
+    from dt_gym.experiments.cell_store import CellStore
+    from dt_gym.experiments.preregistered import analyse, read_preregistration
+    from dt_gym.experiments.refiner_sweep import cells_from_store
+
+    plan = read_preregistration(root / "docs" / "preregistration" / f"{name}.md")
+    d = root / "docs" / "results" / f"confirm_{name}"
+    store = CellStore(d, json.loads((d / "store.json").read_text())["settings"])
+    return analyse(plan, cells_from_store(store, seeds=plan.seed_list))[1]
 
 
 @functools.lru_cache(maxsize=8)
@@ -103,7 +118,9 @@ def headline_rows(root: Path) -> list[str]:
         eps = [e for e in experts if e["env_id"].endswith(t) and 100_000 <= e["seed"] < 100_100]
         k = sum(e["success"] for e in eps)
         cells.append(f"{_pct(k, len(eps))} {_wilson(k, len(eps))}")
-    rows = [f"| scripted expert ({len(eps)}) | " + " | ".join(cells) + " |"]
+    rows = [line for name in CONFIRMED for line in _confirmed_table(root, name).splitlines()
+            if line.startswith("| ") and RATE.search(line)]  # the headline: each pre-registered arm's row
+    rows.append(f"| scripted expert ({len(eps)}) | " + " | ".join(cells) + " |")
     for label, variant, with_p in (("action-only policy, unrefined (100)", "action_only", False),
                                    ("trajectory-guided policy, unrefined (100)", "traj", False),
                                    ("+ dt_gym's default refiner (100; paired McNemar p vs unrefined)", "dt", True),
@@ -183,6 +200,17 @@ def test_a_hand_edited_number_fails_the_check(tmp_path):
     results = tmp_path / "docs" / "results.md"
     results.write_text(results.read_text().replace("56.0% [46.2, 65.3] (56/100)", "56.0% [46.2, 65.3] (57/100)", 1))
     assert any("is not self-consistent" in p for p in check_results(tmp_path))
+
+
+def test_a_confirmatory_episode_changed_after_the_run_fails_the_table_and_the_headline(tmp_path):
+    shutil.copytree(ROOT / "docs", tmp_path / "docs")
+    shutil.copy(ROOT / "README.md", tmp_path / "README.md")
+    cells = tmp_path / "docs" / "results" / f"confirm_{CONFIRMED[0]}" / "cells"
+    path = next(p for p in sorted(cells.glob("*__unrefined__*.json")) if not json.loads(p.read_text())["success"])
+    path.write_text(json.dumps({**json.loads(path.read_text()), "success": True}))
+    problems = check_results(tmp_path)
+    assert any(f"confirm_{CONFIRMED[0]}/confirm.md is not what its data generate" in p for p in problems)
+    assert any("README 'Results at a glance' lacks the data's row: | unrefined |" in p for p in problems)
 
 
 def test_an_expert_table_or_row_that_drifted_from_its_episodes_fails(tmp_path):

@@ -25,6 +25,7 @@ from __future__ import annotations
 import json
 import re
 import subprocess
+from collections import Counter
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -170,6 +171,16 @@ def analyse(plan: Preregistration, cells: list[dict]) -> tuple[dict, str]:
         else:
             tail = "- | - | - | " + ("baseline" if arm == plan.baseline else "not in the family")
         lines.append(f"| {arm} | {format_rate(r['successes'], r['episodes'])} | {tail} |")
+    # how the episodes that did not succeed ended, per arm: descriptive, outside the tested family
+    modes = sorted({e.get("failure") or "?" for arm in plan.arms for e in by_arm[arm]["per_episode"]
+                    if not e["success"]})
+    if modes:
+        counts = {arm: Counter(e.get("failure") or "?" for e in by_arm[arm]["per_episode"] if not e["success"])
+                  for arm in plan.arms}
+        result["failures"] = {arm: dict(counts[arm]) for arm in plan.arms}
+        lines += ["", "Failure modes (episodes per arm; descriptive, not tested):", "",
+                  "| arm | " + " | ".join(modes) + " |", "|---" * (len(modes) + 1) + "|"]
+        lines += [f"| {arm} | " + " | ".join(str(counts[arm][m]) for m in modes) + " |" for arm in plan.arms]
     return result, "\n".join(lines)
 
 

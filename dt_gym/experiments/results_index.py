@@ -63,6 +63,9 @@ STUDIES: dict[str, tuple[str, str, str]] = {
                  "making-refinement-help"),
     "headroom_v2": ("the same on the retrained policy", "dt-gym exp headroom", "making-refinement-help"),
     "rescore": ("saved candidate sets re-scored offline", "dt-gym exp rescore", "making-refinement-help"),
+    "confirm_first_replan_consensus": ("pre-registered: refine the first chunk vs unrefined, the default and a "
+                                       "random candidate, OpenDrawer, n = 400 per arm", "dt-gym exp confirm",
+                                       "confirmatory-run-refinement-helps-on-opendrawer"),
     "labels_open_drawer": ("counterfactual candidate labels, OpenDrawer validation: where the chunk effect is",
                            "dt-gym exp label-candidates", "where-the-gain-is-the-first-chunk"),
     "pick_cube": ("ManiSkill PickCube through ForeignEnvAdapter", "dt-gym eval",
@@ -109,13 +112,19 @@ def episode_records(directory: Path) -> list[dict]:
             for v in x:
                 walk(v, stem, context)
 
-    for path in sorted(directory.rglob("*.json")):
-        if "cells" in path.relative_to(directory).parts:
-            continue  # a cell store's cells are also in the study's merged JSON
-        try:
-            walk(json.loads(path.read_text()), str(path.relative_to(directory).with_suffix("")), "")
-        except ValueError:
-            continue
+    def read(paths):
+        for path in paths:
+            try:
+                walk(json.loads(path.read_text()), str(path.relative_to(directory).with_suffix("")), "")
+            except ValueError:
+                continue
+
+    paths = sorted(directory.rglob("*.json"))
+    # a cell store's cells are also in the study's merged JSON where it writes one; where it does not (a
+    # pre-registered run's analysis holds only the totals), the cells are the per-episode data
+    read(p for p in paths if "cells" not in p.relative_to(directory).parts)
+    if not found:
+        read(p for p in paths if "cells" in p.relative_to(directory).parts)
     return list(found.values())
 
 
