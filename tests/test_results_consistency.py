@@ -29,6 +29,9 @@ ABLATIONS = ("ablation_arx", "ablation_arx_first_release", "ablation_fetch", "ab
 SWEEPS = ("heldout", "validation", "validation_v2", "validation_first")
 EXPERTS = ("heldout", "fetch", "arx", "arx_noise")  # docs/results/experts/<name>/expert_success.{json,md}
 CONFIRMED = ("first_replan_consensus",)  # docs/preregistration/<name>.md, run into docs/results/confirm_<name>/
+# docs/results/dagger_open_drawer/<dir>: dt-gym eval of each DAgger round's policy and of the shipped one
+DAGGER = (("eval_shipped", "shipped policy"), ("eval_round_01", "DAgger round 1 (beta 0.5)"),
+          ("eval_round_02", "DAgger round 2 (beta 0)"))
 TASKS = ("ArxLift-PickPlace-v0", "ArxLift-OpenDrawer-v0", "ArxLift-CloseDrawer-v0")
 RATE = re.compile(r"(\d+(?:\.\d+)?)% \[(\d+(?:\.\d+)?), (\d+(?:\.\d+)?)\] \((\d+)/(\d+)\)")
 
@@ -43,6 +46,9 @@ def _generated(root: Path) -> dict[Path, str]:
     for d in SWEEPS:
         out[res / "refiner_sweep" / d / "sweep.md"] = sweep_markdown(
             json.loads((res / "refiner_sweep" / d / "cells.json").read_text()))
+    for d, _ in DAGGER:
+        data = json.loads((res / "dagger_open_drawer" / d / "results.json").read_text())
+        out[res / "dagger_open_drawer" / d / "results.md"] = ablation_markdown(data["results"])
     demo = json.loads((res / "demo" / "results.json").read_text())
     out[res / "demo" / "results.md"] = ablation_markdown(demo["results"])
     for d in ("val_full", "val_t0"):  # counterfactual labels: the headroom tables from every decision's outcomes
@@ -145,6 +151,31 @@ def headline_rows(root: Path) -> list[str]:
     return rows
 
 
+def _eval_episodes(directory: Path) -> dict[int, dict]:
+    """The episodes of a ``dt-gym eval`` output directory's cells, by seed."""
+    eps = [json.loads(p.read_text())["episode"] for p in sorted((directory / "cells").glob("*.json"))]
+    return {e["seed"]: e for e in eps}
+
+
+def dagger_rows(root: Path) -> list[str]:
+    """docs/results.md's DAgger table: each round's policy against the shipped one, paired by seed."""
+    from dt_gym.evaluation.stats import format_rate
+
+    res = root / "docs" / "results" / "dagger_open_drawer"
+    base = _eval_episodes(res / DAGGER[0][0])
+    seeds = sorted(base)
+    rows = []
+    for d, label in DAGGER:
+        eps = _eval_episodes(res / d)
+        a, b = [eps[s]["success"] for s in seeds], [base[s]["success"] for s in seeds]
+        wins, losses = sum(x and not y for x, y in zip(a, b)), sum(y and not x for x, y in zip(a, b))
+        paired = "- | -" if d == DAGGER[0][0] else f"+{wins} / -{losses} | {mcnemar_exact(a, b):.3f}"
+        modes = [sum(eps[s]["failure"] == m for s in seeds) for m in ("missed handle", "partial pull",
+                                                                        "released early")]
+        rows.append(f"| {label} | {format_rate(sum(a), len(a))} | {paired} | " + " | ".join(map(str, modes)) + " |")
+    return rows
+
+
 def _strip_bold(line: str) -> str:
     return line.replace("**", "")
 
@@ -163,6 +194,9 @@ def check_results(root: Path) -> list[str]:
         if row not in glance:
             problems.append(f"README 'Results at a glance' lacks the data's row: {row}")
     results_md = (root / "docs" / "results.md").read_text()
+    for row in dagger_rows(root):
+        if row not in results_md.splitlines():
+            problems.append(f"docs/results.md lacks the DAgger data's row: {row}")
     copied = [line for line in results_md.splitlines() if line.startswith(("| ArxLift-", "| dt_gym/"))]
     tables = "\n".join(generated.values())
     for line in copied:
@@ -211,6 +245,11 @@ def test_a_confirmatory_episode_changed_after_the_run_fails_the_table_and_the_he
     problems = check_results(tmp_path)
     assert any(f"confirm_{CONFIRMED[0]}/confirm.md is not what its data generate" in p for p in problems)
     assert any("README 'Results at a glance' lacks the data's row: | unrefined |" in p for p in problems)
+    dagger = tmp_path / "docs" / "results" / "dagger_open_drawer" / "eval_round_02" / "cells"
+    path = next(p for p in sorted(dagger.glob("*.json")) if json.loads(p.read_text())["episode"]["success"])
+    cell = json.loads(path.read_text())
+    path.write_text(json.dumps({**cell, "episode": {**cell["episode"], "success": False}}))
+    assert any("lacks the DAgger data's row: | DAgger round 2" in p for p in check_results(tmp_path))
 
 
 def test_an_expert_table_or_row_that_drifted_from_its_episodes_fails(tmp_path):

@@ -66,6 +66,8 @@ STUDIES: dict[str, tuple[str, str, str]] = {
     "confirm_first_replan_consensus": ("pre-registered: refine the first chunk vs unrefined, the default and a "
                                        "random candidate, OpenDrawer, n = 400 per arm", "dt-gym exp confirm",
                                        "confirmatory-run-refinement-helps-on-opendrawer"),
+    "dagger_open_drawer": ("DAgger rounds on OpenDrawer: each round's policy, unrefined, validation seeds",
+                           "dt-gym exp dagger + dt-gym eval", "dagger-on-opendrawer"),
     "labels_open_drawer": ("counterfactual candidate labels, OpenDrawer validation: where the chunk effect is",
                            "dt-gym exp label-candidates", "where-the-gain-is-the-first-chunk"),
     "pick_cube": ("ManiSkill PickCube through ForeignEnvAdapter", "dt-gym eval",
