@@ -49,8 +49,8 @@ def test_experiments_report_bad_input_in_one_line_from_dt_gym_exp_and_python_m(c
                          cwd=ROOT, capture_output=True, text=True, timeout=120)
     lines = run.stderr.strip().splitlines()
     assert run.returncode == 2 and len(lines) == 1 and "unknown env id" in lines[0], run.stderr
-    assert "must be an integer >= 1" in one_line(capsys, ["exp", "label-candidates", "--episodes", "0",
-                                                          "--out", "x"])
+    assert "episodes must be >= 1, got 0" in one_line(capsys, ["exp", "label-candidates", "--episodes", "0",
+                                                               "--out", "x"])
 
 
 def test_every_experiment_module_is_listed_and_answers_help(capsys):
