@@ -6,16 +6,12 @@ import shutil
 
 import numpy as np
 import pytest
-import torch
+from tiny_models import tiny_world_model
 
 from dt_gym.checkpoint import CheckpointError
 from dt_gym.cli import main
 from dt_gym.embodiment import ARX_LIFT
-from dt_gym.models.encoders import ImageEncoderConfig
 from dt_gym.models.world_models import (
-    WorldModelConfig,
-    build_world_model,
-    compute_world_model_stats,
     load_world_model,
 )
 
@@ -25,17 +21,7 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 @pytest.fixture(scope="module")
 def saved(tmp_path_factory):
     """A tiny GRU world-model checkpoint (weights are irrelevant: only the files matter here)."""
-    S, A, H = ARX_LIFT.state_dim, ARX_LIFT.action_dim, 16
-    rng = np.random.default_rng(0)
-    state = rng.normal(size=(8, S)).astype(np.float32)
-    state[:, list(ARX_LIFT.ee_state)] = [0.4, 0, 0.5, 1, 0, 0, 0]
-    traj = np.tile(np.array([0.4, 0, 0.5, 1, 0, 0, 0], np.float32), (8, H, 1))
-    stats = compute_world_model_stats(ARX_LIFT, state, rng.uniform(-1, 1, (8, H, A)).astype(np.float32), traj)
-    cfg = WorldModelConfig(arch="gru", horizon=H, image_size=16, width=16, depth=1, num_heads=2, state_hidden=16,
-                           image_encoder=ImageEncoderConfig(channels=(4,), out_dim=8, token_grid=1, num_keypoints=2))
-    torch.manual_seed(0)
-    model = build_world_model(cfg, stats)
-    return model.save_pretrained(tmp_path_factory.mktemp("ckpt") / "world_model")
+    return tiny_world_model(image_size=16).save_pretrained(tmp_path_factory.mktemp("ckpt") / "world_model")
 
 
 @pytest.fixture

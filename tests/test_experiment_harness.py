@@ -36,6 +36,17 @@ def test_flags_come_from_the_args_dataclass_with_its_defaults_and_checks(capsys)
         parse_experiment_args(dict, [], prog="t")
 
 
+def test_a_list_flag_with_a_default_stays_non_empty_one_defaulting_to_empty_may_be_empty():
+    @dataclass
+    class _Lists(ExperimentArgs):
+        tasks: tuple[str, ...] = ("a", "b")  # needs at least one
+        only: tuple[int, ...] = ()  # empty: all
+
+    assert _Lists(only=()).only == ()
+    with pytest.raises(ValueError, match=r"tasks must not be empty \(default: a b\)"):
+        _Lists(tasks=())
+
+
 def test_help_reads_each_fields_comment_including_the_base_class_ones(capsys):
     with pytest.raises(SystemExit):
         parse_experiment_args(_Args, ["--help"], prog="t")

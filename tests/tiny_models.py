@@ -22,8 +22,8 @@ def tiny_policy_model():
     return TrajectoryGuidedPolicyModel(cfg, stats)
 
 
-def tiny_world_model():
-    """A tiny untrained GRU world model on the ARX LIFT embodiment, at the tiny policy's image size."""
+def tiny_world_model(image_size: int = IMG):
+    """A tiny untrained GRU world model on the ARX LIFT embodiment (default: at the tiny policy's image size)."""
     import numpy as np
 
     from dt_gym.models.encoders import ImageEncoderConfig
@@ -35,7 +35,8 @@ def tiny_world_model():
     state[:, list(ARX_LIFT.ee_state)] = [0.4, 0, 0.5, 1, 0, 0, 0]
     traj = np.tile(np.array([0.4, 0, 0.5, 1, 0, 0, 0], np.float32), (8, H, 1))
     stats = compute_world_model_stats(ARX_LIFT, state, rng.uniform(-1, 1, (8, H, A)).astype(np.float32), traj)
-    cfg = WorldModelConfig(arch="gru", horizon=H, image_size=IMG, width=16, depth=1, num_heads=2, state_hidden=16,
+    cfg = WorldModelConfig(arch="gru", horizon=H, image_size=image_size, width=16, depth=1, num_heads=2,
+                           state_hidden=16,
                            image_encoder=ImageEncoderConfig(channels=(4,), out_dim=8, token_grid=1, num_keypoints=2))
     torch.manual_seed(0)
     return build_world_model(cfg, stats)

@@ -84,8 +84,6 @@ class AblationArgs(ExperimentArgs):
         if self.oracle_episodes < 1 or self.num_envs < 1:
             raise ValueError(f"oracle_episodes and num_envs must be >= 1, got {self.oracle_episodes}, "
                              f"{self.num_envs}")
-        if not self.tasks:
-            raise ValueError("tasks must name at least one env id")
 
 
 def _cell_key(env_id: str, variant: str) -> str:

@@ -287,8 +287,8 @@ class CandidateLabelsArgs(ExperimentArgs):
 
     def __post_init__(self):
         super().__post_init__()
-        if min(self.candidates, self.continuations, self.execute) < 1 or min(self.decisions, default=-1) < 0:
-            raise ValueError("candidates, continuations and execute must be >= 1 and decisions non-empty, >= 0")
+        if min(self.candidates, self.continuations, self.execute) < 1 or min(self.decisions) < 0:
+            raise ValueError("candidates, continuations and execute must be >= 1 and decisions >= 0")
         if self.backend not in BACKENDS:
             raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
 

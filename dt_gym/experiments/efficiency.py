@@ -126,8 +126,8 @@ class EfficiencyArgs(ExperimentArgs):
 
     def __post_init__(self):
         super().__post_init__()
-        if not self.presets or self.repeats < 1 or self.candidates < 1 or self.image_size < 0:
-            raise ValueError("presets must be non-empty, repeats and candidates >= 1, image_size >= 0")
+        if self.repeats < 1 or self.candidates < 1 or self.image_size < 0:
+            raise ValueError("repeats and candidates must be >= 1, image_size >= 0")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -45,7 +45,9 @@ __all__ = ["ExperimentArgs", "experiment_parser", "args_from_namespace", "parse_
 
 @dataclass
 class ExperimentArgs:
-    """The flags every experiment has (subclass it and redeclare a field to change its default)."""
+    """The flags every experiment has (subclass it and redeclare a field to change its default). A list flag
+    whose default is non-empty (tasks, configs, decisions...) must stay non-empty; one whose default is ``()``
+    means "all" or "none" when empty."""
 
     out: str = "runs/experiment"  # output directory: cells/, NAME.json, NAME.md and the figure
     episodes: int = 10  # episodes (seeds) per cell
@@ -62,6 +64,9 @@ class ExperimentArgs:
             raise ValueError(f"threads must be >= 0, got {self.threads}")
         if not str(self.out).strip():
             raise ValueError("out must name a directory")
+        for f in dataclasses.fields(self):
+            if isinstance(f.default, tuple) and f.default and not getattr(self, f.name):
+                raise ValueError(f"{f.name} must not be empty (default: {' '.join(map(str, f.default))})")
         try:  # a file there or a read-only directory is refused now, not after the experiment ran
             output_dir(str(self.out))
         except argparse.ArgumentTypeError as e:

@@ -182,8 +182,8 @@ class HeadroomArgs(ExperimentArgs):
         if self.candidates < 2 or self.execute < 1 or self.max_steps < 0:
             raise ValueError("candidates must be >= 2, execute >= 1 and max_steps >= 0")
         bad = [t for t in self.decisions if t < 0 or t % self.execute]
-        if not self.decisions or bad:
-            raise ValueError(f"decisions {bad or '()'} are not replanning steps (multiples of execute {self.execute})")
+        if bad:
+            raise ValueError(f"decisions {bad} are not replanning steps (multiples of execute {self.execute})")
 
 
 def main(argv: list[str] | None = None) -> int:

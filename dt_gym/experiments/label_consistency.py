@@ -153,8 +153,6 @@ class LabelConsistencyArgs(ExperimentArgs):
 
     def __post_init__(self):
         super().__post_init__()
-        if not self.tasks:
-            raise ValueError("tasks must name at least one env id")
         if self.horizon < 2:
             raise ValueError(f"horizon must be >= 2, got {self.horizon}")
 

@@ -59,11 +59,6 @@ class LabelNoiseArgs(ExperimentArgs):
     seed: int = 0  # first expert seed
     tasks: tuple[str, ...] = TASKS  # ARX LIFT env ids
 
-    def __post_init__(self):
-        super().__post_init__()
-        if not self.tasks:
-            raise ValueError("tasks must name at least one env id")
-
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_experiment_args(LabelNoiseArgs, argv, "dt-gym exp label-noise", __doc__.split("\n")[0])

@@ -88,8 +88,6 @@ class PlanExecutionArgs(ExperimentArgs):
 
     def __post_init__(self):
         super().__post_init__()
-        if not self.tasks:
-            raise ValueError("tasks must name at least one env id")
         if self.max_steps < 0:
             raise ValueError(f"max_steps must be >= 0, got {self.max_steps}")
 

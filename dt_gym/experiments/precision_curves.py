@@ -95,7 +95,7 @@ class PrecisionCurvesArgs(ExperimentArgs):
 
     def __post_init__(self):
         super().__post_init__()
-        if not self.models or set(self.models) - {"policy", "world_model"}:
+        if set(self.models) - {"policy", "world_model"}:
             raise ValueError(f"models must be policy and/or world_model, got {self.models}")
         if self.steps < 1 or self.val_every < 1:
             raise ValueError("steps and val_every must be >= 1")

@@ -187,12 +187,12 @@ class RefinerSweepArgs(ExperimentArgs):
     def __post_init__(self):
         super().__post_init__()
         unknown = [c for c in self.configs if c not in CONFIGS]
-        if unknown or not self.configs:
-            raise ValueError(f"configs {unknown or '()'}: choose from {', '.join(sorted(CONFIGS))}")
+        if unknown:
+            raise ValueError(f"configs {unknown}: choose from {', '.join(sorted(CONFIGS))}")
         if self.backend not in BACKENDS:
             raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
-        if not self.tasks or self.num_envs < 1:
-            raise ValueError("tasks must be non-empty and num_envs >= 1")
+        if self.num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {self.num_envs}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -183,8 +183,6 @@ class RelabelCheckArgs(ExperimentArgs):
 
     def __post_init__(self):
         super().__post_init__()
-        if not self.ids:
-            raise ValueError("ids must name at least one env id")
         if min(self.recovery_seed, self.k_min, self.k_max, self.random_steps) < 0 or self.patience < 1:
             raise ValueError("recovery_seed, k_min, k_max and random_steps must be >= 0 and patience >= 1")
         if self.k_max < max(self.k_min, self.random_steps):

@@ -34,8 +34,8 @@ class SensitivityArgs(ExperimentArgs):
 
     def __post_init__(self):
         super().__post_init__()
-        if not self.task or not self.candidates or min(self.candidates) < 1 or self.num_envs < 1:
-            raise ValueError("task and candidates must be non-empty, every N and num_envs >= 1")
+        if min(self.candidates) < 1 or self.num_envs < 1:
+            raise ValueError("every N and num_envs must be >= 1")
         if not all(0.0 < s < 1.0 for s in self.sigmas):
             raise ValueError(f"every sigma must be in (0, 1), got {self.sigmas}")
 
