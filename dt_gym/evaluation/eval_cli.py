@@ -105,7 +105,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from dt_gym.backends import make_backend
     from dt_gym.bundle import resolve_bundle
-    from dt_gym.envs.errors import check_env
     from dt_gym.experiments.cell_store import CellStore
     from dt_gym.safe_io import atomic_write_text
 
@@ -119,9 +118,8 @@ def run(args: argparse.Namespace) -> int:
     check_device(args.device)  # a CUDA device on a CPU-only torch: one line now, not after the envs start
     if args.backend == "ray" and (args.video or args.batch_inference):
         raise UsageError("--video and --batch-inference need --backend local (Ray runs one episode per task)")
-    for env_id in args.env:  # an unknown id, bad kwargs or a missing backend: before any checkpoint is loaded
-        check_env(env_id, args.env_kwargs)
-    bundle = resolve_bundle(args.policy, args.action_only_policy, args.world_model, args.verifier)
+    bundle = resolve_bundle(args.policy, args.action_only_policy, args.world_model, args.verifier)  # paths only
+    # each env made once here: an unknown id, bad kwargs or a missing backend fails before any checkpoint is loaded
     env_kwargs = {env_id: _camera_kwargs(bundle, env_id, args.env_kwargs, variants) for env_id in args.env}
     backend = make_backend(args.backend, args.address)
     out = Path(args.out)
@@ -154,10 +152,12 @@ def run(args: argparse.Namespace) -> int:
 def _camera_kwargs(bundle, env_id: str, env_kwargs: dict, variants: list[str]) -> dict:
     """``env_kwargs`` plus ``image_size`` = the policies' camera resolution where the env takes one and none was
     given: an env rendering at its own default would hand the policy resized images, a shift every experiment
-    (and the training data) avoids by rendering at the policy's size. Policies of two resolutions are refused."""
+    (and the training data) avoids by rendering at the policy's size. Policies of two resolutions are refused.
+    Makes the env once to check it (the user's kwargs' own error if the env refuses them)."""
     from dt_gym.envs.errors import EnvError, check_env
 
     if "image_size" in env_kwargs:
+        check_env(env_id, env_kwargs)
         return dict(env_kwargs)
     sizes = {}
     for v in variants:
@@ -167,6 +167,7 @@ def _camera_kwargs(bundle, env_id: str, env_kwargs: dict, variants: list[str]) -
             if size:
                 sizes[v] = int(size[0] if isinstance(size, (list, tuple)) else size)
     if not sizes:
+        check_env(env_id, env_kwargs)
         return dict(env_kwargs)
     if len(set(sizes.values())) > 1:
         raise UsageError(f"--variants {', '.join(sizes)}: the policies see {sizes} px images; evaluate them in "
@@ -174,7 +175,8 @@ def _camera_kwargs(bundle, env_id: str, env_kwargs: dict, variants: list[str]) -
     kwargs = {**env_kwargs, "image_size": next(iter(sizes.values()))}
     try:
         check_env(env_id, kwargs)
-    except EnvError:  # an env without a camera-size option renders as it does
+    except EnvError:  # an env without a camera-size option renders as it does (or the user's kwargs are bad)
+        check_env(env_id, env_kwargs)
         return dict(env_kwargs)
     return kwargs
 
