@@ -176,10 +176,10 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         if len(space.shape) != 2:
             raise ValueError(f"DTRefineWrapper needs a chunked env with a Box(H, A) action space, got shape "
                              f"{space.shape}; wrap the env with dt_gym.wrappers.ChunkedActionWrapper first")
-        selection = (config or RefinerConfig()).selection
+        oracle = config is not None and config.predictor == "oracle"  # the default config predicts by world model
         setup_refinement(self, "DTRefineWrapper", space, env_attr(env, "embodiment"), env.observation_space,
                          world_model, planner, config, obs_adapter, device, sampler,
-                         oracle=env if selection == "oracle" else None)
+                         oracle=env if oracle else None)
         if self.planner is None:
             self.action_space = gym.spaces.Dict({
                 "actions": space,
@@ -204,7 +204,7 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         obs = self.obs_adapter(self._obs) if self.obs_adapter is not None else self._obs
         obs_b = self.context.model_observation(obs, batched=False)
         actions_b = torch.as_tensor(actions, dtype=torch.float32, device=self.refiner.device)[None]
-        if plan is None and self.config.selection in ("world_model", "oracle"):
+        if plan is None and self.config.predictor != "none":
             if self.planner is None:
                 raise ValueError("DTRefineWrapper: got a Box action without a planned trajectory and no planner; "
                                  "send {'actions', 'trajectory'} or construct the wrapper with planner=...")

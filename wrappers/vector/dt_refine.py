@@ -55,7 +55,7 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
         # an AsyncVectorEnv has no sub-env here: check from the spaces (and the embodiment when we can see it)
         probe = env.envs[0] if hasattr(env, "envs") else None
         oracle = None
-        if (config or RefinerConfig()).selection == "oracle":
+        if config is not None and config.predictor == "oracle":  # the default config predicts by world model
             if probe is None:
                 raise ValueError("selection='oracle' needs a SyncVectorEnv (candidates are replayed in each sub-env)")
             oracle = list(env.envs)
@@ -93,7 +93,7 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
         obs = self.obs_adapter(self._obs) if self.obs_adapter is not None else self._obs
         obs_b = self.context.model_observation(obs, batched=True)
         chunk_t = torch.as_tensor(chunk, dtype=torch.float32, device=self.refiner.device)
-        if plan is None and self.config.selection in ("world_model", "oracle"):
+        if plan is None and self.config.predictor != "none":
             if self.planner is None:
                 raise ValueError("vector DTRefineWrapper: Box actions without planned trajectories and no planner")
             plan = self.planner(obs_b, chunk_t)
