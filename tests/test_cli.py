@@ -60,6 +60,8 @@ def test_reproduce_ci_scale_writes_every_stage(ci_run):
         assert summary["training_seconds"][ck] == own > 0
     side = json.loads((ci_run / "data" / "wm_pick_place_high.json").read_text())
     assert side["episodes"][0]["noise"]["action_std"] > 0
+    # the CI scale cuts episodes short (a run through every stage, not a dataset), and the files say so
+    assert side["env_info"]["max_episode_steps"] == 60 and side["episodes"][0]["elapsed_steps"] <= 60
 
 
 @pytest.mark.slow
@@ -90,8 +92,11 @@ def test_eval_wm_and_closed_loop_eval_on_the_ci_checkpoints(ci_run, tmp_path):
 
 @pytest.mark.slow
 def test_demo_on_the_ci_checkpoints(ci_run, tmp_path):
-    proc = dt_gym("demo", "--checkpoints", ci_run, "--episodes", "1", "--num-envs", "1", "--out", tmp_path)
+    proc = dt_gym("demo", "--checkpoints", ci_run, "--episodes", "1", "--num-envs", "1", "--max-steps", "24",
+                  "--out", tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.loads((tmp_path / "results.json").read_text())["results"]
+    assert [r["per_episode"][0]["steps"] for r in res] == [24, 24, 24]  # the CI policies never finish early
     assert (tmp_path / "dt_episode_0.mp4").stat().st_size > 10_000
     assert (tmp_path / "refinement.png").is_file() and (tmp_path / "results.md").is_file()
     assert Path(tmp_path / "results.json").is_file()

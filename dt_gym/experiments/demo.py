@@ -51,6 +51,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoints", default=None, help="checkpoint bundle (default: the shipped one)")
     p.add_argument("--num-envs", type=positive_int, default=2)
     p.add_argument("--seed", type=nonnegative_int, default=100_000, help="first episode seed (unseen in training)")
+    p.add_argument("--max-steps", type=positive_int, default=None,
+                   help="cut each episode at this many steps (default: the task's limit; a quick look, not a result)")
     p.add_argument("--out", type=output_dir, default="runs/demo")
 
 
@@ -71,8 +73,8 @@ def run(args: argparse.Namespace) -> int:
         policy = DreamTrajectoryPolicy.from_bundle(ckpt, variant)
         size = policy.config.image_size[0]
         rec = EpisodeVideoRecorder(out / f"{variant}_episode", 1) if variant == "dt" else None
-        r = evaluate_variant(policy, args.env, args.episodes, args.seed, args.num_envs,
-                             {"image_size": size}, recorder=rec)
+        env_kwargs = {"image_size": size, **({"max_episode_steps": args.max_steps} if args.max_steps else {})}
+        r = evaluate_variant(policy, args.env, args.episodes, args.seed, args.num_envs, env_kwargs, recorder=rec)
         if rec is not None:
             rec.close()
         results.append(r.to_dict())

@@ -65,24 +65,27 @@ class Scale:
     val_every: int
     save_every: int = 0  # policy snapshots every this many steps (the budget curve evaluates them)
     compile: bool = False  # torch.compile the training losses (pays off on long runs)
+    max_episode_steps: int | None = None  # cut episodes short (CI: a run through every stage, not a dataset)
 
 
 SCALES = {
     # shipped: 4x the first release's policy budget (24000 x 64 samples, bf16); a snapshot every 3000 steps
     ("arx_lift", "shipped"): Scale({"pick_place": 240, "open_drawer": 120, "close_drawer": 120}, 40, 8, 24000, 64,
                                    4000, 64, 1000, save_every=3000),
-    ("arx_lift", "ci"): Scale({t: 2 for t in SUITES["arx_lift"]}, 1, 1, 4, 8, 4, 8, 2),
+    ("arx_lift", "ci"): Scale({t: 2 for t in SUITES["arx_lift"]}, 1, 1, 4, 8, 4, 8, 2, max_episode_steps=60),
     # what a user with one GPU would run: 4x the demos, 40x the policy samples, 20x the world-model samples
     # (not run here: no GPU was available to this project; on this CPU it would take ~4 days)
     ("arx_lift", "gpu"): Scale({"pick_place": 960, "open_drawer": 480, "close_drawer": 480}, 160, 8, 60000, 256,
                                20000, 256, 2000, save_every=10000),
     # Fetch episodes last up to 200 steps at ~10 rendered steps/s on a CPU: a reduced scale (see docs/results.md)
     ("fetch", "shipped"): Scale({t: 40 for t in SUITES["fetch"]}, 8, 2, 4000, 64, 3000, 64, 500),
-    ("fetch", "ci"): Scale({t: 1 for t in SUITES["fetch"]}, 1, 1, 2, 4, 2, 4, 1),
+    # Fetch expert episodes run up to 200 rendered steps (~30 s each on a CPU): cut at 60 in CI
+    ("fetch", "ci"): Scale({t: 1 for t in SUITES["fetch"]}, 1, 1, 2, 4, 2, 4, 1, max_episode_steps=60),
     # PickCube (one 64x64 view): ~0.3 s per policy step on one core, so one layout's whole run fits ~100 min
     **{(suite, "shipped"): Scale({"pick_cube": 200}, 30, 4, 5000, 64, 3000, 64, 500, save_every=2500)
        for suite in ("pick_cube_joint", "pick_cube_ee")},
-    **{(suite, "ci"): Scale({"pick_cube": 2}, 1, 1, 4, 8, 4, 8, 2) for suite in ("pick_cube_joint", "pick_cube_ee")},
+    **{(suite, "ci"): Scale({"pick_cube": 2}, 1, 1, 4, 8, 4, 8, 2, max_episode_steps=40)
+       for suite in ("pick_cube_joint", "pick_cube_ee")},
     ("fetch", "gpu"): Scale({t: 200 for t in SUITES["fetch"]}, 40, 4, 40000, 256, 20000, 256, 2000,
                             save_every=10000),
 }
@@ -96,7 +99,7 @@ def _recorded_past_success(path: Path) -> bool:
 
 
 def _collect(env_id: str, n: int, out: Path, noise: str, seed: int, workers: int, past_success: bool = False,
-             backend=None) -> Path:
+             backend=None, max_episode_steps: int | None = None) -> Path:
     from dt_gym.data.collect import collect_episodes
     from dt_gym.experts import ExpertNoise
 
@@ -105,7 +108,8 @@ def _collect(env_id: str, n: int, out: Path, noise: str, seed: int, workers: int
             return out
         print(f"re-recording {out}: it was recorded with past_success={not past_success}")
     tmp = out.with_name(out.stem + ".partial.h5")
-    collect_episodes(env_id, n, tmp, ExpertNoise.preset(noise), seed=seed, env_kwargs={"image_size": IMAGE_SIZE},
+    kwargs = {"image_size": IMAGE_SIZE, **({"max_episode_steps": max_episode_steps} if max_episode_steps else {})}
+    collect_episodes(env_id, n, tmp, ExpertNoise.preset(noise), seed=seed, env_kwargs=kwargs,
                      workers=workers, overwrite=True, past_success=past_success, backend=backend)
     tmp.replace(out)
     tmp.with_suffix(".json").replace(out.with_suffix(".json"))
@@ -183,14 +187,17 @@ def reproduce(out: str | Path, scale: str = "shipped", workers: int = 1, progres
     # "open" while the pull goes on), and windows padded past a cut episode teach the plan to stop while the action
     # labels keep moving (docs/results.md, "Why the plan was off")
     demos = [_collect(env, sc.demos[task], data / f"demos_{task}.h5", "none", SEEDS["demos"], workers,
-                      past_success=True, backend=backend) for task, env in suite_tasks.items()]
+                      past_success=True, backend=backend, max_episode_steps=sc.max_episode_steps)
+             for task, env in suite_tasks.items()]
     wm_data, heldout = [], []
     for k, noise in enumerate(NOISE_LEVELS):
         for task, env in sorted(suite_tasks.items()):  # file order fixes the seeded train/val split
             wm_data.append(_collect(env, sc.wm_per_noise, data / f"wm_{task}_{noise}.h5", noise,
-                                    SEEDS["wm"] + 10_000 * k, workers, backend=backend))
+                                    SEEDS["wm"] + 10_000 * k, workers, backend=backend,
+                                    max_episode_steps=sc.max_episode_steps))
             heldout.append(_collect(env, sc.heldout_per_noise, data / f"heldout_{task}_{noise}.h5", noise,
-                                    SEEDS["heldout"] + 1_000 * k, workers, backend=backend))
+                                    SEEDS["heldout"] + 1_000 * k, workers, backend=backend,
+                                    max_episode_steps=sc.max_episode_steps))
     t_data = time.time() - t0
     ckpts = {"policy_traj": out / "policy_traj", "policy_action_only": out / "policy_action_only",
              "world_model": out / "world_model"}
