@@ -23,6 +23,7 @@ from dt_gym.evaluation.closed_loop import ablation_markdown
 from dt_gym.evaluation.stats import mcnemar_exact, paired_by_seed, wilson_interval
 from dt_gym.experiments.expert_success import EpisodeResult, success_table
 from dt_gym.experiments.refiner_sweep import merge_cells, sweep_markdown
+from dt_gym.experiments.verifier_offline import tables_from_data
 
 ROOT = Path(__file__).resolve().parents[1]
 ABLATIONS = ("ablation_arx", "ablation_arx_first_release", "ablation_fetch", "ablation_fetch_first_budget")
@@ -51,9 +52,11 @@ def _generated(root: Path) -> dict[Path, str]:
         out[res / "dagger_open_drawer" / d / "results.md"] = ablation_markdown(data["results"])
     demo = json.loads((res / "demo" / "results.json").read_text())
     out[res / "demo" / "results.md"] = ablation_markdown(demo["results"])
-    for d in ("val_full", "val_t0"):  # counterfactual labels: the headroom tables from every decision's outcomes
-        out[res / "labels_open_drawer" / d / "headroom.md"] = _headroom_table(
-            (res / "labels_open_drawer" / d / "decisions.json").read_text())
+    for d in ("labels_open_drawer/val_full", "labels_open_drawer/val_t0", "labels_pick_place/val_t0"):
+        # counterfactual labels: the headroom tables from every decision's outcomes
+        out[res / d / "headroom.md"] = _headroom_table((res / d / "decisions.json").read_text())
+    verifier = json.loads((res / "verifier_open_drawer" / "verifier_offline.json").read_text())
+    out[res / "verifier_open_drawer" / "verifier_offline.md"] = tables_from_data(verifier)[2]
     for name in CONFIRMED:  # pre-registered runs: the analysis of every committed episode cell, under the plan
         out[res / f"confirm_{name}" / "confirm.md"] = _confirmed_table(root, name)
     for d in EXPERTS:
@@ -81,13 +84,9 @@ def _confirmed_table(root: Path, name: str) -> str:
 def _headroom_table(decisions_json: str) -> str:
     """The headroom table of a decisions.json's text (cached: its permutation test takes seconds, and the
     hand-edit tests check copies of the same files)."""
-    import numpy as np
+    from dt_gym.experiments.candidate_labels import headroom_table
 
-    from dt_gym.evaluation.headroom_stats import headroom_markdown, summarize_decisions
-
-    data = json.loads(decisions_json)["decisions"]
-    return headroom_markdown(summarize_decisions(
-        [{"t": r["t"], "outcomes": np.asarray(r["outcomes"]), "picks": r["picks"]} for r in data]))
+    return headroom_table(json.loads(decisions_json)["decisions"])[1]
 
 
 def _pct(k: int, n: int) -> str:
@@ -197,6 +196,11 @@ def check_results(root: Path) -> list[str]:
     for row in dagger_rows(root):
         if row not in results_md.splitlines():
             problems.append(f"docs/results.md lacks the DAgger data's row: {row}")
+    verifier_md = (root / "docs" / "results" / "verifier_open_drawer" / "verifier_offline.md").read_text()
+    section = results_md.split("## A same-state verifier (offline)", 1)[-1].split("\n## ", 1)[0]
+    for line in (x for x in section.splitlines() if x.startswith("| ") and not x.startswith("| scorer")):
+        if line not in verifier_md.splitlines():
+            problems.append(f"docs/results.md verifier row is not in verifier_offline.md: {line[:100]}")
     copied = [line for line in results_md.splitlines() if line.startswith(("| ArxLift-", "| dt_gym/"))]
     tables = "\n".join(generated.values())
     for line in copied:
@@ -277,3 +281,19 @@ def test_the_results_index_is_what_the_result_directories_give(tmp_path):
     (tmp_path / "results" / "new_study").mkdir()
     with pytest.raises(ValueError, match=r"no STUDIES entry .*new_study"):
         index_markdown(tmp_path / "results")
+
+
+def test_a_verifier_decision_changed_after_the_run_fails_its_table_and_the_copied_rows(tmp_path):
+    shutil.copytree(ROOT / "docs", tmp_path / "docs")
+    shutil.copy(ROOT / "README.md", tmp_path / "README.md")
+    path = tmp_path / "docs" / "results" / "verifier_open_drawer" / "verifier_offline.json"
+    data = json.loads(path.read_text())
+    k = data["picks"]["consensus"][0]
+    data["decisions"][0]["outcomes"][k] = [1 - x for x in data["decisions"][0]["outcomes"][k]]  # flip one candidate
+    path.write_text(json.dumps(data))
+    problems = check_results(tmp_path)
+    assert any("verifier_open_drawer/verifier_offline.md is not what its data generate" in p for p in problems)
+    table = path.with_suffix(".md")
+    table.write_text(tables_from_data(data)[2] + "\n")  # the table regenerated: the copy in results.md is now stale
+    assert any("docs/results.md verifier row is not in verifier_offline.md: | consensus |" in p
+               for p in check_results(tmp_path))

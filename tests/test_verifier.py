@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from dt_gym.models.world_models.verifier import (
+    VerifierEnsemble,
     VerifierHead,
     pairwise_accuracy,
     ranking_loss,
@@ -68,6 +69,7 @@ def _fake_store(path, seed, decisions=40, N=8):
         good = cand[:, :, :4, 3].mean(-1) > 0
         outcomes = np.repeat(good[..., None], 3, -1) & (rng.random((decisions, N, 3)) < 0.9)
         arrays = {"candidates": cand, "outcomes": outcomes, "t": np.zeros(decisions, np.int32),
+                  "predicted": rng.normal(0, 0.05, (decisions, N, 16, 7)).astype(np.float32),
                   "state": rng.normal(0, 0.1, (decisions, 25)).astype(np.float32),
                   "obs_head_rgb": rng.integers(0, 255, (decisions, 64, 64, 3), dtype=np.uint8),
                   "obs_wrist_rgb": rng.integers(0, 255, (decisions, 64, 64, 3), dtype=np.uint8)}
@@ -86,8 +88,10 @@ def test_train_verifier_learns_from_label_cells_and_is_tied_to_its_world_model(t
     s = train_verifier(wm, [train], tmp_path / "v", [val], VerifierTrainConfig(steps=300, width=64), progress=False)
     m = s["metrics"]["val"]
     assert m["pairwise_accuracy"] > 0.8 and m["top1"] > m["random"] + 0.2
+    assert m["pairwise_accuracy"] == pytest.approx(s["metrics"]["val"]["pairwise_accuracy"])
+    assert len(s["metrics"]["select"]) == 3 and s["w_verifier_matched"] > 0  # three members, each its own split
     head = load_verifier(tmp_path / "v", wm)
-    assert isinstance(head, VerifierHead)
+    assert isinstance(head, VerifierEnsemble) and len(head.members) == 3
     other = tmp_path / "other_wm"
     other.mkdir()
     (other / "model.safetensors").write_bytes(b"another model")
@@ -140,11 +144,38 @@ def test_the_verifier_score_runs_through_refiner_config_the_policy_and_both_wrap
     for comp in ("policy_traj", "world_model"):
         (bundle / comp).parent.mkdir(parents=True, exist_ok=True)
         (bundle / comp).symlink_to(shipped / comp)
-    save_verifier(head, bundle / "verifier", {"in_dim": in_dim, "width": 16, "depth": 2, "dropout": 0.1,
-                                              "world_model": "shipped",
-                                              "world_model_digest": world_model_digest(shipped / "world_model")})
+    with pytest.raises(TypeError, match="VerifierEnsemble"):
+        save_verifier(head, bundle / "verifier", {})
+    save_verifier(VerifierEnsemble([head]), bundle / "verifier",
+                  {"in_dim": in_dim, "width": 16, "depth": 2, "dropout": 0.1, "world_model": "shipped",
+                   "world_model_digest": world_model_digest(shipped / "world_model")})
     policy = DreamTrajectoryPolicy.from_bundle(bundle, "score_verifier")
     assert policy.refiner_config.w_verifier == 1.0 and policy.world_model.verifier is not None
     obs, info = gym.make("dt_gym/ArxLift-OpenDrawer-v0", image_size=64).reset(seed=0)
     policy.predict_chunk(obs, instruction=info["instruction"])
     assert policy.last_diagnostics["s_verifier"].shape == (1, 8)
+
+
+def test_the_ensemble_score_is_in_within_decision_standard_deviations_and_reloads_exactly(tmp_path):
+    from dt_gym.models.world_models.verifier import load_verifier, save_verifier, standardize
+
+    torch.manual_seed(0)
+    members = [VerifierHead(6, width=8), VerifierHead(6, width=8)]
+    with torch.no_grad():  # a member with a 100x logit scale must not outvote the other
+        members[1].net[-1][-1].weight.mul_(100)
+    ens = VerifierEnsemble(members).eval()
+    x = torch.randn(5, 7, 6)
+    with torch.no_grad():
+        s = ens(x)
+        expect = (standardize(members[0](x)) + standardize(members[1](x))) / 2
+    torch.testing.assert_close(s, expect)
+    z = standardize(members[0](x).detach())
+    torch.testing.assert_close(z.mean(1), torch.zeros(5), atol=1e-5, rtol=0)
+    torch.testing.assert_close(z.std(1, unbiased=False), torch.ones(5), atol=1e-5, rtol=0)
+    assert torch.equal(standardize(torch.ones(2, 4)), torch.zeros(2, 4))  # no signal: zeros, not NaN
+    save_verifier(ens, tmp_path / "v", {"in_dim": 6, "width": 8, "depth": 2, "dropout": 0.1, "world_model": "x",
+                                        "world_model_digest": "0"})
+    with torch.no_grad():
+        torch.testing.assert_close(load_verifier(tmp_path / "v")(x), s)
+    with pytest.raises(ValueError, match="at least one member"):
+        VerifierEnsemble([])

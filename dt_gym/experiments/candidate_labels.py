@@ -19,7 +19,8 @@ Protocol, per episode seed ``s`` (every random stream derives from ``s``, :mod:`
 5. the state is restored and the run goes on with the proposal.
 
 Each episode is a cell of a :class:`~dt_gym.experiments.cell_store.CellStore` (resumable, lockable, safe to
-run in several processes or on Ray workers); ``labels.h5`` stacks every decision (the observation as the policy
+run in several processes or on Ray workers); ``decisions.json`` holds every decision's outcomes and picks (small,
+for committing), ``labels.h5`` stacks every decision (the observation as the policy
 saw it, candidates, their plans and predictions, values, the ``(N, R)`` outcomes, the scorers' picks).
 """
 
@@ -39,8 +40,8 @@ from dt_gym.experiments.registry import run_experiment_main
 from dt_gym.safe_io import atomic_write_text
 from dt_gym.seeding import derive_seed, replan_generator
 
-__all__ = ["LabelSpec", "label_episode", "run_labels", "write_labels_h5", "headroom_summary", "check_env_can_label",
-           "main"]
+__all__ = ["LabelSpec", "setup_labelling", "draw_candidates", "label_episode", "run_labels", "decisions_record",
+           "write_labels_h5", "headroom_table", "headroom_summary", "check_env_can_label", "main"]
 
 REQUIRED = ("save_state", "restore_state")
 
@@ -83,7 +84,8 @@ def check_env_can_label(env) -> None:
 _CACHE: dict = {}  # per process: the models and the env of the spec last used (a worker runs many episodes)
 
 
-def _setup(spec: LabelSpec):
+def setup_labelling(spec: LabelSpec) -> dict:
+    """The models, env and scorers of ``spec`` (cached per process: a worker runs many episodes)."""
     key = (spec.task, spec.bundle, spec.num_candidates, spec.execute, spec.scorers)
     if _CACHE.get("key") != key:
         import gymnasium as gym
@@ -131,10 +133,31 @@ def _continue(env, chunk: np.ndarray, t0: int, max_steps: int, execute: int, pol
     return False, t - t0
 
 
+def draw_candidates(c: dict, obs: dict, instruction: str, seed: int, t: int, num_candidates: int):
+    """At a replanning step of episode ``seed``: the runner's proposal (it is the chunk the run executes) and
+    ``num_candidates - 1`` fresh policy samples of the same observation from their own stream, with the world
+    model's predictions. Returns ``(action, chunk (1, H, A), plan (1, H, 7), candidates (1, N, H, A),
+    plans (1, N, H, 7), model_obs, predicted (1, N, H, 7), value (1, N) or None)``."""
+    runner, wm = c["runner"], c["wm"]
+    action, _ = runner.predict(obs, instruction=instruction)
+    chunk = torch.as_tensor(runner.last_plan[0]["actions"])[None]
+    plan = torch.as_tensor(runner.last_plan[0]["trajectory"])[None]
+    gen = [replan_generator(runner.seed, derive_seed(seed, "candidates"), t, "policy")]
+    extra, extra_plans = runner.bind_sampler(obs, instruction, generators=gen).sample(num_candidates - 1)
+    cand = torch.cat([chunk[:, None], extra.to(chunk)], 1)  # (1, N, H, A), the proposal first
+    plans = torch.cat([plan[:, None], extra_plans.to(plan)], 1)
+    model_obs = c["dt"].context.model_observation(obs, batched=False)
+    with torch.no_grad():
+        ctx = wm.encode(model_obs)
+        pred = wm.rollout(ctx, cand)
+        value = wm.value(ctx, cand) if getattr(wm, "has_value_head", False) else None
+    return action, chunk, plan, cand, plans, model_obs, pred, value
+
+
 def label_episode(spec: LabelSpec, seed: int) -> tuple[dict, dict[str, np.ndarray]]:
     """Label every decision the unrefined policy reaches in episode ``seed``: ``(record, arrays)`` (one cell)."""
-    c = _setup(spec)
-    env, runner, cont, wm = c["env"], c["runner"], c["cont"], c["wm"]
+    c = setup_labelling(spec)
+    env, runner, cont = c["env"], c["runner"], c["cont"]
     base = env.unwrapped
     max_steps = spec.max_steps or env.spec.max_episode_steps
     t0_wall = time.time()
@@ -149,18 +172,8 @@ def label_episode(spec: LabelSpec, seed: int) -> tuple[dict, dict[str, np.ndarra
             prev, prev_valid = runner.context.previous([0])
             rem, rem_mask = runner.context.remainders([0])
             state = base.save_state()
-            action, _ = runner.predict(obs, instruction=instruction)
-            chunk = torch.as_tensor(runner.last_plan[0]["actions"])[None]
-            plan = torch.as_tensor(runner.last_plan[0]["trajectory"])[None]
-            gen = [replan_generator(runner.seed, derive_seed(seed, "candidates"), t, "policy")]
-            extra, extra_plans = runner.bind_sampler(obs, instruction, generators=gen).sample(spec.num_candidates - 1)
-            cand = torch.cat([chunk[:, None], extra.to(chunk)], 1)  # (1, N, H, A), the proposal first
-            plans = torch.cat([plan[:, None], extra_plans.to(plan)], 1)
-            model_obs = c["dt"].context.model_observation(obs, batched=False)
-            with torch.no_grad():
-                ctx = wm.encode(model_obs)
-                pred = wm.rollout(ctx, cand)
-                value = wm.value(ctx, cand) if getattr(wm, "has_value_head", False) else None
+            action, chunk, plan, cand, plans, model_obs, pred, value = draw_candidates(c, obs, instruction, seed, t,
+                                                                                       spec.num_candidates)
             picks = {n: int(r.refine(model_obs, chunk, plan, prev, prev_valid, candidates=cand, remainder=rem,
                                      remainder_mask=rem_mask).index[0]) for n, r in c["pickers"].items()}
             outcomes = np.zeros((spec.num_candidates, R), bool)
@@ -200,49 +213,72 @@ def _pad(x: np.ndarray, H: int) -> np.ndarray:
     return out
 
 
-def run_labels(spec: LabelSpec, seeds: list[int], out: str | Path, progress: bool = True, backend=None) -> list[dict]:
+def run_labels(spec: LabelSpec, seeds: list[int], out: str | Path, progress: bool = True, backend=None,
+               episode=None) -> list[dict]:
     """Label ``seeds`` into the cell store at ``out`` (finished episodes are skipped; episodes another process is
     running are left to it); ``backend``: a :mod:`dt_gym.backends` backend (Ray: one episode per task, the
-    cells written here as they arrive). Returns the records of every finished episode of ``seeds``."""
+    cells written here as they arrive); ``episode(spec, seed) -> (record, arrays)``: what one cell holds
+    (default :func:`label_episode`; a module-level function, so a Ray worker can import it). Returns the records
+    of every finished episode of ``seeds``."""
     from tqdm.auto import tqdm
 
     from dt_gym.experiments.cell_store import CellStore
 
+    episode = episode or label_episode
     store = CellStore(out, spec.settings())
     todo = [s for s in seeds if not store.has(str(s))]
     if backend is not None and backend.name != "local":
-        backend.run(label_episode, spec, todo, lambda s, res: store.put(str(s), *res),
+        backend.run(episode, spec, todo, lambda s, res: store.put(str(s), *res),
                     desc=f"labels {spec.task.split('/')[-1]}", progress=progress)
     else:
         bar = tqdm(total=len(seeds), initial=len(seeds) - len(todo), desc=f"labels {spec.task.split('/')[-1]}",
                    disable=not progress, unit="ep")
         for s in todo:
-            store.run(str(s), lambda s=s: label_episode(spec, s))
+            store.run(str(s), lambda s=s: episode(spec, s))
             bar.update(1)
         bar.close()
     return [store.get(str(s)) for s in seeds if store.has(str(s))]
 
 
-def headroom_summary(out: str | Path, seeds: list[int] | None = None) -> tuple[list[dict], str]:
-    """The luck-corrected headroom table (:mod:`dt_gym.evaluation.headroom_stats`) of the finished cells at
-    ``out`` (``seeds``: only those): ``(rows, markdown)``."""
+def headroom_table(decisions: list[dict]) -> tuple[list[dict], str]:
+    """The luck-corrected headroom table (:mod:`dt_gym.evaluation.headroom_stats`) of :func:`decisions_record`
+    decisions (``t``, ``picks`` and ``(N, R)`` ``outcomes`` each): ``(rows, markdown)``."""
     from dt_gym.evaluation.headroom_stats import headroom_markdown, summarize_decisions
+
+    if not decisions:
+        raise ValueError("no labelled decisions yet")
+    rows = summarize_decisions([{"t": d["t"], "outcomes": np.asarray(d["outcomes"], bool), "picks": d["picks"]}
+                                for d in decisions])
+    return rows, headroom_markdown(rows)
+
+
+def headroom_summary(out: str | Path, seeds: list[int] | None = None) -> tuple[list[dict], str]:
+    """:func:`headroom_table` of the finished cells at ``out`` (``seeds``: only those)."""
+    decisions = decisions_record(out, seeds)["decisions"]
+    if not decisions:
+        raise ValueError(f"{out}: no labelled decisions yet")
+    return headroom_table(decisions)
+
+
+def decisions_record(out: str | Path, seeds: list[int] | None = None) -> dict:
+    """``{"settings", "decisions"}``: every finished decision's seed, step, scorer picks, ``(N, R)`` outcomes (0/1)
+    and whether the episode succeeded; small enough to commit (``decisions.json``), and the headroom table
+    regenerates from it."""
     from dt_gym.experiments.cell_store import CellStore
 
     meta = json.loads((Path(out) / "store.json").read_text())["settings"]
     store = CellStore(out, meta)
-    decisions = []
-    for key in store.keys():
+    rows = []
+    for key in sorted(store.keys(), key=int):
         rec = store.get(key)
         if seeds is not None and rec["seed"] not in seeds:
             continue
         arrays = store.arrays(key)
         for i, d in enumerate(rec["decisions"]):
-            decisions.append({"t": d["t"], "outcomes": arrays["outcomes"][i], "picks": d["picks"]})
-    if not decisions:
-        raise ValueError(f"{out}: no labelled decisions yet")
-    rows = summarize_decisions(decisions)
-    return rows, headroom_markdown(rows)
+            rows.append({"seed": d["seed"], "t": d["t"], "picks": d["picks"],
+                         "outcomes": arrays["outcomes"][i].astype(int).tolist(),
+                         "episode_success": rec["episode_success"]})
+    return {"settings": meta, "decisions": rows}
 
 
 def write_labels_h5(out: str | Path, seeds: list[int] | None = None) -> Path:
@@ -308,7 +344,11 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             backend.close()
         print(f"wrote {write_labels_h5(args.out)}")
-    rows, md = headroom_summary(args.out, seeds)
+    record = decisions_record(args.out, seeds)
+    if not record["decisions"]:
+        raise ValueError(f"{args.out}: no labelled decisions yet")
+    rows, md = headroom_table(record["decisions"])
+    atomic_write_text(Path(args.out) / "decisions.json", json.dumps(record))
     atomic_write_text(Path(args.out) / "headroom.md", md + "\n")
     atomic_write_text(Path(args.out) / "headroom.json", json.dumps({"rows": rows, "seeds": [seeds[0], seeds[-1]]},
                                                                   indent=1))

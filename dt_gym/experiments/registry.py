@@ -25,6 +25,8 @@ EXPERIMENTS: dict[str, tuple[str, str]] = {
     "headroom": ("dt_gym.experiments.headroom", "is the refinement limit the candidate set or the scorer?"),
     "label-candidates": ("dt_gym.experiments.candidate_labels",
                          "success probability of each candidate at a state, from repeated rollouts"),
+    "label-references": ("dt_gym.experiments.reference_labels",
+                         "cheap same-state labels: each candidate's distance to the scripted expert's chunk"),
     "label-consistency": ("dt_gym.experiments.label_consistency", "trajectory vs action labels of the demos"),
     "label-noise": ("dt_gym.experiments.label_noise", "how odometry noise enters the trajectory labels"),
     "plan-execution": ("dt_gym.experiments.plan_execution", "how closely execution follows the policy's plan"),
@@ -35,6 +37,8 @@ EXPERIMENTS: dict[str, tuple[str, str]] = {
     "results-index": ("dt_gym.experiments.results_index", "regenerate docs/results/README.md from the result dirs"),
     "rescore": ("dt_gym.experiments.rescore", "re-score saved candidate sets with other scorers offline"),
     "sensitivity": ("dt_gym.experiments.sensitivity", "sensitivity of DT to its refiner hyperparameters"),
+    "verifier-offline": ("dt_gym.experiments.verifier_offline",
+                         "same-state verifier vs consensus, value and expert-distance picks; its learning curve"),
     "world-models": ("dt_gym.experiments.world_models", "world-model accuracy table across architectures"),
 }
 

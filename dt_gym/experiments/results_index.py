@@ -70,6 +70,10 @@ STUDIES: dict[str, tuple[str, str, str]] = {
                            "dt-gym exp dagger + dt-gym eval", "dagger-on-opendrawer"),
     "labels_open_drawer": ("counterfactual candidate labels, OpenDrawer validation: where the chunk effect is",
                            "dt-gym exp label-candidates", "where-the-gain-is-the-first-chunk"),
+    "labels_pick_place": ("counterfactual candidate labels, PickPlace validation at t = 0: headroom the scorers miss",
+                          "dt-gym exp label-candidates", "where-the-gain-is-the-first-chunk"),
+    "verifier_open_drawer": ("same-state verifier vs consensus, value and the expert's chunk, OpenDrawer validation "
+                             "decisions, offline", "dt-gym exp verifier-offline", "a-same-state-verifier-offline"),
     "pick_cube": ("ManiSkill PickCube through ForeignEnvAdapter", "dt-gym eval",
                   "bring-your-own-env-maniskills-pickcube"),
     "demo": ("the README's demo run", "dt-gym demo", "closed-loop-ablation-arx-lift-analogue"),

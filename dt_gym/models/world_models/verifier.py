@@ -13,7 +13,11 @@ teaches a small head to order the candidates of each decision:
 
 The head reads what the frozen world model already computes: its fused observation vector (both cameras + the
 state), the standardized chunk, and the chunk's predicted trajectory in ``B_t`` relative to the current EE pose.
-Its score is ``S_verifier`` of the refiner (``RefinerConfig(w_verifier=1)``), composable with every other score.
+What ships is a :class:`VerifierEnsemble` of such heads (fits with different seeds and selection splits): its
+score, the mean of the members' logits standardized over a decision's candidates, is ``S_verifier`` of the
+refiner in within-decision standard deviations, so ``w_verifier`` has one meaning whatever the members' logit
+scales (``RefinerConfig(w_verifier=1)`` alone; with consensus, the checkpoint's ``w_verifier_matched`` puts one
+standard deviation of it on the scale of one of ``S_consensus``).
 """
 
 from __future__ import annotations
@@ -28,7 +32,8 @@ from torch.nn import functional as F
 
 from dt_gym.models.encoders import MLP
 
-__all__ = ["VerifierHead", "ranking_loss", "pairwise_accuracy", "top1_success", "verifier_features", "save_verifier",
+__all__ = ["VerifierHead", "VerifierEnsemble", "standardize",
+           "ranking_loss", "pairwise_accuracy", "top1_success", "verifier_features", "save_verifier",
            "load_verifier", "world_model_digest"]
 
 
@@ -54,6 +59,27 @@ class VerifierHead(nn.Module):
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         return self.net(features)[..., 0]
+
+
+def standardize(scores: torch.Tensor) -> torch.Tensor:
+    """``(B, N)`` scores standardized over each decision's ``N`` candidates (all-equal scores give zeros)."""
+    sd = scores.std(1, keepdim=True, unbiased=False) if scores.shape[1] > 1 else torch.zeros_like(scores[:, :1])
+    return (scores - scores.mean(1, keepdim=True)) / torch.where(sd > 0, sd, torch.ones_like(sd))
+
+
+class VerifierEnsemble(nn.Module):
+    """``K`` :class:`VerifierHead` fits: ``(B, N, F)`` features -> ``(B, N)`` the mean of the members'
+    :func:`standardize`-d logits (within-decision standard deviations; higher = likelier to succeed)."""
+
+    def __init__(self, members: list[VerifierHead]):
+        super().__init__()
+        if not members or len({m.in_dim for m in members}) != 1:
+            raise ValueError("VerifierEnsemble: need at least one member, all reading the same features")
+        self.members = nn.ModuleList(members)
+        self.in_dim = members[0].in_dim
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        return torch.stack([standardize(m(features)) for m in self.members]).mean(0)
 
 
 def ranking_loss(logits: torch.Tensor, p_hat: torch.Tensor, kind: str = "listwise", min_gap: float = 0.5,
@@ -106,22 +132,25 @@ def world_model_digest(directory: str | Path) -> str:
     return hashlib.sha1((Path(directory) / "model.safetensors").read_bytes()).hexdigest()[:16]
 
 
-def save_verifier(head: VerifierHead, directory: str | Path, meta: dict) -> Path:
-    """``verifier.safetensors`` + ``verifier.json`` (``meta``: its size, the world model it reads, metrics)."""
+def save_verifier(head: VerifierEnsemble, directory: str | Path, meta: dict) -> Path:
+    """``verifier.safetensors`` + ``verifier.json`` (``meta``: its size, the world model it reads, metrics; the
+    member count is added)."""
     from safetensors.torch import save_file
 
     from dt_gym.safe_io import atomic_path, atomic_write_text
 
+    if not isinstance(head, VerifierEnsemble):
+        raise TypeError(f"save_verifier: expected a VerifierEnsemble, got {type(head).__name__}")
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     with atomic_path(d / "verifier.safetensors") as tmp:
         save_file({k: v.contiguous() for k, v in head.state_dict().items()}, str(tmp))
-    atomic_write_text(d / "verifier.json", json.dumps(meta, indent=1))
+    atomic_write_text(d / "verifier.json", json.dumps({**meta, "members": len(head.members)}, indent=1))
     return d
 
 
-def load_verifier(directory: str | Path, world_model_dir: str | Path | None = None) -> VerifierHead:
-    """The :class:`VerifierHead` saved in ``directory``, checked against the world model it was trained on."""
+def load_verifier(directory: str | Path, world_model_dir: str | Path | None = None) -> VerifierEnsemble:
+    """The :class:`VerifierEnsemble` saved in ``directory``, checked against the world model it was trained on."""
     from safetensors.torch import load_file
 
     directory = Path(directory)
@@ -132,6 +161,7 @@ def load_verifier(directory: str | Path, world_model_dir: str | Path | None = No
     if world_model_dir is not None and meta["world_model_digest"] != world_model_digest(world_model_dir):
         raise ValueError(f"{directory}: this verifier reads the world model {meta['world_model']} (digest "
                          f"{meta['world_model_digest']}), not {world_model_dir}: it scores that model's features")
-    head = VerifierHead(meta["in_dim"], meta["width"], meta["depth"], meta["dropout"])
+    head = VerifierEnsemble([VerifierHead(meta["in_dim"], meta["width"], meta["depth"], meta["dropout"])
+                             for _ in range(int(meta.get("members", 1)))])
     head.load_state_dict(load_file(str(directory / "verifier.safetensors")))
     return head.eval()
