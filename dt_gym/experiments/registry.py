@@ -37,6 +37,8 @@ EXPERIMENTS: dict[str, tuple[str, str]] = {
     "results-index": ("dt_gym.experiments.results_index", "regenerate docs/results/README.md from the result dirs"),
     "rescore": ("dt_gym.experiments.rescore", "re-score saved candidate sets with other scorers offline"),
     "sensitivity": ("dt_gym.experiments.sensitivity", "sensitivity of DT to its refiner hyperparameters"),
+    "state-ceiling": ("dt_gym.experiments.state_ceiling",
+                      "vision or data? a state-only policy on the image policy's demos, paired on validation seeds"),
     "verifier-offline": ("dt_gym.experiments.verifier_offline",
                          "same-state verifier vs consensus, value and expert-distance picks; its learning curve"),
     "world-models": ("dt_gym.experiments.world_models", "world-model accuracy table across architectures"),

@@ -72,6 +72,8 @@ STUDIES: dict[str, tuple[str, str, str]] = {
                            "dt-gym exp label-candidates", "where-the-gain-is-the-first-chunk"),
     "labels_pick_place": ("counterfactual candidate labels, PickPlace validation at t = 0: headroom the scorers miss",
                           "dt-gym exp label-candidates", "where-the-gain-is-the-first-chunk"),
+    "state_ceiling": ("vision or data: a state-only policy on the image policy's demos, ARX validation seeds",
+                      "dt-gym exp state-ceiling", "vision-or-data-a-state-only-ceiling"),
     "verifier_open_drawer": ("same-state verifier vs consensus, value and the expert's chunk, OpenDrawer validation "
                              "decisions, offline", "dt-gym exp verifier-offline", "a-same-state-verifier-offline"),
     "pick_cube": ("ManiSkill PickCube through ForeignEnvAdapter", "dt-gym eval",

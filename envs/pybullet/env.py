@@ -38,9 +38,12 @@ from dt_gym.envs.pybullet.tasks import TASKS, Task, make_task
 from dt_gym.envs.pybullet.urdf_builder import ARM_LIMITS, FINGER_STROKE, LIFT_RANGE
 from dt_gym.geometry import wrap_angle
 
-__all__ = ["ArxLiftEnv", "ACTION_TOLERANCE", "validate_action"]
+__all__ = ["ArxLiftEnv", "ACTION_TOLERANCE", "PRIVILEGED_NAMES", "validate_action"]
 
 ACTION_TOLERANCE = 1e-6  # normalized actions may exceed [-1, 1] by this much (float32 round-off), not more
+# ArxLiftEnv.privileged_state(): task one-hot (TASKS order), then object state in the true base frame
+PRIVILEGED_NAMES = ("is_pick_place", "is_open_drawer", "is_close_drawer", "fruit_x", "fruit_y", "fruit_z", "bowl_x",
+                    "bowl_y", "bowl_z", "handle_x", "handle_y", "handle_z", "normal_x", "normal_y", "opening")
 _VEL_BOUND = 100.0  # rad/s or m/s: far above anything the motors reach; finite so env checkers do not warn
 
 
@@ -227,6 +230,30 @@ class ArxLiftEnv(gym.Env):
         the anchor ``B_t`` of a chunk started now."""
         self._require_open()
         return np.array(self.robot.base_pose_estimate, dtype=np.float64)
+
+    def privileged_state(self) -> np.ndarray:
+        """``(15,)`` float32 object state in the *true* base frame, in :data:`PRIVILEGED_NAMES` order: the task
+        one-hot, then the fruit and bowl positions (pick-and-place), the handle position, the drawer's outward
+        direction (xy) and its opening (drawers); zeros where a task has no such object. Positions are rotated
+        into the base heading around the base position, z stays the height above the floor.
+
+        Privileged: no camera gives it. It feeds the state-only ceiling policy (``dt-gym exp state-ceiling``),
+        which asks what behaviour cloning learns from the demos when perception is perfect."""
+        self._require_open()
+        x, y, yaw = self.robot.base_pose_true()
+        c, s = np.cos(yaw), np.sin(yaw)
+        rot = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world -> base heading
+        origin = np.array([x, y, 0.0])
+        pts = self.task.privileged_points()
+        out = np.zeros(len(PRIVILEGED_NAMES), np.float32)
+        out[list(TASKS).index(self.task.name)] = 1.0
+        for key, at in (("fruit", 3), ("bowl", 6), ("handle", 9)):
+            if key in pts:
+                out[at:at + 3] = rot @ (np.asarray(pts[key], float) - origin)
+        if "normal" in pts:
+            out[12:14] = (rot @ np.asarray(pts["normal"], float))[:2]
+            out[14] = float(pts["opening"][0])
+        return out
 
     def save_state(self) -> Snapshot:
         """Snapshot of physics, controller targets, odometry filter, noise RNG and step count (this episode)."""

@@ -73,6 +73,12 @@ class Task(abc.ABC):
     def grasp_body(self) -> tuple[int, int | None]:
         """``(body, link or None)`` that counts as grasped when both fingers touch it."""
 
+    def privileged_points(self) -> dict[str, np.ndarray]:
+        """World-frame quantities a state-only policy may read (what the cameras would have to see): ``fruit``,
+        ``bowl`` (pick-and-place; ``(3,)`` positions), ``handle`` ``(3,)``, ``normal`` ``(3,)`` (the drawer's
+        outward direction) and ``opening`` ``(1,)`` (drawers). A task gives the keys it has."""
+        return {}
+
     def info(self) -> dict:
         """Task-specific ``info`` entries: ``grasped``, ``robot_collision`` and what the task adds."""
         r = self.robot
@@ -146,6 +152,9 @@ class PickPlaceTask(Task):
     def scene_bodies(self) -> list[int]:
         return [self.table, self.bowl, self.fruit_body]
 
+    def privileged_points(self) -> dict[str, np.ndarray]:
+        return {"fruit": self.fruit_position(), "bowl": np.asarray(self.bowl_position, float)}
+
     def grasp_body(self) -> tuple[int, int | None]:
         return self.fruit_body, None
 
@@ -175,6 +184,10 @@ class _DrawerTask(Task):
 
     def scene_bodies(self) -> list[int]:
         return [self.cabinet.id]
+
+    def privileged_points(self) -> dict[str, np.ndarray]:
+        return {"handle": self.cabinet.handle_pose()[:3], "normal": self.cabinet.outward_normal(),
+                "opening": np.array([self.cabinet.opening])}
 
     def grasp_body(self) -> tuple[int, int | None]:
         return self.cabinet.id, self.cabinet.drawer_joint  # the handle is geometry of the drawer link

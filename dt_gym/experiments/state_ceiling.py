@@ -1,0 +1,328 @@
+"""Is it vision or the data? A state-only policy on the same demos, as the ceiling of the contact failures.
+
+Issue 26's factor study asks what limits the image policy at contact (PickPlace misses the grasp, OpenDrawer loses
+the handle). This experiment trains a :class:`~dt_gym.models.state_policy.StateChunkPolicy` on proprioception +
+the privileged object state (``ArxLiftEnv.privileged_state()``: fruit, bowl and handle positions in the base frame),
+from the image policy's own demos (the shipped ``reproduce`` seeds and counts: 240 / 120 / 120 clean expert
+episodes, recorded past success), and runs it closed loop on the image policy's validation seeds, paired by seed.
+
+Arms:
+
+* ``image_policy`` - the shipped trajectory-guided policy, unrefined (both cameras + proprioception);
+* ``state_demos`` - the state policy on the same demos: perfect perception, the same data;
+* ``state_dart`` - the state policy on the demos plus noise-injected expert rollouts (DART) whose every state is
+  labelled with the clean expert's chunk from that state (``env.unwrapped.make_labeller()``): perfect perception
+  and data near the states a policy's errors lead to.
+
+Reading it: if ``state_demos`` also fails at contact, the demos limit the image policy (no recovery in clean
+expert paths) and finer views alone will not fix it; if it succeeds, perception does. ``state_dart`` against
+``state_demos`` says what data near contact buys when perception is not in the way. Every cell (recorded
+windows, a trained model, one arm's episodes on one task) resumes through the cell store.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
+
+__all__ = ["StateCeilingArgs", "ARMS", "record_windows", "state_input", "run_state_policy", "tables", "main"]
+
+ARMS = ("image_policy", "state_demos", "state_dart")
+TASK_ENVS = {"pick_place": "dt_gym/ArxLift-PickPlace-v0", "open_drawer": "dt_gym/ArxLift-OpenDrawer-v0",
+             "close_drawer": "dt_gym/ArxLift-CloseDrawer-v0"}
+SHIPPED_DEMOS = {"pick_place": 240, "open_drawer": 120, "close_drawer": 120}  # reproduce.SCALES arx_lift shipped
+DART_SEED = 20_000  # noisy-expert episodes: seeds disjoint from the demos (0+), wm (10000+) and held-out (50000+)
+
+
+@dataclass
+class StateCeilingArgs(ExperimentArgs):
+    out: str = "runs/state_ceiling"  # output directory (cells/, models/, state_ceiling.{json,md,png})
+    episodes: int = 100  # evaluation episodes per task and arm (seeds seed .. seed + episodes - 1)
+    seed: int = 300_000  # first evaluation seed (validation)
+    tasks: tuple[str, ...] = ("pick_place", "open_drawer", "close_drawer")  # ARX LIFT tasks
+    arms: tuple[str, ...] = ARMS  # image_policy, state_demos, state_dart
+    demos: int = 0  # clean demos per task, seeds 0.. (0: the shipped policy's counts, 240 / 120 / 120)
+    dart_episodes: int = 0  # noise-injected expert episodes per task for state_dart (0: a quarter of the demos)
+    dart_label_every: int = 2  # DART: label every this-many-th visited state (a label costs 16 simulated steps)
+    dart_noise: str = "medium"  # ExpertNoise preset of the DART rollouts
+    train_steps: int = 20_000  # optimizer steps per state policy
+    batch_size: int = 256  # windows per step
+    execute: int = 8  # actions run from each chunk before replanning (the image policy's)
+    bundle: str = ""  # checkpoint bundle of the image policy (empty: the shipped one)
+    max_steps: int = 0  # cut every episode at this many steps (0: the task's limit; CI only)
+
+    def __post_init__(self):
+        super().__post_init__()
+        from dt_gym.experts import ExpertNoise
+
+        for name, allowed in (("tasks", TASK_ENVS), ("arms", ARMS)):
+            bad = [v for v in getattr(self, name) if v not in allowed]
+            if bad:
+                raise ValueError(f"{name}: unknown {bad}; choose from {', '.join(allowed)}")
+        for k in ("demos", "dart_episodes", "max_steps"):
+            if getattr(self, k) < 0:
+                raise ValueError(f"{k} must be >= 0, got {getattr(self, k)}")
+        for k in ("train_steps", "batch_size", "dart_label_every"):
+            if getattr(self, k) < 1:
+                raise ValueError(f"{k} must be >= 1, got {getattr(self, k)}")
+        if not 1 <= self.execute <= 16:
+            raise ValueError(f"execute must be in [1, 16], got {self.execute}")
+        ExpertNoise.preset(self.dart_noise)  # an unknown preset: its own one-line error, before any work
+
+    def demo_count(self, task: str) -> int:
+        return self.demos or SHIPPED_DEMOS[task]
+
+    def dart_count(self, task: str) -> int:
+        return self.dart_episodes or max(1, self.demo_count(task) // 4)
+
+
+def state_input(env, obs: dict) -> np.ndarray:
+    """``(25 + 15,)`` float32: the observation's proprioception and the env's privileged object state."""
+    return np.concatenate([np.asarray(obs["state"], np.float32), env.unwrapped.privileged_state()])
+
+
+def _make_env(env_id: str, max_steps: int):
+    import gymnasium as gym
+
+    return gym.make(env_id, obs_mode="state", **({"max_episode_steps": max_steps} if max_steps else {}))
+
+
+def record_windows(env_id: str, seeds, horizon: int = 16, noise: str = "none", max_steps: int = 0,
+                   label_every: int = 1, progress: bool = False) -> tuple[dict, dict]:
+    """Drive the env's expert (``noise``: an ExpertNoise preset) from each seed until its script ends (past
+    success) or the episode is truncated, and cut every visited state into a window.
+
+    Clean expert: the window's targets are the next ``horizon`` executed actions (a demo). Noisy expert (DART):
+    the clean expert's chunk from that state (simulated and undone), so the label never holds the noise, at every
+    ``label_every``-th state (the others get no window); a state the labeller cannot label gets none either and
+    is counted. Returns ``(record, arrays)`` (a cell store's work):
+    the episodes' outcomes, and ``inputs (N, 40)``, ``targets (N, H, A)``, ``mask (N, H)``, ``episode (N,)`` (the
+    seed)."""
+    from tqdm.auto import tqdm
+
+    from dt_gym.envs.errors import LabelUnavailable
+    from dt_gym.experiments.relabel import expert_chunk, make_labeller
+    from dt_gym.experts import ExpertNoise
+
+    expert_noise = ExpertNoise.preset(noise)
+    env = _make_env(env_id, max_steps)
+    inputs, targets, mask, episode = [], [], [], []
+    success, skipped = [], {}
+    try:
+        for seed in tqdm(list(seeds), desc=f"record {env_id.split('/')[-1]} ({noise})", disable=not progress):
+            obs, info = env.reset(seed=int(seed))
+            expert = env.unwrapped.make_expert(noise=expert_noise, seed=int(seed))
+            labeller = None if expert_noise.is_clean else make_labeller(env)
+            rows, acts, labels = [], [], []
+            while True:
+                rows.append(state_input(env, obs))
+                if labeller is not None and (len(rows) - 1) % label_every:
+                    labels.append(None)  # not one of the labelled states
+                elif labeller is not None:
+                    try:
+                        labels.append(expert_chunk(env, labeller, horizon)[0])
+                    except LabelUnavailable as e:
+                        labels.append(None)
+                        skipped[e.reason] = skipped.get(e.reason, 0) + 1
+                a = expert.act(obs, info)
+                acts.append(np.asarray(a, np.float32))
+                obs, _, _, truncated, info = env.step(a)
+                if truncated or expert.done:
+                    break
+            success.append(bool(info["is_success"]))
+            acts = np.stack(acts)
+            for t, row in enumerate(rows):
+                chunk = acts[t:t + horizon] if labeller is None else labels[t]
+                if chunk is None:
+                    continue
+                h = len(chunk)
+                inputs.append(row)
+                targets.append(np.concatenate([chunk, np.repeat(chunk[-1:], horizon - h, 0)]))
+                mask.append(np.arange(horizon) < h)
+                episode.append(int(seed))
+    finally:
+        env.close()
+    arrays = {"inputs": np.stack(inputs), "targets": np.stack(targets).astype(np.float32),
+              "mask": np.stack(mask), "episode": np.asarray(episode, np.int64)}
+    return {"kind": "data", "env_id": env_id, "noise": noise, "episodes": len(success),
+            "expert_successes": sum(success), "windows": len(inputs), "skipped_states": skipped}, arrays
+
+
+def run_state_policy(model, env_id: str, seeds, execute: int = 8, max_steps: int = 0,
+                     progress: bool = False) -> list[dict]:
+    """Closed-loop episodes of a state policy: a chunk from each ``execute``-th state, its first ``execute``
+    actions run. Per episode ``{seed, success, steps, failure}`` (failure modes as ``dt-gym eval`` names them)."""
+    from tqdm.auto import tqdm
+
+    from dt_gym.evaluation.failures import EpisodeTrace, classify_failure
+
+    env = _make_env(env_id, max_steps)
+    out = []
+    try:
+        for seed in tqdm(list(seeds), desc=f"state policy {env_id.split('/')[-1]}", disable=not progress):
+            obs, info = env.reset(seed=int(seed))
+            trace, queue, done = EpisodeTrace(), [], False
+            while not done:
+                if not queue:
+                    queue = list(model.predict_chunk(state_input(env, obs))[0, :execute].numpy())
+                obs, _, terminated, truncated, info = env.step(queue.pop(0))
+                trace.update(info)
+                done = terminated or truncated
+            ok = bool(info["is_success"])
+            out.append({"seed": int(seed), "success": ok, "steps": trace.steps, "failure": classify_failure(trace, ok)})
+    finally:
+        env.close()
+    return out
+
+
+def _image_policy_episodes(bundle: str, env_id: str, seeds, max_steps: int) -> list[dict]:
+    from dt_gym.bundle import resolve_bundle
+    from dt_gym.evaluation.closed_loop import evaluate_variant
+    from dt_gym.policy import DreamTrajectoryPolicy
+
+    policy = DreamTrajectoryPolicy.from_bundle(resolve_bundle(bundle or None), "traj")
+    kwargs = {"image_size": policy.config.image_size[0], **({"max_episode_steps": max_steps} if max_steps else {})}
+    r = evaluate_variant(policy, env_id, len(seeds), seeds=list(seeds), env_kwargs=kwargs)
+    return [{"seed": e["seed"], "success": bool(e["success"]), "steps": e["steps"], "failure": e["failure"]}
+            for e in r.to_dict()["per_episode"]]
+
+
+def tables(cells: list[dict]) -> tuple[str, dict]:
+    """Markdown and JSON summary from the evaluation cells (``{arm, task, per_episode}``): per task, each arm's
+    success [Wilson 95%], its paired difference to the image policy on the same seeds (+wins / -losses, exact
+    McNemar p) and its failure modes."""
+    from dt_gym.evaluation.stats import format_rate, mcnemar_exact, paired_by_seed, paired_counts, wilson_interval
+
+    evals = {(c["task"], c["arm"]): c for c in cells if c.get("kind") == "eval"}
+    rows = ["| task | arm | success [Wilson 95%] (k/n) | vs image policy: +wins / -losses | McNemar p | failures |",
+            "|---|---|---|---|---|---|"]
+    summary = []
+    for task in TASK_ENVS:
+        base = evals.get((task, "image_policy"))
+        for arm in ARMS:
+            c = evals.get((task, arm))
+            if c is None:
+                continue
+            eps = c["per_episode"]
+            k, n = sum(e["success"] for e in eps), len(eps)
+            fails: dict[str, int] = {}
+            for e in eps:
+                if not e["success"]:
+                    fails[e["failure"] or "other"] = fails.get(e["failure"] or "other", 0) + 1
+            entry = {"task": task, "arm": arm, "successes": k, "n": n, "wilson95": list(wilson_interval(k, n)),
+                     "failures": fails}
+            vs, p = "-", "-"
+            if base is not None and arm != "image_policy":
+                a, b = paired_by_seed(c, base)
+                wins, losses = paired_counts(a, b)
+                entry.update(wins=wins, losses=losses, mcnemar_p=mcnemar_exact(a, b))
+                vs, p = f"+{wins} / -{losses}", f"{entry['mcnemar_p']:.3g}"
+            summary.append(entry)
+            f = ", ".join(f"{m} {v}" for m, v in sorted(fails.items(), key=lambda kv: -kv[1])) or "-"
+            rows.append(f"| {task} | {arm} | {format_rate(k, n)} | {vs} | {p} | {f} |")
+    return "\n".join(rows), {"arms": summary}
+
+
+def _figure(summary: dict):
+    def draw(path: Path) -> None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        tasks = [t for t in TASK_ENVS if any(e["task"] == t for e in summary["arms"])]
+        fig, ax = plt.subplots(figsize=(7, 3.6))
+        width = 0.8 / len(ARMS)
+        for j, arm in enumerate(ARMS):
+            pts = [(i, e) for i, t in enumerate(tasks) for e in summary["arms"] if e["task"] == t and e["arm"] == arm]
+            if not pts:
+                continue
+            xs = [i + (j - (len(ARMS) - 1) / 2) * width for i, _ in pts]
+            rate = [100 * e["successes"] / e["n"] for _, e in pts]
+            err = [[r - 100 * e["wilson95"][0] for r, (_, e) in zip(rate, pts)],
+                   [100 * e["wilson95"][1] - r for r, (_, e) in zip(rate, pts)]]
+            ax.bar(xs, rate, width, yerr=err, capsize=3, label=arm)
+        ax.set_xticks(range(len(tasks)), tasks)
+        ax.set_ylabel("success % [Wilson 95%]")
+        ax.set_ylim(0, 105)
+        ax.legend(fontsize=8)
+        ax.set_title("image policy vs state-only policies (same demos), validation seeds")
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+
+    return draw
+
+
+def _trained(store, arm: str, parts: list[dict], model_dir: Path, args: StateCeilingArgs):
+    """The arm's state policy: trained on the windows ``parts`` (one cell), or loaded when that cell is done."""
+    from dt_gym.models.state_policy import StateChunkPolicy, StatePolicyConfig
+    from dt_gym.training.state_policy import fit_state_policy
+
+    def train():
+        data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        # a window's episode is its seed within one part; parts are offset so the validation split sees episodes
+        data["episode"] = np.concatenate([p["episode"] + 1_000_000 * i for i, p in enumerate(parts)])
+        cfg = StatePolicyConfig(input_dim=data["inputs"].shape[1], horizon=data["targets"].shape[1])
+        model, history = fit_state_policy(data["inputs"], data["targets"], data["mask"], data["episode"], cfg,
+                                          steps=args.train_steps, batch_size=args.batch_size)
+        model.save_pretrained(model_dir)
+        return {"kind": "model", "arm": arm, "windows": int(len(data["inputs"])), "history": history}, None
+
+    store.run(f"model_{arm}", train)
+    return StateChunkPolicy.from_pretrained(model_dir)
+
+
+def main(argv=None) -> int:
+    args = parse_experiment_args(StateCeilingArgs, argv, prog="dt-gym exp state-ceiling", description=__doc__)
+    output = ExperimentOutput(args.out, "state_ceiling")
+    settings = {k: v for k, v in args.to_dict().items() if k not in ("out", "threads")}
+    # cells are per arm and task: a run of some arms or tasks (two processes, one per core) shares the store
+    store = output.store(settings, volatile=("arms", "tasks"))
+    seeds = list(range(args.seed, args.seed + args.episodes))
+
+    def windows(task: str, source: str) -> dict:
+        n = args.demo_count(task) if source == "demos" else args.dart_count(task)
+        first, noise = (0, "none") if source == "demos" else (DART_SEED, args.dart_noise)
+        key = f"data_{source}_{task}"
+        store.run(key, lambda: record_windows(TASK_ENVS[task], range(first, first + n), noise=noise,
+                                              max_steps=args.max_steps, label_every=args.dart_label_every,
+                                              progress=True))
+        return store.arrays(key)
+
+    for arm in args.arms:
+        model = None
+        if arm != "image_policy":
+            parts = [windows(t, "demos") for t in TASK_ENVS]  # one policy for the three tasks, as the image one
+            if arm == "state_dart":
+                parts += [windows(t, "dart") for t in TASK_ENVS]
+            model = _trained(store, arm, parts, Path(args.out) / "models" / arm, args)
+        for task in args.tasks:
+            def evaluate(arm=arm, task=task, model=model):
+                if model is None:
+                    eps = _image_policy_episodes(args.bundle, TASK_ENVS[task], seeds, args.max_steps)
+                else:
+                    eps = run_state_policy(model, TASK_ENVS[task], seeds, args.execute, args.max_steps,
+                                           progress=True)
+                return {"kind": "eval", "arm": arm, "task": task, "per_episode": eps}, None
+
+            store.run(f"eval_{arm}_{task}", evaluate)
+    records = store.records()
+    markdown, summary = tables(records)
+    data_cells = [{k: r[k] for k in ("env_id", "noise", "episodes", "expert_successes", "windows",
+                                     "skipped_states")} for r in records if r.get("kind") == "data"]
+    output.write({"settings": settings, "summary": summary, "data": data_cells,
+                  "models": [{k: r[k] for k in ("arm", "windows", "history")} for r in records
+                             if r.get("kind") == "model"],
+                  "cells": [r for r in records if r.get("kind") == "eval"]},
+                 markdown=markdown, figure=_figure(summary))
+    print(markdown)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

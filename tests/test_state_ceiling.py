@@ -1,0 +1,127 @@
+"""The state-only ceiling: privileged object state, recorded windows, the chunk regressor, the experiment."""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import dt_gym  # noqa: F401  (registers the envs)
+from dt_gym.envs.pybullet.env import PRIVILEGED_NAMES
+from dt_gym.experiments.state_ceiling import main, record_windows, tables
+from dt_gym.models.state_policy import StateChunkPolicy, StatePolicyConfig
+from dt_gym.training.state_policy import fit_state_policy
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+def _in_base_frame(env, p):
+    x, y, yaw = env.unwrapped.robot.base_pose_true()
+    d = np.asarray(p, float) - np.array([x, y, 0.0])
+    return np.array([np.cos(yaw) * d[0] + np.sin(yaw) * d[1], -np.sin(yaw) * d[0] + np.cos(yaw) * d[1], d[2]])
+
+
+def test_privileged_state_is_the_objects_in_the_true_base_frame_and_follows_the_base():
+    env = gym.make("dt_gym/ArxLift-PickPlace-v0", obs_mode="state")
+    env.reset(seed=3)
+    u = env.unwrapped
+    s = u.privileged_state()
+    assert s.shape == (len(PRIVILEGED_NAMES),) and s.dtype == np.float32
+    assert s[:3].tolist() == [1.0, 0.0, 0.0] and np.all(s[9:] == 0)  # pick-and-place: no drawer entries
+    np.testing.assert_allclose(s[3:6], _in_base_frame(env, u.task.fruit_position()), atol=1e-5)
+    np.testing.assert_allclose(s[6:9], _in_base_frame(env, u.task.bowl_position), atol=1e-5)
+    forward = np.zeros(11, np.float32)
+    forward[0] = 1.0  # drive forward: the (unmoved) fruit comes closer along the base's x axis
+    for _ in range(5):
+        env.step(forward)
+    assert u.privileged_state()[3] < s[3] - 0.02
+    env.close()
+    env = gym.make("dt_gym/ArxLift-CloseDrawer-v0", obs_mode="state")
+    _, info = env.reset(seed=4)
+    s = env.unwrapped.privileged_state()
+    assert s[:3].tolist() == [0.0, 0.0, 1.0] and np.all(s[3:9] == 0)
+    assert s[14] == pytest.approx(info["drawer_opening"], abs=1e-6) and s[14] > 0.1  # the close task starts open
+    assert np.hypot(s[12], s[13]) == pytest.approx(1.0, abs=1e-5) and s[12] < 0  # the drawer opens toward the robot
+    env.close()
+
+
+def test_recorded_demo_windows_are_the_executed_actions_and_dart_windows_the_clean_experts_chunks():
+    rec, arr = record_windows("dt_gym/ArxLift-OpenDrawer-v0", [5], max_steps=40)
+    env = gym.make("dt_gym/ArxLift-OpenDrawer-v0", obs_mode="state", max_episode_steps=40)
+    obs, info = env.reset(seed=5)
+    expert = env.unwrapped.make_expert(seed=5)
+    acts = []
+    for _ in range(40):
+        acts.append(expert.act(obs, info))
+        obs, _, _, trunc, info = env.step(acts[-1])
+        if trunc:
+            break
+    env.close()
+    acts = np.stack(acts)
+    assert rec["windows"] == len(acts) == len(arr["inputs"]) == 40 and rec["episodes"] == 1
+    np.testing.assert_array_equal(arr["targets"][3], acts[3:19])  # a demo window is what the expert then did
+    assert arr["mask"][-1].sum() == 1 and arr["mask"][0].all()  # the last window holds one executed step
+    np.testing.assert_array_equal(arr["targets"][-1], np.repeat(acts[-1:], 16, 0))  # padded with its last action
+    assert np.all(arr["episode"] == 5) and arr["inputs"].shape == (40, 40)
+    rec, dart = record_windows("dt_gym/ArxLift-OpenDrawer-v0", [5], noise="high", max_steps=40, label_every=2)
+    assert rec["windows"] + sum(rec["skipped_states"].values()) == 20  # every second of 40 states
+    # t = 0 is the reset state, the same with or without noise: its label is the clean expert's chunk there
+    np.testing.assert_allclose(dart["targets"][0], arr["targets"][0], atol=1e-4)
+    assert not np.allclose(dart["inputs"][5], arr["inputs"][10])  # later the noisy rollout went elsewhere
+
+
+def test_the_regressor_learns_a_known_chunk_map_deterministically_and_reloads_exactly(tmp_path):
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(600, 6)).astype(np.float32)
+    w = rng.normal(size=(6, 4 * 11)).astype(np.float32) * 0.3
+    y = np.tanh(x @ w).reshape(600, 4, 11)
+    mask = np.ones((600, 4), bool)
+    episode = np.repeat(np.arange(60), 10)
+    cfg = StatePolicyConfig(input_dim=6, horizon=4, hidden=64, depth=2)
+    m1, h1 = fit_state_policy(x, y, mask, episode, cfg, steps=600, batch_size=64, lr=3e-3, progress=False)
+    m2, h2 = fit_state_policy(x, y, mask, episode, cfg, steps=600, batch_size=64, lr=3e-3, progress=False)
+    assert h1["val_loss"] == h2["val_loss"] and h1["val_episodes"] == 6  # deterministic; split by episode
+    baseline = float(((y - y.mean(0)) ** 2).mean())  # predicting the mean chunk
+    assert h1["best_val_loss"] < 0.1 * baseline
+    m1.save_pretrained(tmp_path / "sp")
+    back = StateChunkPolicy.from_pretrained(tmp_path / "sp")
+    torch.testing.assert_close(back.predict_chunk(x[:5]), m1.predict_chunk(x[:5]), rtol=0, atol=0)
+    assert json.loads((tmp_path / "sp" / "config.json").read_text())["kind"] == "state_chunk_policy"
+    with pytest.raises(ValueError, match="NaN"):
+        m1.predict_chunk(np.full(6, np.nan))
+    with pytest.raises(ValueError, match=r"inputs \(N, D\)"):
+        fit_state_policy(x, y[:, :, 0], mask, episode, cfg, steps=1, progress=False)
+
+
+def test_the_table_pairs_each_arm_with_the_image_policy_by_seed_and_counts_failures():
+    def cell(arm, outcomes):
+        return {"kind": "eval", "arm": arm, "task": "open_drawer", "per_episode": [
+            {"seed": s, "success": ok, "steps": 10, "failure": "" if ok else "missed handle"}
+            for s, ok in enumerate(outcomes)]}
+
+    md, summary = tables([cell("image_policy", [1, 0, 0, 0, 1]), cell("state_demos", [1, 1, 1, 0, 0])])
+    row = next(e for e in summary["arms"] if e["arm"] == "state_demos")
+    assert (row["successes"], row["wins"], row["losses"], row["failures"]) == (3, 2, 1, {"missed handle": 2})
+    assert "| open_drawer | state_demos | 60.0% [23.1, 88.2] (3/5) | +2 / -1 | 1 | missed handle 2 |" in md
+
+
+def test_the_experiment_runs_resumes_and_refuses_other_settings(tmp_path, capsys):
+    argv = ["--out", str(tmp_path), "--episodes", "2", "--demos", "2", "--train-steps", "30", "--max-steps", "25",
+            "--arms", "state_demos", "--tasks", "close_drawer"]
+    assert main(argv) == 0
+    data = json.loads((tmp_path / "state_ceiling.json").read_text())
+    assert [c["arm"] for c in data["cells"]] == ["state_demos"] and len(data["cells"][0]["per_episode"]) == 2
+    assert {d["env_id"] for d in data["data"]} == {f"dt_gym/ArxLift-{t}-v0" for t in
+                                                  ("PickPlace", "OpenDrawer", "CloseDrawer")}  # one policy, 3 tasks
+    assert (tmp_path / "state_ceiling.png").stat().st_size > 1000
+    cells = sorted(p.name for p in (tmp_path / "cells").glob("*.json"))
+    stamp = (tmp_path / "cells" / "model_state_demos.json").stat().st_mtime_ns
+    assert main(argv) == 0  # a rerun finds every cell and redoes nothing
+    assert sorted(p.name for p in (tmp_path / "cells").glob("*.json")) == cells
+    assert (tmp_path / "cells" / "model_state_demos.json").stat().st_mtime_ns == stamp
+    with pytest.raises(ValueError, match="another configuration"):
+        main([*argv[:-4], "--train-steps", "31", "--arms", "state_demos"])
+    with pytest.raises(SystemExit) as e:
+        main(["--out", str(tmp_path / "x"), "--arms", "state_magic"])
+    assert e.value.code == 2 and "unknown ['state_magic']" in capsys.readouterr().err
