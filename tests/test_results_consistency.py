@@ -22,7 +22,9 @@ import pytest
 from dt_gym.evaluation.closed_loop import ablation_markdown
 from dt_gym.evaluation.stats import mcnemar_exact, paired_by_seed, wilson_interval
 from dt_gym.experiments.expert_success import EpisodeResult, success_table
+from dt_gym.experiments.perception_probe import probe_table
 from dt_gym.experiments.refiner_sweep import merge_cells, sweep_markdown
+from dt_gym.experiments.state_ceiling import tables as state_ceiling_tables
 from dt_gym.experiments.verifier_offline import tables_from_data
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -33,6 +35,7 @@ CONFIRMED = ("first_replan_consensus",)  # docs/preregistration/<name>.md, run i
 # docs/results/dagger_open_drawer/<dir>: dt-gym eval of each DAgger round's policy and of the shipped one
 DAGGER = (("eval_shipped", "shipped policy"), ("eval_round_01", "DAgger round 1 (beta 0.5)"),
           ("eval_round_02", "DAgger round 2 (beta 0)"))
+PROBES = ("first_frames_400", "first_frames_1600_pick_place")  # docs/results/perception_probe/<name>/
 TASKS = ("ArxLift-PickPlace-v0", "ArxLift-OpenDrawer-v0", "ArxLift-CloseDrawer-v0")
 RATE = re.compile(r"(\d+(?:\.\d+)?)% \[(\d+(?:\.\d+)?), (\d+(?:\.\d+)?)\] \((\d+)/(\d+)\)")
 
@@ -57,6 +60,11 @@ def _generated(root: Path) -> dict[Path, str]:
         out[res / d / "headroom.md"] = _headroom_table((res / d / "decisions.json").read_text())
     verifier = json.loads((res / "verifier_open_drawer" / "verifier_offline.json").read_text())
     out[res / "verifier_open_drawer" / "verifier_offline.md"] = tables_from_data(verifier)[2]
+    ceiling = json.loads((res / "state_ceiling" / "state_ceiling.json").read_text())
+    out[res / "state_ceiling" / "state_ceiling.md"] = state_ceiling_tables(ceiling["cells"])[0]
+    for d in PROBES:
+        probe = json.loads((res / "perception_probe" / d / "perception_probe.json").read_text())
+        out[res / "perception_probe" / d / "perception_probe.md"] = probe_table(probe["cells"])
     for name in CONFIRMED:  # pre-registered runs: the analysis of every committed episode cell, under the plan
         out[res / f"confirm_{name}" / "confirm.md"] = _confirmed_table(root, name)
     for d in EXPERTS:
@@ -201,6 +209,15 @@ def check_results(root: Path) -> list[str]:
     for line in (x for x in section.splitlines() if x.startswith("| ") and not x.startswith("| scorer")):
         if line not in verifier_md.splitlines():
             problems.append(f"docs/results.md verifier row is not in verifier_offline.md: {line[:100]}")
+    section = results_md.split("## Vision or data: a state-only ceiling", 1)[-1].split("\n## ", 1)[0]
+    ceiling_tables = "\n".join([generated[root / "docs" / "results" / "state_ceiling" / "state_ceiling.md"]] + [
+        generated[root / "docs" / "results" / "perception_probe" / d / "perception_probe.md"] for d in PROBES
+    ]).splitlines()
+    for line in (x for x in section.splitlines() if x.startswith(("| pick_place |", "| open_drawer |",
+                                                                  "| close_drawer |"))):
+        if line not in ceiling_tables:
+            problems.append(f"docs/results.md state-ceiling row is in no generated table: {line[:100]}")
+    problems += _same_policy_same_episodes(root)
     copied = [line for line in results_md.splitlines() if line.startswith(("| ArxLift-", "| dt_gym/"))]
     tables = "\n".join(generated.values())
     for line in copied:
@@ -214,6 +231,22 @@ def check_results(root: Path) -> list[str]:
                 problems.append(f"{name}: '{m[0]}' is not self-consistent (k/n = {100 * k / n:.1f}%, Wilson "
                                 f"[{100 * wl:.1f}, {100 * wh:.1f}])")
     return problems
+
+
+def _same_policy_same_episodes(root: Path) -> list[str]:
+    """The shipped policy, unrefined, on OpenDrawer seeds 300000..300099 ran in two studies (the DAgger baseline
+    through ``dt-gym eval``, the state ceiling's image arm through ``evaluate_variant``): every episode must agree,
+    since an episode depends only on its seed."""
+    res = root / "docs" / "results"
+    dagger = json.loads((res / "dagger_open_drawer" / "eval_shipped" / "results.json").read_text())["results"][0]
+    cells = json.loads((res / "state_ceiling" / "state_ceiling.json").read_text())["cells"]
+    image = next(c for c in cells if (c["arm"], c["task"]) == ("image_policy", "open_drawer")
+                 and not c.get("position_noise_cm"))
+    a = {e["seed"]: (e["success"], e["failure"]) for e in dagger["per_episode"]}
+    b = {e["seed"]: (e["success"], e["failure"]) for e in image["per_episode"]}
+    differ = sorted(s for s in a.keys() & b.keys() if a[s] != b[s])
+    return [f"state_ceiling's image policy and dagger's shipped policy differ on OpenDrawer seeds {differ[:5]}"] \
+        if differ or len(a.keys() & b.keys()) < 100 else []
 
 
 def test_every_table_and_headline_number_is_what_the_committed_data_give():
@@ -297,3 +330,16 @@ def test_a_verifier_decision_changed_after_the_run_fails_its_table_and_the_copie
     table.write_text(tables_from_data(data)[2] + "\n")  # the table regenerated: the copy in results.md is now stale
     assert any("docs/results.md verifier row is not in verifier_offline.md: | consensus |" in p
                for p in check_results(tmp_path))
+
+
+def test_a_state_ceiling_episode_changed_after_the_run_fails_its_table_and_the_cross_check(tmp_path):
+    shutil.copytree(ROOT / "docs", tmp_path / "docs")
+    shutil.copy(ROOT / "README.md", tmp_path / "README.md")
+    path = tmp_path / "docs" / "results" / "state_ceiling" / "state_ceiling.json"
+    data = json.loads(path.read_text())
+    image = next(c for c in data["cells"] if (c["arm"], c["task"]) == ("image_policy", "open_drawer"))
+    image["per_episode"][0]["success"] = not image["per_episode"][0]["success"]
+    path.write_text(json.dumps(data))
+    problems = check_results(tmp_path)
+    assert any("state_ceiling/state_ceiling.md is not what its data generate" in p for p in problems)
+    assert any("differ on OpenDrawer seeds [300000]" in p for p in problems)

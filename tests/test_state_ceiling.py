@@ -9,7 +9,7 @@ import torch
 
 import dt_gym  # noqa: F401  (registers the envs)
 from dt_gym.envs.pybullet.env import PRIVILEGED_NAMES
-from dt_gym.experiments.state_ceiling import main, record_windows, tables
+from dt_gym.experiments.state_ceiling import main, position_offsets, record_windows, tables
 from dt_gym.models.state_policy import StateChunkPolicy, StatePolicyConfig
 from dt_gym.training.state_policy import fit_state_policy
 
@@ -103,15 +103,35 @@ def test_the_table_pairs_each_arm_with_the_image_policy_by_seed_and_counts_failu
     md, summary = tables([cell("image_policy", [1, 0, 0, 0, 1]), cell("state_demos", [1, 1, 1, 0, 0])])
     row = next(e for e in summary["arms"] if e["arm"] == "state_demos")
     assert (row["successes"], row["wins"], row["losses"], row["failures"]) == (3, 2, 1, {"missed handle": 2})
-    assert "| open_drawer | state_demos | 60.0% [23.1, 88.2] (3/5) | +2 / -1 | 1 | missed handle 2 |" in md
+    assert "| open_drawer | state_demos | 0 | 60.0% [23.1, 88.2] (3/5) | +2 / -1 | 1 | missed handle 2 |" in md
+    noisy = {**cell("state_demos", [0, 0, 0, 0, 1]), "position_noise_cm": 2.0}
+    md, summary = tables([cell("image_policy", [1, 0, 0, 0, 1]), cell("state_demos", [1, 1, 1, 0, 0]), noisy])
+    lines = md.splitlines()
+    assert lines[-1] == "| open_drawer | state_demos | 2 | 20.0% [3.6, 62.4] (1/5) | +0 / -1 | 1 | missed handle 4 |"
+    assert lines.index(lines[-1]) == lines.index(next(x for x in lines if "| state_demos | 0 |" in x)) + 1
+
+
+def test_position_offsets_misplace_only_the_tasks_objects_and_stay_fixed_within_an_episode():
+    pick, drawer = np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
+    a = position_offsets(7, 0.02, pick)
+    np.testing.assert_array_equal(a, position_offsets(7, 0.02, pick))  # one draw per episode seed
+    assert np.all(a[3:9] != 0) and np.all(a[:3] == 0) and np.all(a[9:] == 0)
+    assert not np.allclose(a, position_offsets(8, 0.02, pick))
+    b = position_offsets(7, 0.02, drawer)
+    assert np.all(b[9:12] != 0) and np.count_nonzero(b) == 3  # the handle only: normal and opening untouched
+    assert np.all(position_offsets(7, 0.0, pick) == 0)
+    many = np.stack([position_offsets(s, 0.02, pick)[3] for s in range(2000)])
+    assert abs(many.std() - 0.02) < 0.002
 
 
 def test_the_experiment_runs_resumes_and_refuses_other_settings(tmp_path, capsys):
     argv = ["--out", str(tmp_path), "--episodes", "2", "--demos", "2", "--train-steps", "30", "--max-steps", "25",
-            "--arms", "state_demos", "--tasks", "close_drawer"]
+            "--arms", "state_demos", "--tasks", "close_drawer", "--position-noise-cm", "3"]
     assert main(argv) == 0
     data = json.loads((tmp_path / "state_ceiling.json").read_text())
-    assert [c["arm"] for c in data["cells"]] == ["state_demos"] and len(data["cells"][0]["per_episode"]) == 2
+    assert [(c["arm"], c.get("position_noise_cm", 0)) for c in data["cells"]] == [("state_demos", 0),
+                                                                                 ("state_demos", 3)]
+    assert len(data["cells"][0]["per_episode"]) == 2
     assert {d["env_id"] for d in data["data"]} == {f"dt_gym/ArxLift-{t}-v0" for t in
                                                   ("PickPlace", "OpenDrawer", "CloseDrawer")}  # one policy, 3 tasks
     assert (tmp_path / "state_ceiling.png").stat().st_size > 1000
@@ -121,7 +141,40 @@ def test_the_experiment_runs_resumes_and_refuses_other_settings(tmp_path, capsys
     assert sorted(p.name for p in (tmp_path / "cells").glob("*.json")) == cells
     assert (tmp_path / "cells" / "model_state_demos.json").stat().st_mtime_ns == stamp
     with pytest.raises(ValueError, match="another configuration"):
-        main([*argv[:-4], "--train-steps", "31", "--arms", "state_demos"])
+        main([*argv[:-6], "--train-steps", "31", "--arms", "state_demos"])
     with pytest.raises(SystemExit) as e:
         main(["--out", str(tmp_path / "x"), "--arms", "state_magic"])
     assert e.value.code == 2 and "unknown ['state_magic']" in capsys.readouterr().err
+
+
+def test_a_probe_recovers_a_position_its_features_hold_and_not_one_they_lack():
+    from dt_gym.experiments.perception_probe import fit_probe, probe_table
+
+    rng = np.random.default_rng(1)
+    episode = np.repeat(np.arange(20), 30)
+    target = rng.uniform(-0.3, 0.3, (600, 3))
+    informative = np.concatenate([target + rng.normal(0, 0.002, (600, 3)), rng.normal(size=(600, 20))], 1)
+    good = fit_probe(informative, target, episode, steps=1500)
+    blind = fit_probe(rng.normal(size=(600, 23)), target, episode, steps=1500)
+    assert good["test_episodes"] == 4 and good["test_frames"] == 120  # scored on whole held-out episodes
+    assert np.mean(good["errors_cm"]) < 3 < 10 < np.mean(blind["errors_cm"])
+    md = probe_table([{"kind": "probe", "task": "pick_place", "probe": "both", **good}])
+    assert md.splitlines()[2].startswith("| pick_place | fruit | both cameras + proprioception | 120 (4) |")
+
+
+def test_the_perception_probe_reads_the_shipped_encoder_and_resumes(tmp_path):
+    from dt_gym.experiments.perception_probe import main as probe_main
+
+    argv = ["--out", str(tmp_path), "--episodes", "10", "--probe-steps", "20", "--tasks", "open_drawer"]
+    assert probe_main(argv) == 0
+    data = json.loads((tmp_path / "perception_probe.json").read_text())
+    assert [c["probe"] for c in data["cells"]] == ["both", "head", "proprio", "wrist"]
+    assert all(c["test_frames"] == c["test_episodes"] == 2 and len(c["errors_cm"]) == 2 for c in data["cells"])
+    with np.load(tmp_path / "cells" / "data_open_drawer.npz") as f:
+        assert f["head_rgb"].shape == (10, 16 * 128 + 128) and f["target"].shape == (10, 3)
+        env = gym.make("dt_gym/ArxLift-OpenDrawer-v0", obs_mode="state")
+        env.reset(seed=30_003)  # the fourth first frame: its handle, in the base frame
+        np.testing.assert_allclose(f["target"][3], env.unwrapped.privileged_state()[9:12], atol=1e-6)
+        env.close()
+    stamp = (tmp_path / "cells" / "probe_open_drawer_both.json").stat().st_mtime_ns
+    assert probe_main(argv) == 0 and (tmp_path / "cells" / "probe_open_drawer_both.json").stat().st_mtime_ns == stamp

@@ -74,6 +74,8 @@ STUDIES: dict[str, tuple[str, str, str]] = {
                           "dt-gym exp label-candidates", "where-the-gain-is-the-first-chunk"),
     "state_ceiling": ("vision or data: a state-only policy on the image policy's demos, ARX validation seeds",
                       "dt-gym exp state-ceiling", "vision-or-data-a-state-only-ceiling"),
+    "perception_probe": ("how precisely the image policy's frozen camera features locate the object",
+                         "dt-gym exp perception-probe", "vision-or-data-a-state-only-ceiling"),
     "verifier_open_drawer": ("same-state verifier vs consensus, value and the expert's chunk, OpenDrawer validation "
                              "decisions, offline", "dt-gym exp verifier-offline", "a-same-state-verifier-offline"),
     "pick_cube": ("ManiSkill PickCube through ForeignEnvAdapter", "dt-gym eval",
@@ -85,7 +87,8 @@ STUDIES: dict[str, tuple[str, str, str]] = {
 }
 
 
-_IDENTITY = ("env_id", "variant", "config", "policy", "step", "noise", "t")
+_IDENTITY = ("env_id", "variant", "config", "policy", "step", "noise", "t", "arm", "task", "controller",
+             "position_noise_cm")  # what tells two records of one seed apart within a study
 
 
 def _ranges(seeds: list[int]) -> str:

@@ -54,6 +54,7 @@ class StateCeilingArgs(ExperimentArgs):
     execute: int = 8  # actions run from each chunk before replanning (the image policy's)
     bundle: str = ""  # checkpoint bundle of the image policy (empty: the shipped one)
     max_steps: int = 0  # cut every episode at this many steps (0: the task's limit; CI only)
+    position_noise_cm: tuple[float, ...] = ()  # also run each state arm with objects misplaced by this std (cm)
 
     def __post_init__(self):
         super().__post_init__()
@@ -69,6 +70,8 @@ class StateCeilingArgs(ExperimentArgs):
         for k in ("train_steps", "batch_size", "dart_label_every"):
             if getattr(self, k) < 1:
                 raise ValueError(f"{k} must be >= 1, got {getattr(self, k)}")
+        if any(not 0 < v <= 50 for v in self.position_noise_cm):
+            raise ValueError(f"position_noise_cm must be in (0, 50] cm, got {list(self.position_noise_cm)}")
         if not 1 <= self.execute <= 16:
             raise ValueError(f"execute must be in [1, 16], got {self.execute}")
         ExpertNoise.preset(self.dart_noise)  # an unknown preset: its own one-line error, before any work
@@ -152,10 +155,23 @@ def record_windows(env_id: str, seeds, horizon: int = 16, noise: str = "none", m
             "expert_successes": sum(success), "windows": len(inputs), "skipped_states": skipped}, arrays
 
 
-def run_state_policy(model, env_id: str, seeds, execute: int = 8, max_steps: int = 0,
+def position_offsets(seed: int, std_m: float, task_onehot: np.ndarray) -> np.ndarray:
+    """``(15,)`` offsets for :meth:`ArxLiftEnv.privileged_state`: one Gaussian draw (``std_m`` per axis) per object
+    of the episode's task (fruit and bowl, or the handle), the same at every step of the episode, as a perception
+    error that misplaces an object would be; zero for absent objects, the one-hot, the normal and the opening."""
+    out = np.zeros(15, np.float32)
+    if std_m > 0:
+        draw = np.random.default_rng([int(seed), 7]).normal(0.0, std_m, 9)
+        span = slice(3, 9) if task_onehot[0] else slice(9, 12)
+        out[span] = draw[: span.stop - span.start]
+    return out
+
+
+def run_state_policy(model, env_id: str, seeds, execute: int = 8, max_steps: int = 0, position_noise: float = 0.0,
                      progress: bool = False) -> list[dict]:
     """Closed-loop episodes of a state policy: a chunk from each ``execute``-th state, its first ``execute``
-    actions run. Per episode ``{seed, success, steps, failure}`` (failure modes as ``dt-gym eval`` names them)."""
+    actions run. ``position_noise`` (m): the policy sees every object misplaced by :func:`position_offsets`.
+    Per episode ``{seed, success, steps, failure}`` (failure modes as ``dt-gym eval`` names them)."""
     from tqdm.auto import tqdm
 
     from dt_gym.evaluation.failures import EpisodeTrace, classify_failure
@@ -166,9 +182,11 @@ def run_state_policy(model, env_id: str, seeds, execute: int = 8, max_steps: int
         for seed in tqdm(list(seeds), desc=f"state policy {env_id.split('/')[-1]}", disable=not progress):
             obs, info = env.reset(seed=int(seed))
             trace, queue, done = EpisodeTrace(), [], False
+            offset = np.zeros(40, np.float32)
+            offset[25:] = position_offsets(seed, position_noise, env.unwrapped.privileged_state()[:3])
             while not done:
                 if not queue:
-                    queue = list(model.predict_chunk(state_input(env, obs))[0, :execute].numpy())
+                    queue = list(model.predict_chunk(state_input(env, obs) + offset)[0, :execute].numpy())
                 obs, _, terminated, truncated, info = env.step(queue.pop(0))
                 trace.update(info)
                 done = terminated or truncated
@@ -192,38 +210,38 @@ def _image_policy_episodes(bundle: str, env_id: str, seeds, max_steps: int) -> l
 
 
 def tables(cells: list[dict]) -> tuple[str, dict]:
-    """Markdown and JSON summary from the evaluation cells (``{arm, task, per_episode}``): per task, each arm's
-    success [Wilson 95%], its paired difference to the image policy on the same seeds (+wins / -losses, exact
-    McNemar p) and its failure modes."""
+    """Markdown and JSON summary from the evaluation cells (``{arm, task, per_episode[, position_noise_cm]}``):
+    per task, each arm's success [Wilson 95%], its paired difference to the image policy on the same seeds
+    (+wins / -losses, exact McNemar p) and its failure modes; rows with misplaced objects follow their arm."""
     from dt_gym.evaluation.stats import format_rate, mcnemar_exact, paired_by_seed, paired_counts, wilson_interval
 
-    evals = {(c["task"], c["arm"]): c for c in cells if c.get("kind") == "eval"}
-    rows = ["| task | arm | success [Wilson 95%] (k/n) | vs image policy: +wins / -losses | McNemar p | failures |",
-            "|---|---|---|---|---|---|"]
+    evals = {(c["task"], c["arm"], float(c.get("position_noise_cm", 0))): c for c in cells if c.get("kind") == "eval"}
+    rows = ["| task | arm | objects misplaced (cm, std) | success [Wilson 95%] (k/n) | vs image policy: +wins / "
+            "-losses | McNemar p | failures |", "|---|---|---|---|---|---|---|"]
     summary = []
     for task in TASK_ENVS:
-        base = evals.get((task, "image_policy"))
+        base = evals.get((task, "image_policy", 0.0))
         for arm in ARMS:
-            c = evals.get((task, arm))
-            if c is None:
-                continue
-            eps = c["per_episode"]
-            k, n = sum(e["success"] for e in eps), len(eps)
-            fails: dict[str, int] = {}
-            for e in eps:
-                if not e["success"]:
-                    fails[e["failure"] or "other"] = fails.get(e["failure"] or "other", 0) + 1
-            entry = {"task": task, "arm": arm, "successes": k, "n": n, "wilson95": list(wilson_interval(k, n)),
-                     "failures": fails}
-            vs, p = "-", "-"
-            if base is not None and arm != "image_policy":
-                a, b = paired_by_seed(c, base)
-                wins, losses = paired_counts(a, b)
-                entry.update(wins=wins, losses=losses, mcnemar_p=mcnemar_exact(a, b))
-                vs, p = f"+{wins} / -{losses}", f"{entry['mcnemar_p']:.3g}"
-            summary.append(entry)
-            f = ", ".join(f"{m} {v}" for m, v in sorted(fails.items(), key=lambda kv: -kv[1])) or "-"
-            rows.append(f"| {task} | {arm} | {format_rate(k, n)} | {vs} | {p} | {f} |")
+            for (t, a, cm), c in sorted(evals.items(), key=lambda kv: kv[0][2]):
+                if (t, a) != (task, arm):
+                    continue
+                eps = c["per_episode"]
+                k, n = sum(e["success"] for e in eps), len(eps)
+                fails: dict[str, int] = {}
+                for e in eps:
+                    if not e["success"]:
+                        fails[e["failure"] or "other"] = fails.get(e["failure"] or "other", 0) + 1
+                entry = {"task": task, "arm": arm, "position_noise_cm": cm, "successes": k, "n": n,
+                         "wilson95": list(wilson_interval(k, n)), "failures": fails}
+                vs, p = "-", "-"
+                if base is not None and c is not base:
+                    x, y = paired_by_seed(c, base)
+                    wins, losses = paired_counts(x, y)
+                    entry.update(wins=wins, losses=losses, mcnemar_p=mcnemar_exact(x, y))
+                    vs, p = f"+{wins} / -{losses}", f"{entry['mcnemar_p']:.3g}"
+                summary.append(entry)
+                f = ", ".join(f"{m} {v}" for m, v in sorted(fails.items(), key=lambda kv: (-kv[1], kv[0]))) or "-"
+                rows.append(f"| {task} | {arm} | {cm:g} | {format_rate(k, n)} | {vs} | {p} | {f} |")
     return "\n".join(rows), {"arms": summary}
 
 
@@ -234,11 +252,14 @@ def _figure(summary: dict):
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        tasks = [t for t in TASK_ENVS if any(e["task"] == t for e in summary["arms"])]
-        fig, ax = plt.subplots(figsize=(7, 3.6))
+        clean = [e for e in summary["arms"] if e["position_noise_cm"] == 0]
+        tasks = [t for t in TASK_ENVS if any(e["task"] == t for e in clean)]
+        noisy = any(e["position_noise_cm"] > 0 for e in summary["arms"])
+        fig, axes = plt.subplots(1, 2 if noisy else 1, figsize=(11 if noisy else 7, 3.6), squeeze=False)
+        ax = axes[0, 0]
         width = 0.8 / len(ARMS)
         for j, arm in enumerate(ARMS):
-            pts = [(i, e) for i, t in enumerate(tasks) for e in summary["arms"] if e["task"] == t and e["arm"] == arm]
+            pts = [(i, e) for i, t in enumerate(tasks) for e in clean if e["task"] == t and e["arm"] == arm]
             if not pts:
                 continue
             xs = [i + (j - (len(ARMS) - 1) / 2) * width for i, _ in pts]
@@ -250,7 +271,23 @@ def _figure(summary: dict):
         ax.set_ylabel("success % [Wilson 95%]")
         ax.set_ylim(0, 105)
         ax.legend(fontsize=8)
-        ax.set_title("image policy vs state-only policies (same demos), validation seeds")
+        ax.set_title("image policy vs state-only policies (same demos)", fontsize=9)
+        if noisy:
+            ax = axes[0, 1]
+            for task in tasks:
+                for arm in ARMS[1:]:
+                    pts = sorted((e["position_noise_cm"], e) for e in summary["arms"]
+                                 if e["task"] == task and e["arm"] == arm)
+                    if len(pts) > 1:
+                        ax.errorbar([cm for cm, _ in pts], [100 * e["successes"] / e["n"] for _, e in pts],
+                                    yerr=[[100 * (e["successes"] / e["n"] - e["wilson95"][0]) for _, e in pts],
+                                          [100 * (e["wilson95"][1] - e["successes"] / e["n"]) for _, e in pts]],
+                                    marker="o", capsize=3, label=f"{task} ({arm})")
+            ax.set_xlabel("objects misplaced by (cm, std per axis, fixed per episode)")
+            ax.set_ylabel("success %")
+            ax.set_ylim(0, 105)
+            ax.legend(fontsize=7)
+            ax.set_title("how exact perception must be", fontsize=9)
         fig.tight_layout()
         fig.savefig(path, dpi=110)
         plt.close(fig)
@@ -282,7 +319,7 @@ def main(argv=None) -> int:
     output = ExperimentOutput(args.out, "state_ceiling")
     settings = {k: v for k, v in args.to_dict().items() if k not in ("out", "threads")}
     # cells are per arm and task: a run of some arms or tasks (two processes, one per core) shares the store
-    store = output.store(settings, volatile=("arms", "tasks"))
+    store = output.store(settings, volatile=("arms", "tasks", "position_noise_cm"))
     seeds = list(range(args.seed, args.seed + args.episodes))
 
     def windows(task: str, source: str) -> dict:
@@ -311,6 +348,13 @@ def main(argv=None) -> int:
                 return {"kind": "eval", "arm": arm, "task": task, "per_episode": eps}, None
 
             store.run(f"eval_{arm}_{task}", evaluate)
+            for cm in (args.position_noise_cm if model is not None else ()):
+                def noisy(arm=arm, task=task, model=model, cm=cm):
+                    eps = run_state_policy(model, TASK_ENVS[task], seeds, args.execute, args.max_steps,
+                                           position_noise=cm / 100, progress=True)
+                    return {"kind": "eval", "arm": arm, "task": task, "position_noise_cm": cm, "per_episode": eps}, None
+
+                store.run(f"eval_{arm}_{task}_noise{cm:g}cm", noisy)
     records = store.records()
     markdown, summary = tables(records)
     data_cells = [{k: r[k] for k in ("env_id", "noise", "episodes", "expert_successes", "windows",
