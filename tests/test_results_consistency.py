@@ -22,6 +22,7 @@ import pytest
 from dt_gym.evaluation.closed_loop import ablation_markdown
 from dt_gym.evaluation.stats import mcnemar_exact, paired_by_seed, wilson_interval
 from dt_gym.experiments.expert_success import EpisodeResult, success_table
+from dt_gym.experiments.modular_policy import table as modular_table
 from dt_gym.experiments.perception_probe import probe_table
 from dt_gym.experiments.refiner_sweep import merge_cells, sweep_markdown
 from dt_gym.experiments.state_ceiling import tables as state_ceiling_tables
@@ -35,6 +36,7 @@ CONFIRMED = ("first_replan_consensus",)  # docs/preregistration/<name>.md, run i
 # docs/results/dagger_open_drawer/<dir>: dt-gym eval of each DAgger round's policy and of the shipped one
 DAGGER = (("eval_shipped", "shipped policy"), ("eval_round_01", "DAgger round 1 (beta 0.5)"),
           ("eval_round_02", "DAgger round 2 (beta 0)"))
+MODULAR = ("validation",)  # docs/results/modular_policy/<name>/: runs of dt-gym exp modular-policy
 PROBES = ("first_frames_400", "first_frames_1600_pick_place")  # docs/results/perception_probe/<name>/
 TASKS = ("ArxLift-PickPlace-v0", "ArxLift-OpenDrawer-v0", "ArxLift-CloseDrawer-v0")
 RATE = re.compile(r"(\d+(?:\.\d+)?)% \[(\d+(?:\.\d+)?), (\d+(?:\.\d+)?)\] \((\d+)/(\d+)\)")
@@ -65,6 +67,13 @@ def _generated(root: Path) -> dict[Path, str]:
     for d in PROBES:
         probe = json.loads((res / "perception_probe" / d / "perception_probe.json").read_text())
         out[res / "perception_probe" / d / "perception_probe.md"] = probe_table(probe["cells"])
+    for d in MODULAR:  # the modular policy, paired with the baselines of the state-ceiling output it names
+        modular = json.loads((res / "modular_policy" / d / "modular_policy.json").read_text())
+        seeds = {e["seed"] for c in modular["cells"] if c["kind"] == "eval" for e in c["per_episode"]}
+        base = json.loads((root / modular["settings"]["baseline"]).read_text())["cells"]
+        baselines = [{**b, "per_episode": [e for e in b["per_episode"] if e["seed"] in seeds]} for b in base]
+        out[res / "modular_policy" / d / "modular_policy.md"] = modular_table(modular["cells"], baselines,
+                                                                              modular["settings"]["task"])
     for name in CONFIRMED:  # pre-registered runs: the analysis of every committed episode cell, under the plan
         out[res / f"confirm_{name}" / "confirm.md"] = _confirmed_table(root, name)
     for d in EXPERTS:
@@ -211,6 +220,7 @@ def check_results(root: Path) -> list[str]:
             problems.append(f"docs/results.md verifier row is not in verifier_offline.md: {line[:100]}")
     section = results_md.split("## Vision or data: a state-only ceiling", 1)[-1].split("\n## ", 1)[0]
     ceiling_tables = "\n".join([generated[root / "docs" / "results" / "state_ceiling" / "state_ceiling.md"]] + [
+        generated[root / "docs" / "results" / "modular_policy" / d / "modular_policy.md"] for d in MODULAR] + [
         generated[root / "docs" / "results" / "perception_probe" / d / "perception_probe.md"] for d in PROBES
     ]).splitlines()
     for line in (x for x in section.splitlines() if x.startswith(("| pick_place |", "| open_drawer |",

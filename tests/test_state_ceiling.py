@@ -178,3 +178,31 @@ def test_the_perception_probe_reads_the_shipped_encoder_and_resumes(tmp_path):
         env.close()
     stamp = (tmp_path / "cells" / "probe_open_drawer_both.json").stat().st_mtime_ns
     assert probe_main(argv) == 0 and (tmp_path / "cells" / "probe_open_drawer_both.json").stat().st_mtime_ns == stamp
+
+
+def test_the_modular_policy_reads_only_cameras_and_proprioception_and_logs_its_estimate_error(tmp_path):
+    from dt_gym.experiments import modular_policy as mp
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(400, 40)).astype(np.float32)
+    y = np.tanh(rng.normal(size=(400, 16, 11))).astype(np.float32)
+    sp, _ = fit_state_policy(x, y, np.ones((400, 16), bool), np.repeat(np.arange(40), 10),
+                             StatePolicyConfig(hidden=32, depth=1), steps=20, progress=False)
+    sp.save_pretrained(tmp_path / "sp")
+    # an estimator whose features say exactly where the objects are: its held-out error is ~0
+    feats = rng.normal(size=(300, 12)).astype(np.float32)
+    rec, arrays = mp.fit_estimator(feats, feats[:, :6] * 0.1, np.repeat(np.arange(30), 10), steps=1500)
+    assert rec["test_frames"] == 60 and rec["median_error_cm"] < 1.0
+    est = mp.Estimator(arrays)
+    np.testing.assert_allclose(est(feats[0]), feats[0, :6] * 0.1, atol=0.02)
+    argv = ["--out", str(tmp_path / "run"), "--episodes", "2", "--record-episodes", "3", "--estimator-steps", "20",
+            "--max-steps", "16", "--state-policy", str(tmp_path / "sp"), "--baseline", str(tmp_path / "none.json")]
+    assert mp.main(argv) == 0
+    data = json.loads((tmp_path / "run" / "modular_policy.json").read_text())
+    run = next(c for c in data["cells"] if c["kind"] == "eval")
+    assert [e["seed"] for e in run["per_episode"]] == [300000, 300001]
+    assert all(e["first_error_cm"] >= 0 and e["steps"] == 16 for e in run["per_episode"])
+    with np.load(tmp_path / "run" / "cells" / "frames.npz") as f:
+        assert f["features"].shape == (48, 2 * (16 * 128 + 128)) and f["target"].shape == (48, 15)
+    with pytest.raises(SystemExit):
+        mp.main(["--out", str(tmp_path / "x"), "--state-policy", str(tmp_path / "missing")])

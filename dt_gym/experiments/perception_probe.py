@@ -27,7 +27,8 @@ import numpy as np
 
 from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
 
-__all__ = ["PerceptionProbeArgs", "PROBES", "record_features", "fit_probe", "probe_table", "main"]
+__all__ = ["PerceptionProbeArgs", "PROBES", "encoder_features", "record_features", "fit_probe", "probe_table",
+           "main"]
 
 TASK_ENVS = {"pick_place": "dt_gym/ArxLift-PickPlace-v0", "open_drawer": "dt_gym/ArxLift-OpenDrawer-v0",
              "close_drawer": "dt_gym/ArxLift-CloseDrawer-v0"}
@@ -56,16 +57,33 @@ class PerceptionProbeArgs(ExperimentArgs):
             raise ValueError(f"probe_steps must be >= 1, got {self.probe_steps}")
 
 
+def encoder_features(policy_model, batch: dict) -> dict[str, np.ndarray]:
+    """``{view: (B, H, W, 3) uint8, "state": (B, S)}`` -> ``{view: (B, g*g*C + C)}`` float32: the policy's frozen
+    image encoder's grid tokens (flattened) and spatial-softmax summary of each view."""
+    import torch
+
+    from dt_gym.models.policy_inputs import check_observation
+
+    views = policy_model.embodiment.image_keys
+    checked = {**{k: batch[k] for k in (*views, "state")}, "instruction": [""] * len(batch["state"])}
+    _, inputs = check_observation(checked, policy_model.embodiment, policy_model.config.image_size)
+    out = {}
+    with torch.no_grad():
+        for k in views:
+            enc = policy_model.image_encoder if policy_model.config.share_image_encoder \
+                else policy_model.image_encoders[k]
+            tokens, pooled = enc(inputs[k])
+            out[k] = torch.cat([tokens.flatten(1), pooled], 1).numpy()
+    return out
+
+
 def record_features(policy_model, env_id: str, seeds, task: str, progress: bool = False) -> tuple[dict, dict]:
     """The first observation of each episode seed at the policy's camera size, through the frozen encoder.
 
     Returns ``(record, arrays)``: ``head`` / ``wrist`` ``(N, F)`` float32 features (grid tokens flattened, then
     the pooled summary), ``state (N, 25)``, ``target (N, 3)`` (m, true base frame) and ``episode (N,)``."""
     import gymnasium as gym
-    import torch
     from tqdm.auto import tqdm
-
-    from dt_gym.models.policy_inputs import check_observation
 
     size = policy_model.config.image_size[0]
     env = gym.make(env_id, image_size=size)
@@ -77,14 +95,8 @@ def record_features(policy_model, env_id: str, seeds, task: str, progress: bool 
             obs, _ = env.reset(seed=int(seed))
             frames = [(obs, env.unwrapped.privileged_state()[span])]
             batch = {k: np.stack([o[k] for o, _ in frames]) for k in (*views, "state")}
-            batch["instruction"] = [""] * len(frames)
-            _, inputs = check_observation(batch, policy_model.embodiment, policy_model.config.image_size)
-            with torch.no_grad():
-                for k in views:
-                    enc = policy_model.image_encoder if policy_model.config.share_image_encoder \
-                        else policy_model.image_encoders[k]
-                    tokens, pooled = enc(inputs[k])
-                    cols[k].append(torch.cat([tokens.flatten(1), pooled], 1).numpy())
+            for k, f in encoder_features(policy_model, batch).items():
+                cols[k].append(f)
             cols["state"].append(batch["state"])
             cols["target"].append(np.stack([t for _, t in frames]))
             cols["episode"].append(np.full(len(frames), int(seed)))

@@ -1,0 +1,264 @@
+"""A modular camera policy: a position estimator on the image policy's frozen features drives the state policy.
+
+The state-ceiling study says the demos suffice once the object positions are known, and the perception probe that
+the image policy's features hold those positions only coarsely at the first frame. This experiment builds the
+obvious consequence and measures it closed loop: an MLP **estimator** from the shipped policy's frozen camera
+features (both views; no proprioception, so it cannot lean on where the expert's motion put the robot) to the
+task's object state in the base frame (fruit and bowl; or handle, drawer direction and opening), fit on frames of
+noise-injected expert episodes (DART-style variety, seeds 35000+), and at every replan the trained
+:class:`~dt_gym.models.state_policy.StateChunkPolicy` reads proprioception + the *estimated* object state. No
+privileged input at run time: it sees what the image policy sees.
+
+Logged per episode besides success: the estimator's error (cm) on the manipulated object at the first replan and
+over all replans, so a failure can be put on perception or on control. The image policy and the state policy with
+true positions are the baselines, read from a state-ceiling run's committed cells on the same seeds.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
+
+__all__ = ["ModularPolicyArgs", "ESTIMATED", "record_frames", "fit_estimator", "run_modular", "table", "main"]
+
+TASK_ENVS = {"pick_place": "dt_gym/ArxLift-PickPlace-v0", "open_drawer": "dt_gym/ArxLift-OpenDrawer-v0",
+             "close_drawer": "dt_gym/ArxLift-CloseDrawer-v0"}
+# the privileged_state() entries the estimator replaces, and the manipulated object's position among them
+ESTIMATED = {"pick_place": (slice(3, 9), slice(0, 3)), "open_drawer": (slice(9, 15), slice(0, 3)),
+             "close_drawer": (slice(9, 15), slice(0, 3))}
+
+
+@dataclass
+class ModularPolicyArgs(ExperimentArgs):
+    out: str = "runs/modular_policy"  # output directory
+    episodes: int = 100  # closed-loop episodes (seeds seed .. seed + episodes - 1)
+    seed: int = 300_000  # first evaluation seed (validation)
+    task: str = "pick_place"  # ARX LIFT task
+    state_policy: str = "runs/state_ceiling/models/state_dart"  # StateChunkPolicy checkpoint (dt-gym exp state-ceiling)
+    baseline: str = "docs/results/state_ceiling/state_ceiling.json"  # state-ceiling output with the paired baselines
+    bundle: str = ""  # checkpoint bundle whose trajectory-guided policy's frozen encoder is read (empty: shipped)
+    record_episodes: int = 60  # noise-injected expert episodes whose frames fit the estimator
+    record_noise: str = "medium"  # their ExpertNoise preset
+    estimator_steps: int = 4000  # optimizer steps of the estimator
+    execute: int = 8  # actions run per chunk
+    max_steps: int = 0  # cut every episode at this many steps (0: the task's limit; CI only)
+
+    def __post_init__(self):
+        super().__post_init__()
+        from dt_gym.experts import ExpertNoise
+
+        if self.task not in TASK_ENVS:
+            raise ValueError(f"task: unknown {self.task!r}; choose from {', '.join(TASK_ENVS)}")
+        if self.record_episodes < 2 or self.estimator_steps < 1 or self.max_steps < 0:
+            raise ValueError("record_episodes must be >= 2, estimator_steps >= 1, max_steps >= 0")
+        if not 1 <= self.execute <= 16:
+            raise ValueError(f"execute must be in [1, 16], got {self.execute}")
+        if not (Path(self.state_policy) / "config.json").is_file():
+            raise ValueError(f"state_policy: no checkpoint at {self.state_policy} (run dt-gym exp state-ceiling)")
+        ExpertNoise.preset(self.record_noise)
+
+
+def _features(policy_model, obs: dict) -> np.ndarray:
+    from dt_gym.experiments.perception_probe import encoder_features
+
+    batch = {k: np.asarray(obs[k])[None] for k in (*policy_model.embodiment.image_keys, "state")}
+    return np.concatenate(list(encoder_features(policy_model, batch).values()), 1)[0]
+
+
+def record_frames(policy_model, env_id: str, seeds, noise: str, max_steps: int = 0,
+                  progress: bool = False) -> tuple[dict, dict]:
+    """Frames of noise-injected expert episodes: ``features (N, F)`` (both views, frozen encoder),
+    ``target (N, 15)`` (``privileged_state()``) and ``episode (N,)``."""
+    import gymnasium as gym
+    from tqdm.auto import tqdm
+
+    from dt_gym.experts import ExpertNoise
+
+    env = gym.make(env_id, image_size=policy_model.config.image_size[0],
+                   **({"max_episode_steps": max_steps} if max_steps else {}))
+    feats, targets, episode = [], [], []
+    try:
+        for seed in tqdm(list(seeds), desc=f"frames {env_id.split('/')[-1]}", disable=not progress):
+            obs, info = env.reset(seed=int(seed))
+            expert = env.unwrapped.make_expert(noise=ExpertNoise.preset(noise), seed=int(seed))
+            while True:
+                feats.append(_features(policy_model, obs))
+                targets.append(env.unwrapped.privileged_state())
+                episode.append(int(seed))
+                obs, _, _, truncated, info = env.step(expert.act(obs, info))
+                if truncated or expert.done:
+                    break
+    finally:
+        env.close()
+    arrays = {"features": np.stack(feats).astype(np.float32), "target": np.stack(targets).astype(np.float32),
+              "episode": np.asarray(episode, np.int64)}
+    return {"kind": "frames", "episodes": len(list(seeds)), "frames": len(feats)}, arrays
+
+
+class Estimator:
+    """``(F,)`` features -> the task's estimated object entries; weights and standardization as numpy arrays."""
+
+    def __init__(self, arrays: dict):
+        import torch
+
+        from dt_gym.models.encoders import MLP
+
+        self.arrays = arrays
+        w = {k[4:]: torch.from_numpy(v) for k, v in arrays.items() if k.startswith("net.")}
+        self.net = MLP(arrays["x_mean"].shape[0], 256, arrays["y_mean"].shape[0], depth=2)
+        self.net.load_state_dict(w)
+        self.net.eval()
+
+    def __call__(self, features: np.ndarray) -> np.ndarray:
+        import torch
+
+        a = self.arrays
+        x = torch.from_numpy(((features - a["x_mean"]) / a["x_std"]).astype(np.float32))
+        with torch.no_grad():
+            return self.net(x[None])[0].numpy() * a["y_std"] + a["y_mean"]
+
+
+def fit_estimator(features: np.ndarray, target: np.ndarray, episode: np.ndarray, steps: int = 4000,
+                  seed: int = 0) -> tuple[dict, dict]:
+    """Fit on 4 in 5 episodes; ``(record, arrays)`` with the held-out frames' position error (cm) of the first
+    three targets and the estimator's weights."""
+    import torch
+
+    from dt_gym.models.encoders import MLP
+
+    rng = np.random.default_rng(seed)
+    eps = np.unique(episode)
+    test = np.isin(episode, rng.choice(eps, max(1, len(eps) // 5), replace=False))
+    x, y = features.astype(np.float32), target.astype(np.float32)
+    stats = {"x_mean": x[~test].mean(0), "x_std": x[~test].std(0) + 1e-3, "y_mean": y[~test].mean(0),
+             "y_std": y[~test].std(0) + 1e-4}
+    xt = torch.from_numpy((x - stats["x_mean"]) / stats["x_std"])
+    yt = torch.from_numpy((y - stats["y_mean"]) / stats["y_std"])
+    torch.manual_seed(seed)
+    net = MLP(x.shape[1], 256, y.shape[1], depth=2)
+    opt = torch.optim.AdamW(net.parameters(), lr=1e-3, weight_decay=1e-2)
+    train_idx = np.flatnonzero(~test)
+    for _ in range(steps):
+        idx = torch.from_numpy(rng.choice(train_idx, min(256, len(train_idx))))
+        loss = ((net(xt[idx]) - yt[idx]) ** 2).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    net.eval()
+    with torch.no_grad():
+        pred = net(xt[test]).numpy() * stats["y_std"] + stats["y_mean"]
+    err = 100 * np.linalg.norm(pred[:, :3] - y[test, :3], axis=1)
+    arrays = {**{k: v.astype(np.float32) for k, v in stats.items()},
+              **{f"net.{k}": v.detach().numpy() for k, v in net.state_dict().items()}}
+    return {"kind": "estimator", "test_frames": int(test.sum()), "median_error_cm": float(np.median(err)),
+            "mean_error_cm": float(err.mean())}, arrays
+
+
+def run_modular(policy_model, estimator, state_policy, env_id: str, task: str, seeds, execute: int = 8,
+                max_steps: int = 0, progress: bool = False) -> list[dict]:
+    """Closed loop: each replan reads the cameras through the frozen encoder, the estimator fills the object
+    entries of the state input, the state policy gives the chunk. Per episode ``{seed, success, steps, failure,
+    first_error_cm, mean_error_cm}`` (the manipulated object's estimate against the truth)."""
+    import gymnasium as gym
+    from tqdm.auto import tqdm
+
+    from dt_gym.envs.pybullet.tasks import TASKS
+    from dt_gym.evaluation.failures import EpisodeTrace, classify_failure
+
+    span, obj = ESTIMATED[task]
+    env = gym.make(env_id, image_size=policy_model.config.image_size[0],
+                   **({"max_episode_steps": max_steps} if max_steps else {}))
+    out = []
+    try:
+        for seed in tqdm(list(seeds), desc=f"modular {env_id.split('/')[-1]}", disable=not progress):
+            obs, info = env.reset(seed=int(seed))
+            trace, queue, done, errors = EpisodeTrace(), [], False, []
+            while not done:
+                if not queue:
+                    truth = env.unwrapped.privileged_state()
+                    seen = np.zeros(15, np.float32)
+                    seen[list(TASKS).index(task)] = 1.0
+                    seen[span] = estimator(_features(policy_model, obs))
+                    errors.append(100 * float(np.linalg.norm(seen[span][obj] - truth[span][obj])))
+                    x = np.concatenate([np.asarray(obs["state"], np.float32), seen])
+                    queue = list(state_policy.predict_chunk(x)[0, :execute].numpy())
+                obs, _, terminated, truncated, info = env.step(queue.pop(0))
+                trace.update(info)
+                done = terminated or truncated
+            ok = bool(info["is_success"])
+            out.append({"seed": int(seed), "success": ok, "steps": trace.steps, "failure": classify_failure(trace, ok),
+                        "first_error_cm": round(errors[0], 3), "mean_error_cm": round(float(np.mean(errors)), 3)})
+    finally:
+        env.close()
+    return out
+
+
+def table(cells: list[dict], baselines: list[dict], task: str) -> str:
+    """Markdown: the modular policy against the baselines' cells of the same task (paired by seed)."""
+    from dt_gym.evaluation.stats import format_rate, mcnemar_exact, paired_by_seed, paired_counts
+
+    run = next(c for c in cells if c.get("kind") == "eval")
+    image = next((b for b in baselines if (b["arm"], b["task"]) == ("image_policy", task)), None)
+    rows = ["| task | policy | success [Wilson 95%] (k/n) | vs image policy: +wins / -losses | McNemar p | "
+            "estimate error at the first replan (cm, median) | failures |", "|---|---|---|---|---|---|---|"]
+    entries = [(f"{b['arm']} (true positions)" if b["arm"] != "image_policy" else "image_policy", b)
+               for b in baselines if b["task"] == task and not b.get("position_noise_cm")]
+    for name, c in entries + [("modular: estimator + state_policy", run)]:
+        eps = c["per_episode"]
+        k = sum(e["success"] for e in eps)
+        vs, p = "-", "-"
+        if image is not None and c is not image:
+            a, b = paired_by_seed(c, image)
+            w, l_ = paired_counts(a, b)
+            vs, p = f"+{w} / -{l_}", f"{mcnemar_exact(a, b):.3g}"
+        err = f"{np.median([e['first_error_cm'] for e in eps]):.2f}" if "first_error_cm" in eps[0] else "-"
+        fails: dict[str, int] = {}
+        for e in eps:
+            if not e["success"]:
+                fails[e["failure"] or "other"] = fails.get(e["failure"] or "other", 0) + 1
+        f = ", ".join(f"{m} {v}" for m, v in sorted(fails.items(), key=lambda kv: (-kv[1], kv[0]))) or "-"
+        rows.append(f"| {task} | {name} | {format_rate(k, len(eps))} | {vs} | {p} | {err} | {f} |")
+    return "\n".join(rows)
+
+
+def main(argv=None) -> int:
+    args = parse_experiment_args(ModularPolicyArgs, argv, prog="dt-gym exp modular-policy", description=__doc__)
+    from dt_gym.bundle import resolve_bundle
+    from dt_gym.models.state_policy import StateChunkPolicy
+    from dt_gym.policy import DreamTrajectoryPolicy
+
+    output = ExperimentOutput(args.out, "modular_policy")
+    settings = {k: v for k, v in args.to_dict().items() if k not in ("out", "threads")}
+    # the estimator does not depend on the evaluation seeds: one run directory evaluates it on several ranges
+    store = output.store(settings, volatile=("seed", "episodes", "baseline"))
+    model = DreamTrajectoryPolicy.from_bundle(resolve_bundle(args.bundle or None), "traj").model
+    state_policy = StateChunkPolicy.from_pretrained(args.state_policy)
+    env_id = TASK_ENVS[args.task]
+    store.run("frames", lambda: record_frames(model, env_id, range(35_000, 35_000 + args.record_episodes),
+                                              args.record_noise, args.max_steps, progress=True))
+    frames = store.arrays("frames")
+    span = ESTIMATED[args.task][0]
+    store.run("estimator", lambda: fit_estimator(frames["features"], frames["target"][:, span], frames["episode"],
+                                                 args.estimator_steps))
+    estimator = Estimator(store.arrays("estimator"))
+    seeds = list(range(args.seed, args.seed + args.episodes))
+    key = f"eval_{seeds[0]}-{seeds[-1]}"
+    store.run(key, lambda: ({"kind": "eval", "task": args.task, "per_episode": run_modular(
+        model, estimator, state_policy, env_id, args.task, seeds, args.execute, args.max_steps, progress=True)}, None))
+    base_path = Path(args.baseline)
+    baselines = [c for c in json.loads(base_path.read_text())["cells"]] if base_path.is_file() else []
+    baselines = [{**b, "per_episode": [e for e in b["per_episode"] if e["seed"] in set(seeds)]} for b in baselines]
+    records = [r for r in store.records() if r.get("kind") == "estimator"] + [store.get(key)]
+    markdown = table(records, baselines, args.task)
+    output.write({"settings": settings, "cells": records}, markdown=markdown)
+    print(markdown)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
