@@ -36,7 +36,7 @@ CONFIRMED = ("first_replan_consensus",)  # docs/preregistration/<name>.md, run i
 # docs/results/dagger_open_drawer/<dir>: dt-gym eval of each DAgger round's policy and of the shipped one
 DAGGER = (("eval_shipped", "shipped policy"), ("eval_round_01", "DAgger round 1 (beta 0.5)"),
           ("eval_round_02", "DAgger round 2 (beta 0)"))
-MODULAR = ("validation",)  # docs/results/modular_policy/<name>/: runs of dt-gym exp modular-policy
+MODULAR = ("validation", "heldout")  # docs/results/modular_policy/<name>/: runs of dt-gym exp modular-policy
 PROBES = ("first_frames_400", "first_frames_1600_pick_place")  # docs/results/perception_probe/<name>/
 TASKS = ("ArxLift-PickPlace-v0", "ArxLift-OpenDrawer-v0", "ArxLift-CloseDrawer-v0")
 RATE = re.compile(r"(\d+(?:\.\d+)?)% \[(\d+(?:\.\d+)?), (\d+(?:\.\d+)?)\] \((\d+)/(\d+)\)")
@@ -67,6 +67,8 @@ def _generated(root: Path) -> dict[Path, str]:
     for d in PROBES:
         probe = json.loads((res / "perception_probe" / d / "perception_probe.json").read_text())
         out[res / "perception_probe" / d / "perception_probe.md"] = probe_table(probe["cells"])
+    held = json.loads((res / "modular_policy" / "heldout" / "state_ceiling.json").read_text())  # its image arm
+    out[res / "modular_policy" / "heldout" / "state_ceiling.md"] = state_ceiling_tables(held["cells"])[0]
     for d in MODULAR:  # the modular policy, paired with the baselines of the state-ceiling output it names
         modular = json.loads((res / "modular_policy" / d / "modular_policy.json").read_text())
         seeds = {e["seed"] for c in modular["cells"] if c["kind"] == "eval" for e in c["per_episode"]}
@@ -353,3 +355,32 @@ def test_a_state_ceiling_episode_changed_after_the_run_fails_its_table_and_the_c
     problems = check_results(tmp_path)
     assert any("state_ceiling/state_ceiling.md is not what its data generate" in p for p in problems)
     assert any("differ on OpenDrawer seeds [300000]" in p for p in problems)
+
+
+def test_the_modular_preregistration_is_what_its_committed_run_did():
+    import subprocess
+
+    text = (ROOT / "docs" / "preregistration" / "modular_pick_place.md").read_text()
+    plan = json.loads(re.search(r"```json\n(.*?)\n```", text, re.S)[1])
+    res = ROOT / "docs" / "results" / "modular_policy" / "heldout"
+    run = json.loads((res / "modular_policy.json").read_text())
+    image = next(c for c in json.loads((res / "state_ceiling.json").read_text())["cells"]
+                 if c["arm"] == "image_policy")
+    modular = next(c for c in run["cells"] if c["kind"] == "eval")
+    lo, hi = plan["seeds"]
+    seeds = list(range(lo, hi + 1))
+    assert [e["seed"] for e in modular["per_episode"]] == seeds == [e["seed"] for e in image["per_episode"]]
+    assert (run["settings"]["seed"], run["settings"]["episodes"]) == (lo, len(seeds))
+    assert f"dt_gym/ArxLift-{run['settings']['task'].title().replace('_', '')}-v0" == plan["task"]
+    assert plan["arms"] == ["image_policy", "modular"] and plan["test"] == "mcnemar_exact"
+    # both arms ran at a commit whose library code is the registered one, with nothing uncommitted
+    for cell in (modular, image):
+        assert not cell["code"].endswith("+dirty"), cell["code"]
+        diff = subprocess.run(["git", "diff", "--quiet", plan["code_commit"], cell["code"], "--", "dt_gym", "envs",
+                               "wrappers"], cwd=ROOT, capture_output=True)
+        assert diff.returncode == 0, f"{cell['code']} runs other library code than {plan['code_commit']}"
+    # the reported table's test is the registered one, on these cells
+    a, b = paired_by_seed(modular, image)
+    p = f"{mcnemar_exact(a, b):.3g}"
+    assert any(f"| {p} |" in line for line in (res / "modular_policy.md").read_text().splitlines()
+               if "modular:" in line)

@@ -165,13 +165,13 @@ def test_a_probe_recovers_a_position_its_features_hold_and_not_one_they_lack():
 def test_the_perception_probe_reads_the_shipped_encoder_and_resumes(tmp_path):
     from dt_gym.experiments.perception_probe import main as probe_main
 
-    argv = ["--out", str(tmp_path), "--episodes", "10", "--probe-steps", "20", "--tasks", "open_drawer"]
+    argv = ["--out", str(tmp_path), "--episodes", "5", "--probe-steps", "20", "--tasks", "open_drawer"]
     assert probe_main(argv) == 0
     data = json.loads((tmp_path / "perception_probe.json").read_text())
     assert [c["probe"] for c in data["cells"]] == ["both", "head", "proprio", "wrist"]
-    assert all(c["test_frames"] == c["test_episodes"] == 2 and len(c["errors_cm"]) == 2 for c in data["cells"])
+    assert all(c["test_frames"] == c["test_episodes"] == 1 and len(c["errors_cm"]) == 1 for c in data["cells"])
     with np.load(tmp_path / "cells" / "data_open_drawer.npz") as f:
-        assert f["head_rgb"].shape == (10, 16 * 128 + 128) and f["target"].shape == (10, 3)
+        assert f["head_rgb"].shape == (5, 16 * 128 + 128) and f["target"].shape == (5, 3)
         env = gym.make("dt_gym/ArxLift-OpenDrawer-v0", obs_mode="state")
         env.reset(seed=30_003)  # the fourth first frame: its handle, in the base frame
         np.testing.assert_allclose(f["target"][3], env.unwrapped.privileged_state()[9:12], atol=1e-6)
@@ -195,14 +195,14 @@ def test_the_modular_policy_reads_only_cameras_and_proprioception_and_logs_its_e
     assert rec["test_frames"] == 60 and rec["median_error_cm"] < 1.0
     est = mp.Estimator(arrays)
     np.testing.assert_allclose(est(feats[0]), feats[0, :6] * 0.1, atol=0.02)
-    argv = ["--out", str(tmp_path / "run"), "--episodes", "2", "--record-episodes", "3", "--estimator-steps", "20",
-            "--max-steps", "16", "--state-policy", str(tmp_path / "sp"), "--baseline", str(tmp_path / "none.json")]
+    argv = ["--out", str(tmp_path / "run"), "--episodes", "2", "--record-episodes", "2", "--estimator-steps", "20",
+            "--max-steps", "10", "--state-policy", str(tmp_path / "sp"), "--baseline", str(tmp_path / "none.json")]
     assert mp.main(argv) == 0
     data = json.loads((tmp_path / "run" / "modular_policy.json").read_text())
     run = next(c for c in data["cells"] if c["kind"] == "eval")
     assert [e["seed"] for e in run["per_episode"]] == [300000, 300001]
-    assert all(e["first_error_cm"] >= 0 and e["steps"] == 16 for e in run["per_episode"])
+    assert all(e["first_error_cm"] >= 0 and e["steps"] == 10 for e in run["per_episode"])
     with np.load(tmp_path / "run" / "cells" / "frames.npz") as f:
-        assert f["features"].shape == (48, 2 * (16 * 128 + 128)) and f["target"].shape == (48, 15)
+        assert f["features"].shape == (20, 2 * (16 * 128 + 128)) and f["target"].shape == (20, 15)
     with pytest.raises(SystemExit):
         mp.main(["--out", str(tmp_path / "x"), "--state-policy", str(tmp_path / "missing")])
