@@ -101,58 +101,33 @@ def record_frames(policy_model, env_id: str, seeds, noise: str, max_steps: int =
 
 
 class Estimator:
-    """``(F,)`` features -> the task's estimated object entries; weights and standardization as numpy arrays."""
+    """``(F,)`` features -> the task's estimated object entries, from :func:`fit_estimator`'s arrays (the net's
+    weights as ``net.*`` and its standardization)."""
 
     def __init__(self, arrays: dict):
         import torch
 
         from dt_gym.models.encoders import MLP
 
-        self.arrays = arrays
-        w = {k[4:]: torch.from_numpy(v) for k, v in arrays.items() if k.startswith("net.")}
+        self.stats = {k: arrays[k] for k in ("x_mean", "x_std", "y_mean", "y_std")}
         self.net = MLP(arrays["x_mean"].shape[0], 256, arrays["y_mean"].shape[0], depth=2)
-        self.net.load_state_dict(w)
+        self.net.load_state_dict({k[4:]: torch.from_numpy(v) for k, v in arrays.items() if k.startswith("net.")})
         self.net.eval()
 
     def __call__(self, features: np.ndarray) -> np.ndarray:
-        import torch
+        from dt_gym.experiments.perception_probe import predict
 
-        a = self.arrays
-        x = torch.from_numpy(((features - a["x_mean"]) / a["x_std"]).astype(np.float32))
-        with torch.no_grad():
-            return self.net(x[None])[0].numpy() * a["y_std"] + a["y_mean"]
+        return predict(self.net, self.stats, features[None])[0]
 
 
 def fit_estimator(features: np.ndarray, target: np.ndarray, episode: np.ndarray, steps: int = 4000,
                   seed: int = 0) -> tuple[dict, dict]:
-    """Fit on 4 in 5 episodes; ``(record, arrays)`` with the held-out frames' position error (cm) of the first
-    three targets and the estimator's weights."""
-    import torch
+    """Fit on 4 in 5 episodes (:func:`~dt_gym.experiments.perception_probe.fit_regressor`); ``(record, arrays)``
+    with the held-out frames' position error (cm) of the first three targets and the estimator's weights."""
+    from dt_gym.experiments.perception_probe import fit_regressor, predict
 
-    from dt_gym.models.encoders import MLP
-
-    rng = np.random.default_rng(seed)
-    eps = np.unique(episode)
-    test = np.isin(episode, rng.choice(eps, max(1, len(eps) // 5), replace=False))
-    x, y = features.astype(np.float32), target.astype(np.float32)
-    stats = {"x_mean": x[~test].mean(0), "x_std": x[~test].std(0) + 1e-3, "y_mean": y[~test].mean(0),
-             "y_std": y[~test].std(0) + 1e-4}
-    xt = torch.from_numpy((x - stats["x_mean"]) / stats["x_std"])
-    yt = torch.from_numpy((y - stats["y_mean"]) / stats["y_std"])
-    torch.manual_seed(seed)
-    net = MLP(x.shape[1], 256, y.shape[1], depth=2)
-    opt = torch.optim.AdamW(net.parameters(), lr=1e-3, weight_decay=1e-2)
-    train_idx = np.flatnonzero(~test)
-    for _ in range(steps):
-        idx = torch.from_numpy(rng.choice(train_idx, min(256, len(train_idx))))
-        loss = ((net(xt[idx]) - yt[idx]) ** 2).mean()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-    net.eval()
-    with torch.no_grad():
-        pred = net(xt[test]).numpy() * stats["y_std"] + stats["y_mean"]
-    err = 100 * np.linalg.norm(pred[:, :3] - y[test, :3], axis=1)
+    net, stats, test = fit_regressor(features, target, episode, steps, seed)
+    err = 100 * np.linalg.norm(predict(net, stats, features[test])[:, :3] - target[test, :3], axis=1)
     arrays = {**{k: v.astype(np.float32) for k, v in stats.items()},
               **{f"net.{k}": v.detach().numpy() for k, v in net.state_dict().items()}}
     return {"kind": "estimator", "test_frames": int(test.sum()), "median_error_cm": float(np.median(err)),

@@ -27,8 +27,8 @@ import numpy as np
 
 from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
 
-__all__ = ["PerceptionProbeArgs", "PROBES", "encoder_features", "record_features", "fit_probe", "probe_table",
-           "main"]
+__all__ = ["PerceptionProbeArgs", "PROBES", "encoder_features", "record_features", "fit_regressor", "predict",
+           "fit_probe", "probe_table", "main"]
 
 TASK_ENVS = {"pick_place": "dt_gym/ArxLift-PickPlace-v0", "open_drawer": "dt_gym/ArxLift-OpenDrawer-v0",
              "close_drawer": "dt_gym/ArxLift-CloseDrawer-v0"}
@@ -106,24 +106,25 @@ def record_features(policy_model, env_id: str, seeds, task: str, progress: bool 
     return {"kind": "data", "task": task, "episodes": len(list(seeds)), "frames": int(len(arrays["state"]))}, arrays
 
 
-def fit_probe(features: np.ndarray, target: np.ndarray, episode: np.ndarray, steps: int = 3000,
-              seed: int = 0) -> dict:
-    """Fit an MLP ``features (N, F) -> target (N, 3)`` on 4 in 5 episodes, score it on the rest; the errors are
-    Euclidean distances in cm on the scored episodes' frames."""
+def fit_regressor(features: np.ndarray, target: np.ndarray, episode: np.ndarray, steps: int = 3000,
+                  seed: int = 0):
+    """Fit a standardized MLP (2 x 256) ``features (N, F) -> target (N, T)`` on 4 in 5 episodes (AdamW, batches of
+    256); returns ``(net, stats, test)``: the net in eval mode, the ``x_/y_ mean/std`` it standardizes with, and the
+    ``(N,)`` mask of the held-out episodes' frames. Deterministic for a ``seed``."""
     import torch
 
     from dt_gym.models.encoders import MLP
 
     rng = np.random.default_rng(seed)
     eps = np.unique(episode)
-    test_eps = rng.choice(eps, max(1, len(eps) // 5), replace=False)
-    test = np.isin(episode, test_eps)
+    test = np.isin(episode, rng.choice(eps, max(1, len(eps) // 5), replace=False))
     x, y = features.astype(np.float32), target.astype(np.float32)
-    mu, sd = x[~test].mean(0), x[~test].std(0) + 1e-3
-    ym, ys = y[~test].mean(0), y[~test].std(0) + 1e-4
-    xt, yt = torch.from_numpy((x - mu) / sd), torch.from_numpy((y - ym) / ys)
+    stats = {"x_mean": x[~test].mean(0), "x_std": x[~test].std(0) + 1e-3, "y_mean": y[~test].mean(0),
+             "y_std": y[~test].std(0) + 1e-4}
+    xt = torch.from_numpy((x - stats["x_mean"]) / stats["x_std"])
+    yt = torch.from_numpy((y - stats["y_mean"]) / stats["y_std"])
     torch.manual_seed(seed)
-    net = MLP(x.shape[1], 256, 3, depth=2)
+    net = MLP(x.shape[1], 256, y.shape[1], depth=2)
     opt = torch.optim.AdamW(net.parameters(), lr=1e-3, weight_decay=1e-2)
     train_idx = np.flatnonzero(~test)
     for _ in range(steps):
@@ -132,11 +133,26 @@ def fit_probe(features: np.ndarray, target: np.ndarray, episode: np.ndarray, ste
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-    net.eval()
+    return net.eval(), stats, test
+
+
+def predict(net, stats: dict, features: np.ndarray) -> np.ndarray:
+    """``(N, F)`` -> ``(N, T)`` predictions of :func:`fit_regressor`'s net, in the target's units."""
+    import torch
+
+    x = torch.from_numpy(((features - stats["x_mean"]) / stats["x_std"]).astype(np.float32))
     with torch.no_grad():
-        pred = net(xt[test]).numpy() * ys + ym
-    err = 100 * np.linalg.norm(pred - y[test], axis=1)
-    return {"test_frames": int(test.sum()), "test_episodes": len(test_eps), "errors_cm": err.round(3).tolist()}
+        return net(x).numpy() * stats["y_std"] + stats["y_mean"]
+
+
+def fit_probe(features: np.ndarray, target: np.ndarray, episode: np.ndarray, steps: int = 3000,
+              seed: int = 0) -> dict:
+    """Fit :func:`fit_regressor` ``features (N, F) -> target (N, 3)`` and score it on the held-out episodes; the
+    errors are Euclidean distances in cm on their frames."""
+    net, stats, test = fit_regressor(features, target, episode, steps, seed)
+    err = 100 * np.linalg.norm(predict(net, stats, features[test]) - target[test], axis=1)
+    return {"test_frames": int(test.sum()), "test_episodes": len(np.unique(episode[test])),
+            "errors_cm": err.round(3).tolist()}
 
 
 def probe_table(cells: list[dict]) -> str:
