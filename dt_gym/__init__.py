@@ -18,6 +18,7 @@ __version__ = "0.1.0"
 _LAZY = {
     "DreamTrajectoryPolicy": "dt_gym.policy",
     "VARIANTS": "dt_gym.policy",
+    "ModularCameraPolicy": "dt_gym.modular_policy",
     "TrajectoryRefiner": "dt_gym.refine",
     "RefinerConfig": "dt_gym.refine",
     "RefinementContext": "dt_gym.refine.context",

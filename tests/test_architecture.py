@@ -18,7 +18,7 @@ LAYERS = [
                     "config_checks", "child_process")),
     ("models and data formats", ("models", "data")),
     ("refiner", ("refine",)),
-    ("policy, wrappers, training", ("policy", "variants", "wrappers", "training")),
+    ("policy, wrappers, training", ("policy", "modular_policy", "variants", "wrappers", "training")),
     ("evaluation and experiments", ("evaluation", "experiments", "cli", "data.collect", "data.collect_cli",
                                     "backends", "contract")),
 ]

@@ -17,7 +17,8 @@ def load(name):
 
 def test_every_example_has_a_test():
     tested = {"01_make_env_and_run_dt.py", "02_refine_a_foreign_policy.py", "03_stable_baselines3.py",
-              "04_gymnasium_wrapper_stack.py", "05_bring_your_own_robot.py", "06_refine_a_lerobot_policy.py"}
+              "04_gymnasium_wrapper_stack.py", "05_bring_your_own_robot.py", "06_refine_a_lerobot_policy.py",
+              "07_modular_camera_policy.py"}
     assert {p.name for p in EXAMPLES.glob("*.py")} == tested
 
 
@@ -54,6 +55,12 @@ def test_refine_a_lerobot_policy(capsys):
     info = load("06_refine_a_lerobot_policy.py").main(["--max-chunks", "2"])
     out = capsys.readouterr().out
     assert out.count("chose candidate") == 2 and "/8 " in out and "is_success" in info
+
+
+def test_modular_camera_policy(capsys):
+    assert load("07_modular_camera_policy.py").main(["--episodes", "1", "--max-steps", "16"]) in (0, 1)
+    out = capsys.readouterr().out
+    assert out.count("estimated fruit_x") == 2 and "/1 successes on dt_gym/ArxLift-PickPlace-v0" in out
 
 
 @pytest.fixture(autouse=True)

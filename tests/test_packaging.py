@@ -46,7 +46,7 @@ def wheel(tmp_path_factory):
                            str(ROOT)], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     (whl,) = out.glob("*.whl")
-    return zipfile.ZipFile(whl).namelist()
+    return {i.filename: i.compress_size for i in zipfile.ZipFile(whl).infolist()}
 
 
 def test_wheel_contains_subpackages_and_data(wheel):
@@ -58,6 +58,11 @@ def test_wheel_contains_subpackages_and_data(wheel):
               "dt_gym/assets/arx_lift/arx_lift.urdf", "dt_gym/assets/arx_lift/drawer_cabinet.urdf",
               "dt_gym/assets/checkpoints/arx_lift/policy_traj/model.safetensors",
               "dt_gym/assets/checkpoints/arx_lift/policy_action_only/config.json",
-              "dt_gym/assets/checkpoints/arx_lift/world_model/model.safetensors"):
+              "dt_gym/assets/checkpoints/arx_lift/world_model/model.safetensors",
+              "dt_gym/assets/checkpoints/modular/modular.json",
+              "dt_gym/assets/checkpoints/modular/state_policy/model.safetensors",
+              "dt_gym/assets/checkpoints/modular/estimator_pick_place/model.safetensors"):
         assert f in names, f
     assert not any(n.startswith(("wrappers/", "envs/")) for n in names)
+    # the size budget of the shipped checkpoints in the wheel (issue 26): under 30 MB, compressed as shipped
+    assert sum(wheel.values()) < 30e6, f"the wheel is {sum(wheel.values()) / 1e6:.1f} MB"

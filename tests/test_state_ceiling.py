@@ -193,10 +193,12 @@ def test_the_modular_policy_reads_only_cameras_and_proprioception_and_logs_its_e
     feats = rng.normal(size=(300, 12)).astype(np.float32)
     rec, arrays = mp.fit_estimator(feats, feats[:, :6] * 0.1, np.repeat(np.arange(30), 10), steps=1500)
     assert rec["test_frames"] == 60 and rec["median_error_cm"] < 1.0
-    est = mp.Estimator(arrays)
-    np.testing.assert_allclose(est(feats[0]), feats[0, :6] * 0.1, atol=0.02)
+    est = mp.estimator_model(arrays, "pick_place")
+    assert est.config.outputs == PRIVILEGED_NAMES[3:9]
+    np.testing.assert_allclose(est.estimate(feats[0])[0], feats[0, :6] * 0.1, atol=0.02)
     argv = ["--out", str(tmp_path / "run"), "--episodes", "2", "--record-episodes", "2", "--estimator-steps", "20",
-            "--max-steps", "10", "--state-policy", str(tmp_path / "sp"), "--baseline", str(tmp_path / "none.json")]
+            "--max-steps", "10", "--state-policy", str(tmp_path / "sp"), "--baseline", str(tmp_path / "none.json"),
+            "--estimator-rounds", "1", "--export", str(tmp_path / "exported")]
     assert mp.main(argv) == 0
     data = json.loads((tmp_path / "run" / "modular_policy.json").read_text())
     run = next(c for c in data["cells"] if c["kind"] == "eval")
@@ -204,5 +206,17 @@ def test_the_modular_policy_reads_only_cameras_and_proprioception_and_logs_its_e
     assert all(e["first_error_cm"] >= 0 and e["steps"] == 10 for e in run["per_episode"])
     with np.load(tmp_path / "run" / "cells" / "frames.npz") as f:
         assert f["features"].shape == (20, 2 * (16 * 128 + 128)) and f["target"].shape == (20, 15)
+    # one on-policy round: the modular policy's own frames (seeds 36000+), labelled, joined, refit
+    with np.load(tmp_path / "run" / "cells" / "frames_onpolicy_1.npz") as f:
+        assert f["features"].shape == (20, 2 * (16 * 128 + 128)) and set(f["episode"].tolist()) == {36000, 36001}
+    assert json.loads((tmp_path / "run" / "cells" / "estimator_1.json").read_text())["test_frames"] > 0
+    assert [c["kind"] for c in data["cells"]] == ["frames", "estimator", "eval"] and data["cells"][0]["round"] == 1
+    assert (tmp_path / "run" / "cells" / "eval_r1_300000-300001.json").is_file()
+    # the exported checkpoint is the policy that ran: it replays the first episode's length and estimate error
+    from dt_gym.modular_policy import ModularCameraPolicy
+
+    loaded = ModularCameraPolicy.from_pretrained(tmp_path / "exported", task="pick_place")
+    again = mp.run_modular(loaded, mp.TASK_ENVS["pick_place"], "pick_place", [300000], max_steps=10)
+    assert again == run["per_episode"][:1]
     with pytest.raises(SystemExit):
         mp.main(["--out", str(tmp_path / "x"), "--state-policy", str(tmp_path / "missing")])

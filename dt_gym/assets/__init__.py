@@ -7,7 +7,7 @@ from pathlib import Path
 
 __all__ = ["shipped_bundle", "SHIPPED_BUNDLES"]
 
-SHIPPED_BUNDLES = ("arx_lift",)
+SHIPPED_BUNDLES = ("arx_lift", "modular")  # modular: a ModularCameraPolicy (dt_gym.modular_policy)
 
 
 def shipped_bundle(name: str = "arx_lift") -> Path:

@@ -9,6 +9,12 @@ noise-injected expert episodes (DART-style variety, seeds 35000+), and at every 
 :class:`~dt_gym.models.state_policy.StateChunkPolicy` reads proprioception + the *estimated* object state. No
 privileged input at run time: it sees what the image policy sees.
 
+``--estimator-rounds R`` refits the estimator on its own mistakes (DAgger for perception): round ``r`` rolls the
+modular policy with estimator ``r - 1`` out on ``record_episodes`` fresh seeds (36000+), labels every frame it
+visits with ``privileged_state()``, adds them to the expert frames and refits. The expert frames never show the
+arm in the wrong place or the fruit already in the gripper; the rollouts do. ``--export DIR`` writes the result
+as a :class:`~dt_gym.modular_policy.ModularCameraPolicy` checkpoint (one estimator per task, added to ``DIR``).
+
 Logged per episode besides success: the estimator's error (cm) on the manipulated object at the first replan and
 over all replans, so a failure can be put on perception or on control. The image policy and the state policy with
 true positions are the baselines, read from a state-ceiling run's committed cells on the same seeds.
@@ -24,7 +30,8 @@ import numpy as np
 
 from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
 
-__all__ = ["ModularPolicyArgs", "ESTIMATED", "record_frames", "fit_estimator", "run_modular", "table", "main"]
+__all__ = ["ModularPolicyArgs", "ESTIMATED", "record_frames", "fit_estimator", "estimator_model", "run_modular",
+           "table", "main"]
 
 TASK_ENVS = {"pick_place": "dt_gym/ArxLift-PickPlace-v0", "open_drawer": "dt_gym/ArxLift-OpenDrawer-v0",
              "close_drawer": "dt_gym/ArxLift-CloseDrawer-v0"}
@@ -45,8 +52,10 @@ class ModularPolicyArgs(ExperimentArgs):
     record_episodes: int = 60  # noise-injected expert episodes whose frames fit the estimator
     record_noise: str = "medium"  # their ExpertNoise preset
     estimator_steps: int = 4000  # optimizer steps of the estimator
+    estimator_rounds: int = 0  # rounds of on-policy frames: roll the modular policy out, label its frames, refit
     execute: int = 8  # actions run per chunk
     max_steps: int = 0  # cut every episode at this many steps (0: the task's limit; CI only)
+    export: str = ""  # also write the policy as a ModularCameraPolicy checkpoint here (adds this task's estimator)
 
     def __post_init__(self):
         super().__post_init__()
@@ -54,8 +63,9 @@ class ModularPolicyArgs(ExperimentArgs):
 
         if self.task not in TASK_ENVS:
             raise ValueError(f"task: unknown {self.task!r}; choose from {', '.join(TASK_ENVS)}")
-        if self.record_episodes < 2 or self.estimator_steps < 1 or self.max_steps < 0:
-            raise ValueError("record_episodes must be >= 2, estimator_steps >= 1, max_steps >= 0")
+        if self.record_episodes < 2 or self.estimator_steps < 1 or self.max_steps < 0 or self.estimator_rounds < 0:
+            raise ValueError("record_episodes must be >= 2, estimator_steps >= 1, max_steps and estimator_rounds "
+                             ">= 0")
         if not 1 <= self.execute <= 16:
             raise ValueError(f"execute must be in [1, 16], got {self.execute}")
         if not (Path(self.state_policy) / "config.json").is_file():
@@ -64,10 +74,10 @@ class ModularPolicyArgs(ExperimentArgs):
 
 
 def _features(policy_model, obs: dict) -> np.ndarray:
-    from dt_gym.experiments.perception_probe import encoder_features
+    from dt_gym.models.object_estimator import camera_features
 
     batch = {k: np.asarray(obs[k])[None] for k in (*policy_model.embodiment.image_keys, "state")}
-    return np.concatenate(list(encoder_features(policy_model, batch).values()), 1)[0]
+    return np.concatenate(list(camera_features(policy_model, batch).values()), 1)[0]
 
 
 def record_frames(policy_model, env_id: str, seeds, noise: str, max_steps: int = 0,
@@ -100,24 +110,16 @@ def record_frames(policy_model, env_id: str, seeds, noise: str, max_steps: int =
     return {"kind": "frames", "episodes": len(list(seeds)), "frames": len(feats)}, arrays
 
 
-class Estimator:
-    """``(F,)`` features -> the task's estimated object entries, from :func:`fit_estimator`'s arrays (the net's
-    weights as ``net.*`` and its standardization)."""
+def estimator_model(arrays: dict, task: str, encoder_sha256: str = "", provenance: dict | None = None):
+    """The :class:`~dt_gym.models.object_estimator.ObjectEstimator` of :func:`fit_estimator`'s arrays for
+    ``task`` (its outputs: the task's :data:`ESTIMATED` entries)."""
+    from dt_gym.models.object_estimator import ObjectEstimator, ObjectEstimatorConfig
+    from dt_gym.modular_policy import PRIVILEGED_ORDER
 
-    def __init__(self, arrays: dict):
-        import torch
-
-        from dt_gym.models.encoders import MLP
-
-        self.stats = {k: arrays[k] for k in ("x_mean", "x_std", "y_mean", "y_std")}
-        self.net = MLP(arrays["x_mean"].shape[0], 256, arrays["y_mean"].shape[0], depth=2)
-        self.net.load_state_dict({k[4:]: torch.from_numpy(v) for k, v in arrays.items() if k.startswith("net.")})
-        self.net.eval()
-
-    def __call__(self, features: np.ndarray) -> np.ndarray:
-        from dt_gym.experiments.perception_probe import predict
-
-        return predict(self.net, self.stats, features[None])[0]
+    config = ObjectEstimatorConfig(feature_dim=int(arrays["x_mean"].shape[0]),
+                                   outputs=PRIVILEGED_ORDER[ESTIMATED[task][0]], task=task,
+                                   encoder_sha256=encoder_sha256)
+    return ObjectEstimator.from_arrays(arrays, config, provenance)
 
 
 def fit_estimator(features: np.ndarray, target: np.ndarray, episode: np.ndarray, steps: int = 4000,
@@ -134,35 +136,42 @@ def fit_estimator(features: np.ndarray, target: np.ndarray, episode: np.ndarray,
             "mean_error_cm": float(err.mean())}, arrays
 
 
-def run_modular(policy_model, estimator, state_policy, env_id: str, task: str, seeds, execute: int = 8,
-                max_steps: int = 0, progress: bool = False) -> list[dict]:
-    """Closed loop: each replan reads the cameras through the frozen encoder, the estimator fills the object
-    entries of the state input, the state policy gives the chunk. Per episode ``{seed, success, steps, failure,
-    first_error_cm, mean_error_cm}`` (the manipulated object's estimate against the truth)."""
+def run_modular(policy, env_id: str, task: str, seeds, max_steps: int = 0, progress: bool = False,
+                record: dict | None = None) -> list[dict]:
+    """Closed loop of a :class:`~dt_gym.modular_policy.ModularCameraPolicy`: each replan reads the cameras through
+    the frozen encoder, the estimator fills the object entries of the state input, the state policy gives the
+    chunk. Per episode ``{seed, success, steps, failure, first_error_cm, mean_error_cm}`` (the manipulated object's
+    estimate, at each replan, against the truth).
+
+    ``record``: a dict of lists ``features`` / ``target`` / ``episode`` that gets every step's frame (features,
+    ``privileged_state()``, seed), as :func:`record_frames` does along expert episodes: the estimator's training
+    frames from the states its own errors lead to (DAgger for the estimator)."""
     import gymnasium as gym
     from tqdm.auto import tqdm
 
-    from dt_gym.envs.pybullet.tasks import TASKS
     from dt_gym.evaluation.failures import EpisodeTrace, classify_failure
 
     span, obj = ESTIMATED[task]
-    env = gym.make(env_id, image_size=policy_model.config.image_size[0],
+    env = gym.make(env_id, image_size=policy.encoder_model.config.image_size[0],
                    **({"max_episode_steps": max_steps} if max_steps else {}))
     out = []
     try:
         for seed in tqdm(list(seeds), desc=f"modular {env_id.split('/')[-1]}", disable=not progress):
             obs, info = env.reset(seed=int(seed))
-            trace, queue, done, errors = EpisodeTrace(), [], False, []
+            policy.reset()
+            trace, done, errors = EpisodeTrace(), False, []
             while not done:
-                if not queue:
-                    truth = env.unwrapped.privileged_state()
-                    seen = np.zeros(15, np.float32)
-                    seen[list(TASKS).index(task)] = 1.0
-                    seen[span] = estimator(_features(policy_model, obs))
-                    errors.append(100 * float(np.linalg.norm(seen[span][obj] - truth[span][obj])))
-                    x = np.concatenate([np.asarray(obs["state"], np.float32), seen])
-                    queue = list(state_policy.predict_chunk(x)[0, :execute].numpy())
-                obs, _, terminated, truncated, info = env.step(queue.pop(0))
+                if record is not None:
+                    record["features"].append(policy.features(obs)[0])
+                    record["target"].append(env.unwrapped.privileged_state())
+                    record["episode"].append(int(seed))
+                replan = policy.needs_replan()
+                truth = env.unwrapped.privileged_state()[span][obj] if replan else None
+                action = policy.select_action(obs, task)
+                if replan:
+                    est = np.asarray(list(policy.last_estimate.values()), np.float32)[obj]
+                    errors.append(100 * float(np.linalg.norm(est - truth)))
+                obs, _, terminated, truncated, info = env.step(action)
                 trace.update(info)
                 done = terminated or truncated
             ok = bool(info["is_success"])
@@ -173,8 +182,18 @@ def run_modular(policy_model, estimator, state_policy, env_id: str, task: str, s
     return out
 
 
-def table(cells: list[dict], baselines: list[dict], task: str) -> str:
-    """Markdown: the modular policy against the baselines' cells of the same task (paired by seed)."""
+def _onpolicy_frames(policy, env_id: str, args, seeds) -> tuple[dict, dict]:
+    rec: dict = {"features": [], "target": [], "episode": []}
+    eps = run_modular(policy, env_id, args.task, seeds, args.max_steps, progress=True, record=rec)
+    arrays = {"features": np.stack(rec["features"]).astype(np.float32),
+              "target": np.stack(rec["target"]).astype(np.float32), "episode": np.asarray(rec["episode"], np.int64)}
+    return {"kind": "frames", "episodes": len(eps), "frames": len(rec["features"]),
+            "success": sum(e["success"] for e in eps)}, arrays
+
+
+def table(cells: list[dict], baselines: list[dict], task: str, rounds: int = 0) -> str:
+    """Markdown: the modular policy (its estimator refit over ``rounds`` rounds of its own rollouts) against the
+    baselines' cells of the same task (paired by seed)."""
     from dt_gym.evaluation.stats import format_rate, mcnemar_exact, paired_by_seed, paired_counts
 
     run = next(c for c in cells if c.get("kind") == "eval")
@@ -183,7 +202,9 @@ def table(cells: list[dict], baselines: list[dict], task: str) -> str:
             "estimate error at the first replan (cm, median) | failures |", "|---|---|---|---|---|---|---|"]
     entries = [(f"{b['arm']} (true positions)" if b["arm"] != "image_policy" else "image_policy", b)
                for b in baselines if b["task"] == task and not b.get("position_noise_cm")]
-    for name, c in entries + [("modular: estimator + state_policy", run)]:
+    label = "modular: estimator + state_policy" if not rounds else \
+        f"modular: estimator ({rounds} rounds on its rollouts) + state_policy"
+    for name, c in entries + [(label, run)]:
         eps = c["per_episode"]
         k = sum(e["success"] for e in eps)
         vs, p = "-", "-"
@@ -201,18 +222,61 @@ def table(cells: list[dict], baselines: list[dict], task: str) -> str:
     return "\n".join(rows)
 
 
+def export_policy(directory: str | Path, policy, task: str) -> Path:
+    """Add ``policy``'s estimator for ``task`` (and its state policy) to the ModularCameraPolicy checkpoint at
+    ``directory``; the tasks already there are kept if they share the encoder and the state policy."""
+    from dt_gym.modular_policy import ModularCameraPolicy
+
+    d = Path(directory)
+    estimators = {task: policy.estimators[task]}
+    if (d / "modular.json").is_file():
+        import torch
+
+        from dt_gym.models.state_policy import StateChunkPolicy
+
+        old = json.loads((d / "modular.json").read_text())
+        # tensors, not file digests: safetensors writes its metadata in no fixed order
+        theirs = StateChunkPolicy.from_pretrained(d / "state_policy").state_dict()
+        mine = policy.state_policy.state_dict()
+        same = theirs.keys() == mine.keys() and all(torch.equal(theirs[k], mine[k]) for k in mine)
+        if old.get("encoder_sha256") != policy.encoder_sha256 or not same:
+            raise ValueError(f"export: {d} holds a modular policy of another encoder or state policy; export to a "
+                             f"new directory")
+        from dt_gym.models.object_estimator import ObjectEstimator
+
+        estimators = {**{t: ObjectEstimator.from_pretrained(d / f"estimator_{t}") for t in old["tasks"]},
+                      **estimators}
+    return ModularCameraPolicy(policy.encoder_model, estimators, policy.state_policy, policy.execute,
+                               encoder_sha256=policy.encoder_sha256).save_pretrained(d)
+
+
 def main(argv=None) -> int:
     args = parse_experiment_args(ModularPolicyArgs, argv, prog="dt-gym exp modular-policy", description=__doc__)
     from dt_gym.bundle import resolve_bundle
+    from dt_gym.models.object_estimator import file_sha256
     from dt_gym.models.state_policy import StateChunkPolicy
-    from dt_gym.policy import DreamTrajectoryPolicy
+    from dt_gym.modular_policy import ModularCameraPolicy
 
     output = ExperimentOutput(args.out, "modular_policy")
     settings = {k: v for k, v in args.to_dict().items() if k not in ("out", "threads")}
-    # the estimator does not depend on the evaluation seeds: one run directory evaluates it on several ranges
-    store = output.store(settings, volatile=("seed", "episodes", "baseline"))
-    model = DreamTrajectoryPolicy.from_bundle(resolve_bundle(args.bundle or None), "traj").model
+    # the estimator does not depend on the evaluation seeds: one run directory evaluates it on several ranges;
+    # round r's cells depend only on the rounds before it, so a run with more rounds extends the same directory
+    store = output.store(settings, volatile=("seed", "episodes", "baseline", "estimator_rounds", "export"))
+    from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
+
+    policy_dir = resolve_bundle(args.bundle or None).require("policy_traj", "the modular policy's camera encoder")
+    model = TrajectoryGuidedPolicyModel.from_pretrained(policy_dir)
+    digest = file_sha256(Path(policy_dir) / "model.safetensors")
     state_policy = StateChunkPolicy.from_pretrained(args.state_policy)
+
+    def policy_of(key: str) -> ModularCameraPolicy:
+        est = estimator_model(store.arrays(key), args.task, digest, provenance={
+            "fit": {k: v for k, v in store.get(key).items() if k != "code"}, "record_episodes": args.record_episodes,
+            "estimator_rounds": args.estimator_rounds, "state_policy_sha256": file_sha256(
+                Path(args.state_policy) / "model.safetensors")})
+        return ModularCameraPolicy(model, {args.task: est}, state_policy, args.execute, task=args.task,
+                                   encoder_sha256=digest)
+
     env_id = TASK_ENVS[args.task]
     store.run("frames", lambda: record_frames(model, env_id, range(35_000, 35_000 + args.record_episodes),
                                               args.record_noise, args.max_steps, progress=True))
@@ -220,16 +284,35 @@ def main(argv=None) -> int:
     span = ESTIMATED[args.task][0]
     store.run("estimator", lambda: fit_estimator(frames["features"], frames["target"][:, span], frames["episode"],
                                                  args.estimator_steps))
-    estimator = Estimator(store.arrays("estimator"))
+    policy = policy_of("estimator")
+    for r in range(1, args.estimator_rounds + 1):
+        # round r: the modular policy with estimator r-1 on fresh seeds, its frames labelled, added, refit
+        start = 36_000 + (r - 1) * args.record_episodes
+        store.run(f"frames_onpolicy_{r}", lambda p=policy, s0=start: _onpolicy_frames(
+            p, env_id, args, range(s0, s0 + args.record_episodes)))
+
+        def refit(r=r):
+            parts = [frames] + [store.arrays(f"frames_onpolicy_{i}") for i in range(1, r + 1)]
+            joined = {k: np.concatenate([p[k] for p in parts]) for k in ("features", "target", "episode")}
+            return fit_estimator(joined["features"], joined["target"][:, span], joined["episode"],
+                                 args.estimator_steps)
+
+        store.run(f"estimator_{r}", refit)
+        policy = policy_of(f"estimator_{r}")
     seeds = list(range(args.seed, args.seed + args.episodes))
-    key = f"eval_{seeds[0]}-{seeds[-1]}"
+    key = f"eval_{seeds[0]}-{seeds[-1]}" if not args.estimator_rounds else \
+        f"eval_r{args.estimator_rounds}_{seeds[0]}-{seeds[-1]}"
     store.run(key, lambda: ({"kind": "eval", "task": args.task, "per_episode": run_modular(
-        model, estimator, state_policy, env_id, args.task, seeds, args.execute, args.max_steps, progress=True)}, None))
+        policy, env_id, args.task, seeds, args.max_steps, progress=True)}, None))
+    if args.export:
+        print(f"exported the policy to {export_policy(args.export, policy, args.task)}")
     base_path = Path(args.baseline)
     baselines = [c for c in json.loads(base_path.read_text())["cells"]] if base_path.is_file() else []
     baselines = [{**b, "per_episode": [e for e in b["per_episode"] if e["seed"] in set(seeds)]} for b in baselines]
-    records = [r for r in store.records() if r.get("kind") == "estimator"] + [store.get(key)]
-    markdown = table(records, baselines, args.task)
+    # the rounds' rollouts (their success with the estimator before them), the estimator that ran, its episodes
+    records = [{**store.get(f"frames_onpolicy_{r}"), "round": r} for r in range(1, args.estimator_rounds + 1)] + [
+        store.get(f"estimator_{args.estimator_rounds}" if args.estimator_rounds else "estimator"), store.get(key)]
+    markdown = table(records, baselines, args.task, args.estimator_rounds)
     output.write({"settings": settings, "cells": records}, markdown=markdown)
     print(markdown)
     return 0

@@ -27,7 +27,7 @@ import numpy as np
 
 from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
 
-__all__ = ["PerceptionProbeArgs", "PROBES", "encoder_features", "record_features", "fit_regressor", "predict",
+__all__ = ["PerceptionProbeArgs", "PROBES", "record_features", "fit_regressor", "predict",
            "fit_probe", "probe_table", "main"]
 
 TASK_ENVS = {"pick_place": "dt_gym/ArxLift-PickPlace-v0", "open_drawer": "dt_gym/ArxLift-OpenDrawer-v0",
@@ -57,26 +57,6 @@ class PerceptionProbeArgs(ExperimentArgs):
             raise ValueError(f"probe_steps must be >= 1, got {self.probe_steps}")
 
 
-def encoder_features(policy_model, batch: dict) -> dict[str, np.ndarray]:
-    """``{view: (B, H, W, 3) uint8, "state": (B, S)}`` -> ``{view: (B, g*g*C + C)}`` float32: the policy's frozen
-    image encoder's grid tokens (flattened) and spatial-softmax summary of each view."""
-    import torch
-
-    from dt_gym.models.policy_inputs import check_observation
-
-    views = policy_model.embodiment.image_keys
-    checked = {**{k: batch[k] for k in (*views, "state")}, "instruction": [""] * len(batch["state"])}
-    _, inputs = check_observation(checked, policy_model.embodiment, policy_model.config.image_size)
-    out = {}
-    with torch.no_grad():
-        for k in views:
-            enc = policy_model.image_encoder if policy_model.config.share_image_encoder \
-                else policy_model.image_encoders[k]
-            tokens, pooled = enc(inputs[k])
-            out[k] = torch.cat([tokens.flatten(1), pooled], 1).numpy()
-    return out
-
-
 def record_features(policy_model, env_id: str, seeds, task: str, progress: bool = False) -> tuple[dict, dict]:
     """The first observation of each episode seed at the policy's camera size, through the frozen encoder.
 
@@ -84,6 +64,8 @@ def record_features(policy_model, env_id: str, seeds, task: str, progress: bool 
     the pooled summary), ``state (N, 25)``, ``target (N, 3)`` (m, true base frame) and ``episode (N,)``."""
     import gymnasium as gym
     from tqdm.auto import tqdm
+
+    from dt_gym.models.object_estimator import camera_features
 
     size = policy_model.config.image_size[0]
     env = gym.make(env_id, image_size=size)
@@ -95,7 +77,7 @@ def record_features(policy_model, env_id: str, seeds, task: str, progress: bool 
             obs, _ = env.reset(seed=int(seed))
             frames = [(obs, env.unwrapped.privileged_state()[span])]
             batch = {k: np.stack([o[k] for o, _ in frames]) for k in (*views, "state")}
-            for k, f in encoder_features(policy_model, batch).items():
+            for k, f in camera_features(policy_model, batch).items():
                 cols[k].append(f)
             cols["state"].append(batch["state"])
             cols["target"].append(np.stack([t for _, t in frames]))

@@ -29,7 +29,8 @@ import numpy as np
 
 from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
 
-__all__ = ["StateCeilingArgs", "ARMS", "record_windows", "state_input", "run_state_policy", "tables", "main"]
+__all__ = ["StateCeilingArgs", "ARMS", "record_windows", "state_input", "run_state_policy", "image_policy_episodes",
+           "tables", "main"]
 
 ARMS = ("image_policy", "state_demos", "state_dart")
 TASK_ENVS = {"pick_place": "dt_gym/ArxLift-PickPlace-v0", "open_drawer": "dt_gym/ArxLift-OpenDrawer-v0",
@@ -197,7 +198,9 @@ def run_state_policy(model, env_id: str, seeds, execute: int = 8, max_steps: int
     return out
 
 
-def _image_policy_episodes(bundle: str, env_id: str, seeds, max_steps: int) -> list[dict]:
+def image_policy_episodes(bundle: str, env_id: str, seeds, max_steps: int) -> list[dict]:
+    """The bundle's trajectory-guided policy, unrefined, through ``dt-gym eval``'s runner: per episode ``{seed,
+    success, steps, failure}``."""
     from dt_gym.bundle import resolve_bundle
     from dt_gym.evaluation.closed_loop import evaluate_variant
     from dt_gym.policy import DreamTrajectoryPolicy
@@ -341,7 +344,7 @@ def main(argv=None) -> int:
         for task in args.tasks:
             def evaluate(arm=arm, task=task, model=model):
                 if model is None:
-                    eps = _image_policy_episodes(args.bundle, TASK_ENVS[task], seeds, args.max_steps)
+                    eps = image_policy_episodes(args.bundle, TASK_ENVS[task], seeds, args.max_steps)
                 else:
                     eps = run_state_policy(model, TASK_ENVS[task], seeds, args.execute, args.max_steps,
                                            progress=True)

@@ -1,0 +1,170 @@
+"""ModularCameraPolicy: checkpoint round trip, the encoder check, the queue, the SB3 protocol, bad input."""
+
+import json
+import shutil
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import dt_gym  # noqa: F401  (registers the envs)
+from dt_gym.assets import shipped_bundle
+from dt_gym.checkpoint import CheckpointError
+from dt_gym.envs.pybullet.env import PRIVILEGED_NAMES
+from dt_gym.envs.pybullet.tasks import TASKS
+from dt_gym.experiments.modular_policy import estimator_model, fit_estimator
+from dt_gym.models.object_estimator import ObjectEstimator, file_sha256
+from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
+from dt_gym.models.state_policy import StatePolicyConfig
+from dt_gym.modular_policy import PRIVILEGED_ORDER, TASK_ORDER, ModularCameraPolicy
+from dt_gym.training.state_policy import fit_state_policy
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+ENCODER_DIR = shipped_bundle() / "policy_traj"
+
+
+@pytest.fixture(scope="module")
+def parts():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    encoder = TrajectoryGuidedPolicyModel.from_pretrained(ENCODER_DIR)
+    digest = file_sha256(ENCODER_DIR / "model.safetensors")
+    x = rng.normal(size=(200, 40)).astype(np.float32)
+    y = np.tanh(rng.normal(size=(200, 16, 11))).astype(np.float32)
+    sp, _ = fit_state_policy(x, y, np.ones((200, 16), bool), np.repeat(np.arange(20), 10),
+                             StatePolicyConfig(hidden=32, depth=1), steps=5, progress=False)
+    feats = rng.normal(size=(100, 4352)).astype(np.float32)
+    estimators = {}
+    for task, span in (("pick_place", slice(3, 9)), ("open_drawer", slice(9, 15))):
+        _, arrays = fit_estimator(feats, rng.normal(size=(100, span.stop - span.start)), np.arange(100) // 10, 5)
+        estimators[task] = estimator_model(arrays, task, digest)
+    return encoder, estimators, sp, digest
+
+
+def _obs(seed=0, task="pick_place"):
+    env = gym.make(f"dt_gym/ArxLift-{''.join(w.title() for w in task.split('_'))}-v0", image_size=64)
+    obs, _ = env.reset(seed=seed)
+    env.close()
+    return obs
+
+
+def test_the_layout_constants_are_the_envs():
+    assert PRIVILEGED_ORDER == PRIVILEGED_NAMES and TASK_ORDER == tuple(TASKS)
+
+
+def test_a_saved_policy_loads_back_and_plans_the_same_chunks(parts, tmp_path):
+    encoder, estimators, sp, digest = parts
+    policy = ModularCameraPolicy(encoder, estimators, sp, execute=4, task="pick_place", encoder_sha256=digest)
+    obs = _obs()
+    chunk = policy.predict_chunk(obs)
+    assert chunk.shape == (1, 16, 11) and np.all(np.abs(chunk) <= 1)
+    assert list(policy.last_estimate) == list(PRIVILEGED_NAMES[3:9])
+    policy.save_pretrained(tmp_path / "m")
+    meta = json.loads((tmp_path / "m" / "modular.json").read_text())
+    assert meta == {"kind": "modular_camera_policy", "execute": 4, "tasks": ["pick_place", "open_drawer"],
+                    "encoder_sha256": digest}
+    loaded = ModularCameraPolicy.from_pretrained(tmp_path / "m", task="pick_place")
+    np.testing.assert_array_equal(loaded.predict_chunk(obs), chunk)
+    drawer = _obs(1, "open_drawer")
+    np.testing.assert_array_equal(loaded.predict_chunk(drawer, task="open_drawer"),
+                                  policy.predict_chunk(drawer, task="open_drawer"))
+    # the state input: the task one-hot, the estimator's entries, zeros where the task has no object
+    seen = policy.object_state(policy.features(drawer), "open_drawer")
+    assert seen[0, :3].tolist() == [0.0, 1.0, 0.0] and np.all(seen[0, 3:9] == 0) and np.all(seen[0, 9:] != 0)
+
+
+def test_the_queue_replans_every_execute_steps_and_predict_follows_sb3(parts):
+    encoder, estimators, sp, digest = parts
+    policy = ModularCameraPolicy(encoder, estimators, sp, execute=3, task="pick_place", encoder_sha256=digest)
+    obs = _obs()
+    chunk = policy.predict_chunk(obs)[0]
+    assert policy.needs_replan()
+    acts = [policy.select_action(obs) for _ in range(3)]
+    np.testing.assert_array_equal(np.stack(acts), chunk[:3])
+    assert policy.needs_replan()  # the queue of 3 is spent
+    # SB3: a batch of two envs, each with its own queue; episode_start clears env 1's only
+    batch = {k: np.stack([obs[k], _obs(5)[k]]) for k in obs}
+    policy.reset()
+    a, state = policy.predict(batch)
+    assert a.shape == (2, 11) and state is None
+    np.testing.assert_array_equal(a[0], chunk[0])
+    single, _ = policy.predict(obs, episode_start=np.array([True]))
+    np.testing.assert_array_equal(single, chunk[0])
+    assert not policy.needs_replan(1)
+    policy.predict(batch, episode_start=np.array([False, True]))
+    assert len(policy._queues[1]) == 2 and len(policy._queues[0]) == 1  # env 0 kept its queue, env 1 replanned
+
+
+def test_features_of_another_encoder_and_bad_input_are_refused_by_name(parts, tmp_path):
+    encoder, estimators, sp, digest = parts
+    policy = ModularCameraPolicy(encoder, estimators, sp, task="pick_place", encoder_sha256=digest)
+    policy.save_pretrained(tmp_path / "m")
+    meta = json.loads((tmp_path / "m" / "modular.json").read_text())
+    (tmp_path / "m" / "modular.json").write_text(json.dumps({**meta, "encoder_sha256": "0" * 64}))
+    with pytest.raises(CheckpointError, match="fitted on the encoder 000000000000"):
+        ModularCameraPolicy.from_pretrained(tmp_path / "m")
+    (tmp_path / "m" / "modular.json").unlink()
+    with pytest.raises(CheckpointError, match="no modular.json"):
+        ModularCameraPolicy.from_pretrained(tmp_path / "m")
+    other = ObjectEstimator(estimators["pick_place"].config.__class__(
+        **{**estimators["pick_place"].config.to_dict(), "encoder_sha256": "f" * 64}),
+        estimators["pick_place"].normalizer.stats_dict())
+    with pytest.raises(CheckpointError, match="another policy checkpoint"):
+        ModularCameraPolicy(encoder, {"pick_place": other}, sp, encoder_sha256=digest)
+    obs = _obs()
+    with pytest.raises(ValueError, match=r"lacks \['wrist_rgb'\]"):
+        policy.predict_chunk({k: v for k, v in obs.items() if k != "wrist_rgb"})
+    with pytest.raises(ValueError, match="no estimator for it"):
+        policy.predict_chunk(obs, task="close_drawer")
+    with pytest.raises(ValueError, match="no task given"):
+        ModularCameraPolicy(encoder, estimators, sp).predict_chunk(obs)
+    with pytest.raises(ValueError, match="NaN"):
+        policy.estimators["pick_place"].estimate(np.full(4352, np.nan, np.float32))
+    with pytest.raises(ValueError, match="execute must be in"):
+        ModularCameraPolicy(encoder, estimators, sp, execute=17)
+
+
+def test_the_shipped_modular_policy_loads_with_the_shipped_encoder(tmp_path):
+    policy = ModularCameraPolicy.from_pretrained(task="pick_place")
+    assert set(policy.estimators) <= set(TASK_ORDER) and "pick_place" in policy.estimators
+    assert policy.encoder_sha256 == file_sha256(ENCODER_DIR / "model.safetensors")
+    # with another policy's encoder (the shipped action-only policy) it refuses to run
+    other = tmp_path / "bundle"
+    (other / "policy_traj").mkdir(parents=True)
+    for f in Path(shipped_bundle() / "policy_action_only").iterdir():
+        shutil.copy(f, other / "policy_traj" / f.name)
+    with pytest.raises(CheckpointError, match="pass the bundle it was fitted with"):
+        ModularCameraPolicy.from_pretrained(bundle=str(other))
+
+
+def test_modular_eval_pairs_a_checkpoint_with_the_image_policy_and_never_mixes_checkpoints(parts, tmp_path):
+    from dt_gym.experiments import modular_eval
+
+    encoder, estimators, sp, digest = parts
+    ModularCameraPolicy(encoder, estimators, sp, task="pick_place", encoder_sha256=digest).save_pretrained(
+        tmp_path / "m")
+    argv = ["--out", str(tmp_path / "run"), "--checkpoint", str(tmp_path / "m"), "--episodes", "2",
+            "--tasks", "pick_place", "--max-steps", "10", "--seed", "7"]
+    assert modular_eval.main(argv) == 0
+    data = json.loads((tmp_path / "run" / "modular_eval.json").read_text())
+    cells = {c["arm"]: c for c in data["cells"]}
+    assert set(cells) == {"image_policy", "modular"} and data["checkpoint"]["tasks"] == ["pick_place", "open_drawer"]
+    for c in cells.values():
+        assert [e["seed"] for e in c["per_episode"]] == [7, 8] and all(e["steps"] == 10 for e in c["per_episode"])
+    assert "first_error_cm" in cells["modular"]["per_episode"][0]
+    assert set(data["settings"]["checkpoint_sha256"]) == {"modular.json", "state_policy/model.safetensors",
+                                                          "estimator_pick_place/model.safetensors",
+                                                          "estimator_open_drawer/model.safetensors"}
+    markdown, _ = modular_eval.tables(data["cells"])
+    assert markdown == (tmp_path / "run" / "modular_eval.md").read_text().strip()
+    # another checkpoint in the same output directory is refused, not mixed
+    ModularCameraPolicy(encoder, {"pick_place": estimators["pick_place"]}, sp, encoder_sha256=digest
+                        ).save_pretrained(tmp_path / "m2")
+    with pytest.raises(ValueError, match="checkpoint_sha256"):
+        modular_eval.main([*argv[:3], str(tmp_path / "m2"), *argv[4:]])
+    with pytest.raises(ValueError, match="no estimator for"):
+        modular_eval.main(["--out", str(tmp_path / "r3"), "--checkpoint", str(tmp_path / "m2"), "--tasks",
+                           "close_drawer", "--episodes", "1", "--max-steps", "5"])
