@@ -36,7 +36,9 @@ CONFIRMED = ("first_replan_consensus",)  # docs/preregistration/<name>.md, run i
 # docs/results/dagger_open_drawer/<dir>: dt-gym eval of each DAgger round's policy and of the shipped one
 DAGGER = (("eval_shipped", "shipped policy"), ("eval_round_01", "DAgger round 1 (beta 0.5)"),
           ("eval_round_02", "DAgger round 2 (beta 0)"))
-MODULAR = ("validation", "heldout")  # docs/results/modular_policy/<name>/: runs of dt-gym exp modular-policy
+# docs/results/modular_policy/<name>/: runs of dt-gym exp modular-policy (validation_<task>_r<R>: R estimator rounds)
+MODULAR = ("validation", "heldout", "validation_open_drawer", "validation_close_drawer",
+           *(f"validation_{t}_r{r}" for t in ("pick_place", "open_drawer", "close_drawer") for r in (2, 4)))
 PROBES = ("first_frames_400", "first_frames_1600_pick_place")  # docs/results/perception_probe/<name>/
 TASKS = ("ArxLift-PickPlace-v0", "ArxLift-OpenDrawer-v0", "ArxLift-CloseDrawer-v0")
 RATE = re.compile(r"(\d+(?:\.\d+)?)% \[(\d+(?:\.\d+)?), (\d+(?:\.\d+)?)\] \((\d+)/(\d+)\)")
@@ -74,8 +76,8 @@ def _generated(root: Path) -> dict[Path, str]:
         seeds = {e["seed"] for c in modular["cells"] if c["kind"] == "eval" for e in c["per_episode"]}
         base = json.loads((root / modular["settings"]["baseline"]).read_text())["cells"]
         baselines = [{**b, "per_episode": [e for e in b["per_episode"] if e["seed"] in seeds]} for b in base]
-        out[res / "modular_policy" / d / "modular_policy.md"] = modular_table(modular["cells"], baselines,
-                                                                              modular["settings"]["task"])
+        out[res / "modular_policy" / d / "modular_policy.md"] = modular_table(
+            modular["cells"], baselines, modular["settings"]["task"], modular["settings"].get("estimator_rounds", 0))
     for name in CONFIRMED:  # pre-registered runs: the analysis of every committed episode cell, under the plan
         out[res / f"confirm_{name}" / "confirm.md"] = _confirmed_table(root, name)
     for d in EXPERTS:

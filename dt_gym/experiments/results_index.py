@@ -74,8 +74,8 @@ STUDIES: dict[str, tuple[str, str, str]] = {
                           "dt-gym exp label-candidates", "where-the-gain-is-the-first-chunk"),
     "state_ceiling": ("vision or data: a state-only policy on the image policy's demos, ARX validation seeds",
                       "dt-gym exp state-ceiling", "vision-or-data-a-state-only-ceiling"),
-    "modular_policy": ("cameras -> frozen features -> position estimator -> state policy, PickPlace: validation "
-                       "and a pre-registered held-out run",
+    "modular_policy": ("cameras -> frozen features -> position estimator -> state policy: validation per task "
+                       "and estimator round, and the PickPlace pre-registered held-out run",
                        "dt-gym exp modular-policy", "vision-or-data-a-state-only-ceiling"),
     "perception_probe": ("how precisely the image policy's frozen camera features locate the object",
                          "dt-gym exp perception-probe", "vision-or-data-a-state-only-ceiling"),
