@@ -168,3 +168,42 @@ def test_modular_eval_pairs_a_checkpoint_with_the_image_policy_and_never_mixes_c
     with pytest.raises(ValueError, match="no estimator for"):
         modular_eval.main(["--out", str(tmp_path / "r3"), "--checkpoint", str(tmp_path / "m2"), "--tasks",
                            "close_drawer", "--episodes", "1", "--max-steps", "5"])
+
+
+def test_sb3_evaluate_policy_runs_the_shipped_modular_policy_on_a_vec_env():
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    policy = ModularCameraPolicy.from_pretrained(task="open_drawer")
+    venv = make_vec_env("dt_gym/ArxLift-OpenDrawer-v0", n_envs=2, seed=100_000,
+                        env_kwargs={"max_episode_steps": 12, "image_size": 64})
+    rewards, lengths = evaluate_policy(policy, venv, n_eval_episodes=2, return_episode_rewards=True)
+    venv.close()
+    assert lengths == [12, 12] and len(rewards) == 2
+    # each env kept its own queue: 12 steps at execute 8 is two replans per env
+    assert set(policy._queues) == {0, 1}
+
+
+def test_the_rounds_curve_reads_runs_on_the_same_seeds_and_refuses_two_runs_of_one_setting(tmp_path):
+    from dt_gym.experiments.modular_curve import collect_runs, curve_table
+
+    def run(name, rounds, seeds, wins):
+        d = tmp_path / "res" / name
+        d.mkdir(parents=True)
+        cells = [{"kind": "frames", "round": r + 1, "episodes": 60, "frames": 100, "success": 30 + r}
+                 for r in range(rounds)]
+        cells.append({"kind": "eval", "per_episode": [{"seed": s, "success": s < seeds[0] + wins} for s in seeds]})
+        (d / "modular_policy.json").write_text(json.dumps({"settings": {
+            "task": "open_drawer", "estimator_rounds": rounds, "baseline": "none.json"}, "cells": cells}))
+
+    run("a", 0, range(5, 9), 1)
+    run("b", 2, range(5, 9), 3)
+    run("other_seeds", 1, range(50, 54), 4)
+    runs = collect_runs(tmp_path / "res", 5, 4, root=tmp_path)
+    assert [(r["rounds"], r["onpolicy_frames"], r["rollout_success"]) for r in runs] == [
+        (0, 0, []), (2, 200, ["30/60", "31/60"])]
+    markdown, rows = curve_table(runs)
+    assert [r["successes"] for r in rows] == [1, 3] and "| open_drawer | 2 | 200 | 30/60, 31/60 |" in markdown
+    run("c", 2, range(5, 9), 2)
+    with pytest.raises(ValueError, match="both hold open_drawer at 2 rounds"):
+        collect_runs(tmp_path / "res", 5, 4, root=tmp_path)

@@ -29,6 +29,8 @@ EXPERIMENTS: dict[str, tuple[str, str]] = {
                          "cheap same-state labels: each candidate's distance to the scripted expert's chunk"),
     "label-consistency": ("dt_gym.experiments.label_consistency", "trajectory vs action labels of the demos"),
     "label-noise": ("dt_gym.experiments.label_noise", "how odometry noise enters the trajectory labels"),
+    "modular-curve": ("dt_gym.experiments.modular_curve",
+                      "the modular policy's validation success against estimator rounds, per task (table + plot)"),
     "modular-eval": ("dt_gym.experiments.modular_eval",
                      "a ModularCameraPolicy checkpoint (default: shipped) vs the image policy, paired by seed"),
     "modular-policy": ("dt_gym.experiments.modular_policy",
