@@ -22,6 +22,8 @@ import pytest
 from dt_gym.evaluation.closed_loop import ablation_markdown
 from dt_gym.evaluation.stats import mcnemar_exact, paired_by_seed, wilson_interval
 from dt_gym.experiments.expert_success import EpisodeResult, success_table
+from dt_gym.experiments.modular_curve import collect_runs, curve_table
+from dt_gym.experiments.modular_eval import tables as modular_eval_tables
 from dt_gym.experiments.modular_policy import table as modular_table
 from dt_gym.experiments.perception_probe import probe_table
 from dt_gym.experiments.refiner_sweep import merge_cells, sweep_markdown
@@ -78,6 +80,11 @@ def _generated(root: Path) -> dict[Path, str]:
         baselines = [{**b, "per_episode": [e for e in b["per_episode"] if e["seed"] in seeds]} for b in base]
         out[res / "modular_policy" / d / "modular_policy.md"] = modular_table(
             modular["cells"], baselines, modular["settings"]["task"], modular["settings"].get("estimator_rounds", 0))
+    shipped = json.loads((res / "modular_shipped" / "modular_eval.json").read_text())  # the shipped one, held out
+    out[res / "modular_shipped" / "modular_eval.md"] = modular_eval_tables(shipped["cells"])[0]
+
+    out[res / "modular_policy" / "curve" / "modular_curve.md"] = curve_table(
+        collect_runs(res / "modular_policy", 300_000, 100, root))[0]
     for name in CONFIRMED:  # pre-registered runs: the analysis of every committed episode cell, under the plan
         out[res / f"confirm_{name}" / "confirm.md"] = _confirmed_table(root, name)
     for d in EXPERTS:
@@ -226,7 +233,7 @@ def check_results(root: Path) -> list[str]:
     ceiling_tables = "\n".join([generated[root / "docs" / "results" / "state_ceiling" / "state_ceiling.md"]] + [
         generated[root / "docs" / "results" / "modular_policy" / d / "modular_policy.md"] for d in MODULAR] + [
         generated[root / "docs" / "results" / "perception_probe" / d / "perception_probe.md"] for d in PROBES
-    ]).splitlines()
+    ] + [generated[root / "docs" / "results" / "modular_shipped" / "modular_eval.md"]]).splitlines()
     for line in (x for x in section.splitlines() if x.startswith(("| pick_place |", "| open_drawer |",
                                                                   "| close_drawer |"))):
         if line not in ceiling_tables:
@@ -386,3 +393,38 @@ def test_the_modular_preregistration_is_what_its_committed_run_did():
     p = f"{mcnemar_exact(a, b):.3g}"
     assert any(f"| {p} |" in line for line in (res / "modular_policy.md").read_text().splitlines()
                if "modular:" in line)
+
+
+def test_the_shipped_modular_preregistration_is_what_its_committed_run_did():
+    """docs/preregistration/modular_shipped.md against its run (docs/results/modular_shipped/): the checkpoint that
+    ran is the registered one and the one shipped now, every arm on every registered seed and task, at the
+    registered library code with nothing uncommitted, and the reported p-values are the registered test's."""
+    import subprocess
+
+    from dt_gym.assets import shipped_bundle
+    from dt_gym.experiments.modular_eval import checkpoint_digests
+
+    text = (ROOT / "docs" / "preregistration" / "modular_shipped.md").read_text()
+    plan = json.loads(re.search(r"```json\n(.*?)\n```", text, re.S)[1])
+    res = ROOT / "docs" / "results" / "modular_shipped"
+    run = json.loads((res / "modular_eval.json").read_text())
+    assert run["settings"]["checkpoint_sha256"] == plan["checkpoint_sha256"] == checkpoint_digests(
+        shipped_bundle("modular"))
+    lo, hi = plan["seeds"]
+    seeds = list(range(lo, hi + 1))
+    assert (run["settings"]["seed"], run["settings"]["episodes"]) == (lo, len(seeds))
+    cells = {(c["task"], c["arm"]): c for c in run["cells"]}
+    assert set(cells) == {(t, a) for t in plan["tasks"] for a in plan["arms"]}
+    assert plan["test"] == "mcnemar_exact" and plan["correction"] == "holm" and plan["baseline"] == "image_policy"
+    for cell in cells.values():
+        assert [e["seed"] for e in cell["per_episode"]] == seeds
+        assert not cell["code"].endswith("+dirty"), cell["code"]
+        diff = subprocess.run(["git", "diff", "--quiet", plan["code_commit"], cell["code"], "--", "dt_gym", "envs",
+                               "wrappers"], cwd=ROOT, capture_output=True)
+        assert diff.returncode == 0, f"{cell['code']} runs other library code than {plan['code_commit']}"
+    markdown, summary = modular_eval_tables(run["cells"])
+    assert markdown == (res / "modular_eval.md").read_text().strip()
+    for e in summary["arms"]:
+        if e["arm"] == "modular":
+            a, b = paired_by_seed(cells[(e["task"], "modular")], cells[(e["task"], "image_policy")])
+            assert e["mcnemar_p"] == mcnemar_exact(a, b)

@@ -77,6 +77,8 @@ STUDIES: dict[str, tuple[str, str, str]] = {
     "modular_policy": ("cameras -> frozen features -> position estimator -> state policy: validation per task "
                        "and estimator round, and the PickPlace pre-registered held-out run",
                        "dt-gym exp modular-policy", "vision-or-data-a-state-only-ceiling"),
+    "modular_shipped": ("the shipped modular camera policy vs the image policy, three ARX tasks, pre-registered "
+                        "held-out run", "dt-gym exp modular-eval", "the-shipped-modular-policy-on-held-out-seeds"),
     "perception_probe": ("how precisely the image policy's frozen camera features locate the object",
                          "dt-gym exp perception-probe", "vision-or-data-a-state-only-ceiling"),
     "verifier_open_drawer": ("same-state verifier vs consensus, value and the expert's chunk, OpenDrawer validation "
