@@ -12,7 +12,8 @@ steps it
    + the *estimated* objects (the other entries zero), and queues its first ``execute`` actions.
 
 Nothing privileged at run time: it reads what the image policy reads (``obs["head_rgb"]``, ``obs["wrist_rgb"]``,
-``obs["state"]``). The task is given (``task=``), since the ARX instructions do not name the task's object layout.
+``obs["state"]``); camera images of another size than the encoder's are resized with area interpolation. The task
+is given (``task=``): which objects to estimate is a per-task choice, not read from the instruction.
 
 Checkpoint directory (``save_pretrained`` / ``from_pretrained``)::
 
@@ -33,8 +34,10 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from dt_gym.checkpoint import CheckpointError
+from dt_gym.models.encoders import resize_images
 from dt_gym.models.object_estimator import ObjectEstimator, camera_features, file_sha256
 from dt_gym.models.state_policy import StateChunkPolicy
 from dt_gym.safe_io import atomic_write_text
@@ -172,6 +175,10 @@ class ModularCameraPolicy:
         batch = {k: np.asarray(obs[k]) for k in (*views, "state")}
         if batch["state"].ndim == 1:
             batch = {k: v[None] for k, v in batch.items()}
+        size = self.encoder_model.config.image_size
+        for k in views:  # another camera size is resized with area interpolation, as DreamTrajectoryPolicy does
+            if batch[k].ndim == 4 and tuple(batch[k].shape[1:3]) != tuple(size):
+                batch[k] = resize_images(torch.from_numpy(np.ascontiguousarray(batch[k])), size).numpy()
         return np.concatenate(list(camera_features(self.encoder_model, batch).values()), 1)
 
     def object_state(self, features: np.ndarray, task: str | None = None) -> np.ndarray:
@@ -193,6 +200,10 @@ class ModularCameraPolicy:
         est = self.estimators[self._task(task)]
         self.last_estimate = {o: float(seen[0, PRIVILEGED_ORDER.index(o)]) for o in est.config.outputs}
         return chunk
+
+    def predict_action_chunk(self, obs: Mapping, task: str | None = None) -> np.ndarray:
+        """LeRobot's name for :meth:`predict_chunk`: ``(B, H, A)``."""
+        return self.predict_chunk(obs, task)
 
     def select_action(self, obs: Mapping, task: str | None = None, env_index: int = 0) -> np.ndarray:
         """The next ``(A,)`` action for env ``env_index`` from its queue, replanning when it is empty."""

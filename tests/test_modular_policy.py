@@ -71,6 +71,15 @@ def test_a_saved_policy_loads_back_and_plans_the_same_chunks(parts, tmp_path):
     drawer = _obs(1, "open_drawer")
     np.testing.assert_array_equal(loaded.predict_chunk(drawer, task="open_drawer"),
                                   policy.predict_chunk(drawer, task="open_drawer"))
+    # a 96 px camera is resized to the encoder's 64 px: the same features as the 64 px frame resized by hand
+    from dt_gym.models.encoders import resize_images
+
+    env = gym.make("dt_gym/ArxLift-PickPlace-v0", image_size=96)
+    big, _ = env.reset(seed=0)
+    env.close()
+    small = {**big, **{k: resize_images(torch.from_numpy(big[k][None]), 64)[0].numpy()
+                       for k in ("head_rgb", "wrist_rgb")}}
+    np.testing.assert_array_equal(policy.features(big), policy.features(small))
     # the state input: the task one-hot, the estimator's entries, zeros where the task has no object
     seen = policy.object_state(policy.features(drawer), "open_drawer")
     assert seen[0, :3].tolist() == [0.0, 1.0, 0.0] and np.all(seen[0, 3:9] == 0) and np.all(seen[0, 9:] != 0)
@@ -81,6 +90,7 @@ def test_the_queue_replans_every_execute_steps_and_predict_follows_sb3(parts):
     policy = ModularCameraPolicy(encoder, estimators, sp, execute=3, task="pick_place", encoder_sha256=digest)
     obs = _obs()
     chunk = policy.predict_chunk(obs)[0]
+    np.testing.assert_array_equal(policy.predict_action_chunk(obs)[0], chunk)
     assert policy.needs_replan()
     acts = [policy.select_action(obs) for _ in range(3)]
     np.testing.assert_array_equal(np.stack(acts), chunk[:3])
