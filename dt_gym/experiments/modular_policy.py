@@ -254,6 +254,7 @@ def main(argv=None) -> int:
     args = parse_experiment_args(ModularPolicyArgs, argv, prog="dt-gym exp modular-policy", description=__doc__)
     from dt_gym.bundle import resolve_bundle
     from dt_gym.models.object_estimator import file_sha256
+    from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
     from dt_gym.models.state_policy import StateChunkPolicy
     from dt_gym.modular_policy import ModularCameraPolicy
 
@@ -262,17 +263,15 @@ def main(argv=None) -> int:
     # the estimator does not depend on the evaluation seeds: one run directory evaluates it on several ranges;
     # round r's cells depend only on the rounds before it, so a run with more rounds extends the same directory
     store = output.store(settings, volatile=("seed", "episodes", "baseline", "estimator_rounds", "export"))
-    from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
-
     policy_dir = resolve_bundle(args.bundle or None).require("policy_traj", "the modular policy's camera encoder")
     model = TrajectoryGuidedPolicyModel.from_pretrained(policy_dir)
     digest = file_sha256(Path(policy_dir) / "model.safetensors")
     state_policy = StateChunkPolicy.from_pretrained(args.state_policy)
 
-    def policy_of(key: str) -> ModularCameraPolicy:
+    def policy_of(key: str, rounds: int) -> ModularCameraPolicy:
         est = estimator_model(store.arrays(key), args.task, digest, provenance={
             "fit": {k: v for k, v in store.get(key).items() if k != "code"}, "record_episodes": args.record_episodes,
-            "estimator_rounds": args.estimator_rounds, "state_policy_sha256": file_sha256(
+            "estimator_rounds": rounds, "state_policy_sha256": file_sha256(
                 Path(args.state_policy) / "model.safetensors")})
         return ModularCameraPolicy(model, {args.task: est}, state_policy, args.execute, task=args.task,
                                    encoder_sha256=digest)
@@ -284,7 +283,7 @@ def main(argv=None) -> int:
     span = ESTIMATED[args.task][0]
     store.run("estimator", lambda: fit_estimator(frames["features"], frames["target"][:, span], frames["episode"],
                                                  args.estimator_steps))
-    policy = policy_of("estimator")
+    policy = policy_of("estimator", 0)
     for r in range(1, args.estimator_rounds + 1):
         # round r: the modular policy with estimator r-1 on fresh seeds, its frames labelled, added, refit
         start = 36_000 + (r - 1) * args.record_episodes
@@ -298,7 +297,7 @@ def main(argv=None) -> int:
                                  args.estimator_steps)
 
         store.run(f"estimator_{r}", refit)
-        policy = policy_of(f"estimator_{r}")
+        policy = policy_of(f"estimator_{r}", r)
     seeds = list(range(args.seed, args.seed + args.episodes))
     key = f"eval_{seeds[0]}-{seeds[-1]}" if not args.estimator_rounds else \
         f"eval_r{args.estimator_rounds}_{seeds[0]}-{seeds[-1]}"
