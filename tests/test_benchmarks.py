@@ -3,6 +3,7 @@
 Timings are not asserted (they belong to the benchmark, not to a unit test); the structure is."""
 
 import importlib
+import json
 import sys
 from pathlib import Path
 
@@ -113,3 +114,15 @@ def test_the_reproducibility_table_is_what_its_committed_episodes_give(monkeypat
         assert f"| {name} | {r['episodes']} | {r['identical']} | {r['same_outcome']} |" in table
     speed = res["speed"]
     assert f"{speed['serial_s'] / speed['ray_s']:.2f}x" in table
+
+
+def test_bench_modular_pairs_every_part_with_an_image_policy_replan(monkeypatch, tmp_path):
+    monkeypatch.syspath_prepend(str(BENCH))
+    sys.modules.pop("bench_modular", None)
+    bench = importlib.import_module("bench_modular")
+    res = bench.main(["--tasks", "open_drawer", "--repeats", "2", "--warmup", "0", "--out", str(tmp_path / "b.json")])
+    assert set(res["rows"]) == {f"open_drawer {p}" for p in bench.PARTS}
+    for key, r in res["rows"].items():
+        assert len(res["raw_pairs_ms"][key]) == 2 and r["ratio_iqr"][0] <= r["ratio"] <= r["ratio_iqr"][1]
+        assert r["ms"] > 0 and r["image_policy_ms"] > 0
+    assert json.loads((tmp_path / "b.json").read_text())["raw_pairs_ms"] == res["raw_pairs_ms"]

@@ -46,6 +46,8 @@ STUDIES: dict[str, tuple[str, str, str]] = {
                      "fetch-set-table-scene"),
     "efficiency_arx": ("refinement overhead per replan", "dt-gym exp efficiency", "efficiency"),
     "bench_refiner": ("refiner speed benchmark", "python benchmarks/bench_refiner.py", "efficiency"),
+    "bench_modular": ("one replan of the shipped modular policy against one of the image policy (raw pairs)",
+                      "python benchmarks/bench_modular.py", "the-shipped-modular-policy-on-held-out-seeds"),
     "bench_training": ("training-step speed, fp32 vs bf16", "python benchmarks/bench_training.py", "efficiency"),
     "precision_curves": ("fp32 vs bf16 training loss curves", "dt-gym exp precision-curves", "efficiency"),
     "sensitivity_arx": ("refiner hyperparameter sensitivity", "dt-gym exp sensitivity", "refiner-sensitivity"),
