@@ -96,6 +96,16 @@ class ModularCameraPolicy:
         self.encoder_sha256 = encoder_sha256
         self._queues: dict[int, list[np.ndarray]] = {}
         self.last_estimate: dict[str, float] | None = None  # the latest replan's estimate, by entry name
+        # what dt_gym's episode tools read from a policy (EpisodeVideoRecorder): no planned trajectory, no refiner
+        self.variant = "modular"
+        self.last_plan: dict = {}
+        self.last_diagnostics = None
+        self.last_replanned: list[int] = []
+
+    @property
+    def embodiment(self):
+        """The robot whose cameras and actions it uses (its encoder's)."""
+        return self.encoder_model.embodiment
 
     # -- loading --------------------------------------------------------------------------------------------------
     @classmethod

@@ -24,6 +24,7 @@ def main(argv=None):
     p.add_argument("--episodes", type=int, default=2)
     p.add_argument("--checkpoint", default=None, help="a ModularCameraPolicy directory (default: shipped)")
     p.add_argument("--max-steps", type=int, default=None)
+    p.add_argument("--video", default=None, help="write the first episode as DIR/modular_<task>_0.mp4")
     args = p.parse_args(argv)
 
     policy = ModularCameraPolicy.from_pretrained(args.checkpoint, task=args.task)
@@ -31,6 +32,11 @@ def main(argv=None):
         p.error(f"--task {args.task}: this checkpoint has estimators for {sorted(policy.estimators)} only")
     kwargs = {"image_size": policy.encoder_model.config.image_size[0]}
     env = gym.make(ENVS[args.task], **kwargs, **({"max_episode_steps": args.max_steps} if args.max_steps else {}))
+    recorder = None
+    if args.video:
+        from dt_gym.evaluation.video import EpisodeVideoRecorder
+
+        recorder = EpisodeVideoRecorder(f"{args.video}/modular_{args.task}")  # cameras + the executed EE path
     successes = 0
     for ep in range(args.episodes):
         obs, info = env.reset(seed=100_000 + ep)
@@ -45,8 +51,12 @@ def main(argv=None):
             obs, reward, terminated, truncated, info = env.step(action)
             step += 1
             done = terminated or truncated
+            if recorder is not None:
+                recorder.step(obs, info, policy, replan, done)
         successes += bool(info["is_success"])
         print(f"episode {ep}: success={info['is_success']}")
+    if recorder is not None and recorder.written:
+        print(f"wrote {', '.join(map(str, recorder.written))}")
     print(f"{successes}/{args.episodes} successes on {ENVS[args.task]}")
     env.close()
     return successes

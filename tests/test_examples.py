@@ -57,10 +57,12 @@ def test_refine_a_lerobot_policy(capsys):
     assert out.count("chose candidate") == 2 and "/8 " in out and "is_success" in info
 
 
-def test_modular_camera_policy(capsys):
-    assert load("07_modular_camera_policy.py").main(["--episodes", "1", "--max-steps", "16"]) in (0, 1)
+def test_modular_camera_policy(capsys, tmp_path):
+    assert load("07_modular_camera_policy.py").main(["--episodes", "1", "--max-steps", "16", "--video",
+                                                     str(tmp_path)]) in (0, 1)
     out = capsys.readouterr().out
     assert out.count("estimated fruit_x") == 2 and "/1 successes on dt_gym/ArxLift-PickPlace-v0" in out
+    assert (tmp_path / "modular_pick_place_0.mp4").stat().st_size > 0 and "wrote" in out
 
 
 @pytest.fixture(autouse=True)
