@@ -3,7 +3,7 @@
 On a real first observation of each ARX LIFT task, times ``ModularCameraPolicy.predict_chunk`` (the frozen image
 encoder on both views, the task's object estimator, the state policy) and its parts, each paired with one
 ``DreamTrajectoryPolicy.predict_chunk`` of the shipped trajectory-guided policy, unrefined (K = 10 Euler steps),
-called moments before it; the ratio is taken per pair (``bench_refiner.paired_ratio``: load that drifts on a shared
+called moments before it; the ratio is taken per pair (``bench_refiner.timed_pairs``: load that drifts on a shared
 machine moves both sides). Medians and interquartile ranges of ``--repeats`` pairs after warm-up, one torch thread
 by default; ``--out FILE.json`` keeps every raw pair.
 
@@ -18,33 +18,18 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import time
 from pathlib import Path
 
 import numpy as np
 import torch
-from bench_world_model import machine_description  # sibling script
+from bench_refiner import timed_pairs  # sibling scripts
+from bench_world_model import machine_description
 
 __all__ = ["main", "PARTS"]
 
 PARTS = ("replan (all)", "camera features", "estimator", "state policy")
 TASK_ENVS = {"pick_place": "dt_gym/ArxLift-PickPlace-v0", "open_drawer": "dt_gym/ArxLift-OpenDrawer-v0",
              "close_drawer": "dt_gym/ArxLift-CloseDrawer-v0"}
-
-
-def _pairs(fn, reference, repeats: int, warmup: int) -> list[tuple[float, float]]:
-    """``repeats`` (reference ms, fn ms) pairs, each fn call right after its reference call, after ``warmup``."""
-    for _ in range(warmup):
-        reference(), fn()
-    out = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        reference()
-        t1 = time.perf_counter()
-        fn()
-        t2 = time.perf_counter()
-        out.append((1e3 * (t1 - t0), 1e3 * (t2 - t1)))
-    return out
 
 
 def _task_rows(task: str, modular, image, repeats: int, warmup: int) -> dict:
@@ -68,7 +53,7 @@ def _task_rows(task: str, modular, image, repeats: int, warmup: int) -> dict:
              "state policy": lambda: modular.state_policy.predict_chunk(x)}
     out = {}
     for part, fn in parts.items():
-        pairs = _pairs(fn, reference, repeats, warmup)
+        pairs = timed_pairs(fn, reference, repeats, warmup)
         ratios = [b / a for a, b in pairs]
         q1, q3 = np.percentile(ratios, [25, 75])
         out[f"{task} {part}"] = ({"ms": statistics.median(b for _, b in pairs),

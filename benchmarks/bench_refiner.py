@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from bench_world_model import machine_description, time_call  # sibling script
 
-__all__ = ["main", "SOURCES"]
+__all__ = ["main", "SOURCES", "paired_ratio", "timed_pairs"]
 
 # (label, RefinerConfig fields); the policy source at the policy's own K and at fewer Euler steps for the
 # extras, each with the extras' action expert in fp32 and in bf16 (RefinerConfig.sample_precision)
@@ -55,19 +55,26 @@ def paired_ratio(fn, reference, repeats: int, warmup: int) -> tuple[float, float
     """Time ``fn`` and ``reference`` alternately, ``repeats`` pairs after ``warmup``: median ms of ``fn`` and the
     median and interquartile range of the per-pair ratios ``fn / reference``. Each ratio compares two calls made
     moments apart, so load that drifts on a shared machine moves both sides of it."""
+    pairs = timed_pairs(fn, reference, repeats, warmup)
+    ratios = [b / a for a, b in pairs]
+    q1, q3 = np.percentile(ratios, [25, 75])
+    return statistics.median(b for _, b in pairs), statistics.median(ratios), float(q1), float(q3)
+
+
+def timed_pairs(fn, reference, repeats: int, warmup: int) -> list[tuple[float, float]]:
+    """``repeats`` ``(reference ms, fn ms)`` pairs, each ``fn`` call right after its ``reference`` call, after
+    ``warmup`` untimed pairs."""
     for _ in range(warmup):
         fn(), reference()
-    ms, ratios = [], []
+    out = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         reference()
         t1 = time.perf_counter()
         fn()
         t2 = time.perf_counter()
-        ms.append(1e3 * (t2 - t1))
-        ratios.append((t2 - t1) / (t1 - t0))
-    q1, q3 = np.percentile(ratios, [25, 75])
-    return statistics.median(ms), statistics.median(ratios), float(q1), float(q3)
+        out.append((1e3 * (t1 - t0), 1e3 * (t2 - t1)))
+    return out
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -38,7 +38,7 @@ import torch
 
 from dt_gym.checkpoint import CheckpointError
 from dt_gym.models.encoders import resize_images
-from dt_gym.models.object_estimator import ObjectEstimator, camera_features, file_sha256
+from dt_gym.models.object_estimator import ObjectEstimator, feature_rows, file_sha256
 from dt_gym.models.state_policy import StateChunkPolicy
 from dt_gym.safe_io import atomic_write_text
 
@@ -178,18 +178,18 @@ class ModularCameraPolicy:
 
     def features(self, obs: Mapping) -> np.ndarray:
         """One observation (unbatched) or ``B`` of them -> ``(B, F)`` camera features."""
-        views = self.encoder_model.embodiment.image_keys
-        missing = [k for k in (*views, "state") if k not in obs]
-        if missing:
-            raise ValueError(f"ModularCameraPolicy: the observation lacks {missing} (has {sorted(obs)})")
-        batch = {k: np.asarray(obs[k]) for k in (*views, "state")}
-        if batch["state"].ndim == 1:
-            batch = {k: v[None] for k, v in batch.items()}
-        size = self.encoder_model.config.image_size
-        for k in views:  # another camera size is resized with area interpolation, as DreamTrajectoryPolicy does
-            if batch[k].ndim == 4 and tuple(batch[k].shape[1:3]) != tuple(size):
-                batch[k] = resize_images(torch.from_numpy(np.ascontiguousarray(batch[k])), size).numpy()
-        return np.concatenate(list(camera_features(self.encoder_model, batch).values()), 1)
+        size = tuple(self.encoder_model.config.image_size)
+        views = {}
+        for k in self.encoder_model.embodiment.image_keys:
+            img = np.asarray(obs[k]) if k in obs else None
+            if img is not None and img.ndim >= 3 and img.shape[-3:-1] != size:
+                # another camera size: area interpolation, as DreamTrajectoryPolicy does
+                flat = torch.from_numpy(np.ascontiguousarray(img.reshape(-1, *img.shape[-3:])))
+                views[k] = resize_images(flat, size).numpy().reshape(*img.shape[:-3], *size, img.shape[-1])
+        try:
+            return feature_rows(self.encoder_model, {**obs, **views})
+        except ValueError as e:
+            raise ValueError(f"ModularCameraPolicy: {e}") from None
 
     def object_state(self, features: np.ndarray, task: str | None = None) -> np.ndarray:
         """``(B, F)`` features -> ``(B, 15)`` object state as the state policy reads it: the task one-hot, the

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["EpisodeTrace", "classify_failure", "FAILURE_MODES"]
+__all__ = ["EpisodeTrace", "classify_failure", "FAILURE_MODES", "count_failures", "format_failures"]
 
 FAILURE_MODES = ("force limit", "missed grasp", "dropped", "timeout holding", "missed handle", "partial pull",
                  "released early", "partial push", "no push", "placed, not still", "not at rest", "other")
@@ -89,3 +89,19 @@ def classify_failure(trace: EpisodeTrace, success: bool) -> str:
         moved = (trace.start_opening or 0.0) - (trace.opening or 0.0)
         return "partial push" if moved > 0.02 else "no push"
     return "other"
+
+
+def count_failures(episodes) -> dict[str, int]:
+    """``{failure mode: count}`` over per-episode records ``{"success", "failure"}`` that failed (an empty mode
+    counts as ``"other"``)."""
+    counts: dict[str, int] = {}
+    for e in episodes:
+        if not e["success"]:
+            mode = e["failure"] or "other"
+            counts[mode] = counts.get(mode, 0) + 1
+    return counts
+
+
+def format_failures(counts: dict[str, int]) -> str:
+    """``"missed grasp 7, dropped 1"``: most frequent first, ties by name; ``"-"`` for none."""
+    return ", ".join(f"{m} {v}" for m, v in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))) or "-"

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["wilson_interval", "format_rate", "mcnemar_exact", "paired_counts", "paired_by_seed"]
+__all__ = ["wilson_interval", "format_rate", "mcnemar_exact", "paired_counts", "paired_by_seed", "cell_summary"]
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
@@ -69,3 +69,19 @@ def mcnemar_exact(a, b) -> float:
         return 1.0
     tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n
     return min(1.0, 2.0 * tail)
+
+
+def cell_summary(cell: dict, base: dict | None = None) -> dict:
+    """One arm's cell ``{"per_episode": [{seed, success, failure}, ...]}`` as ``{successes, n, wilson95,
+    failures}``, plus ``{wins, losses, mcnemar_p}`` against ``base`` paired by seed (when given and not the same
+    cell)."""
+    from dt_gym.evaluation.failures import count_failures
+
+    eps = cell["per_episode"]
+    k, n = sum(bool(e["success"]) for e in eps), len(eps)
+    out = {"successes": k, "n": n, "wilson95": list(wilson_interval(k, n)), "failures": count_failures(eps)}
+    if base is not None and base is not cell:
+        a, b = paired_by_seed(cell, base)
+        wins, losses = paired_counts(a, b)
+        out.update(wins=wins, losses=losses, mcnemar_p=mcnemar_exact(a, b))
+    return out

@@ -63,7 +63,8 @@ def tables(cells: list[dict]) -> tuple[str, dict]:
     """Markdown and JSON summary: per task, each arm's success [Wilson 95%] (k/n), the modular arm's paired
     difference to the image policy on the same seeds (+wins / -losses, exact McNemar p, and p after Holm over the
     tasks in the table), failure modes."""
-    from dt_gym.evaluation.stats import format_rate, mcnemar_exact, paired_by_seed, paired_counts, wilson_interval
+    from dt_gym.evaluation.failures import format_failures
+    from dt_gym.evaluation.stats import cell_summary, format_rate
     from dt_gym.experiments.modular_policy import TASK_ENVS
     from dt_gym.experiments.preregistered import holm
 
@@ -75,19 +76,7 @@ def tables(cells: list[dict]) -> tuple[str, dict]:
             c = evals.get((task, arm))
             if c is None:
                 continue
-            eps = c["per_episode"]
-            k, n = sum(e["success"] for e in eps), len(eps)
-            fails: dict[str, int] = {}
-            for e in eps:
-                if not e["success"]:
-                    fails[e["failure"] or "other"] = fails.get(e["failure"] or "other", 0) + 1
-            entry = {"task": task, "arm": arm, "successes": k, "n": n, "wilson95": list(wilson_interval(k, n)),
-                     "failures": fails}
-            if base is not None and c is not base:
-                x, y = paired_by_seed(c, base)
-                wins, losses = paired_counts(x, y)
-                entry.update(wins=wins, losses=losses, mcnemar_p=mcnemar_exact(x, y))
-            summary.append(entry)
+            summary.append({"task": task, "arm": arm, **cell_summary(c, base)})
     adjusted = holm({e["task"]: e["mcnemar_p"] for e in summary if "mcnemar_p" in e})
     rows = ["| task | arm | success [Wilson 95%] (k/n) | vs image policy: +wins / -losses | McNemar p | p (Holm) | "
             "failures |", "|---|---|---|---|---|---|---|"]
@@ -96,8 +85,8 @@ def tables(cells: list[dict]) -> tuple[str, dict]:
         if "mcnemar_p" in e:
             e["holm_p"] = adjusted[e["task"]]
             vs, p, ph = f"+{e['wins']} / -{e['losses']}", f"{e['mcnemar_p']:.3g}", f"{e['holm_p']:.3g}"
-        f = ", ".join(f"{m} {v}" for m, v in sorted(e["failures"].items(), key=lambda kv: (-kv[1], kv[0]))) or "-"
-        rows.append(f"| {e['task']} | {e['arm']} | {format_rate(e['successes'], e['n'])} | {vs} | {p} | {ph} | {f} |")
+        rows.append(f"| {e['task']} | {e['arm']} | {format_rate(e['successes'], e['n'])} | {vs} | {p} | {ph} | "
+                    f"{format_failures(e['failures'])} |")
     return "\n".join(rows), {"arms": summary}
 
 

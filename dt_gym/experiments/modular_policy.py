@@ -73,13 +73,6 @@ class ModularPolicyArgs(ExperimentArgs):
         ExpertNoise.preset(self.record_noise)
 
 
-def _features(policy_model, obs: dict) -> np.ndarray:
-    from dt_gym.models.object_estimator import camera_features
-
-    batch = {k: np.asarray(obs[k])[None] for k in (*policy_model.embodiment.image_keys, "state")}
-    return np.concatenate(list(camera_features(policy_model, batch).values()), 1)[0]
-
-
 def record_frames(policy_model, env_id: str, seeds, noise: str, max_steps: int = 0,
                   progress: bool = False) -> tuple[dict, dict]:
     """Frames of noise-injected expert episodes: ``features (N, F)`` (both views, frozen encoder),
@@ -88,6 +81,7 @@ def record_frames(policy_model, env_id: str, seeds, noise: str, max_steps: int =
     from tqdm.auto import tqdm
 
     from dt_gym.experts import ExpertNoise
+    from dt_gym.models.object_estimator import feature_rows
 
     env = gym.make(env_id, image_size=policy_model.config.image_size[0],
                    **({"max_episode_steps": max_steps} if max_steps else {}))
@@ -97,7 +91,7 @@ def record_frames(policy_model, env_id: str, seeds, noise: str, max_steps: int =
             obs, info = env.reset(seed=int(seed))
             expert = env.unwrapped.make_expert(noise=ExpertNoise.preset(noise), seed=int(seed))
             while True:
-                feats.append(_features(policy_model, obs))
+                feats.append(feature_rows(policy_model, obs)[0])
                 targets.append(env.unwrapped.privileged_state())
                 episode.append(int(seed))
                 obs, _, _, truncated, info = env.step(expert.act(obs, info))
@@ -161,16 +155,16 @@ def run_modular(policy, env_id: str, task: str, seeds, max_steps: int = 0, progr
             policy.reset()
             trace, done, errors = EpisodeTrace(), False, []
             while not done:
+                replan = policy.needs_replan()
+                truth = env.unwrapped.privileged_state() if (replan or record is not None) else None
                 if record is not None:
                     record["features"].append(policy.features(obs)[0])
-                    record["target"].append(env.unwrapped.privileged_state())
+                    record["target"].append(truth)
                     record["episode"].append(int(seed))
-                replan = policy.needs_replan()
-                truth = env.unwrapped.privileged_state()[span][obj] if replan else None
                 action = policy.select_action(obs, task)
                 if replan:
                     est = np.asarray(list(policy.last_estimate.values()), np.float32)[obj]
-                    errors.append(100 * float(np.linalg.norm(est - truth)))
+                    errors.append(100 * float(np.linalg.norm(est - truth[span][obj])))
                 obs, _, terminated, truncated, info = env.step(action)
                 trace.update(info)
                 done = terminated or truncated
@@ -194,6 +188,7 @@ def _onpolicy_frames(policy, env_id: str, args, seeds) -> tuple[dict, dict]:
 def table(cells: list[dict], baselines: list[dict], task: str, rounds: int = 0) -> str:
     """Markdown: the modular policy (its estimator refit over ``rounds`` rounds of its own rollouts) against the
     baselines' cells of the same task (paired by seed)."""
+    from dt_gym.evaluation.failures import count_failures, format_failures
     from dt_gym.evaluation.stats import format_rate, mcnemar_exact, paired_by_seed, paired_counts
 
     run = next(c for c in cells if c.get("kind") == "eval")
@@ -213,11 +208,7 @@ def table(cells: list[dict], baselines: list[dict], task: str, rounds: int = 0) 
             w, l_ = paired_counts(a, b)
             vs, p = f"+{w} / -{l_}", f"{mcnemar_exact(a, b):.3g}"
         err = f"{np.median([e['first_error_cm'] for e in eps]):.2f}" if "first_error_cm" in eps[0] else "-"
-        fails: dict[str, int] = {}
-        for e in eps:
-            if not e["success"]:
-                fails[e["failure"] or "other"] = fails.get(e["failure"] or "other", 0) + 1
-        f = ", ".join(f"{m} {v}" for m, v in sorted(fails.items(), key=lambda kv: (-kv[1], kv[0]))) or "-"
+        f = format_failures(count_failures(eps))
         rows.append(f"| {task} | {name} | {format_rate(k, len(eps))} | {vs} | {p} | {err} | {f} |")
     return "\n".join(rows)
 

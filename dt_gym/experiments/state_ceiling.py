@@ -216,7 +216,8 @@ def tables(cells: list[dict]) -> tuple[str, dict]:
     """Markdown and JSON summary from the evaluation cells (``{arm, task, per_episode[, position_noise_cm]}``):
     per task, each arm's success [Wilson 95%], its paired difference to the image policy on the same seeds
     (+wins / -losses, exact McNemar p) and its failure modes; rows with misplaced objects follow their arm."""
-    from dt_gym.evaluation.stats import format_rate, mcnemar_exact, paired_by_seed, paired_counts, wilson_interval
+    from dt_gym.evaluation.failures import format_failures
+    from dt_gym.evaluation.stats import cell_summary, format_rate
 
     evals = {(c["task"], c["arm"], float(c.get("position_noise_cm", 0))): c for c in cells if c.get("kind") == "eval"}
     rows = ["| task | arm | objects misplaced (cm, std) | success [Wilson 95%] (k/n) | vs image policy: +wins / "
@@ -228,23 +229,13 @@ def tables(cells: list[dict]) -> tuple[str, dict]:
             for (t, a, cm), c in sorted(evals.items(), key=lambda kv: kv[0][2]):
                 if (t, a) != (task, arm):
                     continue
-                eps = c["per_episode"]
-                k, n = sum(e["success"] for e in eps), len(eps)
-                fails: dict[str, int] = {}
-                for e in eps:
-                    if not e["success"]:
-                        fails[e["failure"] or "other"] = fails.get(e["failure"] or "other", 0) + 1
-                entry = {"task": task, "arm": arm, "position_noise_cm": cm, "successes": k, "n": n,
-                         "wilson95": list(wilson_interval(k, n)), "failures": fails}
+                entry = {"task": task, "arm": arm, "position_noise_cm": cm, **cell_summary(c, base)}
                 vs, p = "-", "-"
-                if base is not None and c is not base:
-                    x, y = paired_by_seed(c, base)
-                    wins, losses = paired_counts(x, y)
-                    entry.update(wins=wins, losses=losses, mcnemar_p=mcnemar_exact(x, y))
-                    vs, p = f"+{wins} / -{losses}", f"{entry['mcnemar_p']:.3g}"
+                if "mcnemar_p" in entry:
+                    vs, p = f"+{entry['wins']} / -{entry['losses']}", f"{entry['mcnemar_p']:.3g}"
                 summary.append(entry)
-                f = ", ".join(f"{m} {v}" for m, v in sorted(fails.items(), key=lambda kv: (-kv[1], kv[0]))) or "-"
-                rows.append(f"| {task} | {arm} | {cm:g} | {format_rate(k, n)} | {vs} | {p} | {f} |")
+                rows.append(f"| {task} | {arm} | {cm:g} | {format_rate(entry['successes'], entry['n'])} | {vs} | {p} | "
+                            f"{format_failures(entry['failures'])} |")
     return "\n".join(rows), {"arms": summary}
 
 

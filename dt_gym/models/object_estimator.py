@@ -28,7 +28,7 @@ from dt_gym.embodiment import get_embodiment
 from dt_gym.models.encoders import MLP
 from dt_gym.normalize import Normalizer
 
-__all__ = ["ObjectEstimatorConfig", "ObjectEstimator", "camera_features", "file_sha256"]
+__all__ = ["ObjectEstimatorConfig", "ObjectEstimator", "camera_features", "feature_rows", "file_sha256"]
 
 
 def camera_features(policy_model, batch: dict) -> dict[str, np.ndarray]:
@@ -48,6 +48,19 @@ def camera_features(policy_model, batch: dict) -> dict[str, np.ndarray]:
             tokens, pooled = enc(inputs[k])
             out[k] = torch.cat([tokens.flatten(1), pooled], 1).numpy()
     return out
+
+
+def feature_rows(policy_model, obs) -> np.ndarray:
+    """One observation (unbatched) or ``B`` of them -> ``(B, F)`` float32: :func:`camera_features` of every view,
+    concatenated in ``embodiment.image_keys`` order (the estimator's input row)."""
+    views = policy_model.embodiment.image_keys
+    missing = [k for k in (*views, "state") if k not in obs]
+    if missing:
+        raise ValueError(f"camera features: the observation lacks {missing} (has {sorted(obs)})")
+    batch = {k: np.asarray(obs[k]) for k in (*views, "state")}
+    if batch["state"].ndim == 1:
+        batch = {k: v[None] for k, v in batch.items()}
+    return np.concatenate(list(camera_features(policy_model, batch).values()), 1)
 
 
 def file_sha256(path: str | Path) -> str:
