@@ -37,6 +37,7 @@ import numpy as np
 import torch
 
 from dt_gym.checkpoint import CheckpointError
+from dt_gym.chunk_queue import ChunkQueuePolicy
 from dt_gym.models.encoders import resize_images
 from dt_gym.models.object_estimator import ObjectEstimator, feature_rows, file_sha256
 from dt_gym.models.state_policy import StateChunkPolicy
@@ -52,7 +53,7 @@ SHIPPED_MODULAR = "modular"  # dt_gym/assets/checkpoints/<this>
 _KIND = "modular_camera_policy"
 
 
-class ModularCameraPolicy:
+class ModularCameraPolicy(ChunkQueuePolicy):
     """Frozen camera encoder -> per-task object estimator -> state chunk policy, replanning every ``execute`` steps.
 
     Args:
@@ -94,7 +95,7 @@ class ModularCameraPolicy:
         self.execute = int(execute)
         self.task = task
         self.encoder_sha256 = encoder_sha256
-        self._queues: dict[int, list[np.ndarray]] = {}
+        self._queues: dict[int, list[np.ndarray]] = {}  # ChunkQueuePolicy's per-env action queues
         self.last_estimate: dict[str, float] | None = None  # the latest replan's estimate, by entry name
         # what dt_gym's episode tools read from a policy (EpisodeVideoRecorder): no planned trajectory, no refiner
         self.variant = "modular"
@@ -160,14 +161,6 @@ class ModularCameraPolicy:
         return d
 
     # -- acting ---------------------------------------------------------------------------------------------------
-    def reset(self, env_index: int | None = None, seed: int | None = None) -> None:
-        """Forget the queued actions of env ``env_index`` (all envs if ``None``); ``seed`` is accepted for the
-        policy protocol (the policy is deterministic)."""
-        if env_index is None:
-            self._queues.clear()
-        else:
-            self._queues.pop(int(env_index), None)
-
     def _task(self, task: str | None) -> str:
         t = task if task is not None else self.task
         if t is None:
@@ -210,34 +203,3 @@ class ModularCameraPolicy:
         est = self.estimators[self._task(task)]
         self.last_estimate = {o: float(seen[0, PRIVILEGED_ORDER.index(o)]) for o in est.config.outputs}
         return chunk
-
-    def predict_action_chunk(self, obs: Mapping, task: str | None = None) -> np.ndarray:
-        """LeRobot's name for :meth:`predict_chunk`: ``(B, H, A)``."""
-        return self.predict_chunk(obs, task)
-
-    def select_action(self, obs: Mapping, task: str | None = None, env_index: int = 0) -> np.ndarray:
-        """The next ``(A,)`` action for env ``env_index`` from its queue, replanning when it is empty."""
-        queue = self._queues.setdefault(int(env_index), [])
-        if not queue:
-            queue.extend(self.predict_chunk(obs, task)[0, :self.execute])
-        return queue.pop(0)
-
-    def needs_replan(self, env_index: int = 0) -> bool:
-        return not self._queues.get(int(env_index))
-
-    def predict(self, observation: Mapping, state=None, episode_start=None, deterministic: bool = False,
-                task: str | None = None):
-        """stable-baselines3's ``predict``: batched ``(n_envs, ...)`` or unbatched observation -> ``(actions,
-        None)``; env ``i``'s queue is cleared where ``episode_start[i]``."""
-        batched = np.asarray(observation["state"]).ndim == 2
-        n = len(observation["state"]) if batched else 1
-        if episode_start is not None:
-            for i, start in enumerate(np.atleast_1d(episode_start)):
-                if start:
-                    self.reset(i)
-        actions = []
-        for i in range(n):
-            obs_i = {k: np.asarray(v)[i] for k, v in observation.items()} if batched else observation
-            actions.append(self.select_action(obs_i, task, env_index=i))
-        out = np.stack(actions).astype(np.float32)
-        return (out if batched else out[0]), None

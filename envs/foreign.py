@@ -76,12 +76,18 @@ class ForeignEnvAdapter(gym.Wrapper):
         base_pose: callable ``(obs, info) -> (3,)`` planar base pose; ``None``: a fixed base at the origin.
         instruction: the language instruction of the task.
         make_expert: optional ``(adapter, noise, seed) -> ScriptedExpert`` (for ``dt-gym collect``).
+        make_labeller: optional ``adapter -> labeller`` whose ``label()`` is the expert's action at the current
+            state from that state alone (DART / DAgger labels); the adapter then has ``make_labeller()``.
+        privileged_state: optional ``adapter -> (P,)`` object state a camera would have to see (labels for an
+            object estimator, inputs of a state policy); the adapter then has ``privileged_state()``.
+        privileged_names: the names of the ``privileged_state()`` entries (the adapter's ``privileged_names``).
     """
 
     def __init__(self, env: gym.Env, embodiment: Embodiment, views: Mapping[str, str | Callable],
                  state: Sequence[str] | Callable, success: str | Callable = "success", ee_pose="fk",
                  base_pose: Callable | None = None, instruction: str = "", make_expert: Callable | None = None,
-                 image_shape: tuple[int, int] | None = None):
+                 image_shape: tuple[int, int] | None = None, make_labeller: Callable | None = None,
+                 privileged_state: Callable | None = None, privileged_names: Sequence[str] = ()):
         super().__init__(env)
         self.embodiment, self.instruction = embodiment, instruction
         missing = [v for v in embodiment.image_keys if v not in views]
@@ -96,6 +102,11 @@ class ForeignEnvAdapter(gym.Wrapper):
         self._ee_pose, self._base_pose = ee_pose, base_pose
         if make_expert is not None:  # only then does the adapter have one (dt-gym collect looks for the attribute)
             self.make_expert = lambda noise=None, seed=None: make_expert(self, noise, seed)
+        if make_labeller is not None:
+            self.make_labeller = lambda: make_labeller(self)
+        if privileged_state is not None:
+            self.privileged_state = lambda: np.asarray(privileged_state(self), np.float32)
+            self.privileged_names = tuple(privileged_names)
         self._fk = None
         if ee_pose == "fk" or (not callable(state) and any(s == EE_POSE for s in state)):
             from dt_gym.models.world_models.fk import AnalyticalFKConfig, AnalyticalFKModel
@@ -253,7 +264,10 @@ class ForeignEnvAdapter(gym.Wrapper):
                 return {k: clone(v) for k, v in x.items()}
             return x.clone() if hasattr(x, "clone") else x
 
-        state = {"sim": clone(inner.get_state_dict()), "elapsed": self._elapsed(), "last_obs": self._last_obs}
+        # ManiSkill counts an episode's steps on the env itself (``_elapsed_steps``, which truncates it) and
+        # get_state_dict leaves that counter out: without it, a look-ahead would eat into the episode's limit
+        state = {"sim": clone(inner.get_state_dict()), "elapsed": self._elapsed(), "last_obs": self._last_obs,
+                 "inner_elapsed": clone(getattr(inner, "_elapsed_steps", None))}
         self.restore_state(state)
         return state
 
@@ -264,7 +278,16 @@ class ForeignEnvAdapter(gym.Wrapper):
         self.env.unwrapped.set_state_dict(state["sim"])
         for w, steps in zip(self._limits(), state["elapsed"]):
             w._elapsed_steps = steps
+        if state.get("inner_elapsed") is not None:
+            inner = self.env.unwrapped
+            inner._elapsed_steps = state["inner_elapsed"].clone() if hasattr(state["inner_elapsed"], "clone") \
+                else state["inner_elapsed"]
         self._last_obs = state["last_obs"]
+
+    def step_physics(self, action) -> dict:
+        """One :meth:`step` for look-ahead between :meth:`save_state` and :meth:`restore_state` (expert labels):
+        only its ``info`` (with ``ee_pose_base`` and ``base_pose``) is returned."""
+        return self.step(action)[4]
 
     def _limits(self) -> list:
         out, e = [], self.env

@@ -35,6 +35,8 @@ EXPERIMENTS: dict[str, tuple[str, str]] = {
                      "a ModularCameraPolicy checkpoint (default: shipped) vs the image policy, paired by seed"),
     "modular-policy": ("dt_gym.experiments.modular_policy",
                        "cameras -> frozen features -> position estimator -> state policy, closed loop"),
+    "pixel-modular": ("dt_gym.experiments.pixel_modular",
+                      "any env with a privileged state and a state-only expert: pixel estimator + state policy"),
     "perception-probe": ("dt_gym.experiments.perception_probe",
                          "how precisely the image policy's frozen camera features locate the object (cm)"),
     "plan-execution": ("dt_gym.experiments.plan_execution", "how closely execution follows the policy's plan"),

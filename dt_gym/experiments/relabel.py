@@ -40,13 +40,27 @@ def make_labeller(env):
     return make()
 
 
+def _simulator(env):
+    """The layer of ``env`` with ``step_physics``: the unwrapped env, else the outermost wrapper that has it."""
+    if hasattr(env.unwrapped, "step_physics"):
+        return env.unwrapped
+    layer = env
+    while layer is not None and not hasattr(layer, "step_physics"):
+        layer = getattr(layer, "env", None)
+    if layer is None:
+        raise TypeError(f"{type(env.unwrapped).__name__}: no save_state / step_physics / restore_state to simulate "
+                        f"an expert chunk with")
+    return layer
+
+
 def expert_chunk(env, labeller, horizon: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(actions (h, A), ee_pose_base (h, 7), base_pose (h, 3))``: the expert's next ``h <= horizon`` actions from
     the current state and the observations after each, simulated and undone (the env is back where it was).
 
     Raises :class:`LabelUnavailable` when the current state cannot be labelled; a later unlabelable state ends
-    the chunk early."""
-    u = env.unwrapped
+    the chunk early. The env's own ``save_state`` / ``step_physics`` / ``restore_state`` are used (dt_gym's envs
+    define them unwrapped, :class:`~dt_gym.envs.foreign.ForeignEnvAdapter` on itself)."""
+    u = _simulator(env)
     snapshot = u.save_state()
     actions, ee, base = [], [], []
     try:

@@ -85,8 +85,15 @@ class StateCeilingArgs(ExperimentArgs):
 
 
 def state_input(env, obs: dict) -> np.ndarray:
-    """``(25 + 15,)`` float32: the observation's proprioception and the env's privileged object state."""
-    return np.concatenate([np.asarray(obs["state"], np.float32), env.unwrapped.privileged_state()])
+    """``(S + P,)`` float32: the observation's proprioception and the env's privileged object state (ARX:
+    25 + 15; any env whose ``privileged_state()`` a wrapper or the env itself defines, e.g. PickCube's 29 + 5)."""
+    from dt_gym.env_attrs import env_attr
+
+    privileged = env_attr(env, "privileged_state")
+    if privileged is None:
+        raise TypeError(f"{type(env.unwrapped).__name__} has no privileged_state() (the object state a state "
+                        f"policy reads)")
+    return np.concatenate([np.asarray(obs["state"], np.float32), privileged()])
 
 
 def _make_env(env_id: str, max_steps: int):
@@ -108,6 +115,7 @@ def record_windows(env_id: str, seeds, horizon: int = 16, noise: str = "none", m
     seed)."""
     from tqdm.auto import tqdm
 
+    from dt_gym.env_attrs import env_attr
     from dt_gym.envs.errors import LabelUnavailable
     from dt_gym.experiments.relabel import expert_chunk, make_labeller
     from dt_gym.experts import ExpertNoise
@@ -119,7 +127,7 @@ def record_windows(env_id: str, seeds, horizon: int = 16, noise: str = "none", m
     try:
         for seed in tqdm(list(seeds), desc=f"record {env_id.split('/')[-1]} ({noise})", disable=not progress):
             obs, info = env.reset(seed=int(seed))
-            expert = env.unwrapped.make_expert(noise=expert_noise, seed=int(seed))
+            expert = env_attr(env, "make_expert")(noise=expert_noise, seed=int(seed))
             labeller = None if expert_noise.is_clean else make_labeller(env)
             rows, acts, labels = [], [], []
             while True:
@@ -183,8 +191,9 @@ def run_state_policy(model, env_id: str, seeds, execute: int = 8, max_steps: int
         for seed in tqdm(list(seeds), desc=f"state policy {env_id.split('/')[-1]}", disable=not progress):
             obs, info = env.reset(seed=int(seed))
             trace, queue, done = EpisodeTrace(), [], False
-            offset = np.zeros(40, np.float32)
-            offset[25:] = position_offsets(seed, position_noise, env.unwrapped.privileged_state()[:3])
+            offset = np.zeros_like(state_input(env, obs))
+            if position_noise > 0:  # ARX's privileged layout (position_offsets)
+                offset[25:] = position_offsets(seed, position_noise, env.unwrapped.privileged_state()[:3])
             while not done:
                 if not queue:
                     queue = list(model.predict_chunk(state_input(env, obs) + offset)[0, :execute].numpy())

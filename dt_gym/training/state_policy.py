@@ -33,12 +33,13 @@ def _check(inputs: np.ndarray, targets: np.ndarray, mask: np.ndarray, episode: n
 def fit_state_policy(inputs: np.ndarray, targets: np.ndarray, mask: np.ndarray, episode: np.ndarray,
                      config: StatePolicyConfig | None = None, steps: int = 20_000, batch_size: int = 256,
                      lr: float = 1e-3, seed: int = 0, val_fraction: float = 0.1, val_every: int = 500,
-                     progress: bool = True) -> tuple[StateChunkPolicy, dict]:
+                     progress: bool = True, embodiment=None) -> tuple[StateChunkPolicy, dict]:
     """Train on windows ``inputs (N, D)`` -> ``targets (N, H, A)`` (normalized actions), where ``mask (N, H)`` marks
     the labelled steps and ``episode (N,)`` names each window's episode (the validation split is by episode).
 
     Returns ``(model, history)``; ``history`` has ``train_loss`` / ``val_loss`` per ``val_every`` steps, the
-    selected ``best_step`` and the split sizes. AdamW with a cosine schedule; deterministic for a ``seed``."""
+    selected ``best_step`` and the split sizes. AdamW with a cosine schedule; deterministic for a ``seed``.
+    ``embodiment``: the robot (an :class:`~dt_gym.embodiment.Embodiment`; default: ``config.embodiment``'s)."""
     inputs, targets = np.asarray(inputs, np.float32), np.asarray(targets, np.float32)
     mask, episode = np.asarray(mask, bool), np.asarray(episode)
     _check(inputs, targets, mask, episode)
@@ -53,7 +54,7 @@ def fit_state_policy(inputs: np.ndarray, targets: np.ndarray, mask: np.ndarray, 
     is_val = np.array([e in val_eps for e in episode.tolist()], bool)
     train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
     torch.manual_seed(seed)
-    model = StateChunkPolicy(config, {"input": compute_stats(inputs[train_idx])})
+    model = StateChunkPolicy(config, {"input": compute_stats(inputs[train_idx])}, embodiment)
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=steps)
     x_all, y_all, m_all = (torch.from_numpy(a) for a in (inputs, targets, mask.astype(np.float32)))

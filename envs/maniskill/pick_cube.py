@@ -9,7 +9,15 @@ dt_gym did not write this env. It is adapted the way a user adapts theirs:
 * :func:`make_pick_cube` wraps ``gym.make("PickCube-v1", ...)`` in :class:`~dt_gym.envs.foreign.ForeignEnvAdapter`
   (views, the 29-D state from ManiSkill's own fields with the TCP pose by Pinocchio FK, success from its info);
 * :class:`PickCubeExpert` is a privileged scripted expert (Pinocchio IK on the same URDF) that works for both
-  layouts, with dt_gym's :class:`~dt_gym.experts.ExpertNoise` for Stage II trials.
+  layouts, with dt_gym's :class:`~dt_gym.experts.ExpertNoise` for Stage II trials;
+* :class:`PickCubeLabeller` is that expert's action at *any* state, from the state alone (DART / DAgger labels:
+  the adapter's ``make_labeller()``): holding the cube -> carry it to the goal; fingers closed on nothing (a missed
+  grasp) or half-closed away from the cube -> open and rise to the approach point 8 cm above the cube; the TCP at
+  the grasp point -> close; open within ``ALIGN`` of the cube's vertical -> descend; otherwise -> the approach
+  point. A cube off the table or out of reach raises :class:`~dt_gym.envs.errors.LabelUnavailable`;
+* :func:`cube_state` is the privileged object state (the adapter's ``privileged_state()``, ``CUBE_STATE_NAMES``):
+  the cube's position in the base frame and ``cos / sin`` of four times its yaw (a cube and a parallel gripper are
+  symmetric under quarter turns, so only the yaw modulo 90 degrees is defined).
 
 Registered as ``dt_gym/PickCube-JointDelta-v0`` and ``dt_gym/PickCube-EEDelta-v0`` (needs ``mani_skill``).
 """
@@ -19,10 +27,12 @@ from __future__ import annotations
 import numpy as np
 
 from dt_gym.embodiment import Embodiment
+from dt_gym.envs.errors import LabelUnavailable
 from dt_gym.experts import ExpertNoise, ScriptedExpert
 from dt_gym.geometry import matrix_to_quat, pose_compose, pose_inverse, quat_angle, quat_mul, quat_to_matrix
 
-__all__ = ["panda_embodiment", "make_pick_cube", "PickCubeExpert", "CONTROL_MODES", "PANDA_ARM_JOINTS"]
+__all__ = ["panda_embodiment", "make_pick_cube", "PickCubeExpert", "PickCubeLabeller", "cube_state", "cube_yaw",
+           "CUBE_STATE_NAMES", "CONTROL_MODES", "PANDA_ARM_JOINTS"]
 
 PANDA_ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
 _FINGERS = ("panda_finger_joint1", "panda_finger_joint2")
@@ -32,6 +42,7 @@ _STATE = (*(f"qpos_{j}" for j in _JOINTS), *(f"qvel_{j}" for j in _JOINTS), "tcp
           "tcp_qx", "tcp_qy", "tcp_qz", "goal_x", "goal_y", "goal_z", "is_grasped")
 _PHASES = ("above", "down", "close", "carry", "hold")
 _LIMITS = {"above": 60, "down": 40, "close": 6, "carry": 80, "hold": 8}  # steps per phase at most
+CUBE_STATE_NAMES = ("cube_x", "cube_y", "cube_z", "cube_cos4yaw", "cube_sin4yaw")  # cube_state()'s entries
 _GRIP = (0.025, 0.015)  # ManiSkill's gripper: normalized [-1, 1] -> finger target [-0.01, 0.04] m (scale, offset)
 
 
@@ -89,7 +100,12 @@ def make_pick_cube(layout: str = "joint_delta", image_size: int = 64, max_episod
         env, emb, views, state=["agent/qpos", "agent/qvel", "ee_pose_base", goal_in_base, "extra/is_grasped"],
         success="success", instruction="pick up the cube and move it to the goal",
         make_expert=lambda adapter, noise, seed: PickCubeExpert(adapter, noise, seed),
-        image_shape=(image_size, image_size))
+        image_shape=(image_size, image_size), make_labeller=_labeller,
+        privileged_state=lambda adapter: cube_state(adapter.unwrapped), privileged_names=CUBE_STATE_NAMES)
+
+
+def _labeller(adapter):
+    return PickCubeLabeller(adapter)
 
 
 def _topdown(yaw: float) -> np.ndarray:
@@ -145,7 +161,9 @@ class PickCubeExpert(ScriptedExpert):
         elif timed or (reached and self.phase != "close"):
             self.phase, self._steps = _PHASES[_PHASES.index(self.phase) + 1], 0
 
-    def act(self, obs: dict, info: dict) -> np.ndarray:
+    def _target(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, np.ndarray]:
+        """``(q, tcp_world, phase goal, grip, next TCP target (7,))`` of the current phase: one ``step_m`` toward
+        the goal, a top-down rotation aligned with the cube's yaw (sets the rotation error ``_advance`` reads)."""
         q = _np(self.sim.agent.robot.get_qpos()).astype(np.float64)
         tcp_world = _np(self.sim.agent.tcp.pose.raw_pose).astype(np.float64)
         goal, grip = self._goal()
@@ -160,7 +178,17 @@ class PickCubeExpert(ScriptedExpert):
         self._rot_error = quat_angle(tcp_world[3:], target_rot)
         step = goal - tcp_world[:3]
         step *= min(1.0, self.step_m / max(np.linalg.norm(step), 1e-9))
-        target = np.concatenate([tcp_world[:3] + step, target_rot])
+        return q, tcp_world, goal, grip, np.concatenate([tcp_world[:3] + step, target_rot])
+
+    def command_now(self) -> np.ndarray:
+        """The clean ``(A,)`` action of the current phase at the current state (no noise, no phase change)."""
+        q, tcp_world, _, grip, target = self._target()
+        a = self._command(q, tcp_world, target, grip)
+        a[list(self.emb.gripper_action)] = grip
+        return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+    def act(self, obs: dict, info: dict) -> np.ndarray:
+        q, tcp_world, goal, grip, target = self._target()
         if self._perturb:
             a = self._perturb.pop(0)
         else:
@@ -193,3 +221,79 @@ class PickCubeExpert(ScriptedExpert):
             sol = self.kin.ik(q, target, active=PANDA_ARM_JOINTS, iters=40)[0]
             a[:7] = np.clip((sol[:7] - q[:7]) / 0.1, -1.0, 1.0)
         return a
+
+
+# ---------------------------------------------------------------- state-only labels and the privileged state
+ALIGN = 0.01  # m, TCP-to-cube horizontal distance below which the expert descends (its "above" tolerance)
+AT_GRASP = 0.008  # m, TCP-to-grasp-point distance at which it closes (its "down" tolerance 6 mm, plus slack)
+EMPTY_GAP = 0.03  # m, finger gap below which a closed gripper holds nothing (the cube is 4 cm wide)
+OPEN_GAP = 0.07  # m, finger gap above which the gripper counts as open (fully open: 8 cm)
+REACH = 0.85  # m, TCP distance from the Panda's base beyond which no grasp is scripted
+
+
+def cube_yaw(quat_wxyz: np.ndarray) -> float:
+    """Yaw (rad, about world z) of a quaternion (w, x, y, z)."""
+    w, x, y, z = quat_wxyz
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def cube_state(sim) -> np.ndarray:
+    """``(5,)`` float32 ``CUBE_STATE_NAMES`` of the ``PickCube-v1`` env ``sim`` (unwrapped): position in the
+    robot's base frame (m), ``cos / sin`` of four times the yaw."""
+    root = _np(sim.agent.robot.pose.raw_pose).astype(np.float64)
+    cube = _np(sim.cube.pose.raw_pose).astype(np.float64)
+    p = pose_compose(pose_inverse(root), cube)
+    yaw = 4.0 * cube_yaw(p[3:])
+    return np.array([*p[:3], np.cos(yaw), np.sin(yaw)], np.float32)
+
+
+class PickCubeLabeller(PickCubeExpert):
+    """The clean :class:`PickCubeExpert`'s action at the current state, from that state alone (module docstring).
+
+    Args:
+        adapter: the PickCube :class:`~dt_gym.envs.foreign.ForeignEnvAdapter` (``make_pick_cube``).
+
+    Attributes:
+        phase: the phase the latest :meth:`label` inferred (``"above"``, ``"down"``, ``"close"``, ``"carry"``,
+            ``"reopen"``).
+    """
+
+    def __init__(self, adapter):
+        super().__init__(adapter, None, 0)
+        self.phase = ""
+
+    def infer_phase(self) -> str:
+        """The expert's phase at this state (raises :class:`LabelUnavailable`)."""
+        sim = self.sim
+        cube = _np(sim.cube.pose.p).astype(np.float64)
+        tcp = _np(sim.agent.tcp.pose.p).astype(np.float64)
+        if cube[2] < -0.01:
+            raise LabelUnavailable("cube_off_table", f"cube at z = {cube[2]:.3f} m")
+        base = _np(sim.agent.robot.pose.p).astype(np.float64)
+        if np.linalg.norm(cube[:2] - base[:2]) > REACH:
+            raise LabelUnavailable("cube_out_of_reach", f"cube {np.linalg.norm(cube[:2] - base[:2]):.2f} m away")
+        if bool(_np(sim.agent.is_grasping(sim.cube))):
+            return "carry"
+        q = _np(sim.agent.robot.get_qpos()).astype(np.float64)
+        gap = float(q[7] + q[8])
+        if gap < EMPTY_GAP:
+            return "reopen"
+        if np.linalg.norm(tcp - cube) < AT_GRASP:
+            return "close"
+        if gap < OPEN_GAP:
+            return "reopen"  # half-closed away from the grasp point: open before anything else
+        return "down" if np.linalg.norm(tcp[:2] - cube[:2]) < ALIGN else "above"
+
+    def _goal(self) -> tuple[np.ndarray, float]:
+        if self.phase == "reopen":
+            self.phase = "above"
+            goal, _ = super()._goal()
+            self.phase = "reopen"
+            return goal, 1.0
+        return super()._goal()
+
+    def label(self, obs: dict | None = None, info: dict | None = None) -> np.ndarray:
+        """Normalized ``(A,)`` float32 action for the current state (``obs`` / ``info`` are not needed: the
+        simulator is read directly). Raises :class:`LabelUnavailable`."""
+        self.phase = self.infer_phase()
+        return self.command_now()

@@ -1,0 +1,64 @@
+"""The action-queue protocol of a deterministic chunk policy: one chunk per replan, its first ``execute`` actions
+queued per env, consumed by ``select_action`` (LeRobot) or ``predict`` (stable-baselines3).
+
+A policy mixes in :class:`ChunkQueuePolicy` and defines ``predict_chunk(obs, *args, **kwargs) -> (B, H, A)`` and
+``execute``; extra arguments (a task name) pass through to ``predict_chunk``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+__all__ = ["ChunkQueuePolicy"]
+
+
+class ChunkQueuePolicy:
+    """``reset`` / ``select_action`` / ``needs_replan`` / ``predict`` / ``predict_action_chunk`` over
+    ``predict_chunk`` (module docstring)."""
+
+    execute: int
+    _queues: dict[int, list[np.ndarray]]
+
+    def predict_chunk(self, obs: Mapping, *args, **kwargs) -> np.ndarray:  # pragma: no cover - the policy's own
+        raise NotImplementedError
+
+    def reset(self, env_index: int | None = None, seed: int | None = None) -> None:
+        """Forget the queued actions of env ``env_index`` (all envs if ``None``); ``seed`` is accepted for the
+        policy protocol (the policy is deterministic)."""
+        queues = self.__dict__.setdefault("_queues", {})
+        if env_index is None:
+            queues.clear()
+        else:
+            queues.pop(int(env_index), None)
+
+    def predict_action_chunk(self, obs: Mapping, *args, **kwargs) -> np.ndarray:
+        """LeRobot's name for ``predict_chunk``: ``(B, H, A)``."""
+        return self.predict_chunk(obs, *args, **kwargs)
+
+    def select_action(self, obs: Mapping, *args, env_index: int = 0, **kwargs) -> np.ndarray:
+        """The next ``(A,)`` action for env ``env_index`` from its queue, replanning when it is empty."""
+        queue = self.__dict__.setdefault("_queues", {}).setdefault(int(env_index), [])
+        if not queue:
+            queue.extend(self.predict_chunk(obs, *args, **kwargs)[0, :self.execute])
+        return queue.pop(0)
+
+    def needs_replan(self, env_index: int = 0) -> bool:
+        return not self.__dict__.get("_queues", {}).get(int(env_index))
+
+    def predict(self, observation: Mapping, state=None, episode_start=None, deterministic: bool = False, **kwargs):
+        """stable-baselines3's ``predict``: batched ``(n_envs, ...)`` or unbatched observation -> ``(actions,
+        None)``; env ``i``'s queue is cleared where ``episode_start[i]``."""
+        batched = np.asarray(observation["state"]).ndim == 2
+        n = len(observation["state"]) if batched else 1
+        if episode_start is not None:
+            for i, start in enumerate(np.atleast_1d(episode_start)):
+                if start:
+                    self.reset(i)
+        actions = []
+        for i in range(n):
+            obs_i = {k: np.asarray(v)[i] for k, v in observation.items()} if batched else observation
+            actions.append(self.select_action(obs_i, env_index=i, **kwargs))
+        out = np.stack(actions).astype(np.float32)
+        return (out if batched else out[0]), None

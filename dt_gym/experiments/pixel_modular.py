@@ -1,0 +1,307 @@
+"""A camera policy for any env with a privileged object state and a state-only expert: the modular recipe end to end.
+
+The ARX study found what makes a camera policy grasp here: a state policy on clean demos + DART data reaches the
+expert's success once the object positions are known, and an estimator of those positions, refit on the frames of
+its own rollouts, gets close to it (docs/results.md, "A camera policy from these findings"). This experiment runs
+that recipe on one env id from scratch, with no DreamTrajectory checkpoint (the estimator owns its CNN):
+
+1. ``data_demos`` / ``data_dart``: clean expert demos (seeds 0+) and noise-injected expert episodes (seeds 20000+)
+   whose every ``dart_label_every``-th state is labelled with the clean expert's chunk from that state (the env's
+   ``make_labeller()``), recorded without rendering (``obs_mode="state"``);
+2. ``model_state``: a :class:`~dt_gym.models.state_policy.StateChunkPolicy` on proprioception + the true
+   ``privileged_state()``;
+3. ``frames_expert``: camera frames of noise-injected expert episodes (seeds 35000+), each labelled with
+   ``privileged_state()``; ``estimator_0``: a :class:`~dt_gym.models.pixel_estimator.PixelObjectEstimator` on them;
+4. ``--estimator-rounds R``: round ``r`` rolls the :class:`~dt_gym.pixel_modular_policy.PixelModularPolicy` with
+   estimator ``r - 1`` out on ``round_episodes`` fresh seeds (36000+), labels the frames it visits, refits on all;
+5. arms on the evaluation seeds, paired by seed: ``state_true`` (the state policy with true object state: the
+   ceiling) and ``modular`` (cameras only); ``--export DIR`` writes the policy as a checkpoint.
+
+Logged per modular episode: the estimate's position error (cm, the first three outputs) at the first replan and
+over all replans, so a failure can be put on perception or on control. Every cell resumes through the cell store;
+the env must define ``privileged_state()``, ``make_expert`` and ``make_labeller()`` (PickCube's adapter does).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
+
+__all__ = ["PixelModularArgs", "ARMS", "env_embodiment", "rollouts", "table", "main"]
+
+ARMS = ("state_true", "modular")
+DART_SEED, FRAME_SEED, ROUND_SEED = 20_000, 35_000, 36_000
+
+
+@dataclass
+class PixelModularArgs(ExperimentArgs):
+    out: str = "runs/pixel_modular"  # output directory (cells/, models/, pixel_modular.{json,md})
+    env_id: str = "dt_gym/PickCube-EEDelta-v0"  # an env with privileged_state(), make_expert and make_labeller()
+    image_size: int = 128  # camera resolution the env renders and the estimator reads
+    episodes: int = 50  # evaluation episodes per arm (seeds seed .. seed + episodes - 1)
+    seed: int = 300_000  # first evaluation seed (validation)
+    arms: tuple[str, ...] = ARMS  # state_true, modular
+    demos: int = 200  # clean expert demos (seeds 0..)
+    dart_episodes: int = 100  # noise-injected expert episodes labelled by the state-only expert
+    dart_noise: str = "medium"  # their ExpertNoise preset
+    dart_label_every: int = 2  # label every this-many-th visited state (a label costs 16 simulated steps)
+    train_steps: int = 20_000  # optimizer steps of the state policy
+    batch_size: int = 256  # its windows per step
+    record_episodes: int = 60  # noise-injected expert episodes whose frames fit the first estimator
+    record_noise: str = "medium"  # their ExpertNoise preset
+    frame_every: int = 2  # keep every this-many-th frame of a recorded episode
+    estimator_steps: int = 3000  # optimizer steps per estimator fit
+    estimator_batch: int = 64  # its frames per step
+    estimator_rounds: int = 0  # rounds of on-policy frames: roll the camera policy out, label its frames, refit
+    round_episodes: int = 40  # rollouts per round
+    execute: int = 8  # actions run per chunk
+    max_steps: int = 0  # cut every episode at this many steps (0: the env's limit; CI only)
+    export: str = ""  # also write the camera policy as a PixelModularPolicy checkpoint here
+
+    def __post_init__(self):
+        super().__post_init__()
+        from dt_gym.envs.errors import check_env_id
+        from dt_gym.experts import ExpertNoise
+
+        check_env_id(self.env_id)
+        bad = [a for a in self.arms if a not in ARMS]
+        if bad:
+            raise ValueError(f"arms: unknown {bad}; choose from {', '.join(ARMS)}")
+        for k in ("demos", "dart_episodes", "max_steps", "estimator_rounds"):
+            if getattr(self, k) < 0:
+                raise ValueError(f"{k} must be >= 0, got {getattr(self, k)}")
+        for k in ("image_size", "train_steps", "batch_size", "estimator_steps", "estimator_batch", "frame_every",
+                  "dart_label_every", "episodes", "round_episodes"):
+            if getattr(self, k) < 1:
+                raise ValueError(f"{k} must be >= 1, got {getattr(self, k)}")
+        if self.record_episodes < 2:
+            raise ValueError(f"record_episodes must be >= 2 (the estimator validates on whole episodes), got "
+                             f"{self.record_episodes}")
+        if self.demos + self.dart_episodes < 1:
+            raise ValueError("demos + dart_episodes must be >= 1")
+        if not 1 <= self.execute <= 16:
+            raise ValueError(f"execute must be in [1, 16], got {self.execute}")
+        ExpertNoise.preset(self.dart_noise)
+        ExpertNoise.preset(self.record_noise)
+
+
+def _make(env_id: str, max_steps: int, **kwargs):
+    import gymnasium as gym
+
+    return gym.make(env_id, **kwargs, **({"max_episode_steps": max_steps} if max_steps else {}))
+
+
+def env_embodiment(env_id: str):
+    """``(embodiment, privileged names)`` of an env id (its ``privileged_names``, else ``privileged_0..``);
+    ``TypeError`` naming what it lacks."""
+    from dt_gym.env_attrs import env_attr
+
+    env = _make(env_id, 0, obs_mode="state")
+    try:
+        missing = [a for a in ("embodiment", "privileged_state", "make_expert", "make_labeller")
+                   if env_attr(env, a) is None]
+        if missing:
+            raise TypeError(f"{env_id}: the pixel modular recipe needs {missing} on the env (see ForeignEnvAdapter's "
+                            f"make_expert / make_labeller / privileged_state)")
+        names = env_attr(env, "privileged_names") or tuple(
+            f"privileged_{i}" for i in range(len(env_attr(env, "privileged_state")())))
+        return env_attr(env, "embodiment"), tuple(names)
+    finally:
+        env.close()
+
+
+def rollouts(env_id: str, image_size: int, seeds, policy=None, noise: str = "medium", record_every: int = 0,
+             max_steps: int = 0, progress: bool = False) -> tuple[list[dict], dict]:
+    """Rendered episodes driven by ``policy`` (a :class:`PixelModularPolicy`) or, if ``None``, by the env's
+    ``noise``-injected expert (until its script ends). Returns per episode ``{seed, success, steps, failure}``
+    (+ ``first_error_cm`` / ``mean_error_cm`` of the policy's position estimate at its replans) and, with
+    ``record_every``, every that-many-th frame: ``{view: (N, S, S, 3) uint8, "target": (N, P), "episode": (N,)}``."""
+    from tqdm.auto import tqdm
+
+    from dt_gym.env_attrs import env_attr
+    from dt_gym.evaluation.failures import EpisodeTrace, classify_failure
+    from dt_gym.experts import ExpertNoise
+
+    env = _make(env_id, max_steps, image_size=image_size)
+    views = env_attr(env, "embodiment").image_keys
+    frames: dict[str, list] = {**{v: [] for v in views}, "target": [], "episode": []}
+    out = []
+    try:
+        for seed in tqdm(list(seeds), desc=f"{'policy' if policy else 'expert'} {env_id.split('/')[-1]}",
+                         disable=not progress):
+            obs, info = env.reset(seed=int(seed))
+            expert = env_attr(env, "make_expert")(noise=ExpertNoise.preset(noise), seed=int(seed)) \
+                if policy is None else None
+            if policy is not None:
+                policy.reset()
+            trace, errors, t = EpisodeTrace(), [], 0
+            while True:
+                truth = env_attr(env, "privileged_state")()
+                if record_every and t % record_every == 0:
+                    for v in views:
+                        frames[v].append(obs[v])
+                    frames["target"].append(truth)
+                    frames["episode"].append(int(seed))
+                if policy is None:
+                    action = expert.act(obs, info)
+                else:
+                    replan = policy.needs_replan()
+                    action = policy.select_action(obs)
+                    if replan:
+                        est = np.asarray(list(policy.last_estimate.values())[:3])
+                        errors.append(100 * float(np.linalg.norm(est - truth[:3])))
+                obs, _, terminated, truncated, info = env.step(action)
+                trace.update(info)
+                t += 1
+                if truncated or (expert.done if policy is None else terminated):
+                    break
+            ok = bool(info["is_success"])
+            ep = {"seed": int(seed), "success": ok, "steps": trace.steps, "failure": classify_failure(trace, ok)}
+            if errors:
+                ep.update(first_error_cm=round(errors[0], 3), mean_error_cm=round(float(np.mean(errors)), 3))
+            out.append(ep)
+    finally:
+        env.close()
+    arrays = {}
+    if record_every:
+        arrays = {**{v: np.stack(frames[v]).astype(np.uint8) for v in views},
+                  "target": np.stack(frames["target"]).astype(np.float32),
+                  "episode": np.asarray(frames["episode"], np.int64)}
+    return out, arrays
+
+
+def table(cells: list[dict]) -> tuple[str, dict]:
+    """Markdown + JSON summary of the evaluation cells: each arm's success [Wilson 95%], the camera policy paired
+    against the state policy with true object state (+wins / -losses, exact McNemar), failure modes, estimate
+    error."""
+    from dt_gym.evaluation.failures import format_failures
+    from dt_gym.evaluation.stats import cell_summary, format_rate
+
+    evals = [c for c in cells if c.get("kind") == "eval"]
+    base = next((c for c in evals if c["arm"] == "state_true"), None)
+    rows = ["| env | arm | success [Wilson 95%] (k/n) | vs state_true: +wins / -losses | McNemar p | "
+            "estimate error at the first replan (cm, median) | failures |", "|---|---|---|---|---|---|---|"]
+    summary = []
+    for c in sorted(evals, key=lambda c: (ARMS.index(c["arm"]), c.get("rounds", 0))):
+        entry = {"arm": c["arm"], "rounds": c.get("rounds", 0), **cell_summary(c, base if c is not base else None)}
+        vs, p = "-", "-"
+        if "mcnemar_p" in entry:
+            vs, p = f"+{entry['wins']} / -{entry['losses']}", f"{entry['mcnemar_p']:.3g}"
+        eps = c["per_episode"]
+        err = f"{np.median([e['first_error_cm'] for e in eps]):.2f}" if "first_error_cm" in eps[0] else "-"
+        if err != "-":
+            entry["median_first_error_cm"] = float(err)
+        name = c["arm"] if c["arm"] != "modular" else f"modular ({entry['rounds']} estimator rounds)"
+        summary.append(entry)
+        rows.append(f"| {c['env_id']} | {name} | {format_rate(entry['successes'], entry['n'])} | {vs} | {p} | {err} | "
+                    f"{format_failures(entry['failures'])} |")
+    return "\n".join(rows), {"arms": summary}
+
+
+def main(argv=None) -> int:
+    args = parse_experiment_args(PixelModularArgs, argv, prog="dt-gym exp pixel-modular", description=__doc__)
+    from dt_gym.experiments.state_ceiling import record_windows, run_state_policy
+    from dt_gym.models.pixel_estimator import PixelEstimatorConfig, PixelObjectEstimator
+    from dt_gym.models.state_policy import StateChunkPolicy, StatePolicyConfig
+    from dt_gym.pixel_modular_policy import PixelModularPolicy
+    from dt_gym.training.pixel_estimator import fit_pixel_estimator
+    from dt_gym.training.state_policy import fit_state_policy
+
+    output = ExperimentOutput(args.out, "pixel_modular")
+    settings = {k: v for k, v in args.to_dict().items() if k not in ("out", "threads")}
+    # round r depends only on the rounds before it and the evaluation on nothing upstream: one store serves them
+    store = output.store(settings, volatile=("seed", "episodes", "arms", "estimator_rounds", "export"))
+    models = Path(args.out) / "models"
+    emb, names = env_embodiment(args.env_id)
+
+    def windows(source: str) -> dict:
+        n, first, noise = (args.demos, 0, "none") if source == "demos" else \
+            (args.dart_episodes, DART_SEED, args.dart_noise)
+        store.run(f"data_{source}", lambda: record_windows(args.env_id, range(first, first + n), noise=noise,
+                                                           max_steps=args.max_steps,
+                                                           label_every=args.dart_label_every, progress=True))
+        return store.arrays(f"data_{source}")
+
+    def train_state():
+        parts = [windows(s) for s, n in (("demos", args.demos), ("dart", args.dart_episodes)) if n]
+        data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        data["episode"] = np.concatenate([p["episode"] + 1_000_000 * i for i, p in enumerate(parts)])
+        cfg = StatePolicyConfig(input_dim=data["inputs"].shape[1], horizon=data["targets"].shape[1],
+                                embodiment=emb.name)
+        model, history = fit_state_policy(data["inputs"], data["targets"], data["mask"], data["episode"], cfg,
+                                          steps=args.train_steps, batch_size=args.batch_size, embodiment=emb)
+        model.save_pretrained(models / "state_policy")
+        return {"kind": "model", "windows": int(len(data["inputs"])), "history": history}, None
+
+    store.run("model_state", train_state)
+    state_policy = StateChunkPolicy.from_pretrained(models / "state_policy")
+    seeds = list(range(args.seed, args.seed + args.episodes))
+    span = f"{seeds[0]}-{seeds[-1]}"
+    if "state_true" in args.arms:  # the ceiling first: it needs no camera and tells at once what to expect
+        store.run(f"eval_state_true_{span}", lambda: ({"kind": "eval", "arm": "state_true", "env_id": args.env_id,
+                                                      "per_episode": run_state_policy(
+                                                          state_policy, args.env_id, seeds, args.execute,
+                                                          args.max_steps, progress=True)}, None))
+
+    def frames(key: str, seeds, policy=None):
+        def work():
+            eps, arrays = rollouts(args.env_id, args.image_size, seeds, policy, args.record_noise, args.frame_every,
+                                   args.max_steps, progress=True)
+            return {"kind": "frames", "episodes": len(eps), "frames": len(arrays["target"]),
+                    "success": sum(e["success"] for e in eps)}, arrays
+
+        store.run(key, work)
+        return store.arrays(key)
+
+    def estimator(r: int, parts: list[dict]) -> PixelObjectEstimator:
+        d = models / f"estimator_{r}"
+
+        def fit():
+            joined = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+            cfg = PixelEstimatorConfig(outputs=names, image_keys=emb.image_keys, image_size=args.image_size,
+                                       channels=(16, 32, 64, 64), embodiment=emb.name)
+            model, history = fit_pixel_estimator({v: joined[v] for v in emb.image_keys}, joined["target"],
+                                                 joined["episode"], cfg, emb, steps=args.estimator_steps,
+                                                 batch_size=args.estimator_batch, provenance={
+                                                     "env_id": args.env_id, "rounds": r,
+                                                     "frames": int(len(joined["target"]))})
+            model.save_pretrained(d)
+            return {"kind": "estimator", "round": r, "frames": int(len(joined["target"])), "history": history}, None
+
+        store.run(f"estimator_{r}", fit)
+        return PixelObjectEstimator.from_pretrained(d, embodiment=emb)
+
+    parts = [frames("frames_expert", range(FRAME_SEED, FRAME_SEED + args.record_episodes))]
+    policy = PixelModularPolicy(estimator(0, parts), state_policy, args.execute)
+    for r in range(1, args.estimator_rounds + 1):
+        start = ROUND_SEED + (r - 1) * args.round_episodes
+        parts.append(frames(f"frames_round_{r}", range(start, start + args.round_episodes), policy))
+        policy = PixelModularPolicy(estimator(r, parts), state_policy, args.execute)
+    if "modular" in args.arms:
+        store.run(f"eval_modular_r{args.estimator_rounds}_{span}", lambda: (
+            {"kind": "eval", "arm": "modular", "rounds": args.estimator_rounds, "env_id": args.env_id,
+             "per_episode": rollouts(args.env_id, args.image_size, seeds, policy, max_steps=args.max_steps,
+                                     progress=True)[0]}, None))
+    if args.export:
+        print(f"exported the camera policy to {policy.save_pretrained(args.export)}")
+    cells = [store.get(k) for k in (f"eval_state_true_{span}", f"eval_modular_r{args.estimator_rounds}_{span}")
+             if store.has(k)]
+    markdown, summary = table(cells)
+    fits = [{k: v for k, v in store.get(f"estimator_{r}").items() if k != "history"} |
+            {"val_mae": store.get(f"estimator_{r}")["history"].get("val_mae")}
+            for r in range(args.estimator_rounds + 1)]
+    rounds = [{**store.get(f"frames_round_{r}"), "round": r} for r in range(1, args.estimator_rounds + 1)]
+    output.write({"settings": settings, "summary": summary, "estimators": fits, "rounds": rounds, "cells": cells},
+                 markdown=markdown)
+    print(markdown)
+    print(json.dumps({"estimator_val_mae": fits[-1]["val_mae"]}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,236 @@
+"""The pixel modular recipe: PickCube's state-only labeller and privileged state, the adapter's look-ahead, the
+pixel estimator (learns a known target, round trip, bad input), PixelModularPolicy and the experiment at CI scale."""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import dt_gym  # noqa: F401  (registers the envs)
+from dt_gym.checkpoint import CheckpointError
+from dt_gym.envs.maniskill.device import render_device_unavailable
+from dt_gym.models.pixel_estimator import PixelEstimatorConfig, PixelObjectEstimator
+from dt_gym.models.state_policy import StatePolicyConfig
+from dt_gym.pixel_modular_policy import PixelModularPolicy
+from dt_gym.training.pixel_estimator import fit_pixel_estimator
+from dt_gym.training.state_policy import fit_state_policy
+
+needs_sim = pytest.mark.skipif(render_device_unavailable() is not None, reason=str(render_device_unavailable()))
+pytestmark = [pytest.mark.usefixtures("one_thread"),
+              pytest.mark.filterwarnings("ignore:__array_wrap__:DeprecationWarning")]
+EE = "dt_gym/PickCube-EEDelta-v0"
+
+
+def _panda():
+    from dt_gym.envs.maniskill.pick_cube import panda_embodiment
+
+    return panda_embodiment("ee_delta")
+
+
+def _squares(n: int, size: int = 32, seed: int = 0):
+    """Frames with one bright square at a random place: the target is its centre (pixels / size), known."""
+    rng = np.random.default_rng(seed)
+    imgs = np.full((n, size, size, 3), 40, np.uint8)
+    centre = rng.integers(4, size - 4, (n, 2))
+    for i, (r, c) in enumerate(centre):
+        imgs[i, r - 2:r + 2, c - 2:c + 2] = (230, 30, 30)
+    return imgs, (centre / size).astype(np.float32)
+
+
+def _estimator_config(**kw):
+    return PixelEstimatorConfig(outputs=("row", "col"), image_size=32, channels=(8, 16, 16), hidden=32,
+                                feature_dim=16, num_keypoints=8, **kw)
+
+
+def test_pixel_estimator_learns_where_a_square_is_and_round_trips(tmp_path):
+    imgs, target = _squares(400)
+    torch.manual_seed(0)
+    model, hist = fit_pixel_estimator({"base_camera": imgs}, target, np.arange(400) // 10, _estimator_config(),
+                                      _panda(), steps=300, batch_size=32, lr=3e-3, progress=False)
+    spread = float(np.abs(target - target.mean(0)).mean())  # the error of always guessing the mean
+    assert max(hist["val_mae"].values()) < 0.5 * spread, (hist["val_mae"], spread)
+    test_imgs, test_target = _squares(50, seed=1)
+    pred = model.estimate({"base_camera": test_imgs})
+    assert pred.shape == (50, 2) and np.abs(pred - test_target).mean() < 0.5 * spread
+    model.save_pretrained(tmp_path / "est")
+    back = PixelObjectEstimator.from_pretrained(tmp_path / "est", embodiment=_panda())
+    np.testing.assert_array_equal(back.estimate({"base_camera": test_imgs}), pred)
+    # another camera size is resized, one unbatched view works
+    big = np.repeat(np.repeat(test_imgs[:1], 2, 1), 2, 2)
+    assert back.estimate({"base_camera": big}).shape == (1, 2)
+    assert back.estimate({"base_camera": test_imgs[0]}).shape == (1, 2)
+
+
+def test_pixel_estimator_refuses_bad_input_by_name():
+    est = PixelObjectEstimator(_estimator_config(), {"target": {"mean": [0, 0], "std": [1, 1]}}, _panda())
+    with pytest.raises(ValueError, match="lacks the views"):
+        est.estimate({"wrist": np.zeros((32, 32, 3), np.uint8)})
+    with pytest.raises(ValueError, match="uint8"):
+        est.estimate({"base_camera": np.zeros((32, 32, 3), np.float32)})
+    with pytest.raises(ValueError, match="not cameras of"):
+        PixelObjectEstimator(_estimator_config(image_keys=("head",)), {"target": {"mean": [0, 0], "std": [1, 1]}},
+                             _panda())
+    with pytest.raises(ValueError, match="distinct"):
+        PixelEstimatorConfig(outputs=("a", "a"))
+    with pytest.raises(ValueError, match="view 'base_camera' must be"):
+        fit_pixel_estimator({"base_camera": np.zeros((4, 16, 16, 3), np.uint8)}, np.zeros((4, 2), np.float32),
+                            np.arange(4), _estimator_config(), _panda(), steps=1, progress=False)
+
+
+@pytest.fixture(scope="module")
+def tiny_policy():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    emb = _panda()
+    x = rng.normal(size=(100, emb.state_dim + 2)).astype(np.float32)
+    y = np.tanh(rng.normal(size=(100, 16, emb.action_dim))).astype(np.float32)
+    sp, _ = fit_state_policy(x, y, np.ones((100, 16), bool), np.repeat(np.arange(10), 10),
+                             StatePolicyConfig(input_dim=x.shape[1], hidden=16, depth=1, embodiment=emb.name),
+                             steps=3, progress=False, embodiment=emb)
+    imgs, target = _squares(40)
+    est, _ = fit_pixel_estimator({"base_camera": imgs}, target, np.arange(40) // 4, _estimator_config(), emb,
+                                 steps=3, progress=False)
+    return PixelModularPolicy(est, sp, execute=4)
+
+
+def test_pixel_modular_policy_round_trip_queue_and_sb3_protocol(tiny_policy, tmp_path):
+    p = tiny_policy
+    obs = {"base_camera": _squares(1)[0][0], "state": np.zeros(p.embodiment.state_dim, np.float32)}
+    chunk = p.predict_chunk(obs)
+    assert chunk.shape == (1, 16, p.embodiment.action_dim) and set(p.last_estimate) == {"row", "col"}
+    p.reset()
+    acts = [p.select_action(obs) for _ in range(5)]
+    np.testing.assert_allclose(acts[:4], chunk[0, :4], atol=1e-6)
+    assert p.needs_replan() is False  # the fifth action started a new chunk of 4
+    p.save_pretrained(tmp_path / "pm")
+    back = PixelModularPolicy.from_pretrained(tmp_path / "pm")
+    np.testing.assert_array_equal(back.predict_chunk(obs), chunk)
+    batch = {k: np.stack([v, v]) for k, v in obs.items()}
+    a, state = back.predict(batch, episode_start=np.array([True, True]))
+    assert a.shape == (2, p.embodiment.action_dim) and state is None
+    np.testing.assert_allclose(a[0], chunk[0, 0], atol=1e-6)
+    meta = json.loads((tmp_path / "pm" / "pixel_modular.json").read_text())
+    (tmp_path / "pm" / "pixel_modular.json").write_text(json.dumps({**meta, "outputs": ["x", "y"]}))
+    with pytest.raises(CheckpointError, match="outputs"):
+        PixelModularPolicy.from_pretrained(tmp_path / "pm")
+    with pytest.raises(CheckpointError, match="no pixel_modular.json"):
+        PixelModularPolicy.from_pretrained(tmp_path)
+    with pytest.raises(ValueError, match="lacks 'state'"):
+        p.predict_chunk({"base_camera": obs["base_camera"]})
+    with pytest.raises(ValueError, match="obs\\['state'\\] has 3 entries"):
+        p.predict_chunk({**obs, "state": np.zeros(3, np.float32)})
+    with pytest.raises(ValueError, match="proprioception"):
+        PixelModularPolicy(p.estimator, _other_width_policy(p))
+
+
+def _other_width_policy(p):
+    from dt_gym.models.state_policy import StateChunkPolicy
+
+    cfg = StatePolicyConfig(input_dim=p.embodiment.state_dim + 3, hidden=8, depth=1, embodiment=p.embodiment.name)
+    return StateChunkPolicy(cfg, {"input": {"mean": [0.0] * cfg.input_dim, "std": [1.0] * cfg.input_dim}},
+                            p.embodiment)
+
+
+# ---------------------------------------------------------------------------------------------- on ManiSkill
+@needs_sim
+@pytest.mark.maniskill
+def test_pick_cube_labeller_follows_the_expert_and_recovers_from_perturbed_states():
+    """On the clean expert's own episodes the state-only labeller commands what the expert did at most steps (they
+    differ where the expert waits out a fixed step budget: 6 closing steps once the cube is already held), and
+    run closed loop from states a noisy expert left it in, it finishes the task."""
+    from dt_gym.envs.maniskill.pick_cube import CUBE_STATE_NAMES, PickCubeExpert
+    from dt_gym.experts import ExpertNoise
+
+    env = gym.make(EE, obs_mode="state")
+    labeller = env.get_wrapper_attr("make_labeller")()
+    assert env.get_wrapper_attr("privileged_names") == CUBE_STATE_NAMES
+    agree = []
+    for seed in (0, 1):
+        obs, info = env.reset(seed=seed)
+        expert = PickCubeExpert(labeller.adapter, None, seed)
+        while True:
+            a = expert.act(obs, info)
+            agree.append(np.abs(a - labeller.label()).max() < 0.05)
+            obs, _, _, truncated, info = env.step(a)
+            if truncated or expert.done:
+                break
+        assert info["is_success"]
+    assert np.mean(agree) > 0.8, np.mean(agree)
+    for seed in (5, 6):
+        obs, info = env.reset(seed=seed)
+        noisy = PickCubeExpert(labeller.adapter, ExpertNoise.preset("medium"), seed)
+        for _ in range(20):
+            obs, _, _, _, info = env.step(noisy.act(obs, info))
+        state = env.get_wrapper_attr("privileged_state")()
+        assert state.shape == (5,) and abs(np.hypot(state[3], state[4]) - 1) < 1e-5
+        done = False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(labeller.label())
+            done = terminated or truncated
+        assert info["is_success"], seed
+    env.close()
+
+
+@needs_sim
+@pytest.mark.maniskill
+def test_adapter_look_ahead_leaves_the_episode_limit_and_the_future_unchanged():
+    """An expert chunk simulated from a saved state and undone (DART labels) must not eat into the episode's step
+    limit, which ManiSkill counts on the env itself: the truncation step is that of a run without the look-ahead,
+    and so are the next steps (that run saves the state too: save_state re-applies it, as a restore does). Only
+    the first steps are compared: the simulator keeps some state ManiSkill's state dict does not hold (not the
+    controllers' targets: restoring those too changed nothing), so the two runs drift apart after a few steps
+    (measured at this seed: equal for 7 steps, then ~1e-4 rad)."""
+    from dt_gym.experiments.relabel import _simulator, expert_chunk
+
+    def run(look_ahead: bool):
+        env = gym.make(EE, obs_mode="state", max_episode_steps=12)
+        env.reset(seed=2)
+        labeller = env.get_wrapper_attr("make_labeller")()
+        states, truncated_at = [], None
+        for t in range(12):
+            if look_ahead:
+                chunk, ee, _ = expert_chunk(env, labeller, 16)
+                assert chunk.shape == (16, 7) and ee.shape == (16, 7)
+            else:
+                _simulator(env).save_state()
+            obs, _, _, truncated, _ = env.step(labeller.label())
+            states.append(obs["state"])
+            if truncated:
+                truncated_at = t
+                break
+        env.close()
+        return np.stack(states), truncated_at
+
+    plain, plain_end = run(False)
+    ahead, ahead_end = run(True)
+    assert plain_end == ahead_end == 11
+    np.testing.assert_array_equal(plain[:5], ahead[:5])
+
+
+@needs_sim
+@pytest.mark.maniskill
+def test_pixel_modular_experiment_end_to_end_resumes_and_exports(tmp_path):
+    from dt_gym.experiments import pixel_modular
+
+    out = tmp_path / "run"
+    argv = ["--out", str(out), "--demos", "1", "--dart-episodes", "1", "--train-steps", "5", "--record-episodes", "2",
+            "--estimator-steps", "2", "--estimator-rounds", "1", "--round-episodes", "1", "--episodes", "1",
+            "--max-steps", "16", "--image-size", "32", "--frame-every", "4", "--threads", "1",
+            "--export", str(tmp_path / "ckpt")]
+    assert pixel_modular.main(argv) == 0
+    result = json.loads((out / "pixel_modular.json").read_text())
+    arms = {(a["arm"], a["rounds"]): a for a in result["summary"]["arms"]}
+    assert set(arms) == {("state_true", 0), ("modular", 1)} and all(a["n"] == 1 for a in arms.values())
+    assert [r["round"] for r in result["rounds"]] == [1] and result["estimators"][1]["frames"] > \
+        result["estimators"][0]["frames"]
+    data = {c: json.loads((out / "cells" / f"data_{c}.json").read_text()) for c in ("demos", "dart")}
+    assert data["demos"]["windows"] > 0 and data["dart"]["noise"] == "medium"
+    policy = PixelModularPolicy.from_pretrained(tmp_path / "ckpt")
+    assert policy.outputs[:3] == ("cube_x", "cube_y", "cube_z") and policy.estimator.config.image_size == (32, 32)
+    mtimes = {p.name: p.stat().st_mtime_ns for p in (out / "cells").glob("*.json")}
+    assert pixel_modular.main(argv) == 0  # resumed: every cell is reused, nothing reruns
+    assert {p.name: p.stat().st_mtime_ns for p in (out / "cells").glob("*.json")} == mtimes
+    with pytest.raises(SystemExit):
+        pixel_modular.main(["--out", str(out), "--arms", "image"])
