@@ -219,6 +219,12 @@ def test_pixel_modular_experiment_end_to_end_resumes_and_exports(tmp_path):
             "--estimator-steps", "2", "--estimator-rounds", "1", "--round-episodes", "1", "--episodes", "1",
             "--max-steps", "16", "--image-size", "32", "--frame-every", "4", "--threads", "1",
             "--export", str(tmp_path / "ckpt")]
+    # the two independent halves first (one per core in scripts/pixel_modular_pick_cube.sh), then the rest
+    assert pixel_modular.main([*argv, "--stage", "perception"]) == 0
+    assert sorted(p.stem for p in (out / "cells").glob("*.json")) == ["estimator_0", "frames_expert"]
+    assert pixel_modular.main([*argv, "--stage", "control"]) == 0
+    assert (out / "cells" / "eval_state_true_300000-300000.json").is_file()
+    assert not list((out / "cells").glob("eval_modular*"))
     assert pixel_modular.main(argv) == 0
     result = json.loads((out / "pixel_modular.json").read_text())
     arms = {(a["arm"], a["rounds"]): a for a in result["summary"]["arms"]}

@@ -48,3 +48,16 @@ def test_exact_mcnemar_on_known_tables():
     assert mcnemar_exact([0, 1], [0, 1]) == 1.0
     with pytest.raises(ValueError, match="pair them"):
         mcnemar_exact([1], [1, 0])
+
+
+def test_binomial_greater_is_the_exact_upper_tail():
+    from dt_gym.evaluation.stats import binomial_greater
+
+    assert binomial_greater(10, 10, 0.5) == 0.5**10 and binomial_greater(0, 10, 0.3) == pytest.approx(1.0)
+    assert abs(binomial_greater(15, 20, 0.5) - 0.0206947) < 1e-6  # scipy.stats.binomtest(15, 20, alternative=greater)
+    # the tail grows as the bar drops, and P(X >= k) + P(X <= k - 1) = 1
+    assert binomial_greater(60, 100, 0.5) < binomial_greater(55, 100, 0.5) < 0.5
+    lower = sum(__import__("math").comb(100, i) * 0.5**100 for i in range(60))
+    assert abs(binomial_greater(60, 100, 0.5) + lower - 1) < 1e-12
+    with pytest.raises(ValueError, match="p0"):
+        binomial_greater(3, 2, 0.5)

@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["wilson_interval", "format_rate", "mcnemar_exact", "paired_counts", "paired_by_seed", "cell_summary"]
+__all__ = ["wilson_interval", "format_rate", "mcnemar_exact", "binomial_greater", "paired_counts", "paired_by_seed",
+           "cell_summary"]
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
@@ -69,6 +70,19 @@ def mcnemar_exact(a, b) -> float:
         return 1.0
     tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n
     return min(1.0, 2.0 * tail)
+
+
+def binomial_greater(successes: int, n: int, p0: float) -> float:
+    """One-sided exact binomial p-value of ``successes`` of ``n`` against a success rate ``p0``:
+    ``P(X >= successes)`` for ``X ~ Binomial(n, p0)`` (is the rate above ``p0``, e.g. a goal of 50%?).
+
+    Example:
+        >>> round(binomial_greater(15, 20, 0.5), 4)
+        0.0207
+    """
+    if not 0 <= successes <= n or not 0.0 < p0 < 1.0:
+        raise ValueError(f"binomial_greater: want 0 <= successes <= n and 0 < p0 < 1, got {successes}, {n}, {p0}")
+    return float(min(1.0, sum(math.comb(n, i) * p0**i * (1 - p0) ** (n - i) for i in range(successes, n + 1))))
 
 
 def cell_summary(cell: dict, base: dict | None = None) -> dict:

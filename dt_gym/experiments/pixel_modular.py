@@ -32,9 +32,10 @@ import numpy as np
 
 from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
 
-__all__ = ["PixelModularArgs", "ARMS", "env_embodiment", "rollouts", "table", "main"]
+__all__ = ["PixelModularArgs", "ARMS", "env_embodiment", "rollouts", "model_digests", "table", "main"]
 
 ARMS = ("state_true", "modular")
+STAGES = ("all", "perception", "control")  # the two independent halves can run side by side, one per core
 DART_SEED, FRAME_SEED, ROUND_SEED = 20_000, 35_000, 36_000
 
 
@@ -51,6 +52,9 @@ class PixelModularArgs(ExperimentArgs):
     dart_noise: str = "medium"  # their ExpertNoise preset
     dart_label_every: int = 2  # label every this-many-th visited state (a label costs 16 simulated steps)
     train_steps: int = 20_000  # optimizer steps of the state policy
+    # std of the Gaussian noise added to each privileged entry of the state policy's training inputs (empty: none);
+    # the policy then reads estimates without leaning on what they get wrong (PickCube: 0.01 0.01 0.05 0.5 0.5)
+    policy_input_noise: tuple[float, ...] = ()
     batch_size: int = 256  # its windows per step
     record_episodes: int = 60  # noise-injected expert episodes whose frames fit the first estimator
     record_noise: str = "medium"  # their ExpertNoise preset
@@ -62,6 +66,7 @@ class PixelModularArgs(ExperimentArgs):
     execute: int = 8  # actions run per chunk
     max_steps: int = 0  # cut every episode at this many steps (0: the env's limit; CI only)
     export: str = ""  # also write the camera policy as a PixelModularPolicy checkpoint here
+    stage: str = "all"  # "perception": expert frames + first estimator only; "control": state data + policy + ceiling
 
     def __post_init__(self):
         super().__post_init__()
@@ -69,6 +74,8 @@ class PixelModularArgs(ExperimentArgs):
         from dt_gym.experts import ExpertNoise
 
         check_env_id(self.env_id)
+        if self.stage not in STAGES:
+            raise ValueError(f"stage: unknown {self.stage!r}; choose from {', '.join(STAGES)}")
         bad = [a for a in self.arms if a not in ARMS]
         if bad:
             raise ValueError(f"arms: unknown {bad}; choose from {', '.join(ARMS)}")
@@ -88,6 +95,8 @@ class PixelModularArgs(ExperimentArgs):
             raise ValueError(f"execute must be in [1, 16], got {self.execute}")
         ExpertNoise.preset(self.dart_noise)
         ExpertNoise.preset(self.record_noise)
+        if any(not (np.isfinite(v) and v >= 0) for v in self.policy_input_noise):
+            raise ValueError(f"policy_input_noise must be finite stds >= 0, got {list(self.policy_input_noise)}")
 
 
 def _make(env_id: str, max_steps: int, **kwargs):
@@ -175,6 +184,28 @@ def rollouts(env_id: str, image_size: int, seeds, policy=None, noise: str = "med
     return out, arrays
 
 
+def _ready(record: dict | None, key: str) -> dict:
+    """A cell's record, or a one-line error when another process is still computing it (the cell store's
+    ``None``): a later stage cannot go on without it."""
+    if record is None:
+        from dt_gym.safe_io import OutputLockedError
+
+        raise OutputLockedError(f"cell {key!r} is being computed by another process on this run directory; rerun this "
+                           f"command once it has finished (finished cells are reused)")
+    return record
+
+
+def model_digests(models: Path, rounds: int | None) -> dict[str, str]:
+    """SHA-256 of the state policy's weights and (for ``rounds`` not ``None``) of estimator ``rounds``'s: which
+    models an evaluation ran."""
+    from dt_gym.models.object_estimator import file_sha256
+
+    out = {"state_policy": file_sha256(models / "state_policy" / "model.safetensors")}
+    if rounds is not None:
+        out["estimator"] = file_sha256(models / f"estimator_{rounds}" / "model.safetensors")
+    return out
+
+
 def table(cells: list[dict]) -> tuple[str, dict]:
     """Markdown + JSON summary of the evaluation cells: each arm's success [Wilson 95%], the camera policy paired
     against the state policy with true object state (+wins / -losses, exact McNemar), failure modes, estimate
@@ -215,38 +246,10 @@ def main(argv=None) -> int:
     output = ExperimentOutput(args.out, "pixel_modular")
     settings = {k: v for k, v in args.to_dict().items() if k not in ("out", "threads")}
     # round r depends only on the rounds before it and the evaluation on nothing upstream: one store serves them
-    store = output.store(settings, volatile=("seed", "episodes", "arms", "estimator_rounds", "export"))
+    store = output.store(settings, volatile=("seed", "episodes", "arms", "estimator_rounds", "export",
+                                                                  "stage"))
     models = Path(args.out) / "models"
     emb, names = env_embodiment(args.env_id)
-
-    def windows(source: str) -> dict:
-        n, first, noise = (args.demos, 0, "none") if source == "demos" else \
-            (args.dart_episodes, DART_SEED, args.dart_noise)
-        store.run(f"data_{source}", lambda: record_windows(args.env_id, range(first, first + n), noise=noise,
-                                                           max_steps=args.max_steps,
-                                                           label_every=args.dart_label_every, progress=True))
-        return store.arrays(f"data_{source}")
-
-    def train_state():
-        parts = [windows(s) for s, n in (("demos", args.demos), ("dart", args.dart_episodes)) if n]
-        data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-        data["episode"] = np.concatenate([p["episode"] + 1_000_000 * i for i, p in enumerate(parts)])
-        cfg = StatePolicyConfig(input_dim=data["inputs"].shape[1], horizon=data["targets"].shape[1],
-                                embodiment=emb.name)
-        model, history = fit_state_policy(data["inputs"], data["targets"], data["mask"], data["episode"], cfg,
-                                          steps=args.train_steps, batch_size=args.batch_size, embodiment=emb)
-        model.save_pretrained(models / "state_policy")
-        return {"kind": "model", "windows": int(len(data["inputs"])), "history": history}, None
-
-    store.run("model_state", train_state)
-    state_policy = StateChunkPolicy.from_pretrained(models / "state_policy")
-    seeds = list(range(args.seed, args.seed + args.episodes))
-    span = f"{seeds[0]}-{seeds[-1]}"
-    if "state_true" in args.arms:  # the ceiling first: it needs no camera and tells at once what to expect
-        store.run(f"eval_state_true_{span}", lambda: ({"kind": "eval", "arm": "state_true", "env_id": args.env_id,
-                                                      "per_episode": run_state_policy(
-                                                          state_policy, args.env_id, seeds, args.execute,
-                                                          args.max_steps, progress=True)}, None))
 
     def frames(key: str, seeds, policy=None):
         def work():
@@ -255,7 +258,7 @@ def main(argv=None) -> int:
             return {"kind": "frames", "episodes": len(eps), "frames": len(arrays["target"]),
                     "success": sum(e["success"] for e in eps)}, arrays
 
-        store.run(key, work)
+        _ready(store.run(key, work), key)
         return store.arrays(key)
 
     def estimator(r: int, parts: list[dict]) -> PixelObjectEstimator:
@@ -273,9 +276,59 @@ def main(argv=None) -> int:
             model.save_pretrained(d)
             return {"kind": "estimator", "round": r, "frames": int(len(joined["target"])), "history": history}, None
 
-        store.run(f"estimator_{r}", fit)
+        _ready(store.run(f"estimator_{r}", fit), f"estimator_{r}")
         return PixelObjectEstimator.from_pretrained(d, embodiment=emb)
 
+    # the expert frames and the first estimator need no state policy: --stage perception fits them on one core
+    # while --stage control records the state data and trains the state policy on the other
+    if args.stage == "perception":
+        estimator(0, [frames("frames_expert", range(FRAME_SEED, FRAME_SEED + args.record_episodes))])
+        mae = store.get("estimator_0")["history"]["val_mae"]
+        print(f"perception stage done; estimator_0's validation error (target units): {mae}")
+        return 0
+
+    def windows(source: str) -> dict:
+        n, first, noise = (args.demos, 0, "none") if source == "demos" else \
+            (args.dart_episodes, DART_SEED, args.dart_noise)
+        _ready(store.run(f"data_{source}", lambda: record_windows(args.env_id, range(first, first + n), noise=noise,
+                                                           max_steps=args.max_steps,
+                                                           label_every=args.dart_label_every, progress=True)),
+               f"data_{source}")
+        return store.arrays(f"data_{source}")
+
+    def train_state():
+        parts = [windows(s) for s, n in (("demos", args.demos), ("dart", args.dart_episodes)) if n]
+        data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        data["episode"] = np.concatenate([p["episode"] + 1_000_000 * i for i, p in enumerate(parts)])
+        cfg = StatePolicyConfig(input_dim=data["inputs"].shape[1], horizon=data["targets"].shape[1],
+                                embodiment=emb.name)
+        noise = None
+        if args.policy_input_noise:
+            if len(args.policy_input_noise) != len(names):
+                raise ValueError(f"policy_input_noise: {len(args.policy_input_noise)} stds for the {len(names)} "
+                                 f"privileged entries {list(names)}")
+            noise = np.zeros(cfg.input_dim, np.float32)
+            noise[emb.state_dim:] = args.policy_input_noise
+        model, history = fit_state_policy(data["inputs"], data["targets"], data["mask"], data["episode"], cfg,
+                                          steps=args.train_steps, batch_size=args.batch_size, embodiment=emb,
+                                          input_noise=noise)
+        model.save_pretrained(models / "state_policy")
+        return {"kind": "model", "windows": int(len(data["inputs"])), "history": history}, None
+
+    _ready(store.run("model_state", train_state), "model_state")
+    state_policy = StateChunkPolicy.from_pretrained(models / "state_policy")
+    seeds = list(range(args.seed, args.seed + args.episodes))
+    span = f"{seeds[0]}-{seeds[-1]}"
+    if "state_true" in args.arms:  # the ceiling first: it needs no camera and tells at once what to expect
+        store.run(f"eval_state_true_{span}", lambda: ({"kind": "eval", "arm": "state_true", "env_id": args.env_id,
+                                                      "models_sha256": model_digests(models, None),
+                                                      "per_episode": run_state_policy(
+                                                          state_policy, args.env_id, seeds, args.execute,
+                                                          args.max_steps, progress=True)}, None))
+    if args.stage == "control":
+        print(table([store.get(f"eval_state_true_{span}")])[0] if store.has(f"eval_state_true_{span}") else
+              "control stage done")
+        return 0
     parts = [frames("frames_expert", range(FRAME_SEED, FRAME_SEED + args.record_episodes))]
     policy = PixelModularPolicy(estimator(0, parts), state_policy, args.execute)
     for r in range(1, args.estimator_rounds + 1):
@@ -285,6 +338,7 @@ def main(argv=None) -> int:
     if "modular" in args.arms:
         store.run(f"eval_modular_r{args.estimator_rounds}_{span}", lambda: (
             {"kind": "eval", "arm": "modular", "rounds": args.estimator_rounds, "env_id": args.env_id,
+             "models_sha256": model_digests(models, args.estimator_rounds),
              "per_episode": rollouts(args.env_id, args.image_size, seeds, policy, max_steps=args.max_steps,
                                      progress=True)[0]}, None))
     if args.export:

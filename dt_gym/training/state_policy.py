@@ -33,13 +33,15 @@ def _check(inputs: np.ndarray, targets: np.ndarray, mask: np.ndarray, episode: n
 def fit_state_policy(inputs: np.ndarray, targets: np.ndarray, mask: np.ndarray, episode: np.ndarray,
                      config: StatePolicyConfig | None = None, steps: int = 20_000, batch_size: int = 256,
                      lr: float = 1e-3, seed: int = 0, val_fraction: float = 0.1, val_every: int = 500,
-                     progress: bool = True, embodiment=None) -> tuple[StateChunkPolicy, dict]:
+                     progress: bool = True, embodiment=None, input_noise=None) -> tuple[StateChunkPolicy, dict]:
     """Train on windows ``inputs (N, D)`` -> ``targets (N, H, A)`` (normalized actions), where ``mask (N, H)`` marks
     the labelled steps and ``episode (N,)`` names each window's episode (the validation split is by episode).
 
     Returns ``(model, history)``; ``history`` has ``train_loss`` / ``val_loss`` per ``val_every`` steps, the
     selected ``best_step`` and the split sizes. AdamW with a cosine schedule; deterministic for a ``seed``.
-    ``embodiment``: the robot (an :class:`~dt_gym.embodiment.Embodiment`; default: ``config.embodiment``'s)."""
+    ``embodiment``: the robot (an :class:`~dt_gym.embodiment.Embodiment`; default: ``config.embodiment``'s).
+    ``input_noise``: optional ``(D,)`` std of Gaussian noise added to every training batch's inputs (validation
+    stays clean): a policy that will read *estimated* entries learns not to lean on what the estimate gets wrong."""
     inputs, targets = np.asarray(inputs, np.float32), np.asarray(targets, np.float32)
     mask, episode = np.asarray(mask, bool), np.asarray(episode)
     _check(inputs, targets, mask, episode)
@@ -58,9 +60,19 @@ def fit_state_policy(inputs: np.ndarray, targets: np.ndarray, mask: np.ndarray, 
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=steps)
     x_all, y_all, m_all = (torch.from_numpy(a) for a in (inputs, targets, mask.astype(np.float32)))
+    noise = None
+    if input_noise is not None:
+        noise = torch.as_tensor(np.asarray(input_noise, np.float32))
+        if noise.shape != (inputs.shape[1],) or not torch.isfinite(noise).all() or (noise < 0).any():
+            raise ValueError(f"fit_state_policy: input_noise must be ({inputs.shape[1]},) finite stds >= 0, got "
+                             f"{tuple(noise.shape)}")
+    gen = torch.Generator().manual_seed(seed)
 
-    def loss_of(idx) -> torch.Tensor:
-        err = ((model(x_all[idx]) - y_all[idx]) ** 2).mean(-1) * m_all[idx]
+    def loss_of(idx, noisy: bool = False) -> torch.Tensor:
+        x = x_all[idx]
+        if noisy and noise is not None:
+            x = x + noise * torch.randn(x.shape, generator=gen)
+        err = ((model(x) - y_all[idx]) ** 2).mean(-1) * m_all[idx]
         return err.sum() / m_all[idx].sum().clamp(min=1)
 
     history = {"step": [], "train_loss": [], "val_loss": [], "train_windows": len(train_idx),
@@ -70,7 +82,7 @@ def fit_state_policy(inputs: np.ndarray, targets: np.ndarray, mask: np.ndarray, 
 
     for step in trange(1, steps + 1, desc="state policy", disable=not progress, mininterval=2):
         idx = torch.from_numpy(rng.choice(train_idx, batch_size))
-        loss = loss_of(idx)
+        loss = loss_of(idx, noisy=True)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

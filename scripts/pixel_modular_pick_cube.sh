@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# Rebuild the PickCube camera policy (a PixelModularPolicy: a CNN cube estimator from the 128 px base camera + a
+# state policy on clean demos and DART rollouts labelled by the state-only expert) from scratch on CPU, two
+# processes on the two cores: the second fits the perception part while the first records the DART data. The
+# estimator rounds (DAgger for perception) were chosen on validation seeds 300000..300049
+# (docs/results/pixel_modular/); about 1.5 h on 2 cores here. It is a reproduce output, not in the wheel (the
+# wheel's 30 MB budget holds the ARX checkpoints).
+# Usage: bash scripts/pixel_modular_pick_cube.sh [ROUNDS] [OUT]
+set -euo pipefail
+ROUNDS="${1:-2}"
+OUT="${2:-runs/pick_cube_camera_policy}"
+RUN="${RUN:-runs/pixel_modular_pc}"
+DT="${DT_GYM:-.venv/bin/dt-gym}"
+mkdir -p "$(dirname "$RUN")"
+"$DT" exp pixel-modular --out "$RUN" --episodes 50 --seed 300000 --threads 1 --stage perception &
+"$DT" exp pixel-modular --out "$RUN" --episodes 50 --seed 300000 --threads 1 --stage control
+wait
+"$DT" exp pixel-modular --out "$RUN" --episodes 50 --seed 300000 --threads 1 --estimator-rounds "$ROUNDS" --export "$OUT"
+echo "PickCube camera policy written to $OUT (PixelModularPolicy.from_pretrained('$OUT'))"
