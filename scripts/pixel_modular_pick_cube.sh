@@ -11,9 +11,11 @@ ROUNDS="${1:-2}"
 OUT="${2:-runs/pick_cube_camera_policy}"
 RUN="${RUN:-runs/pixel_modular_pc}"
 DT="${DT_GYM:-.venv/bin/dt-gym}"
+NOISE=(--policy-input-noise 0.01 0.01 0.05 0.5 0.5)  # cube x, y, z (m), cos / sin 4 yaw: see docs/results.md
 mkdir -p "$(dirname "$RUN")"
-"$DT" exp pixel-modular --out "$RUN" --episodes 50 --seed 300000 --threads 1 --stage perception &
-"$DT" exp pixel-modular --out "$RUN" --episodes 50 --seed 300000 --threads 1 --stage control
+"$DT" exp pixel-modular --out "$RUN" --episodes 50 --seed 300000 --threads 1 "${NOISE[@]}" --stage perception &
+"$DT" exp pixel-modular --out "$RUN" --episodes 50 --seed 300000 --threads 1 "${NOISE[@]}" --stage control
 wait
-"$DT" exp pixel-modular --out "$RUN" --episodes 50 --seed 300000 --threads 1 --estimator-rounds "$ROUNDS" --export "$OUT"
+"$DT" exp pixel-modular --out "$RUN" --episodes 50 --seed 300000 --threads 1 "${NOISE[@]}" \
+  --estimator-rounds "$ROUNDS" --export "$OUT"
 echo "PickCube camera policy written to $OUT (PixelModularPolicy.from_pretrained('$OUT'))"

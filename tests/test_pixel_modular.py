@@ -218,6 +218,7 @@ def test_pixel_modular_experiment_end_to_end_resumes_and_exports(tmp_path):
     argv = ["--out", str(out), "--demos", "1", "--dart-episodes", "1", "--train-steps", "5", "--record-episodes", "2",
             "--estimator-steps", "2", "--estimator-rounds", "1", "--round-episodes", "1", "--episodes", "1",
             "--max-steps", "16", "--image-size", "32", "--frame-every", "4", "--threads", "1",
+            "--policy-input-noise", "0.01", "0.01", "0.05", "0.5", "0.5",
             "--export", str(tmp_path / "ckpt")]
     # the two independent halves first (one per core in scripts/pixel_modular_pick_cube.sh), then the rest
     assert pixel_modular.main([*argv, "--stage", "perception"]) == 0
@@ -240,3 +241,5 @@ def test_pixel_modular_experiment_end_to_end_resumes_and_exports(tmp_path):
     assert {p.name: p.stat().st_mtime_ns for p in (out / "cells").glob("*.json")} == mtimes
     with pytest.raises(SystemExit):
         pixel_modular.main(["--out", str(out), "--arms", "image"])
+    with pytest.raises(ValueError, match="1 stds for the 5 privileged entries"):
+        pixel_modular.main(["--out", str(tmp_path / "other"), "--policy-input-noise", "0.1"])

@@ -250,6 +250,9 @@ def main(argv=None) -> int:
                                                                   "stage"))
     models = Path(args.out) / "models"
     emb, names = env_embodiment(args.env_id)
+    if args.policy_input_noise and len(args.policy_input_noise) != len(names):
+        raise ValueError(f"policy_input_noise: {len(args.policy_input_noise)} stds for the {len(names)} privileged "
+                         f"entries {list(names)} of {args.env_id}")
 
     def frames(key: str, seeds, policy=None):
         def work():
@@ -304,9 +307,6 @@ def main(argv=None) -> int:
                                 embodiment=emb.name)
         noise = None
         if args.policy_input_noise:
-            if len(args.policy_input_noise) != len(names):
-                raise ValueError(f"policy_input_noise: {len(args.policy_input_noise)} stds for the {len(names)} "
-                                 f"privileged entries {list(names)}")
             noise = np.zeros(cfg.input_dim, np.float32)
             noise[emb.state_dim:] = args.policy_input_noise
         model, history = fit_state_policy(data["inputs"], data["targets"], data["mask"], data["episode"], cfg,
