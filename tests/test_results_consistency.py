@@ -26,6 +26,7 @@ from dt_gym.experiments.modular_curve import collect_runs, curve_table
 from dt_gym.experiments.modular_eval import tables as modular_eval_tables
 from dt_gym.experiments.modular_policy import table as modular_table
 from dt_gym.experiments.perception_probe import probe_table
+from dt_gym.experiments.pixel_modular import table as pixel_modular_table
 from dt_gym.experiments.refiner_sweep import merge_cells, sweep_markdown
 from dt_gym.experiments.state_ceiling import tables as state_ceiling_tables
 from dt_gym.experiments.verifier_offline import tables_from_data
@@ -85,6 +86,8 @@ def _generated(root: Path) -> dict[Path, str]:
 
     out[res / "modular_policy" / "curve" / "modular_curve.md"] = curve_table(
         collect_runs(res / "modular_policy", 300_000, 100, root))[0]
+    for path in sorted((res / "pixel_modular").glob("*/*/pixel_modular.json")):  # dt-gym exp pixel-modular runs
+        out[path.with_suffix(".md")] = pixel_modular_table(json.loads(path.read_text())["cells"])[0]
     for name in CONFIRMED:  # pre-registered runs: the analysis of every committed episode cell, under the plan
         out[res / f"confirm_{name}" / "confirm.md"] = _confirmed_table(root, name)
     for d in EXPERTS:
@@ -428,3 +431,39 @@ def test_the_shipped_modular_preregistration_is_what_its_committed_run_did():
         if e["arm"] == "modular":
             a, b = paired_by_seed(cells[(e["task"], "modular")], cells[(e["task"], "image_policy")])
             assert e["mcnemar_p"] == mcnemar_exact(a, b)
+
+
+def test_the_pick_cube_camera_preregistration_is_what_its_committed_run_did():
+    """docs/preregistration/pixel_modular_pick_cube.md against its run (docs/results/pixel_modular/pick_cube_ee/
+    heldout/): the registered models ran (their digests), with the registered settings, every arm on every
+    registered seed, at the registered library code with nothing uncommitted; the table and the reported
+    one-sided binomial p against the goal are what the episodes give."""
+    import subprocess
+
+    from dt_gym.evaluation.stats import binomial_greater
+
+    text = (ROOT / "docs" / "preregistration" / "pixel_modular_pick_cube.md").read_text()
+    plan = json.loads(re.search(r"```json\n(.*?)\n```", text, re.S)[1])
+    res = ROOT / "docs" / "results" / "pixel_modular" / "pick_cube_ee" / "heldout"
+    run = json.loads((res / "pixel_modular.json").read_text())
+    lo, hi = plan["seeds"]
+    seeds = list(range(lo, hi + 1))
+    assert (run["settings"]["seed"], run["settings"]["episodes"]) == (lo, len(seeds))
+    assert run["settings"]["estimator_rounds"] == plan["estimator_rounds"]
+    assert {k: run["settings"][k] for k in plan["settings"]} == plan["settings"]
+    cells = {c["arm"]: c for c in run["cells"]}
+    assert set(cells) == set(plan["arms"]) and plan["test"] == "binomial_greater"
+    for arm, cell in cells.items():
+        assert [e["seed"] for e in cell["per_episode"]] == seeds
+        want = {k: v for k, v in plan["models_sha256"].items() if arm == "modular" or k == "state_policy"}
+        assert cell["models_sha256"] == want, arm
+        assert not cell["code"].endswith("+dirty"), cell["code"]
+        diff = subprocess.run(["git", "diff", "--quiet", plan["code_commit"], cell["code"], "--", "dt_gym", "envs",
+                               "wrappers"], cwd=ROOT, capture_output=True)
+        assert diff.returncode == 0, f"{cell['code']} runs other library code than {plan['code_commit']}"
+    markdown, summary = pixel_modular_table(run["cells"])
+    assert markdown == (res / "pixel_modular.md").read_text().strip()
+    k = sum(e["success"] for e in cells["modular"]["per_episode"])
+    p = binomial_greater(k, len(seeds), plan["null"])
+    results = (ROOT / "docs" / "results.md").read_text()
+    assert f"one-sided exact binomial p = {p:.2g} against {plan['null']:g}" in results
