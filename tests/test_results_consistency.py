@@ -467,3 +467,19 @@ def test_the_pick_cube_camera_preregistration_is_what_its_committed_run_did():
     p = binomial_greater(k, len(seeds), plan["null"])
     results = (ROOT / "docs" / "results.md").read_text()
     assert f"one-sided exact binomial p = {p:.2g} against {plan['null']:g}" in results
+
+
+def test_the_pick_cube_camera_rows_in_results_md_are_the_committed_cells():
+    """docs/results.md's PickCube camera-policy table quotes every committed run's arms: each arm's success string
+    (k/n [Wilson]) and its paired counts against the true-state arm, from the cells."""
+    from dt_gym.evaluation.stats import cell_summary, format_rate
+
+    section = (ROOT / "docs" / "results.md").read_text().split("### A PickCube camera policy that grasps", 1)[1]
+    for path in sorted((ROOT / "docs" / "results" / "pixel_modular" / "pick_cube_ee").glob("*/pixel_modular.json")):
+        cells = {c["arm"]: c for c in json.loads(path.read_text())["cells"]}
+        e = cell_summary(cells["modular"], cells["state_true"])
+        row = next((line for line in section.splitlines() if f"/{path.parent.name}/pixel_modular.md" in line), None)
+        assert row is not None, f"no row for {path.parent.name}"
+        assert format_rate(e["successes"], e["n"]) in row and f"+{e['wins']} / -{e['losses']}" in row, row
+        truth = cell_summary(cells["state_true"])
+        assert format_rate(truth["successes"], truth["n"]) in section
