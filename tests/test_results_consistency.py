@@ -478,7 +478,8 @@ def test_the_pick_cube_camera_rows_in_results_md_are_the_committed_cells():
     for path in sorted((ROOT / "docs" / "results" / "pixel_modular" / "pick_cube_ee").glob("*/pixel_modular.json")):
         cells = {c["arm"]: c for c in json.loads(path.read_text())["cells"]}
         e = cell_summary(cells["modular"], cells["state_true"])
-        row = next((line for line in section.splitlines() if f"/{path.parent.name}/pixel_modular.md" in line), None)
+        row = next((line for line in section.splitlines()
+                    if line.startswith("|") and f"/{path.parent.name}/pixel_modular.md" in line), None)
         assert row is not None, f"no row for {path.parent.name}"
         assert format_rate(e["successes"], e["n"]) in row and f"+{e['wins']} / -{e['losses']}" in row, row
         truth = cell_summary(cells["state_true"])
