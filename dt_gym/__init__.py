@@ -19,6 +19,7 @@ _LAZY = {
     "DreamTrajectoryPolicy": "dt_gym.policy",
     "VARIANTS": "dt_gym.policy",
     "ModularCameraPolicy": "dt_gym.modular_policy",
+    "PixelModularPolicy": "dt_gym.pixel_modular_policy",
     "TrajectoryRefiner": "dt_gym.refine",
     "RefinerConfig": "dt_gym.refine",
     "RefinementContext": "dt_gym.refine.context",

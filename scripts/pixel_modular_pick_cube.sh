@@ -3,11 +3,11 @@
 # state policy on clean demos and DART rollouts labelled by the state-only expert) from scratch on CPU, two
 # processes on the two cores: the second fits the perception part while the first records the DART data. The
 # estimator rounds (DAgger for perception) were chosen on validation seeds 300000..300049
-# (docs/results/pixel_modular/); about 1.5 h on 2 cores here. It is a reproduce output, not in the wheel (the
+# (docs/results/pixel_modular/); under an hour on 2 cores here. It is a reproduce output, not in the wheel (the
 # wheel's 30 MB budget holds the ARX checkpoints).
 # Usage: bash scripts/pixel_modular_pick_cube.sh [ROUNDS] [OUT]
 set -euo pipefail
-ROUNDS="${1:-2}"
+ROUNDS="${1:-1}"  # the validation choice
 OUT="${2:-runs/pick_cube_camera_policy}"
 RUN="${RUN:-runs/pixel_modular_pc}"
 DT="${DT_GYM:-.venv/bin/dt-gym}"

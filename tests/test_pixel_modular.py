@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-import dt_gym  # noqa: F401  (registers the envs)
+import dt_gym  # registers the envs
 from dt_gym.checkpoint import CheckpointError
 from dt_gym.envs.maniskill.device import render_device_unavailable
 from dt_gym.models.pixel_estimator import PixelEstimatorConfig, PixelObjectEstimator
@@ -97,6 +97,7 @@ def tiny_policy():
 
 def test_pixel_modular_policy_round_trip_queue_and_sb3_protocol(tiny_policy, tmp_path):
     p = tiny_policy
+    assert dt_gym.PixelModularPolicy is PixelModularPolicy  # the top-level name
     obs = {"base_camera": _squares(1)[0][0], "state": np.zeros(p.embodiment.state_dim, np.float32)}
     chunk = p.predict_chunk(obs)
     assert chunk.shape == (1, 16, p.embodiment.action_dim) and set(p.last_estimate) == {"row", "col"}
