@@ -27,7 +27,7 @@ from dt_gym.embodiment import get_embodiment, resolve_embodiment
 from dt_gym.safe_io import atomic_path, atomic_write_text
 
 __all__ = ["SCHEMA_VERSION", "CheckpointError", "PretrainedModel", "save_checkpoint", "read_checkpoint_config",
-           "read_stats", "load_state_dict", "migrate"]
+           "read_stats", "load_state_dict", "migrate", "read_composite_meta"]
 
 SCHEMA_VERSION = 2
 _REQUIRED_KEYS = ("kind", "config", "embodiment")
@@ -101,6 +101,28 @@ def read_checkpoint_config(directory: str | Path, kind: str) -> dict:
         return migrate(meta)
     except CheckpointError as e:
         raise CheckpointError(f"checkpoint {d}/config.json: {e}") from None
+
+
+def read_composite_meta(directory: str | Path, filename: str, kind: str, required: tuple[str, ...],
+                        what: str, writer: str) -> tuple[dict, Path]:
+    """``(meta, path)`` of a composite policy's JSON index (``directory/filename``: a ``ModularCameraPolicy``'s
+    ``modular.json``, a ``PixelModularPolicy``'s ``pixel_modular.json``); :class:`CheckpointError` naming the file
+    when it is absent, not JSON, of another ``kind`` or lacks one of ``required``. ``what`` names the policy in the
+    messages, ``writer`` the method that writes such a directory."""
+    d = Path(directory)
+    path = d / filename
+    if not path.is_file():
+        raise CheckpointError(f"{what} {d}: no {filename} (expected a directory written by {writer})")
+    try:
+        meta = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise CheckpointError(f"{what} {path} is not valid JSON: {e}") from None
+    if not isinstance(meta, dict) or meta.get("kind") != kind:
+        raise CheckpointError(f"{what} {path}: kind must be {kind!r}")
+    absent = [k for k in required if k not in meta]
+    if absent:
+        raise CheckpointError(f"{what} {path} lacks the entries {absent}")
+    return meta, path
 
 
 def _open_weights(path: Path):

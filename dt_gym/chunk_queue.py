@@ -7,6 +7,7 @@ A policy mixes in :class:`ChunkQueuePolicy` and defines ``predict_chunk(obs, *ar
 
 from __future__ import annotations
 
+import abc
 from collections.abc import Mapping
 
 import numpy as np
@@ -14,24 +15,34 @@ import numpy as np
 __all__ = ["ChunkQueuePolicy"]
 
 
-class ChunkQueuePolicy:
+class ChunkQueuePolicy(abc.ABC):
     """``reset`` / ``select_action`` / ``needs_replan`` / ``predict`` / ``predict_action_chunk`` over
-    ``predict_chunk`` (module docstring)."""
+    ``predict_chunk`` (module docstring); a subclass calls :meth:`_init_queue` in its ``__init__``."""
 
     execute: int
-    _queues: dict[int, list[np.ndarray]]
 
-    def predict_chunk(self, obs: Mapping, *args, **kwargs) -> np.ndarray:  # pragma: no cover - the policy's own
-        raise NotImplementedError
+    def _init_queue(self, variant: str) -> None:
+        """The per-env action queues, and what dt_gym's episode tools (``EpisodeVideoRecorder``) read from a
+        policy: its ``variant`` name, no planned trajectory, no refiner diagnostics; ``last_estimate`` (the latest
+        replan's object estimate, by entry name) is the subclass's to fill."""
+        self._queues: dict[int, list[np.ndarray]] = {}
+        self.last_estimate: dict[str, float] | None = None
+        self.variant = variant
+        self.last_plan: dict = {}
+        self.last_diagnostics = None
+        self.last_replanned: list[int] = []
+
+    @abc.abstractmethod
+    def predict_chunk(self, obs: Mapping, *args, **kwargs) -> np.ndarray:
+        """``(B, H, A)`` normalized action chunk(s) for one observation or a batch."""
 
     def reset(self, env_index: int | None = None, seed: int | None = None) -> None:
         """Forget the queued actions of env ``env_index`` (all envs if ``None``); ``seed`` is accepted for the
         policy protocol (the policy is deterministic)."""
-        queues = self.__dict__.setdefault("_queues", {})
         if env_index is None:
-            queues.clear()
+            self._queues.clear()
         else:
-            queues.pop(int(env_index), None)
+            self._queues.pop(int(env_index), None)
 
     def predict_action_chunk(self, obs: Mapping, *args, **kwargs) -> np.ndarray:
         """LeRobot's name for ``predict_chunk``: ``(B, H, A)``."""
@@ -39,13 +50,13 @@ class ChunkQueuePolicy:
 
     def select_action(self, obs: Mapping, *args, env_index: int = 0, **kwargs) -> np.ndarray:
         """The next ``(A,)`` action for env ``env_index`` from its queue, replanning when it is empty."""
-        queue = self.__dict__.setdefault("_queues", {}).setdefault(int(env_index), [])
+        queue = self._queues.setdefault(int(env_index), [])
         if not queue:
             queue.extend(self.predict_chunk(obs, *args, **kwargs)[0, :self.execute])
         return queue.pop(0)
 
     def needs_replan(self, env_index: int = 0) -> bool:
-        return not self.__dict__.get("_queues", {}).get(int(env_index))
+        return not self._queues.get(int(env_index))
 
     def predict(self, observation: Mapping, state=None, episode_start=None, deterministic: bool = False, **kwargs):
         """stable-baselines3's ``predict``: batched ``(n_envs, ...)`` or unbatched observation -> ``(actions,

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dt_gym.checkpoint import CheckpointError
+from dt_gym.checkpoint import CheckpointError, read_composite_meta
 from dt_gym.chunk_queue import ChunkQueuePolicy
 from dt_gym.models.encoders import resize_images
 from dt_gym.models.object_estimator import ObjectEstimator, feature_rows, file_sha256
@@ -95,13 +95,7 @@ class ModularCameraPolicy(ChunkQueuePolicy):
         self.execute = int(execute)
         self.task = task
         self.encoder_sha256 = encoder_sha256
-        self._queues: dict[int, list[np.ndarray]] = {}  # ChunkQueuePolicy's per-env action queues
-        self.last_estimate: dict[str, float] | None = None  # the latest replan's estimate, by entry name
-        # what dt_gym's episode tools read from a policy (EpisodeVideoRecorder): no planned trajectory, no refiner
-        self.variant = "modular"
-        self.last_plan: dict = {}
-        self.last_diagnostics = None
-        self.last_replanned: list[int] = []
+        self._init_queue("modular")
 
     @property
     def embodiment(self):
@@ -122,19 +116,8 @@ class ModularCameraPolicy(ChunkQueuePolicy):
 
             directory = shipped_bundle(SHIPPED_MODULAR)
         d = Path(directory)
-        meta_path = d / "modular.json"
-        if not meta_path.is_file():
-            raise CheckpointError(f"modular policy {d}: no modular.json (expected a directory written by "
-                                  f"ModularCameraPolicy.save_pretrained)")
-        try:
-            meta = json.loads(meta_path.read_text())
-        except json.JSONDecodeError as e:
-            raise CheckpointError(f"modular policy {meta_path} is not valid JSON: {e}") from None
-        if not isinstance(meta, dict) or meta.get("kind") != _KIND:
-            raise CheckpointError(f"modular policy {meta_path}: kind must be {_KIND!r}")
-        absent = [k for k in ("tasks", "execute", "encoder_sha256") if k not in meta]
-        if absent:
-            raise CheckpointError(f"modular policy {meta_path} lacks the entries {absent}")
+        meta, _ = read_composite_meta(d, "modular.json", _KIND, ("tasks", "execute", "encoder_sha256"),
+                                      "modular policy", "ModularCameraPolicy.save_pretrained")
         resolved = bundle if isinstance(bundle, CheckpointBundle) else resolve_bundle(bundle)
         policy_dir = resolved.require("policy_traj", "the modular policy's camera encoder")
         encoder = TrajectoryGuidedPolicyModel.from_pretrained(policy_dir)

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dt_gym.checkpoint import CheckpointError
+from dt_gym.checkpoint import CheckpointError, read_composite_meta
 from dt_gym.chunk_queue import ChunkQueuePolicy
 from dt_gym.models.pixel_estimator import PixelObjectEstimator
 from dt_gym.models.state_policy import StateChunkPolicy
@@ -62,13 +62,7 @@ class PixelModularPolicy(ChunkQueuePolicy):
             raise ValueError(f"execute must be in [1, {state_policy.config.horizon}], got {execute}")
         self.estimator, self.state_policy = estimator.eval(), state_policy.eval()
         self.execute = int(execute)
-        self._queues: dict[int, list[np.ndarray]] = {}  # ChunkQueuePolicy's per-env action queues
-        self.last_estimate: dict[str, float] | None = None  # the latest replan's estimate, by entry name
-        # what dt_gym's episode tools read from a policy (EpisodeVideoRecorder): no planned trajectory, no refiner
-        self.variant = "pixel_modular"
-        self.last_plan: dict = {}
-        self.last_diagnostics = None
-        self.last_replanned: list[int] = []
+        self._init_queue("pixel_modular")
 
     @property
     def embodiment(self):
@@ -82,16 +76,8 @@ class PixelModularPolicy(ChunkQueuePolicy):
     def from_pretrained(cls, directory: str | Path, execute: int | None = None) -> PixelModularPolicy:
         """Load a directory written by :meth:`save_pretrained`."""
         d = Path(directory)
-        meta_path = d / "pixel_modular.json"
-        if not meta_path.is_file():
-            raise CheckpointError(f"pixel modular policy {d}: no pixel_modular.json (expected a directory written by "
-                                  f"PixelModularPolicy.save_pretrained)")
-        try:
-            meta = json.loads(meta_path.read_text())
-        except json.JSONDecodeError as e:
-            raise CheckpointError(f"pixel modular policy {meta_path} is not valid JSON: {e}") from None
-        if not isinstance(meta, dict) or meta.get("kind") != _KIND or "execute" not in meta:
-            raise CheckpointError(f"pixel modular policy {meta_path}: want kind {_KIND!r} and an 'execute' entry")
+        meta, meta_path = read_composite_meta(d, "pixel_modular.json", _KIND, ("execute",), "pixel modular policy",
+                                              "PixelModularPolicy.save_pretrained")
         state_policy = StateChunkPolicy.from_pretrained(d / "state_policy")
         estimator = PixelObjectEstimator.from_pretrained(d / "estimator", embodiment=state_policy.embodiment)
         if list(estimator.config.outputs) != list(meta.get("outputs", estimator.config.outputs)):

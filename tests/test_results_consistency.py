@@ -369,9 +369,17 @@ def test_a_state_ceiling_episode_changed_after_the_run_fails_its_table_and_the_c
     assert any("differ on OpenDrawer seeds [300000]" in p for p in problems)
 
 
-def test_the_modular_preregistration_is_what_its_committed_run_did():
+def _assert_ran_registered_code(cell: dict, code_commit: str) -> None:
+    """A pre-registered run's cell ran at a commit whose library code is the registered one, nothing uncommitted."""
     import subprocess
 
+    assert not cell["code"].endswith("+dirty"), cell["code"]
+    diff = subprocess.run(["git", "diff", "--quiet", code_commit, cell["code"], "--", "dt_gym", "envs", "wrappers"],
+                          cwd=ROOT, capture_output=True)
+    assert diff.returncode == 0, f"{cell['code']} runs other library code than {code_commit}"
+
+
+def test_the_modular_preregistration_is_what_its_committed_run_did():
     text = (ROOT / "docs" / "preregistration" / "modular_pick_place.md").read_text()
     plan = json.loads(re.search(r"```json\n(.*?)\n```", text, re.S)[1])
     res = ROOT / "docs" / "results" / "modular_policy" / "heldout"
@@ -387,10 +395,7 @@ def test_the_modular_preregistration_is_what_its_committed_run_did():
     assert plan["arms"] == ["image_policy", "modular"] and plan["test"] == "mcnemar_exact"
     # both arms ran at a commit whose library code is the registered one, with nothing uncommitted
     for cell in (modular, image):
-        assert not cell["code"].endswith("+dirty"), cell["code"]
-        diff = subprocess.run(["git", "diff", "--quiet", plan["code_commit"], cell["code"], "--", "dt_gym", "envs",
-                               "wrappers"], cwd=ROOT, capture_output=True)
-        assert diff.returncode == 0, f"{cell['code']} runs other library code than {plan['code_commit']}"
+        _assert_ran_registered_code(cell, plan["code_commit"])
     # the reported table's test is the registered one, on these cells
     a, b = paired_by_seed(modular, image)
     p = f"{mcnemar_exact(a, b):.3g}"
@@ -402,8 +407,6 @@ def test_the_shipped_modular_preregistration_is_what_its_committed_run_did():
     """docs/preregistration/modular_shipped.md against its run (docs/results/modular_shipped/): the checkpoint that
     ran is the registered one and the one shipped now, every arm on every registered seed and task, at the
     registered library code with nothing uncommitted, and the reported p-values are the registered test's."""
-    import subprocess
-
     from dt_gym.assets import shipped_bundle
     from dt_gym.experiments.modular_eval import checkpoint_digests
 
@@ -421,10 +424,7 @@ def test_the_shipped_modular_preregistration_is_what_its_committed_run_did():
     assert plan["test"] == "mcnemar_exact" and plan["correction"] == "holm" and plan["baseline"] == "image_policy"
     for cell in cells.values():
         assert [e["seed"] for e in cell["per_episode"]] == seeds
-        assert not cell["code"].endswith("+dirty"), cell["code"]
-        diff = subprocess.run(["git", "diff", "--quiet", plan["code_commit"], cell["code"], "--", "dt_gym", "envs",
-                               "wrappers"], cwd=ROOT, capture_output=True)
-        assert diff.returncode == 0, f"{cell['code']} runs other library code than {plan['code_commit']}"
+        _assert_ran_registered_code(cell, plan["code_commit"])
     markdown, summary = modular_eval_tables(run["cells"])
     assert markdown == (res / "modular_eval.md").read_text().strip()
     for e in summary["arms"]:
@@ -438,8 +438,6 @@ def test_the_pick_cube_camera_preregistration_is_what_its_committed_run_did():
     heldout/): the registered models ran (their digests), with the registered settings, every arm on every
     registered seed, at the registered library code with nothing uncommitted; the table and the reported
     one-sided binomial p against the goal are what the episodes give."""
-    import subprocess
-
     from dt_gym.evaluation.stats import binomial_greater
 
     text = (ROOT / "docs" / "preregistration" / "pixel_modular_pick_cube.md").read_text()
@@ -457,10 +455,7 @@ def test_the_pick_cube_camera_preregistration_is_what_its_committed_run_did():
         assert [e["seed"] for e in cell["per_episode"]] == seeds
         want = {k: v for k, v in plan["models_sha256"].items() if arm == "modular" or k == "state_policy"}
         assert cell["models_sha256"] == want, arm
-        assert not cell["code"].endswith("+dirty"), cell["code"]
-        diff = subprocess.run(["git", "diff", "--quiet", plan["code_commit"], cell["code"], "--", "dt_gym", "envs",
-                               "wrappers"], cwd=ROOT, capture_output=True)
-        assert diff.returncode == 0, f"{cell['code']} runs other library code than {plan['code_commit']}"
+        _assert_ran_registered_code(cell, plan["code_commit"])
     markdown, summary = pixel_modular_table(run["cells"])
     assert markdown == (res / "pixel_modular.md").read_text().strip()
     k = sum(e["success"] for e in cells["modular"]["per_episode"])

@@ -138,32 +138,31 @@ def rollouts(env_id: str, image_size: int, seeds, policy=None, noise: str = "med
 
     env = _make(env_id, max_steps, image_size=image_size)
     views = env_attr(env, "embodiment").image_keys
+    privileged, make_expert = env_attr(env, "privileged_state"), env_attr(env, "make_expert")
     frames: dict[str, list] = {**{v: [] for v in views}, "target": [], "episode": []}
     out = []
     try:
         for seed in tqdm(list(seeds), desc=f"{'policy' if policy else 'expert'} {env_id.split('/')[-1]}",
                          disable=not progress):
             obs, info = env.reset(seed=int(seed))
-            expert = env_attr(env, "make_expert")(noise=ExpertNoise.preset(noise), seed=int(seed)) \
-                if policy is None else None
+            expert = make_expert(noise=ExpertNoise.preset(noise), seed=int(seed)) if policy is None else None
             if policy is not None:
                 policy.reset()
             trace, errors, t = EpisodeTrace(), [], 0
             while True:
-                truth = env_attr(env, "privileged_state")()
                 if record_every and t % record_every == 0:
                     for v in views:
                         frames[v].append(obs[v])
-                    frames["target"].append(truth)
+                    frames["target"].append(privileged())
                     frames["episode"].append(int(seed))
                 if policy is None:
                     action = expert.act(obs, info)
                 else:
                     replan = policy.needs_replan()
                     action = policy.select_action(obs)
-                    if replan:
+                    if replan:  # the estimate's position error against the truth of the same state
                         est = np.asarray(list(policy.last_estimate.values())[:3])
-                        errors.append(100 * float(np.linalg.norm(est - truth[:3])))
+                        errors.append(100 * float(np.linalg.norm(est - privileged()[:3])))
                 obs, _, terminated, truncated, info = env.step(action)
                 trace.update(info)
                 t += 1

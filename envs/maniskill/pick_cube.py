@@ -142,7 +142,7 @@ class PickCubeExpert(ScriptedExpert):
         """World TCP goal position of the current phase and the gripper command."""
         cube = _np(self.sim.cube.pose.raw_pose).astype(np.float64)
         grasp = cube[:3] + self.offset
-        if self.phase == "above":
+        if self.phase in ("above", "reopen"):  # reopen: the labeller's open-and-rise after a missed grasp
             return grasp + [0.0, 0.0, 0.08], 1.0
         if self.phase == "down":
             return grasp, 1.0
@@ -167,13 +167,11 @@ class PickCubeExpert(ScriptedExpert):
         q = _np(self.sim.agent.robot.get_qpos()).astype(np.float64)
         tcp_world = _np(self.sim.agent.tcp.pose.raw_pose).astype(np.float64)
         goal, grip = self._goal()
-        cube_q = _np(self.sim.cube.pose.raw_pose)[3:].astype(np.float64)
-        cube_yaw = float(np.arctan2(2 * (cube_q[0] * cube_q[3] + cube_q[1] * cube_q[2]),
-                                    1 - 2 * (cube_q[2] ** 2 + cube_q[3] ** 2)))
+        yaw_of_cube = cube_yaw(_np(self.sim.cube.pose.raw_pose)[3:].astype(np.float64))
         close = quat_to_matrix(tcp_world[3:])[:, 1]  # the fingers close along the TCP's y axis
         tcp_yaw = float(np.arctan2(close[1], close[0]))
         # a cube and a parallel gripper are symmetric under quarter turns: take the grasp nearest to the TCP now
-        yaw = tcp_yaw + (cube_yaw - tcp_yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4
+        yaw = tcp_yaw + (yaw_of_cube - tcp_yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4
         target_rot = matrix_to_quat(_topdown(yaw))
         self._rot_error = quat_angle(tcp_world[3:], target_rot)
         step = goal - tcp_world[:3]
@@ -234,7 +232,7 @@ REACH = 0.85  # m, TCP distance from the Panda's base beyond which no grasp is s
 def cube_yaw(quat_wxyz: np.ndarray) -> float:
     """Yaw (rad, about world z) of a quaternion (w, x, y, z)."""
     w, x, y, z = quat_wxyz
-    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y ** 2 + z ** 2)))
 
 
 def cube_state(sim) -> np.ndarray:
@@ -283,14 +281,6 @@ class PickCubeLabeller(PickCubeExpert):
         if gap < OPEN_GAP:
             return "reopen"  # half-closed away from the grasp point: open before anything else
         return "down" if np.linalg.norm(tcp[:2] - cube[:2]) < ALIGN else "above"
-
-    def _goal(self) -> tuple[np.ndarray, float]:
-        if self.phase == "reopen":
-            self.phase = "above"
-            goal, _ = super()._goal()
-            self.phase = "reopen"
-            return goal, 1.0
-        return super()._goal()
 
     def label(self, obs: dict | None = None, info: dict | None = None) -> np.ndarray:
         """Normalized ``(A,)`` float32 action for the current state (``obs`` / ``info`` are not needed: the
