@@ -81,13 +81,18 @@ class ForeignEnvAdapter(gym.Wrapper):
         privileged_state: optional ``adapter -> (P,)`` object state a camera would have to see (labels for an
             object estimator, inputs of a state policy); the adapter then has ``privileged_state()``.
         privileged_names: the names of the ``privileged_state()`` entries (the adapter's ``privileged_names``).
+        render_views: optional ``adapter -> {view: (H, W, 3) uint8}``, the camera views of the current state on
+            demand; the adapter then has ``render_views()``. An env made without per-step rendering (ManiSkill's
+            ``obs_mode="state"``) can still record frames, only where they are wanted (rendering is most of a
+            step's cost).
     """
 
     def __init__(self, env: gym.Env, embodiment: Embodiment, views: Mapping[str, str | Callable],
                  state: Sequence[str] | Callable, success: str | Callable = "success", ee_pose="fk",
                  base_pose: Callable | None = None, instruction: str = "", make_expert: Callable | None = None,
                  image_shape: tuple[int, int] | None = None, make_labeller: Callable | None = None,
-                 privileged_state: Callable | None = None, privileged_names: Sequence[str] = ()):
+                 privileged_state: Callable | None = None, privileged_names: Sequence[str] = (),
+                 render_views: Callable | None = None):
         super().__init__(env)
         self.embodiment, self.instruction = embodiment, instruction
         missing = [v for v in embodiment.image_keys if v not in views]
@@ -107,6 +112,8 @@ class ForeignEnvAdapter(gym.Wrapper):
         if privileged_state is not None:
             self.privileged_state = lambda: np.asarray(privileged_state(self), np.float32)
             self.privileged_names = tuple(privileged_names)
+        if render_views is not None:
+            self.render_views = lambda: {v: self._image(v, to_numpy(img)) for v, img in render_views(self).items()}
         self._fk = None
         if ee_pose == "fk" or (not callable(state) and any(s == EE_POSE for s in state)):
             from dt_gym.models.world_models.fk import AnalyticalFKConfig, AnalyticalFKModel

@@ -244,3 +244,33 @@ def test_pixel_modular_experiment_end_to_end_resumes_and_exports(tmp_path):
         pixel_modular.main(["--out", str(out), "--arms", "image"])
     with pytest.raises(ValueError, match="1 stds for the 5 privileged entries"):
         pixel_modular.main(["--out", str(tmp_path / "other"), "--policy-input-noise", "0.1"])
+
+
+@needs_sim
+def test_expert_frames_rendered_on_demand_equal_every_step_rendering():
+    """The expert's recorded frames come from a state env rendering only where they are kept: the same pixels,
+    targets and episodes as a run that renders every step."""
+    from dt_gym.env_attrs import env_attr
+    from dt_gym.experiments.pixel_modular import rollouts
+    from dt_gym.experts import ExpertNoise
+
+    eps, fast = rollouts(EE, 64, [5, 6], record_every=3, max_steps=14)
+    env = gym.make(EE, image_size=64, max_episode_steps=14)
+    assert env_attr(env, "render_views") is not None
+    want = {"base_camera": [], "target": []}
+    for seed in (5, 6):
+        obs, info = env.reset(seed=seed)
+        expert = env_attr(env, "make_expert")(noise=ExpertNoise.preset("medium"), seed=seed)
+        t, truncated = 0, False
+        while not (truncated or expert.done):
+            if t % 3 == 0:
+                want["base_camera"].append(obs["base_camera"])
+                want["target"].append(env_attr(env, "privileged_state")())
+            obs, _, _, truncated, info = env.step(expert.act(obs, info))
+            t += 1
+    env.close()
+    assert [e["steps"] for e in eps] == [14, 14] and len(fast["target"]) == 10
+    np.testing.assert_array_equal(fast["base_camera"], np.stack(want["base_camera"]))
+    np.testing.assert_array_equal(fast["target"], np.stack(want["target"]))
+    np.testing.assert_array_equal(fast["episode"], [5] * 5 + [6] * 5)
+    assert fast["base_camera"].std() > 10  # a real image, not the state env's black view

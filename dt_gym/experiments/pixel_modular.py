@@ -136,7 +136,13 @@ def rollouts(env_id: str, image_size: int, seeds, policy=None, noise: str = "med
     from dt_gym.evaluation.failures import EpisodeTrace, classify_failure
     from dt_gym.experts import ExpertNoise
 
-    env = _make(env_id, max_steps, image_size=image_size)
+    # an expert needs no pixels: where the env renders on demand (render_views), it steps without rendering and
+    # renders the recorded frames only, the same pixels at a fraction of the cost
+    env = _make(env_id, max_steps, image_size=image_size, **({"obs_mode": "state"} if policy is None else {}))
+    render = env_attr(env, "render_views") if policy is None else None
+    if policy is None and render is None:
+        env.close()
+        env = _make(env_id, max_steps, image_size=image_size)
     views = env_attr(env, "embodiment").image_keys
     privileged, make_expert = env_attr(env, "privileged_state"), env_attr(env, "make_expert")
     frames: dict[str, list] = {**{v: [] for v in views}, "target": [], "episode": []}
@@ -151,8 +157,9 @@ def rollouts(env_id: str, image_size: int, seeds, policy=None, noise: str = "med
             trace, errors, t = EpisodeTrace(), [], 0
             while True:
                 if record_every and t % record_every == 0:
+                    seen = render() if render is not None else obs
                     for v in views:
-                        frames[v].append(obs[v])
+                        frames[v].append(seen[v])
                     frames["target"].append(privileged())
                     frames["episode"].append(int(seed))
                 if policy is None:

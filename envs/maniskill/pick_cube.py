@@ -101,7 +101,21 @@ def make_pick_cube(layout: str = "joint_delta", image_size: int = 64, max_episod
         success="success", instruction="pick up the cube and move it to the goal",
         make_expert=lambda adapter, noise, seed: PickCubeExpert(adapter, noise, seed),
         image_shape=(image_size, image_size), make_labeller=_labeller,
-        privileged_state=lambda adapter: cube_state(adapter.unwrapped), privileged_names=CUBE_STATE_NAMES)
+        privileged_state=lambda adapter: cube_state(adapter.unwrapped), privileged_names=CUBE_STATE_NAMES,
+        render_views=_render_views)
+
+
+def _render_views(adapter) -> dict:
+    """The base camera at the current state, rendered now as ``obs_mode="rgb"`` renders it at every step (the
+    sensor exists in either obs mode; the goal marker is hidden from sensors, as ManiSkill's own sensor
+    observation hides it)."""
+    inner = adapter.unwrapped
+    for obj in inner._hidden_objects:
+        obj.hide_visual()
+    inner.scene.update_render(update_sensors=True, update_human_render_cameras=False)
+    camera = inner._sensors["base_camera"]
+    camera.capture()
+    return {"base_camera": camera.get_obs(rgb=True, depth=False, segmentation=False)["rgb"]}
 
 
 def _labeller(adapter):
