@@ -8,22 +8,24 @@ with a state-only labeller gets a camera policy from
 1. a :class:`~dt_gym.models.state_policy.StateChunkPolicy` on proprioception + the *true* object state, trained on
    clean demos and DART rollouts labelled by the expert;
 2. a :class:`~dt_gym.models.pixel_estimator.PixelObjectEstimator` from the views to that object state, trained on
-   labelled frames (expert frames, then the policy's own: DAgger for perception).
+   labelled frames (expert frames, then the policy's own: DAgger for perception), or an ensemble of them.
 
-Every ``execute`` steps it estimates the object state from ``obs[view]`` and queues the state policy's chunk for
-``[obs["state"], estimate]``. Nothing privileged at run time.
+Every ``execute`` steps it estimates the object state from ``obs[view]`` (the mean over the ensemble: fits from
+different seeds err differently, and the state policy is hurt most by an estimate that jumps between replans) and
+queues the state policy's chunk for ``[obs["state"], estimate]``. Nothing privileged at run time.
 
 Checkpoint directory (``save_pretrained`` / ``from_pretrained``)::
 
-    pixel_modular.json    {"kind": "pixel_modular_policy", "execute", "outputs"}
+    pixel_modular.json    {"kind": "pixel_modular_policy", "execute", "outputs", "estimators": K}
     state_policy/         StateChunkPolicy
-    estimator/            PixelObjectEstimator
+    estimator/            PixelObjectEstimator (the first of the ensemble)
+    estimator_1/ ...      the other K - 1 (K = 1 when "estimators" is absent)
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -43,16 +45,27 @@ class PixelModularPolicy(ChunkQueuePolicy):
     """Pixel object estimator -> state chunk policy, replanning every ``execute`` steps (module docstring).
 
     Args:
-        estimator: the :class:`PixelObjectEstimator` (its ``outputs`` are the object entries the policy reads).
+        estimator: the :class:`PixelObjectEstimator` (its ``outputs`` are the object entries the policy reads), or
+            a sequence of them with the same outputs (an ensemble: their estimates are averaged).
         state_policy: the :class:`StateChunkPolicy` (input: ``state_dim`` proprioception + ``len(outputs)``).
         execute: actions run from each chunk before replanning (``1 <= execute <= H``).
     """
 
-    def __init__(self, estimator: PixelObjectEstimator, state_policy: StateChunkPolicy, execute: int = 8):
+    def __init__(self, estimator: PixelObjectEstimator | Sequence[PixelObjectEstimator],
+                 state_policy: StateChunkPolicy, execute: int = 8):
         emb = state_policy.embodiment
-        if estimator.embodiment.name != emb.name:
-            raise ValueError(f"PixelModularPolicy: the estimator reads the cameras of {estimator.embodiment.name!r}, "
-                             f"the state policy acts for {emb.name!r}")
+        members = [estimator] if isinstance(estimator, PixelObjectEstimator) else list(estimator)
+        if not members or not all(isinstance(m, PixelObjectEstimator) for m in members):
+            raise ValueError("PixelModularPolicy: estimator must be a PixelObjectEstimator or a non-empty sequence "
+                             "of them")
+        estimator = members[0]
+        for i, m in enumerate(members):
+            if m.embodiment.name != emb.name:
+                raise ValueError(f"PixelModularPolicy: estimator {i} reads the cameras of {m.embodiment.name!r}, "
+                                 f"the state policy acts for {emb.name!r}")
+            if m.config.outputs != estimator.config.outputs:
+                raise ValueError(f"PixelModularPolicy: estimator {i} estimates {list(m.config.outputs)}, "
+                                 f"estimator 0 {list(estimator.config.outputs)}")
         want = emb.state_dim + len(estimator.config.outputs)
         if state_policy.config.input_dim != want:
             raise ValueError(f"PixelModularPolicy: the state policy reads {state_policy.config.input_dim} inputs, "
@@ -60,7 +73,8 @@ class PixelModularPolicy(ChunkQueuePolicy):
                              f"entries {list(estimator.config.outputs)}")
         if not 1 <= int(execute) <= state_policy.config.horizon:
             raise ValueError(f"execute must be in [1, {state_policy.config.horizon}], got {execute}")
-        self.estimator, self.state_policy = estimator.eval(), state_policy.eval()
+        self.estimators = [m.eval() for m in members]
+        self.estimator, self.state_policy = self.estimators[0], state_policy.eval()
         self.execute = int(execute)
         self._init_queue("pixel_modular")
 
@@ -79,19 +93,26 @@ class PixelModularPolicy(ChunkQueuePolicy):
         meta, meta_path = read_composite_meta(d, "pixel_modular.json", _KIND, ("execute",), "pixel modular policy",
                                               "PixelModularPolicy.save_pretrained")
         state_policy = StateChunkPolicy.from_pretrained(d / "state_policy")
-        estimator = PixelObjectEstimator.from_pretrained(d / "estimator", embodiment=state_policy.embodiment)
-        if list(estimator.config.outputs) != list(meta.get("outputs", estimator.config.outputs)):
-            raise CheckpointError(f"pixel modular policy {meta_path}: outputs {meta['outputs']} differ from its "
-                                  f"estimator's {list(estimator.config.outputs)}")
-        return cls(estimator, state_policy, execute=meta["execute"] if execute is None else execute)
+        count = meta.get("estimators", 1)
+        if not isinstance(count, int) or isinstance(count, bool) or count < 1:
+            raise CheckpointError(f"pixel modular policy {meta_path}: 'estimators' must be an int >= 1, got {count!r}")
+        members = [PixelObjectEstimator.from_pretrained(d / _member_dir(i), embodiment=state_policy.embodiment)
+                   for i in range(count)]
+        for i, m in enumerate(members):
+            if list(m.config.outputs) != list(meta.get("outputs", m.config.outputs)):
+                raise CheckpointError(f"pixel modular policy {meta_path}: outputs {meta['outputs']} differ from its "
+                                      f"{_member_dir(i)}/'s {list(m.config.outputs)}")
+        return cls(members, state_policy, execute=meta["execute"] if execute is None else execute)
 
     def save_pretrained(self, directory: str | Path) -> Path:
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
         self.state_policy.save_pretrained(d / "state_policy")
-        self.estimator.save_pretrained(d / "estimator")
+        for i, m in enumerate(self.estimators):
+            m.save_pretrained(d / _member_dir(i))
         atomic_write_text(d / "pixel_modular.json", json.dumps(
-            {"kind": _KIND, "execute": self.execute, "outputs": list(self.outputs)}, indent=2))
+            {"kind": _KIND, "execute": self.execute, "outputs": list(self.outputs),
+             "estimators": len(self.estimators)}, indent=2))
         return d
 
     def predict_chunk(self, obs: Mapping) -> np.ndarray:
@@ -99,7 +120,8 @@ class PixelModularPolicy(ChunkQueuePolicy):
         if "state" not in obs:
             raise ValueError(f"PixelModularPolicy: the observation lacks 'state' (has {sorted(obs)})")
         try:
-            seen = self.estimator.estimate(obs)
+            seen = np.mean([m.estimate(obs) for m in self.estimators], 0) if len(self.estimators) > 1 else \
+                self.estimator.estimate(obs)
         except ValueError as e:
             raise ValueError(f"PixelModularPolicy: {e}") from None
         state = np.asarray(obs["state"], np.float32).reshape(len(seen), -1)
@@ -109,3 +131,8 @@ class PixelModularPolicy(ChunkQueuePolicy):
         chunk = self.state_policy.predict_chunk(np.concatenate([state, seen], 1)).numpy()
         self.last_estimate = {o: float(v) for o, v in zip(self.outputs, seen[0])}
         return chunk
+
+
+def _member_dir(i: int) -> str:
+    """Directory of ensemble member ``i`` in a checkpoint (the first keeps the single-estimator name)."""
+    return "estimator" if i == 0 else f"estimator_{i}"

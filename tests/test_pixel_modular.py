@@ -40,8 +40,8 @@ def _squares(n: int, size: int = 32, seed: int = 0):
 
 
 def _estimator_config(**kw):
-    return PixelEstimatorConfig(outputs=("row", "col"), image_size=32, channels=(8, 16, 16), hidden=32,
-                                feature_dim=16, num_keypoints=8, **kw)
+    return PixelEstimatorConfig(**{"outputs": ("row", "col"), "image_size": 32, "channels": (8, 16, 16), "hidden": 32,
+                                   "feature_dim": 16, "num_keypoints": 8, **kw})
 
 
 def test_pixel_estimator_learns_where_a_square_is_and_round_trips(tmp_path):
@@ -125,6 +125,36 @@ def test_pixel_modular_policy_round_trip_queue_and_sb3_protocol(tiny_policy, tmp
     with pytest.raises(ValueError, match="proprioception"):
         PixelModularPolicy(p.estimator, _other_width_policy(p))
 
+
+
+def test_pixel_modular_policy_ensemble_averages_its_estimators_and_round_trips(tiny_policy, tmp_path):
+    p = tiny_policy
+    imgs, target = _squares(40)
+    other, _ = fit_pixel_estimator({"base_camera": imgs}, target, np.arange(40) // 4, _estimator_config(), _panda(),
+                                   steps=3, seed=1, progress=False)
+    ens = PixelModularPolicy([p.estimator, other], p.state_policy, execute=4)
+    obs = {"base_camera": _squares(1, seed=3)[0][0], "state": np.zeros(p.embodiment.state_dim, np.float32)}
+    members = [m.estimate(obs)[0] for m in (p.estimator, other)]
+    assert np.abs(members[0] - members[1]).max() > 1e-4  # two fits that disagree, so the mean is a real test
+    chunk = ens.predict_chunk(obs)
+    np.testing.assert_allclose(list(ens.last_estimate.values()), np.mean(members, 0), rtol=1e-6)
+    want = p.state_policy.predict_chunk(np.concatenate([obs["state"], np.mean(members, 0)])[None].astype(
+        np.float32)).numpy()
+    np.testing.assert_allclose(chunk, want, rtol=1e-5, atol=1e-6)
+    ens.save_pretrained(tmp_path / "ens")
+    assert json.loads((tmp_path / "ens" / "pixel_modular.json").read_text())["estimators"] == 2
+    assert (tmp_path / "ens" / "estimator_1" / "model.safetensors").is_file()
+    np.testing.assert_array_equal(PixelModularPolicy.from_pretrained(tmp_path / "ens").predict_chunk(obs), chunk)
+    meta = json.loads((tmp_path / "ens" / "pixel_modular.json").read_text())
+    (tmp_path / "ens" / "pixel_modular.json").write_text(json.dumps({**meta, "estimators": 0}))
+    with pytest.raises(CheckpointError, match="'estimators' must be an int >= 1"):
+        PixelModularPolicy.from_pretrained(tmp_path / "ens")
+    wrong = PixelObjectEstimator(_estimator_config(outputs=("a", "b")), {"target": {"mean": [0, 0], "std": [1, 1]}},
+                                 _panda())
+    with pytest.raises(ValueError, match="estimator 1 estimates"):
+        PixelModularPolicy([p.estimator, wrong], p.state_policy)
+    with pytest.raises(ValueError, match="non-empty sequence"):
+        PixelModularPolicy([], p.state_policy)
 
 def _other_width_policy(p):
     from dt_gym.models.state_policy import StateChunkPolicy
@@ -240,6 +270,16 @@ def test_pixel_modular_experiment_end_to_end_resumes_and_exports(tmp_path):
     mtimes = {p.name: p.stat().st_mtime_ns for p in (out / "cells").glob("*.json")}
     assert pixel_modular.main(argv) == 0  # resumed: every cell is reused, nothing reruns
     assert {p.name: p.stat().st_mtime_ns for p in (out / "cells").glob("*.json")} == mtimes
+    # an ensemble of two on the same store: round 0's first fit is reused, the rest is new and named by its size
+    ens = [*argv[:-1], str(tmp_path / "ens"), "--estimator-fits", "2"]
+    assert pixel_modular.main(ens) == 0
+    new = sorted(p.stem for p in (out / "cells").glob("*.json") if p.name not in mtimes)
+    assert new == ["estimator_0_fit1", "estimator_1_x2", "estimator_1_x2_fit1", "eval_modular_r1_x2_300000-300000",
+                   "frames_round_1_x2"], new
+    assert {p.name: p.stat().st_mtime_ns for p in (out / "cells").glob("*.json") if p.name in mtimes} == mtimes
+    cell = json.loads((out / "cells" / "eval_modular_r1_x2_300000-300000.json").read_text())
+    assert cell["fits"] == 2 and len(set(cell["models_sha256"]["estimators"])) == 2
+    assert len(PixelModularPolicy.from_pretrained(tmp_path / "ens").estimators) == 2
     with pytest.raises(SystemExit):
         pixel_modular.main(["--out", str(out), "--arms", "image"])
     with pytest.raises(ValueError, match="1 stds for the 5 privileged entries"):
@@ -274,3 +314,33 @@ def test_expert_frames_rendered_on_demand_equal_every_step_rendering():
     np.testing.assert_array_equal(fast["target"], np.stack(want["target"]))
     np.testing.assert_array_equal(fast["episode"], [5] * 5 + [6] * 5)
     assert fast["base_camera"].std() > 10  # a real image, not the state env's black view
+
+
+
+def test_a_cell_another_process_computes_is_waited_for_not_recomputed(tmp_path):
+    """Two processes of one command share its cells: the second waits for a busy cell and reads its result (and
+    computes it itself if the first died without finishing it)."""
+    import threading
+    import time
+
+    from dt_gym.experiments.cell_store import CellStore
+    from dt_gym.experiments.pixel_modular import _wait_run
+
+    store = CellStore(tmp_path, {"a": 1})
+    held, ran = threading.Event(), []
+
+    def other_process():
+        with CellStore(tmp_path, {"a": 1}).claim("fit"):
+            held.set()
+            time.sleep(0.3)
+            store.put("fit", {"by": "other"})
+
+    t = threading.Thread(target=other_process)
+    t.start()
+    held.wait()
+    assert _wait_run(store, "fit", lambda: (ran.append(1), ({"by": "me"}, None))[1], poll_s=0.02)["by"] == "other"
+    t.join()
+    assert ran == []
+    with CellStore(tmp_path, {"a": 1}).claim("died"):  # claimed, then released unfinished (a killed process)
+        pass
+    assert _wait_run(store, "died", lambda: ({"by": "me"}, None), poll_s=0.02)["by"] == "me"

@@ -14,12 +14,15 @@ that recipe on one env id from scratch, with no DreamTrajectory checkpoint (the 
    ``privileged_state()``; ``estimator_0``: a :class:`~dt_gym.models.pixel_estimator.PixelObjectEstimator` on them;
 4. ``--estimator-rounds R``: round ``r`` rolls the :class:`~dt_gym.pixel_modular_policy.PixelModularPolicy` with
    estimator ``r - 1`` out on ``round_episodes`` fresh seeds (36000+), labels the frames it visits, refits on all;
+   ``--estimator-fits K`` fits K estimators per round (seeds 0..K-1) and the policy averages them;
 5. arms on the evaluation seeds, paired by seed: ``state_true`` (the state policy with true object state: the
    ceiling) and ``modular`` (cameras only); ``--export DIR`` writes the policy as a checkpoint.
 
 Logged per modular episode: the estimate's position error (cm, the first three outputs) at the first replan and
-over all replans, so a failure can be put on perception or on control. Every cell resumes through the cell store;
-the env must define ``privileged_state()``, ``make_expert`` and ``make_labeller()`` (PickCube's adapter does).
+over all replans, so a failure can be put on perception or on control. Every cell resumes through the cell store,
+and a cell another process is computing is waited for, so the same command run in two processes shares the work
+(the ensemble's fits split between them); the env must define ``privileged_state()``, ``make_expert`` and
+``make_labeller()`` (PickCube's adapter does).
 """
 
 from __future__ import annotations
@@ -62,11 +65,13 @@ class PixelModularArgs(ExperimentArgs):
     estimator_steps: int = 3000  # optimizer steps per estimator fit
     estimator_batch: int = 64  # its frames per step
     estimator_rounds: int = 0  # rounds of on-policy frames: roll the camera policy out, label its frames, refit
+    estimator_fits: int = 1  # estimators fitted per round (seeds 0..K-1); the camera policy averages their estimates
     round_episodes: int = 40  # rollouts per round
     execute: int = 8  # actions run per chunk
     max_steps: int = 0  # cut every episode at this many steps (0: the env's limit; CI only)
     export: str = ""  # also write the camera policy as a PixelModularPolicy checkpoint here
-    stage: str = "all"  # "perception": expert frames + first estimator only; "control": state data + policy + ceiling
+    # "perception": expert frames + the first estimator(s) only; "control": state data + state policy + ceiling
+    stage: str = "all"
 
     def __post_init__(self):
         super().__post_init__()
@@ -83,7 +88,7 @@ class PixelModularArgs(ExperimentArgs):
             if getattr(self, k) < 0:
                 raise ValueError(f"{k} must be >= 0, got {getattr(self, k)}")
         for k in ("image_size", "train_steps", "batch_size", "estimator_steps", "estimator_batch", "frame_every",
-                  "dart_label_every", "episodes", "round_episodes"):
+                  "dart_label_every", "episodes", "round_episodes", "estimator_fits"):
             if getattr(self, k) < 1:
                 raise ValueError(f"{k} must be >= 1, got {getattr(self, k)}")
         if self.record_episodes < 2:
@@ -190,26 +195,40 @@ def rollouts(env_id: str, image_size: int, seeds, policy=None, noise: str = "med
     return out, arrays
 
 
-def _ready(record: dict | None, key: str) -> dict:
-    """A cell's record, or a one-line error when another process is still computing it (the cell store's
-    ``None``): a later stage cannot go on without it."""
-    if record is None:
-        from dt_gym.safe_io import OutputLockedError
+def _wait_run(store, key: str, work, poll_s: float = 5.0) -> dict:
+    """``store.run(key, work)``, waiting while another process computes the cell (and computing it here if that
+    process died without finishing it): two processes of one command share its cells instead of failing."""
+    import time
 
-        raise OutputLockedError(f"cell {key!r} is being computed by another process on this run directory; rerun this "
-                           f"command once it has finished (finished cells are reused)")
+    said = False
+    while (record := store.run(key, work)) is None:
+        if not said:
+            print(f"waiting for cell {key!r}: another process on this run directory is computing it", flush=True)
+            said = True
+        time.sleep(poll_s)
     return record
 
 
-def model_digests(models: Path, rounds: int | None) -> dict[str, str]:
-    """SHA-256 of the state policy's weights and (for ``rounds`` not ``None``) of estimator ``rounds``'s: which
-    models an evaluation ran."""
+def model_digests(models: Path, estimators: list[str] | None) -> dict[str, str]:
+    """SHA-256 of the state policy's weights and of the named estimators' (``models/<name>``; one: key
+    ``estimator``, several: ``estimators``, a list): which models an evaluation ran."""
     from dt_gym.models.object_estimator import file_sha256
 
     out = {"state_policy": file_sha256(models / "state_policy" / "model.safetensors")}
-    if rounds is not None:
-        out["estimator"] = file_sha256(models / f"estimator_{rounds}" / "model.safetensors")
+    if estimators:
+        digests = [file_sha256(models / e / "model.safetensors") for e in estimators]
+        out.update({"estimator": digests[0]} if len(digests) == 1 else {"estimators": digests})
     return out
+
+
+def estimator_key(r: int, fit: int, fits: int) -> str:
+    """Cell (and ``models/``) name of round ``r``'s estimator ``fit`` in an ensemble of ``fits``. Round 0's fits
+    depend on nothing but their seed; later rounds on the ensemble that recorded their frames (``_x<fits>``)."""
+    return f"estimator_{r}" + (f"_x{fits}" if r and fits > 1 else "") + (f"_fit{fit}" if fit else "")
+
+
+def _suffix(fits: int) -> str:
+    return f"_x{fits}" if fits > 1 else ""
 
 
 def table(cells: list[dict]) -> tuple[str, dict]:
@@ -224,8 +243,9 @@ def table(cells: list[dict]) -> tuple[str, dict]:
     rows = ["| env | arm | success [Wilson 95%] (k/n) | vs state_true: +wins / -losses | McNemar p | "
             "estimate error at the first replan (cm, median) | failures |", "|---|---|---|---|---|---|---|"]
     summary = []
-    for c in sorted(evals, key=lambda c: (ARMS.index(c["arm"]), c.get("rounds", 0))):
-        entry = {"arm": c["arm"], "rounds": c.get("rounds", 0), **cell_summary(c, base if c is not base else None)}
+    for c in sorted(evals, key=lambda c: (ARMS.index(c["arm"]), c.get("rounds", 0), c.get("fits", 1))):
+        entry = {"arm": c["arm"], "rounds": c.get("rounds", 0), **({"fits": c["fits"]} if "fits" in c else {}),
+                 **cell_summary(c, base if c is not base else None)}
         vs, p = "-", "-"
         if "mcnemar_p" in entry:
             vs, p = f"+{entry['wins']} / -{entry['losses']}", f"{entry['mcnemar_p']:.3g}"
@@ -233,7 +253,8 @@ def table(cells: list[dict]) -> tuple[str, dict]:
         err = f"{np.median([e['first_error_cm'] for e in eps]):.2f}" if "first_error_cm" in eps[0] else "-"
         if err != "-":
             entry["median_first_error_cm"] = float(err)
-        name = c["arm"] if c["arm"] != "modular" else f"modular ({entry['rounds']} estimator rounds)"
+        name = c["arm"] if c["arm"] != "modular" else f"modular ({entry['rounds']} estimator rounds" + (
+            f", ensemble of {c['fits']})" if "fits" in c else ")")
         summary.append(entry)
         rows.append(f"| {c['env_id']} | {name} | {format_rate(entry['successes'], entry['n'])} | {vs} | {p} | {err} | "
                     f"{format_failures(entry['failures'])} |")
@@ -252,8 +273,10 @@ def main(argv=None) -> int:
     output = ExperimentOutput(args.out, "pixel_modular")
     settings = {k: v for k, v in args.to_dict().items() if k not in ("out", "threads")}
     # round r depends only on the rounds before it and the evaluation on nothing upstream: one store serves them
-    store = output.store(settings, volatile=("seed", "episodes", "arms", "estimator_rounds", "export",
-                                                                  "stage"))
+    # and the ensemble's size is in the name of every cell it changes (estimator_key)
+    store = output.store(settings, volatile=("seed", "episodes", "arms", "estimator_rounds", "estimator_fits",
+                                             "export", "stage"))
+    K = args.estimator_fits
     models = Path(args.out) / "models"
     emb, names = env_embodiment(args.env_id)
     if args.policy_input_noise and len(args.policy_input_noise) != len(names):
@@ -267,11 +290,12 @@ def main(argv=None) -> int:
             return {"kind": "frames", "episodes": len(eps), "frames": len(arrays["target"]),
                     "success": sum(e["success"] for e in eps)}, arrays
 
-        _ready(store.run(key, work), key)
+        _wait_run(store, key, work)
         return store.arrays(key)
 
-    def estimator(r: int, parts: list[dict]) -> PixelObjectEstimator:
-        d = models / f"estimator_{r}"
+    def fit_work(r: int, k: int, parts: list[dict]):
+        """The cell work that fits round ``r``'s estimator ``k`` on the frames ``parts``."""
+        key = estimator_key(r, k, K)
 
         def fit():
             joined = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
@@ -279,30 +303,39 @@ def main(argv=None) -> int:
                                        channels=(16, 32, 64, 64), embodiment=emb.name)
             model, history = fit_pixel_estimator({v: joined[v] for v in emb.image_keys}, joined["target"],
                                                  joined["episode"], cfg, emb, steps=args.estimator_steps,
-                                                 batch_size=args.estimator_batch, provenance={
-                                                     "env_id": args.env_id, "rounds": r,
+                                                 batch_size=args.estimator_batch, seed=k, provenance={
+                                                     "env_id": args.env_id, "rounds": r, "fit": k,
                                                      "frames": int(len(joined["target"]))})
-            model.save_pretrained(d)
-            return {"kind": "estimator", "round": r, "frames": int(len(joined["target"])), "history": history}, None
+            model.save_pretrained(models / key)
+            return {"kind": "estimator", "round": r, "fit": k, "frames": int(len(joined["target"])),
+                    "history": history}, None
 
-        _ready(store.run(f"estimator_{r}", fit), f"estimator_{r}")
-        return PixelObjectEstimator.from_pretrained(d, embodiment=emb)
+        return fit
+
+    def estimators(r: int, parts: list[dict]) -> list[PixelObjectEstimator]:
+        # fits another process is running are waited for after this one's own: two processes split an ensemble
+        works = [fit_work(r, k, parts) for k in range(K)]
+        busy = [k for k in range(K) if store.run(estimator_key(r, k, K), works[k]) is None]
+        for k in busy:
+            _wait_run(store, estimator_key(r, k, K), works[k])
+        return [PixelObjectEstimator.from_pretrained(models / estimator_key(r, k, K), embodiment=emb)
+                for k in range(K)]
 
     # the expert frames and the first estimator need no state policy: --stage perception fits them on one core
     # while --stage control records the state data and trains the state policy on the other
     if args.stage == "perception":
-        estimator(0, [frames("frames_expert", range(FRAME_SEED, FRAME_SEED + args.record_episodes))])
-        mae = store.get("estimator_0")["history"]["val_mae"]
-        print(f"perception stage done; estimator_0's validation error (target units): {mae}")
+        estimators(0, [frames("frames_expert", range(FRAME_SEED, FRAME_SEED + args.record_episodes))])
+        for k in range(K):
+            mae = store.get(estimator_key(0, k, K))["history"]["val_mae"]
+            print(f"perception stage done; {estimator_key(0, k, K)}'s validation error (target units): {mae}")
         return 0
 
     def windows(source: str) -> dict:
         n, first, noise = (args.demos, 0, "none") if source == "demos" else \
             (args.dart_episodes, DART_SEED, args.dart_noise)
-        _ready(store.run(f"data_{source}", lambda: record_windows(args.env_id, range(first, first + n), noise=noise,
-                                                           max_steps=args.max_steps,
-                                                           label_every=args.dart_label_every, progress=True)),
-               f"data_{source}")
+        _wait_run(store, f"data_{source}", lambda: record_windows(
+            args.env_id, range(first, first + n), noise=noise, max_steps=args.max_steps,
+            label_every=args.dart_label_every, progress=True))
         return store.arrays(f"data_{source}")
 
     def train_state():
@@ -321,41 +354,41 @@ def main(argv=None) -> int:
         model.save_pretrained(models / "state_policy")
         return {"kind": "model", "windows": int(len(data["inputs"])), "history": history}, None
 
-    _ready(store.run("model_state", train_state), "model_state")
+    _wait_run(store, "model_state", train_state)
     state_policy = StateChunkPolicy.from_pretrained(models / "state_policy")
     seeds = list(range(args.seed, args.seed + args.episodes))
     span = f"{seeds[0]}-{seeds[-1]}"
     if "state_true" in args.arms:  # the ceiling first: it needs no camera and tells at once what to expect
-        store.run(f"eval_state_true_{span}", lambda: ({"kind": "eval", "arm": "state_true", "env_id": args.env_id,
-                                                      "models_sha256": model_digests(models, None),
-                                                      "per_episode": run_state_policy(
-                                                          state_policy, args.env_id, seeds, args.execute,
-                                                          args.max_steps, progress=True)}, None))
+        _wait_run(store, f"eval_state_true_{span}", lambda: (
+            {"kind": "eval", "arm": "state_true", "env_id": args.env_id, "models_sha256": model_digests(models, None),
+             "per_episode": run_state_policy(state_policy, args.env_id, seeds, args.execute, args.max_steps,
+                                             progress=True)}, None))
     if args.stage == "control":
         print(table([store.get(f"eval_state_true_{span}")])[0] if store.has(f"eval_state_true_{span}") else
               "control stage done")
         return 0
     parts = [frames("frames_expert", range(FRAME_SEED, FRAME_SEED + args.record_episodes))]
-    policy = PixelModularPolicy(estimator(0, parts), state_policy, args.execute)
+    policy = PixelModularPolicy(estimators(0, parts), state_policy, args.execute)
     for r in range(1, args.estimator_rounds + 1):
         start = ROUND_SEED + (r - 1) * args.round_episodes
-        parts.append(frames(f"frames_round_{r}", range(start, start + args.round_episodes), policy))
-        policy = PixelModularPolicy(estimator(r, parts), state_policy, args.execute)
+        parts.append(frames(f"frames_round_{r}{_suffix(K)}", range(start, start + args.round_episodes), policy))
+        policy = PixelModularPolicy(estimators(r, parts), state_policy, args.execute)
+    R = args.estimator_rounds
+    eval_key = f"eval_modular_r{R}{_suffix(K)}_{span}"
     if "modular" in args.arms:
-        store.run(f"eval_modular_r{args.estimator_rounds}_{span}", lambda: (
-            {"kind": "eval", "arm": "modular", "rounds": args.estimator_rounds, "env_id": args.env_id,
-             "models_sha256": model_digests(models, args.estimator_rounds),
+        _wait_run(store, eval_key, lambda: (
+            {"kind": "eval", "arm": "modular", "rounds": R, **({"fits": K} if K > 1 else {}), "env_id": args.env_id,
+             "models_sha256": model_digests(models, [estimator_key(R, k, K) for k in range(K)]),
              "per_episode": rollouts(args.env_id, args.image_size, seeds, policy, max_steps=args.max_steps,
                                      progress=True)[0]}, None))
     if args.export:
         print(f"exported the camera policy to {policy.save_pretrained(args.export)}")
-    cells = [store.get(k) for k in (f"eval_state_true_{span}", f"eval_modular_r{args.estimator_rounds}_{span}")
-             if store.has(k)]
+    cells = [store.get(k) for k in (f"eval_state_true_{span}", eval_key) if store.has(k)]
     markdown, summary = table(cells)
-    fits = [{k: v for k, v in store.get(f"estimator_{r}").items() if k != "history"} |
-            {"val_mae": store.get(f"estimator_{r}")["history"].get("val_mae")}
-            for r in range(args.estimator_rounds + 1)]
-    rounds = [{**store.get(f"frames_round_{r}"), "round": r} for r in range(1, args.estimator_rounds + 1)]
+    fits = [{k: v for k, v in store.get(estimator_key(r, f, K)).items() if k != "history"} |
+            {"val_mae": store.get(estimator_key(r, f, K))["history"].get("val_mae")}
+            for r in range(R + 1) for f in range(K)]
+    rounds = [{**store.get(f"frames_round_{r}{_suffix(K)}"), "round": r} for r in range(1, R + 1)]
     output.write({"settings": settings, "summary": summary, "estimators": fits, "rounds": rounds, "cells": cells},
                  markdown=markdown)
     print(markdown)
