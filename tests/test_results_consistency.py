@@ -433,21 +433,25 @@ def test_the_shipped_modular_preregistration_is_what_its_committed_run_did():
             assert e["mcnemar_p"] == mcnemar_exact(a, b)
 
 
-def test_the_pick_cube_camera_preregistration_is_what_its_committed_run_did():
-    """docs/preregistration/pixel_modular_pick_cube.md against its run (docs/results/pixel_modular/pick_cube_ee/
-    heldout/): the registered models ran (their digests), with the registered settings, every arm on every
-    registered seed, at the registered library code with nothing uncommitted; the table and the reported
-    one-sided binomial p against the goal are what the episodes give."""
+@pytest.mark.parametrize("name", sorted(p.stem for p in (ROOT / "docs" / "preregistration").glob(
+    "pixel_modular_pick_cube*.md")))
+def test_the_pick_cube_camera_preregistration_is_what_its_committed_run_did(name):
+    """docs/preregistration/pixel_modular_pick_cube*.md against its run (docs/results/pixel_modular/pick_cube_ee/
+    <plan's "results", default heldout>/): the registered models ran (their digests), with the registered settings,
+    every arm on every registered seed, at the registered library code with nothing uncommitted; the table and the
+    reported one-sided binomial p against the goal are what the episodes give."""
     from dt_gym.evaluation.stats import binomial_greater
 
-    text = (ROOT / "docs" / "preregistration" / "pixel_modular_pick_cube.md").read_text()
+    text = (ROOT / "docs" / "preregistration" / f"{name}.md").read_text()
     plan = json.loads(re.search(r"```json\n(.*?)\n```", text, re.S)[1])
-    res = ROOT / "docs" / "results" / "pixel_modular" / "pick_cube_ee" / "heldout"
+    assert plan["name"] == name
+    res = ROOT / "docs" / "results" / "pixel_modular" / "pick_cube_ee" / plan.get("results", "heldout")
     run = json.loads((res / "pixel_modular.json").read_text())
     lo, hi = plan["seeds"]
     seeds = list(range(lo, hi + 1))
     assert (run["settings"]["seed"], run["settings"]["episodes"]) == (lo, len(seeds))
     assert run["settings"]["estimator_rounds"] == plan["estimator_rounds"]
+    assert run["settings"].get("estimator_fits", 1) == plan.get("estimator_fits", 1)
     assert {k: run["settings"][k] for k in plan["settings"]} == plan["settings"]
     cells = {c["arm"]: c for c in run["cells"]}
     assert set(cells) == set(plan["arms"]) and plan["test"] == "binomial_greater"
