@@ -4,7 +4,8 @@
 # on the two cores: one process records the expert frames and fits estimators while the other records the DART
 # data and trains the state policy, then joins the fits (busy cells are waited for, so the two split them). The
 # frames (400 expert episodes), the ensemble size and the rounds were chosen on validation seeds 300000..300049
-# (docs/results.md, "A PickCube camera policy that grasps"); about an hour on 2 cores here. It is a reproduce output,
+# (docs/results.md, "A PickCube camera policy that grasps"). Measured parts here, one core each: the expert frames
+# 16 min, the state data + state policy + its check 29 min, each estimator fit 9-11 min. It is a reproduce output,
 # not in the wheel (the wheel's 30 MB budget holds the ARX checkpoints).
 # Usage: bash scripts/pixel_modular_pick_cube.sh [FITS] [ROUNDS] [OUT]
 set -euo pipefail

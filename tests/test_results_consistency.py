@@ -483,3 +483,21 @@ def test_the_pick_cube_camera_rows_in_results_md_are_the_committed_cells():
         assert format_rate(e["successes"], e["n"]) in row and f"+{e['wins']} / -{e['losses']}" in row, row
         truth = cell_summary(cells["state_true"])
         assert format_rate(truth["successes"], truth["n"]) in section
+
+
+def test_the_second_pick_cube_check_quotes_the_paired_comparison_with_the_first_policy():
+    """results.md's new-vs-first camera policy comparison on seeds 101000..101099 is what the two committed runs'
+    episodes give (paired by seed, exact McNemar), and both runs share one state policy that played every seed
+    alike."""
+    res = ROOT / "docs" / "results" / "pixel_modular" / "pick_cube_ee"
+    runs = {d: {c["arm"]: c for c in json.loads((res / d / "pixel_modular.json").read_text())["cells"]}
+            for d in ("heldout_2", "heldout_2_previous")}
+    new, old = runs["heldout_2"]["modular"], runs["heldout_2_previous"]["modular"]
+    assert [e["seed"] for e in new["per_episode"]] == [e["seed"] for e in old["per_episode"]]
+    a, b = paired_by_seed(new, old)
+    wins, losses = sum(x and not y for x, y in zip(a, b)), sum(y and not x for x, y in zip(a, b))
+    quoted = f"+{wins} / -{losses} (McNemar p = {mcnemar_exact(a, b):.2g})"
+    assert quoted in (ROOT / "docs" / "results.md").read_text(), quoted
+    truth = [runs[d]["state_true"] for d in runs]
+    assert truth[0]["per_episode"] == truth[1]["per_episode"]
+    assert truth[0]["models_sha256"] == truth[1]["models_sha256"]
