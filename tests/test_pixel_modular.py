@@ -344,3 +344,28 @@ def test_a_cell_another_process_computes_is_waited_for_not_recomputed(tmp_path):
     with CellStore(tmp_path, {"a": 1}).claim("died"):  # claimed, then released unfinished (a killed process)
         pass
     assert _wait_run(store, "died", lambda: ({"by": "me"}, None), poll_s=0.02)["by"] == "me"
+
+
+def test_pixel_modular_runs_on_an_arx_env_with_its_named_object_state(tmp_path):
+    """The recipe is not PickCube's: on ARX CloseDrawer (two cameras, 15 named privileged entries) it builds and
+    evaluates an ensemble camera policy; the logged error is the worst named object position's."""
+    from dt_gym.experiments import pixel_modular
+    from dt_gym.experiments.pixel_modular import env_embodiment, position_error, position_triples
+
+    emb, names = env_embodiment("dt_gym/ArxLift-CloseDrawer-v0")
+    assert names[3:6] == ("fruit_x", "fruit_y", "fruit_z") and emb.image_keys == ("head_rgb", "wrist_rgb")
+    assert position_triples(names) == [(3, 4, 5), (6, 7, 8), (9, 10, 11)]
+    assert position_triples(("cube_x", "cube_y", "cube_z", "cube_cos4yaw")) == [(0, 1, 2)]
+    truth, est = np.zeros(15), np.zeros(15)
+    est[[3, 10]] = 0.01, 0.03
+    assert position_error(est, truth, position_triples(names)) == pytest.approx(0.03)
+    out = tmp_path / "arx"
+    assert pixel_modular.main(["--out", str(out), "--env-id", "dt_gym/ArxLift-CloseDrawer-v0", "--demos", "1",
+                               "--dart-episodes", "1", "--train-steps", "3", "--record-episodes", "2",
+                               "--estimator-steps", "2", "--estimator-fits", "2", "--episodes", "1",
+                               "--max-steps", "12", "--image-size", "32", "--frame-every", "4",
+                               "--threads", "1"]) == 0
+    result = json.loads((out / "pixel_modular.json").read_text())
+    cell = next(c for c in result["cells"] if c["arm"] == "modular")
+    assert cell["fits"] == 2 and "first_error_cm" in cell["per_episode"][0]
+    assert set(result["estimators"][0]["val_mae"]) == set(names)

@@ -18,11 +18,11 @@ that recipe on one env id from scratch, with no DreamTrajectory checkpoint (the 
 5. arms on the evaluation seeds, paired by seed: ``state_true`` (the state policy with true object state: the
    ceiling) and ``modular`` (cameras only); ``--export DIR`` writes the policy as a checkpoint.
 
-Logged per modular episode: the estimate's position error (cm, the first three outputs) at the first replan and
-over all replans, so a failure can be put on perception or on control. Every cell resumes through the cell store,
-and a cell another process is computing is waited for, so the same command run in two processes shares the work
-(the ensemble's fits split between them); the env must define ``privileged_state()``, ``make_expert`` and
-``make_labeller()`` (PickCube's adapter does).
+Logged per modular episode: the estimate's position error (cm; the worst of the named ``<obj>_x/_y/_z`` objects)
+at the first replan and over all replans, so a failure can be put on perception or on control. Every cell resumes
+through the cell store, and a cell another process is computing is waited for, so the same command run in two
+processes shares the work (the ensemble's fits split between them); the env must define ``privileged_state()``,
+``make_expert`` and ``make_labeller()`` (PickCube's adapter and the ARX envs do).
 """
 
 from __future__ import annotations
@@ -151,6 +151,7 @@ def rollouts(env_id: str, image_size: int, seeds, policy=None, noise: str = "med
     views = env_attr(env, "embodiment").image_keys
     privileged, make_expert = env_attr(env, "privileged_state"), env_attr(env, "make_expert")
     frames: dict[str, list] = {**{v: [] for v in views}, "target": [], "episode": []}
+    triples = position_triples(policy.outputs) if policy is not None else []
     out = []
     try:
         for seed in tqdm(list(seeds), desc=f"{'policy' if policy else 'expert'} {env_id.split('/')[-1]}",
@@ -172,9 +173,9 @@ def rollouts(env_id: str, image_size: int, seeds, policy=None, noise: str = "med
                 else:
                     replan = policy.needs_replan()
                     action = policy.select_action(obs)
-                    if replan:  # the estimate's position error against the truth of the same state
-                        est = np.asarray(list(policy.last_estimate.values())[:3])
-                        errors.append(100 * float(np.linalg.norm(est - privileged()[:3])))
+                    if replan and triples:  # the estimate's position error against the truth of the same state
+                        est = np.asarray(list(policy.last_estimate.values()))
+                        errors.append(100 * position_error(est, privileged(), triples))
                 obs, _, terminated, truncated, info = env.step(action)
                 trace.update(info)
                 t += 1
@@ -193,6 +194,20 @@ def rollouts(env_id: str, image_size: int, seeds, policy=None, noise: str = "med
                   "target": np.stack(frames["target"]).astype(np.float32),
                   "episode": np.asarray(frames["episode"], np.int64)}
     return out, arrays
+
+
+def position_triples(names) -> list[tuple[int, int, int]]:
+    """Indices of the object positions among privileged entry ``names``: each ``<obj>_x, <obj>_y, <obj>_z`` run
+    (PickCube: the cube; ARX: fruit, bowl, handle)."""
+    names = list(names)
+    return [(i, i + 1, i + 2) for i, n in enumerate(names[:-2]) if n.endswith("_x")
+            and names[i + 1] == n[:-2] + "_y" and names[i + 2] == n[:-2] + "_z"]
+
+
+def position_error(estimate: np.ndarray, truth: np.ndarray, triples) -> float:
+    """The worst object's position error (target units, metres here) of an estimate: with one object (PickCube's
+    cube) its error, with several (ARX) the one the policy is most wrong about."""
+    return max(float(np.linalg.norm(estimate[list(t)] - truth[list(t)])) for t in triples)
 
 
 def _wait_run(store, key: str, work, poll_s: float = 5.0) -> dict:

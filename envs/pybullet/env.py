@@ -96,6 +96,7 @@ class ArxLiftEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    privileged_names = PRIVILEGED_NAMES  # the entries of privileged_state(), in order
 
     def __init__(self, task: str = "pick_place", fruit: str | None = None, obs_mode: str = "rgb",
                  image_size: int = 96, render_mode: str | None = None, render_size: int = 256,
