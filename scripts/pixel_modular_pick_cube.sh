@@ -16,6 +16,8 @@ RUN="${RUN:-runs/pixel_modular_pce}"
 DT="${DT_GYM:-.venv/bin/dt-gym}"
 ARGS=(--out "$RUN" --episodes 50 --seed 300000 --threads 1 --record-episodes 400 --frame-every 4
       --policy-input-noise 0.01 0.01 0.05 0.5 0.5)  # cube x, y, z (m), cos / sin 4 yaw: see docs/results.md
+read -r -a EXTRA <<< "${EXTRA_ARGS:-}"  # more flags for every call (a smoke run: EXTRA_ARGS="--demos 1 ...")
+ARGS+=("${EXTRA[@]}")
 mkdir -p "$(dirname "$RUN")"
 "$DT" exp pixel-modular "${ARGS[@]}" --estimator-fits "$FITS" --stage perception &
 "$DT" exp pixel-modular "${ARGS[@]}" --stage control
