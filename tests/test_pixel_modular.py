@@ -369,3 +369,24 @@ def test_pixel_modular_runs_on_an_arx_env_with_its_named_object_state(tmp_path):
     cell = next(c for c in result["cells"] if c["arm"] == "modular")
     assert cell["fits"] == 2 and "first_error_cm" in cell["per_episode"][0]
     assert set(result["estimators"][0]["val_mae"]) == set(names)
+
+
+@needs_sim
+def test_policy_rollouts_rendered_on_demand_are_the_episodes_of_every_step_rendering():
+    """A camera policy reads pixels only at its replans: rendering only there gives the same episodes (success,
+    steps, failure, the estimate's errors) as rendering every step."""
+    from dt_gym.envs.maniskill.pick_cube import CUBE_STATE_NAMES
+    from dt_gym.experiments.pixel_modular import rollouts
+    from dt_gym.models.state_policy import StateChunkPolicy
+
+    emb = _panda()
+    torch.manual_seed(0)
+    est = PixelObjectEstimator(_estimator_config(outputs=CUBE_STATE_NAMES), {"target": {
+        "mean": [0.0, 0.0, 0.02, 0.0, 0.0], "std": [0.05, 0.05, 0.01, 0.5, 0.5]}}, emb)
+    cfg = StatePolicyConfig(input_dim=emb.state_dim + 5, hidden=16, depth=1, embodiment=emb.name)
+    sp = StateChunkPolicy(cfg, {"input": {"mean": [0.0] * cfg.input_dim, "std": [1.0] * cfg.input_dim}}, emb)
+    policy = PixelModularPolicy(est, sp, execute=4)
+    fast, _ = rollouts(EE, 32, [7, 8], policy, max_steps=14)
+    slow, _ = rollouts(EE, 32, [7, 8], policy, max_steps=14, on_demand=False)
+    assert fast == slow and [e["steps"] for e in fast] == [14, 14] and "first_error_cm" in fast[0]
+    assert len({e["mean_error_cm"] for e in fast}) == 2  # estimates of two different scenes

@@ -130,22 +130,24 @@ def env_embodiment(env_id: str):
 
 
 def rollouts(env_id: str, image_size: int, seeds, policy=None, noise: str = "medium", record_every: int = 0,
-             max_steps: int = 0, progress: bool = False) -> tuple[list[dict], dict]:
+             max_steps: int = 0, progress: bool = False, on_demand: bool = True) -> tuple[list[dict], dict]:
     """Rendered episodes driven by ``policy`` (a :class:`PixelModularPolicy`) or, if ``None``, by the env's
     ``noise``-injected expert (until its script ends). Returns per episode ``{seed, success, steps, failure}``
     (+ ``first_error_cm`` / ``mean_error_cm`` of the policy's position estimate at its replans) and, with
-    ``record_every``, every that-many-th frame: ``{view: (N, S, S, 3) uint8, "target": (N, P), "episode": (N,)}``."""
+    ``record_every``, every that-many-th frame: ``{view: (N, S, S, 3) uint8, "target": (N, P), "episode": (N,)}``.
+
+    With ``on_demand`` and an env that renders on demand (``render_views``), it steps without rendering and
+    renders only where pixels are read: the recorded frames and the policy's replans (the policy reads the
+    cameras only there). The same pixels, so the same episodes, at a fraction of the cost (tested)."""
     from tqdm.auto import tqdm
 
     from dt_gym.env_attrs import env_attr
     from dt_gym.evaluation.failures import EpisodeTrace, classify_failure
     from dt_gym.experts import ExpertNoise
 
-    # an expert needs no pixels: where the env renders on demand (render_views), it steps without rendering and
-    # renders the recorded frames only, the same pixels at a fraction of the cost
-    env = _make(env_id, max_steps, image_size=image_size, **({"obs_mode": "state"} if policy is None else {}))
-    render = env_attr(env, "render_views") if policy is None else None
-    if policy is None and render is None:
+    env = _make(env_id, max_steps, image_size=image_size, **({"obs_mode": "state"} if on_demand else {}))
+    render = env_attr(env, "render_views") if on_demand else None
+    if on_demand and render is None:  # the env renders only at every step
         env.close()
         env = _make(env_id, max_steps, image_size=image_size)
     views = env_attr(env, "embodiment").image_keys
@@ -172,7 +174,7 @@ def rollouts(env_id: str, image_size: int, seeds, policy=None, noise: str = "med
                     action = expert.act(obs, info)
                 else:
                     replan = policy.needs_replan()
-                    action = policy.select_action(obs)
+                    action = policy.select_action({**obs, **render()} if replan and render is not None else obs)
                     if replan and triples:  # the estimate's position error against the truth of the same state
                         est = np.asarray(list(policy.last_estimate.values()))
                         errors.append(100 * position_error(est, privileged(), triples))
