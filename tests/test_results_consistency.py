@@ -468,18 +468,19 @@ def test_the_pick_cube_camera_preregistration_is_what_its_committed_run_did(name
     assert f"one-sided exact binomial p = {p:.2g} against {plan['null']:g}" in results
 
 
-def test_the_pick_cube_camera_rows_in_results_md_are_the_committed_cells():
-    """docs/results.md's PickCube camera-policy table quotes every committed run's arms: each arm's success string
-    (k/n [Wilson]) and its paired counts against the true-state arm, from the cells."""
+def test_the_camera_policy_rows_in_results_md_are_the_committed_cells():
+    """docs/results.md's pixel-modular tables (PickCube, ARX) quote every committed run's arms: each arm's success
+    string (k/n [Wilson]) and its paired counts against the true-state arm, from the cells."""
     from dt_gym.evaluation.stats import cell_summary, format_rate
 
     section = (ROOT / "docs" / "results.md").read_text().split("### A PickCube camera policy that grasps", 1)[1]
-    for path in sorted((ROOT / "docs" / "results" / "pixel_modular" / "pick_cube_ee").glob("*/pixel_modular.json")):
+    for path in sorted((ROOT / "docs" / "results" / "pixel_modular").glob("*/*/pixel_modular.json")):
         cells = {c["arm"]: c for c in json.loads(path.read_text())["cells"]}
         e = cell_summary(cells["modular"], cells["state_true"])
+        run = f"{path.parent.parent.name}/{path.parent.name}"
         row = next((line for line in section.splitlines()
-                    if line.startswith("|") and f"/{path.parent.name}/pixel_modular.md" in line), None)
-        assert row is not None, f"no row for {path.parent.name}"
+                    if line.startswith("|") and f"/{run}/pixel_modular.md" in line), None)
+        assert row is not None, f"no row for {run}"
         assert format_rate(e["successes"], e["n"]) in row and f"+{e['wins']} / -{e['losses']}" in row, row
         truth = cell_summary(cells["state_true"])
         assert format_rate(truth["successes"], truth["n"]) in section
