@@ -120,8 +120,7 @@ class PixelModularPolicy(ChunkQueuePolicy):
         if "state" not in obs:
             raise ValueError(f"PixelModularPolicy: the observation lacks 'state' (has {sorted(obs)})")
         try:
-            seen = np.mean([m.estimate(obs) for m in self.estimators], 0) if len(self.estimators) > 1 else \
-                self.estimator.estimate(obs)
+            seen = np.mean([m.estimate(obs) for m in self.estimators], 0, dtype=np.float32)  # one: itself, exactly
         except ValueError as e:
             raise ValueError(f"PixelModularPolicy: {e}") from None
         state = np.asarray(obs["state"], np.float32).reshape(len(seen), -1)

@@ -324,7 +324,6 @@ def test_a_cell_another_process_computes_is_waited_for_not_recomputed(tmp_path):
     import time
 
     from dt_gym.experiments.cell_store import CellStore
-    from dt_gym.experiments.pixel_modular import _wait_run
 
     store = CellStore(tmp_path, {"a": 1})
     held, ran = threading.Event(), []
@@ -338,12 +337,12 @@ def test_a_cell_another_process_computes_is_waited_for_not_recomputed(tmp_path):
     t = threading.Thread(target=other_process)
     t.start()
     held.wait()
-    assert _wait_run(store, "fit", lambda: (ran.append(1), ({"by": "me"}, None))[1], poll_s=0.02)["by"] == "other"
+    assert store.run_or_wait("fit", lambda: (ran.append(1), ({"by": "me"}, None))[1], poll_s=0.02)["by"] == "other"
     t.join()
     assert ran == []
     with CellStore(tmp_path, {"a": 1}).claim("died"):  # claimed, then released unfinished (a killed process)
         pass
-    assert _wait_run(store, "died", lambda: ({"by": "me"}, None), poll_s=0.02)["by"] == "me"
+    assert store.run_or_wait("died", lambda: ({"by": "me"}, None), poll_s=0.02)["by"] == "me"
 
 
 def test_pixel_modular_runs_on_an_arx_env_with_its_named_object_state(tmp_path):

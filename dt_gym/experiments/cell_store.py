@@ -152,3 +152,17 @@ class CellStore:
                 return self.get(key)
         except CellBusy:
             return self.get(key) if self.has(key) else None
+
+    def run_or_wait(self, key: str, work, poll_s: float = 5.0) -> dict:
+        """:meth:`run`, but a cell another process is running is waited for (and computed here if that process
+        died without finishing it): the record, never ``None``. Processes of one command then share its cells
+        where a later step needs the result instead of skipping it."""
+        import time
+
+        said = False
+        while (record := self.run(key, work)) is None:
+            if not said:
+                print(f"waiting for cell {key!r}: another process on this run directory is computing it", flush=True)
+                said = True
+            time.sleep(poll_s)
+        return record

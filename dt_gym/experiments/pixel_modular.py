@@ -212,20 +212,6 @@ def position_error(estimate: np.ndarray, truth: np.ndarray, triples) -> float:
     return max(float(np.linalg.norm(estimate[list(t)] - truth[list(t)])) for t in triples)
 
 
-def _wait_run(store, key: str, work, poll_s: float = 5.0) -> dict:
-    """``store.run(key, work)``, waiting while another process computes the cell (and computing it here if that
-    process died without finishing it): two processes of one command share its cells instead of failing."""
-    import time
-
-    said = False
-    while (record := store.run(key, work)) is None:
-        if not said:
-            print(f"waiting for cell {key!r}: another process on this run directory is computing it", flush=True)
-            said = True
-        time.sleep(poll_s)
-    return record
-
-
 def model_digests(models: Path, estimators: list[str] | None) -> dict[str, str]:
     """SHA-256 of the state policy's weights and of the named estimators' (``models/<name>``; one: key
     ``estimator``, several: ``estimators``, a list): which models an evaluation ran."""
@@ -241,10 +227,11 @@ def model_digests(models: Path, estimators: list[str] | None) -> dict[str, str]:
 def estimator_key(r: int, fit: int, fits: int) -> str:
     """Cell (and ``models/``) name of round ``r``'s estimator ``fit`` in an ensemble of ``fits``. Round 0's fits
     depend on nothing but their seed; later rounds on the ensemble that recorded their frames (``_x<fits>``)."""
-    return f"estimator_{r}" + (f"_x{fits}" if r and fits > 1 else "") + (f"_fit{fit}" if fit else "")
+    return f"estimator_{r}" + (_suffix(fits) if r else "") + (f"_fit{fit}" if fit else "")
 
 
 def _suffix(fits: int) -> str:
+    """The ensemble-size part of a cell name (none for one estimator: the cells of stores before ensembles)."""
     return f"_x{fits}" if fits > 1 else ""
 
 
@@ -307,7 +294,7 @@ def main(argv=None) -> int:
             return {"kind": "frames", "episodes": len(eps), "frames": len(arrays["target"]),
                     "success": sum(e["success"] for e in eps)}, arrays
 
-        _wait_run(store, key, work)
+        store.run_or_wait(key, work)
         return store.arrays(key)
 
     def fit_work(r: int, k: int, parts: list[dict]):
@@ -334,7 +321,7 @@ def main(argv=None) -> int:
         works = [fit_work(r, k, parts) for k in range(K)]
         busy = [k for k in range(K) if store.run(estimator_key(r, k, K), works[k]) is None]
         for k in busy:
-            _wait_run(store, estimator_key(r, k, K), works[k])
+            store.run_or_wait(estimator_key(r, k, K), works[k])
         return [PixelObjectEstimator.from_pretrained(models / estimator_key(r, k, K), embodiment=emb)
                 for k in range(K)]
 
@@ -350,7 +337,7 @@ def main(argv=None) -> int:
     def windows(source: str) -> dict:
         n, first, noise = (args.demos, 0, "none") if source == "demos" else \
             (args.dart_episodes, DART_SEED, args.dart_noise)
-        _wait_run(store, f"data_{source}", lambda: record_windows(
+        store.run_or_wait(f"data_{source}", lambda: record_windows(
             args.env_id, range(first, first + n), noise=noise, max_steps=args.max_steps,
             label_every=args.dart_label_every, progress=True))
         return store.arrays(f"data_{source}")
@@ -371,12 +358,12 @@ def main(argv=None) -> int:
         model.save_pretrained(models / "state_policy")
         return {"kind": "model", "windows": int(len(data["inputs"])), "history": history}, None
 
-    _wait_run(store, "model_state", train_state)
+    store.run_or_wait("model_state", train_state)
     state_policy = StateChunkPolicy.from_pretrained(models / "state_policy")
     seeds = list(range(args.seed, args.seed + args.episodes))
     span = f"{seeds[0]}-{seeds[-1]}"
     if "state_true" in args.arms:  # the ceiling first: it needs no camera and tells at once what to expect
-        _wait_run(store, f"eval_state_true_{span}", lambda: (
+        store.run_or_wait(f"eval_state_true_{span}", lambda: (
             {"kind": "eval", "arm": "state_true", "env_id": args.env_id, "models_sha256": model_digests(models, None),
              "per_episode": run_state_policy(state_policy, args.env_id, seeds, args.execute, args.max_steps,
                                              progress=True)}, None))
@@ -393,7 +380,7 @@ def main(argv=None) -> int:
     R = args.estimator_rounds
     eval_key = f"eval_modular_r{R}{_suffix(K)}_{span}"
     if "modular" in args.arms:
-        _wait_run(store, eval_key, lambda: (
+        store.run_or_wait(eval_key, lambda: (
             {"kind": "eval", "arm": "modular", "rounds": R, **({"fits": K} if K > 1 else {}), "env_id": args.env_id,
              "models_sha256": model_digests(models, [estimator_key(R, k, K) for k in range(K)]),
              "per_episode": rollouts(args.env_id, args.image_size, seeds, policy, max_steps=args.max_steps,

@@ -106,16 +106,9 @@ def make_pick_cube(layout: str = "joint_delta", image_size: int = 64, max_episod
 
 
 def _render_views(adapter) -> dict:
-    """The base camera at the current state, rendered now as ``obs_mode="rgb"`` renders it at every step (the
-    sensor exists in either obs mode; the goal marker is hidden from sensors, as ManiSkill's own sensor
-    observation hides it)."""
-    inner = adapter.unwrapped
-    for obj in inner._hidden_objects:
-        obj.hide_visual()
-    inner.scene.update_render(update_sensors=True, update_human_render_cameras=False)
-    camera = inner._sensors["base_camera"]
-    camera.capture()
-    return {"base_camera": camera.get_obs(rgb=True, depth=False, segmentation=False)["rgb"]}
+    """The base camera at the current state, rendered now by ManiSkill's own sensor observation (what
+    ``obs_mode="rgb"`` runs at every step, hiding the goal marker; it renders in either obs mode)."""
+    return {"base_camera": adapter.unwrapped._get_obs_sensor_data()["base_camera"]["rgb"]}
 
 
 def _labeller(adapter):
