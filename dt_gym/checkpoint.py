@@ -26,8 +26,8 @@ from safetensors.torch import load_file, save_file
 from dt_gym.embodiment import get_embodiment, resolve_embodiment
 from dt_gym.safe_io import atomic_path, atomic_write_text
 
-__all__ = ["SCHEMA_VERSION", "CheckpointError", "PretrainedModel", "save_checkpoint", "read_checkpoint_config",
-           "read_stats", "load_state_dict", "migrate", "read_composite_meta"]
+__all__ = ["SCHEMA_VERSION", "WEIGHT_DTYPES", "CheckpointError", "PretrainedModel", "save_checkpoint",
+           "read_checkpoint_config", "read_stats", "load_state_dict", "migrate", "read_composite_meta"]
 
 SCHEMA_VERSION = 2
 _REQUIRED_KEYS = ("kind", "config", "embodiment")
@@ -37,19 +37,33 @@ class CheckpointError(ValueError):
     """A checkpoint directory is missing files, is damaged, is of another kind or version, or does not fit."""
 
 
+WEIGHT_DTYPES = {"float32": torch.float32, "float16": torch.float16, "bfloat16": torch.bfloat16}
+
+
 def save_checkpoint(directory: str | Path, kind: str, config: dict, embodiment: dict, state_dict: dict,
-                    stats: dict | None = None, extra: dict | None = None) -> Path:
+                    stats: dict | None = None, extra: dict | None = None, weights_dtype: str = "float32",
+                    parameters: set[str] | None = None) -> Path:
     """Write a checkpoint directory (created if needed) and return its path.
 
     Each file is written atomically (:mod:`dt_gym.safe_io`: a temporary file, fsync, rename), the weights last: a
-    kill or a full disk during the save leaves the previous checkpoint's files whole, never a truncated one."""
+    kill or a full disk during the save leaves the previous checkpoint's files whole, never a truncated one.
+    ``weights_dtype`` ("float16", "bfloat16") stores the floating tensors named in ``parameters`` (default: all)
+    at that precision, half the bytes; buffers such as normalization statistics stay float32 if left out of
+    ``parameters``. Loading casts them back to the model's dtype (``load_state_dict`` copies), so a half-stored
+    model computes in float32 with rounded weights: evaluate the stored model, not the one before the save."""
     d = Path(directory)
     if d.exists() and not d.is_dir():
         raise CheckpointError(f"cannot save a checkpoint to {d}: it is a file, not a directory")
+    if weights_dtype not in WEIGHT_DTYPES:
+        raise ValueError(f"weights_dtype must be one of {', '.join(WEIGHT_DTYPES)}, got {weights_dtype!r}")
     d.mkdir(parents=True, exist_ok=True)
     meta = {"schema_version": SCHEMA_VERSION, "kind": kind, "config": config, "embodiment": embodiment,
             "extra": extra or {}}
-    tensors = {k: v.detach().cpu().contiguous() for k, v in state_dict.items()}
+    dtype = WEIGHT_DTYPES[weights_dtype]
+    if dtype is not torch.float32:
+        meta["weights_dtype"] = weights_dtype
+    tensors = {k: v.detach().cpu().to(dtype if v.is_floating_point() and (parameters is None or k in parameters)
+                                      else v.dtype).contiguous() for k, v in state_dict.items()}
     atomic_write_text(d / "stats.json", json.dumps(stats or {}, indent=2))
     atomic_write_text(d / "config.json", json.dumps(meta, indent=2, sort_keys=True))
     with atomic_path(d / "model.safetensors") as tmp:
@@ -204,11 +218,15 @@ class PretrainedModel:
         """Rename tensors saved by older layouts of the model (identity unless a subclass knows some)."""
         return state_dict
 
-    def save_pretrained(self, directory: str | Path) -> Path:
+    def save_pretrained(self, directory: str | Path, weights_dtype: str | None = None) -> Path:
         """Write ``config.json`` (config + embodiment layout + schema version), ``model.safetensors`` (weights and
-        normalization statistics) and ``stats.json`` (a readable copy of the statistics) to ``directory``."""
+        normalization statistics) and ``stats.json`` (a readable copy of the statistics) to ``directory``.
+        ``weights_dtype="float16"`` stores the parameters at half precision (the statistics stay float32; see
+        :func:`save_checkpoint`); ``None``: the precision it was loaded at (float32 for a new model)."""
+        dtype = weights_dtype or getattr(self, "stored_weights_dtype", "float32")
         return save_checkpoint(directory, self.checkpoint_kind, self.config.to_dict(), self.embodiment.to_json(),
-                               self.state_dict(), stats=self.normalizer.stats_dict(), extra=self._checkpoint_extra())
+                               self.state_dict(), stats=self.normalizer.stats_dict(), extra=self._checkpoint_extra(),
+                               weights_dtype=dtype, parameters={k for k, _ in self.named_parameters()})
 
     @classmethod
     def _from_checkpoint(cls, config, stats: dict, embodiment, **kwargs: Any):
@@ -255,6 +273,7 @@ class PretrainedModel:
             raise CheckpointError(f"checkpoint {directory}: {e}") from None
         load_state_dict(directory, model, model._migrate_state_dict, meta)
         model.checkpoint_extra = dict(meta.get("extra") or {})  # measurements saved with it (e.g. held-out error)
+        model.stored_weights_dtype = meta.get("weights_dtype", "float32")  # a re-save keeps it
         return model.to(map_location)
 
     def load_weights(self, directory: str | Path) -> None:

@@ -8,7 +8,8 @@ steps it
    (:func:`~dt_gym.models.object_estimator.camera_features`),
 2. estimates the task's object entries of ``privileged_state()`` with that task's
    :class:`~dt_gym.models.object_estimator.ObjectEstimator` (no proprioception),
-3. asks the :class:`~dt_gym.models.state_policy.StateChunkPolicy` for a chunk from proprioception + the task one-hot
+3. asks the task's :class:`~dt_gym.models.state_policy.StateChunkPolicy` (one shared policy, or a task's own) for a
+   chunk from proprioception + the task one-hot
    + the *estimated* objects (the other entries zero), and queues its first ``execute`` actions.
 
 Nothing privileged at run time: it reads what the image policy reads (``obs["head_rgb"]``, ``obs["wrist_rgb"]``,
@@ -17,8 +18,10 @@ is given (``task=``): which objects to estimate is a per-task choice, not read f
 
 Checkpoint directory (``save_pretrained`` / ``from_pretrained``)::
 
-    modular.json          {"kind": "modular_camera_policy", "execute", "tasks", "encoder_sha256"}
-    state_policy/         StateChunkPolicy
+    modular.json          {"kind": "modular_camera_policy", "execute", "tasks", "encoder_sha256",
+                           "task_state_policies": [tasks with their own state policy] (absent: none)}
+    state_policy/         StateChunkPolicy, every task's unless it has its own
+    state_policy_<task>/  a task's own StateChunkPolicy (only the tasks listed in task_state_policies)
     estimator_<task>/     ObjectEstimator, one per task
 
 The encoder comes from a checkpoint bundle's trajectory-guided policy (default: the shipped one); its weights'
@@ -60,14 +63,18 @@ class ModularCameraPolicy(ChunkQueuePolicy):
         encoder_model: a :class:`~dt_gym.models.policy_model.TrajectoryGuidedPolicyModel` whose image encoder(s)
             give the features (only the encoder runs).
         estimators: ``{task: ObjectEstimator}``.
-        state_policy: the :class:`StateChunkPolicy` (input: ``state_dim`` proprioception + 15 object entries).
+        state_policy: the :class:`StateChunkPolicy` (input: ``state_dim`` proprioception + 15 object entries) of
+            every task not in ``task_state_policies``.
         execute: actions run from each chunk before replanning (``1 <= execute <= H``).
         task: the default task (one of ``estimators``); ``predict`` / ``predict_chunk`` take ``task=`` too.
         encoder_sha256: digest of the encoder model's weights, checked against every estimator's (skipped if "").
+        task_state_policies: ``{task: StateChunkPolicy}``, a task's own state policy (the shipped checkpoint's
+            CloseDrawer runs one trained on clean demos only: it tolerates the estimator's error better).
     """
 
     def __init__(self, encoder_model, estimators: Mapping[str, ObjectEstimator], state_policy: StateChunkPolicy,
-                 execute: int = 8, task: str | None = None, encoder_sha256: str = ""):
+                 execute: int = 8, task: str | None = None, encoder_sha256: str = "",
+                 task_state_policies: Mapping[str, StateChunkPolicy] | None = None):
         if not estimators:
             raise ValueError("ModularCameraPolicy: at least one estimator is needed")
         for name, est in estimators.items():
@@ -81,17 +88,24 @@ class ModularCameraPolicy(ChunkQueuePolicy):
                 raise CheckpointError(f"ModularCameraPolicy: estimator {name!r} was fitted on the features of encoder "
                                       f"{est.config.encoder_sha256[:12]}..., this encoder is "
                                       f"{encoder_sha256[:12]}... (another policy checkpoint)")
+        own = dict(task_state_policies or {})
+        stray = sorted(t for t in own if t not in estimators)
+        if stray:
+            raise ValueError(f"ModularCameraPolicy: task_state_policies for {stray}, which have no estimator (has "
+                             f"{sorted(estimators)})")
         state_dim = encoder_model.embodiment.state_dim
-        if state_policy.config.input_dim != state_dim + len(PRIVILEGED_ORDER):
-            raise ValueError(f"ModularCameraPolicy: the state policy reads {state_policy.config.input_dim} inputs, "
-                             f"expected {state_dim} proprioception + {len(PRIVILEGED_ORDER)} object entries")
-        if not 1 <= int(execute) <= state_policy.config.horizon:
-            raise ValueError(f"execute must be in [1, {state_policy.config.horizon}], got {execute}")
+        for name, sp in [("the state policy", state_policy)] + [(f"the {t} state policy", sp) for t, sp in own.items()]:
+            if sp.config.input_dim != state_dim + len(PRIVILEGED_ORDER):
+                raise ValueError(f"ModularCameraPolicy: {name} reads {sp.config.input_dim} inputs, expected "
+                                 f"{state_dim} proprioception + {len(PRIVILEGED_ORDER)} object entries")
+            if not 1 <= int(execute) <= sp.config.horizon:
+                raise ValueError(f"execute must be in [1, {sp.config.horizon}] ({name}'s horizon), got {execute}")
         if task is not None and task not in estimators:
             raise ValueError(f"task {task!r}: no estimator for it (has {sorted(estimators)})")
         self.encoder_model = encoder_model.eval()
         self.estimators = dict(estimators)
         self.state_policy = state_policy.eval()
+        self.task_state_policies = {t: sp.eval() for t, sp in own.items()}
         self.execute = int(execute)
         self.task = task
         self.encoder_sha256 = encoder_sha256
@@ -128,20 +142,53 @@ class ModularCameraPolicy(ChunkQueuePolicy):
                                   f"fitted with)")
         estimators = {t: ObjectEstimator.from_pretrained(d / f"estimator_{t}") for t in meta["tasks"]}
         state_policy = StateChunkPolicy.from_pretrained(d / "state_policy")
+        own = meta.get("task_state_policies", [])
+        if not isinstance(own, list) or any(t not in meta["tasks"] for t in own):
+            raise CheckpointError(f"modular policy {d}/modular.json: task_state_policies must list tasks of "
+                                  f"{meta['tasks']}, got {own!r}")
+        task_state_policies = {t: StateChunkPolicy.from_pretrained(d / f"state_policy_{t}") for t in own}
         return cls(encoder, estimators, state_policy, execute=meta["execute"] if execute is None else execute,
-                   task=task, encoder_sha256=digest)
+                   task=task, encoder_sha256=digest, task_state_policies=task_state_policies)
 
-    def save_pretrained(self, directory: str | Path) -> Path:
-        """Write ``modular.json``, ``state_policy/`` and one ``estimator_<task>/`` per task."""
+    def save_pretrained(self, directory: str | Path, weights_dtype: Mapping[str, str] | None = None,
+                        parts: tuple[str, ...] | None = None) -> Path:
+        """Write ``modular.json``, ``state_policy/``, ``state_policy_<task>/`` for each task with its own, and one
+        ``estimator_<task>/`` per task.
+
+        Args:
+            weights_dtype: a part's directory name -> the precision its weights are stored at (e.g.
+                ``{"state_policy_close_drawer": "float16"}``; default: the precision a part was loaded at, float32
+                for a new one; see :func:`~dt_gym.checkpoint.save_checkpoint`).
+            parts: write only these part directories (default: all); the others must be in ``directory`` already.
+                Adding a task's state policy to a copy of a checkpoint so leaves the copied files byte-identical
+                (safetensors orders its header freely, so a re-save of the same tensors may change a file digest
+                a pre-registration names).
+        """
         d = Path(directory)
+        every = {"state_policy": self.state_policy, **{f"state_policy_{t}": sp for t, sp in
+                                                       self.task_state_policies.items()},
+                 **{f"estimator_{t}": est for t, est in self.estimators.items()}}
+        dtypes = dict(weights_dtype or {})
+        chosen = tuple(every) if parts is None else tuple(parts)
+        unknown = sorted((set(dtypes) | set(chosen)) - set(every))
+        if unknown:
+            raise ValueError(f"save_pretrained: {unknown} are not parts of this policy (has {sorted(every)})")
+        absent = sorted(n for n in every if n not in chosen and not (d / n / "model.safetensors").is_file())
+        if absent:
+            raise ValueError(f"save_pretrained: {d} lacks {absent}, which parts= leaves out")
         d.mkdir(parents=True, exist_ok=True)
-        self.state_policy.save_pretrained(d / "state_policy")
-        for t, est in self.estimators.items():
-            est.save_pretrained(d / f"estimator_{t}")
-        atomic_write_text(d / "modular.json", json.dumps({
-            "kind": _KIND, "execute": self.execute, "tasks": sorted(self.estimators, key=TASK_ORDER.index),
-            "encoder_sha256": self.encoder_sha256}, indent=2))
+        for name in chosen:
+            every[name].save_pretrained(d / name, weights_dtype=dtypes.get(name))
+        meta = {"kind": _KIND, "execute": self.execute, "tasks": sorted(self.estimators, key=TASK_ORDER.index),
+                "encoder_sha256": self.encoder_sha256}
+        if self.task_state_policies:
+            meta["task_state_policies"] = sorted(self.task_state_policies, key=TASK_ORDER.index)
+        atomic_write_text(d / "modular.json", json.dumps(meta, indent=2))
         return d
+
+    def state_policy_for(self, task: str | None = None) -> StateChunkPolicy:
+        """The :class:`StateChunkPolicy` that acts in ``task`` (its own, else the shared one)."""
+        return self.task_state_policies.get(self._task(task), self.state_policy)
 
     # -- acting ---------------------------------------------------------------------------------------------------
     def _task(self, task: str | None) -> str:
@@ -182,7 +229,7 @@ class ModularCameraPolicy(ChunkQueuePolicy):
         feats = self.features(obs)
         seen = self.object_state(feats, task)
         state = np.asarray(obs["state"], np.float32).reshape(len(feats), -1)
-        chunk = self.state_policy.predict_chunk(np.concatenate([state, seen], 1)).numpy()
+        chunk = self.state_policy_for(task).predict_chunk(np.concatenate([state, seen], 1)).numpy()
         est = self.estimators[self._task(task)]
         self.last_estimate = {o: float(seen[0, PRIVILEGED_ORDER.index(o)]) for o in est.config.outputs}
         return chunk

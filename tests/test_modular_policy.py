@@ -217,3 +217,111 @@ def test_the_rounds_curve_reads_runs_on_the_same_seeds_and_refuses_two_runs_of_o
     run("c", 2, range(5, 9), 2)
     with pytest.raises(ValueError, match="both hold open_drawer at 2 rounds"):
         collect_runs(tmp_path / "res", 5, 4, root=tmp_path)
+
+
+def test_half_precision_storage_halves_the_weights_keeps_the_statistics_and_loads_as_float32(parts, tmp_path):
+    from safetensors.torch import load_file
+
+    from dt_gym.models.state_policy import StateChunkPolicy
+
+    sp = parts[2]
+    sp.save_pretrained(tmp_path / "full")
+    sp.save_pretrained(tmp_path / "half", weights_dtype="float16")
+    full, half = load_file(str(tmp_path / "full" / "model.safetensors")), load_file(
+        str(tmp_path / "half" / "model.safetensors"))
+    params = {k for k, _ in sp.named_parameters()}
+    assert params and all(half[k].dtype == torch.float16 for k in params)
+    assert all(half[k].dtype == torch.float32 and torch.equal(half[k], full[k]) for k in half if k not in params)
+    assert json.loads((tmp_path / "half" / "config.json").read_text())["weights_dtype"] == "float16"
+    assert "weights_dtype" not in json.loads((tmp_path / "full" / "config.json").read_text())
+    loaded = StateChunkPolicy.from_pretrained(tmp_path / "half")
+    for k, v in loaded.state_dict().items():
+        assert v.dtype == torch.float32
+        expected = full[k].half().float() if k in params else full[k]
+        assert torch.equal(v, expected), k
+    assert not torch.equal(loaded.state_dict()[sorted(params)[0]], full[sorted(params)[0]])  # it did round
+    # what dt-gym exp modular-eval evaluates before an export is what the export stores
+    from dt_gym.experiments.modular_eval import rounded_state_policy
+
+    rounded = rounded_state_policy(tmp_path / "full", "float16")
+    assert all(torch.equal(a, b) for a, b in zip(rounded.state_dict().values(), loaded.state_dict().values()))
+    loaded.save_pretrained(tmp_path / "again")  # a re-save keeps the precision it was loaded at
+    assert load_file(str(tmp_path / "again" / "model.safetensors"))[sorted(params)[0]].dtype == torch.float16
+    with pytest.raises(ValueError, match="weights_dtype must be one of"):
+        sp.save_pretrained(tmp_path / "bad", weights_dtype="int8")
+
+
+def test_a_task_with_its_own_state_policy_runs_it_saves_it_and_loads_it_back(parts, tmp_path):
+    encoder, estimators, sp, digest = parts
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(200, 40)).astype(np.float32)
+    y = np.tanh(rng.normal(size=(200, 16, 11))).astype(np.float32)
+    other, _ = fit_state_policy(x, y, np.ones((200, 16), bool), np.repeat(np.arange(20), 10),
+                                StatePolicyConfig(hidden=32, depth=1), steps=5, seed=1, progress=False)
+    shared = ModularCameraPolicy(encoder, estimators, sp, encoder_sha256=digest)
+    mixed = ModularCameraPolicy(encoder, estimators, sp, encoder_sha256=digest,
+                                task_state_policies={"open_drawer": other})
+    assert mixed.state_policy_for("open_drawer") is other and mixed.state_policy_for("pick_place") is sp
+    pick, drawer = _obs(), _obs(1, "open_drawer")
+    np.testing.assert_array_equal(mixed.predict_chunk(pick, task="pick_place"),
+                                  shared.predict_chunk(pick, task="pick_place"))
+    own = mixed.predict_chunk(drawer, task="open_drawer")
+    assert not np.array_equal(own, shared.predict_chunk(drawer, task="open_drawer"))
+    mixed.save_pretrained(tmp_path / "m", weights_dtype={"state_policy_open_drawer": "float16"})
+    meta = json.loads((tmp_path / "m" / "modular.json").read_text())
+    assert meta["task_state_policies"] == ["open_drawer"]
+    loaded = ModularCameraPolicy.from_pretrained(tmp_path / "m")
+    np.testing.assert_array_equal(loaded.predict_chunk(pick, task="pick_place"),
+                                  shared.predict_chunk(pick, task="pick_place"))
+    np.testing.assert_allclose(loaded.predict_chunk(drawer, task="open_drawer"), own, atol=2e-2)
+    # writing one part into a copy leaves the other files byte-identical
+    shutil.copytree(tmp_path / "m", tmp_path / "copy")
+    loaded.save_pretrained(tmp_path / "copy", parts=("state_policy_open_drawer",))
+    assert file_sha256(tmp_path / "copy" / "estimator_pick_place" / "model.safetensors") == file_sha256(
+        tmp_path / "m" / "estimator_pick_place" / "model.safetensors")
+    with pytest.raises(ValueError, match="lacks"):
+        loaded.save_pretrained(tmp_path / "empty", parts=("state_policy_open_drawer",))
+    with pytest.raises(ValueError, match="which have no estimator"):
+        ModularCameraPolicy(encoder, estimators, sp, task_state_policies={"close_drawer": other})
+    meta["task_state_policies"] = ["close_drawer"]
+    (tmp_path / "m" / "modular.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="task_state_policies must list tasks"):
+        ModularCameraPolicy.from_pretrained(tmp_path / "m")
+
+
+def test_modular_eval_overrides_a_tasks_state_policy_compares_two_checkpoints_and_exports(parts, tmp_path):
+    from dt_gym.experiments import modular_eval
+
+    encoder, estimators, sp, digest = parts
+    ModularCameraPolicy(encoder, estimators, sp, encoder_sha256=digest).save_pretrained(tmp_path / "m")
+    sp_dir = sp.save_pretrained(tmp_path / "sp_copy")
+    argv = ["--out", str(tmp_path / "run"), "--checkpoint", str(tmp_path / "m"), "--episodes", "2", "--tasks",
+            "pick_place", "--max-steps", "10", "--seed", "7", "--arms", "modular", "compare", "--compare",
+            str(tmp_path / "m"), "--task-state-policy", f"pick_place={sp_dir}", "--task-state-policy-dtype",
+            "float16", "--export", str(tmp_path / "exported")]
+    assert modular_eval.main(argv) == 0
+    data = json.loads((tmp_path / "run" / "modular_eval.json").read_text())
+    assert data["settings"]["task_state_policy_dtype"] == "float16"
+    assert set(data["settings"]["task_state_policy_sha256"]) == {"pick_place"}
+    assert data["settings"]["compare_sha256"] == modular_eval.checkpoint_digests(tmp_path / "m")
+    (pair,) = data["summary"]["modular_vs_compare"]
+    cells = {c["arm"]: c for c in data["cells"]}
+    a, b = ([e["success"] for e in cells[arm]["per_episode"]] for arm in ("modular", "compare"))
+    assert (pair["wins"], pair["losses"]) == (sum(x and not y for x, y in zip(a, b)),
+                                              sum(y and not x for x, y in zip(a, b)))
+    assert "modular vs compare" in (tmp_path / "run" / "modular_eval.md").read_text()
+    # the export: the checkpoint's files copied unchanged, the override stored at float16
+    out = tmp_path / "exported"
+    assert json.loads((out / "modular.json").read_text())["task_state_policies"] == ["pick_place"]
+    assert file_sha256(out / "state_policy" / "model.safetensors") == file_sha256(
+        tmp_path / "m" / "state_policy" / "model.safetensors")
+    assert json.loads((out / "state_policy_pick_place" / "config.json").read_text())["weights_dtype"] == "float16"
+    # the exported checkpoint replays the overridden arm's episodes
+    assert modular_eval.main(["--out", str(tmp_path / "run2"), "--checkpoint", str(out), "--episodes", "2",
+                              "--tasks", "pick_place", "--max-steps", "10", "--seed", "7", "--arms", "modular"]) == 0
+    again = json.loads((tmp_path / "run2" / "modular_eval.json").read_text())["cells"][0]["per_episode"]
+    assert again == cells["modular"]["per_episode"]
+    with pytest.raises(SystemExit):  # the arm without the directory: one line from the parser
+        modular_eval.main(["--out", str(tmp_path / "r3"), "--arms", "compare"])
+    with pytest.raises(SystemExit):
+        modular_eval.main(["--out", str(tmp_path / "r3"), "--task-state-policy", "pick_place"])

@@ -8,9 +8,16 @@ unrefined, in one harness on the same seeds: the form a pre-registered held-out 
 
 * ``modular`` - the checkpoint through the policy object (:func:`~dt_gym.experiments.modular_policy.run_modular`:
   cameras -> frozen encoder -> estimator -> state policy; nothing privileged at run time);
-* ``image_policy`` - the bundle's trajectory-guided policy, unrefined (``dt-gym eval --variants traj``).
+* ``image_policy`` - the bundle's trajectory-guided policy, unrefined (``dt-gym eval --variants traj``);
+* ``compare`` - a second ModularCameraPolicy directory (``--compare DIR``, e.g. the checkpoint a new one replaces),
+  paired with ``modular`` in a second table.
 
-Cells per (arm, task); each records the checkpoint's digests, so cells of another checkpoint never mix.
+``--task-state-policy TASK=DIR`` runs a task with another :class:`~dt_gym.models.state_policy.StateChunkPolicy`
+than the checkpoint's (its weights rounded to ``--task-state-policy-dtype`` first, so what runs is what
+``--export DIR`` then stores: the checkpoint with that task's own state policy).
+
+Cells per (arm, task); each records the checkpoint's digests (and the override's), so cells of another checkpoint
+never mix.
 """
 
 from __future__ import annotations
@@ -21,9 +28,10 @@ from pathlib import Path
 
 from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
 
-__all__ = ["ModularEvalArgs", "ARMS", "checkpoint_digests", "tables", "main"]
+__all__ = ["ModularEvalArgs", "ARMS", "checkpoint_digests", "rounded_state_policy", "export", "tables",
+           "main"]
 
-ARMS = ("image_policy", "modular")
+ARMS = ("image_policy", "modular", "compare")
 
 
 @dataclass
@@ -34,8 +42,12 @@ class ModularEvalArgs(ExperimentArgs):
     checkpoint: str = ""  # ModularCameraPolicy directory (empty: the shipped dt_gym/assets/checkpoints/modular)
     bundle: str = ""  # checkpoint bundle: the image policy arm and the modular policy's encoder (empty: shipped)
     tasks: tuple[str, ...] = ("pick_place", "open_drawer", "close_drawer")  # ARX LIFT tasks
-    arms: tuple[str, ...] = ARMS  # image_policy, modular
+    arms: tuple[str, ...] = ("image_policy", "modular")  # image_policy, modular, compare (needs --compare)
     max_steps: int = 0  # cut every episode at this many steps (0: the task's limit; CI only)
+    compare: str = ""  # a second ModularCameraPolicy directory: the arm "compare", paired with "modular"
+    task_state_policy: tuple[str, ...] = ()  # TASK=DIR: run TASK with this StateChunkPolicy (the task's own)
+    task_state_policy_dtype: str = "float32"  # the override's weights rounded to this (as --export stores them)
+    export: str = ""  # write the evaluated policy (the checkpoint with its overrides) here
 
     def __post_init__(self):
         super().__post_init__()
@@ -46,8 +58,26 @@ class ModularEvalArgs(ExperimentArgs):
             raise ValueError(f"unknown tasks or arms {bad}; tasks: {', '.join(TASK_ENVS)}; arms: {', '.join(ARMS)}")
         if self.max_steps < 0:
             raise ValueError(f"max_steps must be >= 0, got {self.max_steps}")
-        if self.checkpoint and not (Path(self.checkpoint) / "modular.json").is_file():
-            raise ValueError(f"checkpoint: no modular.json in {self.checkpoint} (a ModularCameraPolicy directory)")
+        from dt_gym.checkpoint import WEIGHT_DTYPES
+
+        for name in ("checkpoint", "compare"):
+            d = getattr(self, name)
+            if d and not (Path(d) / "modular.json").is_file():
+                raise ValueError(f"{name}: no modular.json in {d} (a ModularCameraPolicy directory)")
+        if ("compare" in self.arms) != bool(self.compare):
+            raise ValueError("the arm 'compare' and --compare DIR go together (one without the other)")
+        if self.task_state_policy_dtype not in WEIGHT_DTYPES:
+            raise ValueError(f"task_state_policy_dtype must be one of {', '.join(WEIGHT_DTYPES)}, got "
+                             f"{self.task_state_policy_dtype!r}")
+        for item in self.task_state_policy:
+            task, sep, d = item.partition("=")
+            if not sep or task not in TASK_ENVS or not (Path(d) / "config.json").is_file():
+                raise ValueError(f"task_state_policy: {item!r} is not TASK=DIR with TASK one of "
+                                 f"{', '.join(TASK_ENVS)} and DIR a StateChunkPolicy checkpoint")
+
+    def overrides(self) -> dict[str, Path]:
+        """``{task: state policy directory}`` of ``--task-state-policy``."""
+        return {t: Path(d) for t, _, d in (i.partition("=") for i in self.task_state_policy)}
 
 
 def checkpoint_digests(directory: str | Path) -> dict[str, str]:
@@ -59,10 +89,38 @@ def checkpoint_digests(directory: str | Path) -> dict[str, str]:
     return {str(f.relative_to(d)): file_sha256(f) for f in files}
 
 
+def rounded_state_policy(directory: str | Path, dtype: str):
+    """The :class:`StateChunkPolicy` at ``directory`` with its parameters rounded to ``dtype`` (computing in float32,
+    as it does once saved at that precision and loaded)."""
+    import torch
+
+    from dt_gym.checkpoint import WEIGHT_DTYPES
+    from dt_gym.models.state_policy import StateChunkPolicy
+
+    policy = StateChunkPolicy.from_pretrained(directory)
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.copy_(p.to(WEIGHT_DTYPES[dtype]).float())
+    return policy
+
+
+def export(source: str | Path, directory: str | Path, policy, overrides, dtype: str) -> Path:
+    """Write ``policy`` (the checkpoint at ``source`` with the state policies of ``overrides``' tasks replaced) to
+    ``directory``: ``source``'s files copied byte for byte, then the overriding state policies at ``dtype`` and a
+    new ``modular.json``."""
+    import shutil
+
+    src, dst = Path(source).resolve(), Path(directory).resolve()
+    if src != dst:
+        shutil.copytree(src, dst, dirs_exist_ok=True)
+    names = tuple(f"state_policy_{t}" for t in overrides)
+    return policy.save_pretrained(dst, weights_dtype=dict.fromkeys(names, dtype), parts=names)
+
+
 def tables(cells: list[dict]) -> tuple[str, dict]:
-    """Markdown and JSON summary: per task, each arm's success [Wilson 95%] (k/n), the modular arm's paired
-    difference to the image policy on the same seeds (+wins / -losses, exact McNemar p, and p after Holm over the
-    tasks in the table), failure modes."""
+    """Markdown and JSON summary: per task, each arm's success [Wilson 95%] (k/n), its paired difference to the
+    image policy on the same seeds (+wins / -losses, exact McNemar p, and p after Holm over the tasks in the
+    table), failure modes; with a ``compare`` arm, a second table pairs ``modular`` with it (Holm over its tasks)."""
     from dt_gym.evaluation.failures import format_failures
     from dt_gym.evaluation.stats import cell_summary, format_rate
     from dt_gym.experiments.modular_policy import TASK_ENVS
@@ -77,17 +135,32 @@ def tables(cells: list[dict]) -> tuple[str, dict]:
             if c is None:
                 continue
             summary.append({"task": task, "arm": arm, **cell_summary(c, base)})
-    adjusted = holm({e["task"]: e["mcnemar_p"] for e in summary if "mcnemar_p" in e})
+    adjusted = holm({e["task"]: e["mcnemar_p"] for e in summary if "mcnemar_p" in e and e["arm"] == "modular"})
     rows = ["| task | arm | success [Wilson 95%] (k/n) | vs image policy: +wins / -losses | McNemar p | p (Holm) | "
             "failures |", "|---|---|---|---|---|---|---|"]
     for e in summary:
         vs, p, ph = "-", "-", "-"
         if "mcnemar_p" in e:
-            e["holm_p"] = adjusted[e["task"]]
-            vs, p, ph = f"+{e['wins']} / -{e['losses']}", f"{e['mcnemar_p']:.3g}", f"{e['holm_p']:.3g}"
+            vs, p = f"+{e['wins']} / -{e['losses']}", f"{e['mcnemar_p']:.3g}"
+            if e["task"] in adjusted and e["arm"] == "modular":
+                e["holm_p"] = adjusted[e["task"]]
+                ph = f"{e['holm_p']:.3g}"
         rows.append(f"| {e['task']} | {e['arm']} | {format_rate(e['successes'], e['n'])} | {vs} | {p} | {ph} | "
                     f"{format_failures(e['failures'])} |")
-    return "\n".join(rows), {"arms": summary}
+    pairs = [{"task": t, **cell_summary(evals[(t, "modular")], evals[(t, "compare")])} for t in TASK_ENVS
+             if (t, "modular") in evals and (t, "compare") in evals]
+    out = {"arms": summary}
+    if pairs:
+        adjusted = holm({e["task"]: e["mcnemar_p"] for e in pairs})
+        rows += ["", "| task | modular | compare | modular vs compare: +wins / -losses | McNemar p | p (Holm) |",
+                 "|---|---|---|---|---|---|"]
+        for e in pairs:
+            e["holm_p"] = adjusted[e["task"]]
+            k_cmp = e["successes"] - e["wins"] + e["losses"]
+            rows.append(f"| {e['task']} | {format_rate(e['successes'], e['n'])} | {format_rate(k_cmp, e['n'])} | "
+                        f"+{e['wins']} / -{e['losses']} | {e['mcnemar_p']:.3g} | {e['holm_p']:.3g} |")
+        out["modular_vs_compare"] = pairs
+    return "\n".join(rows), out
 
 
 def main(argv=None) -> int:
@@ -103,25 +176,43 @@ def main(argv=None) -> int:
         from dt_gym.assets import shipped_bundle
 
         directory = shipped_bundle(SHIPPED_MODULAR)
+    from dt_gym.models.object_estimator import file_sha256
+
     output = ExperimentOutput(args.out, "modular_eval")
     digests = checkpoint_digests(directory)
-    settings = {**{k: v for k, v in args.to_dict().items() if k not in ("out", "threads", "checkpoint")},
+    # settings a run without the newer options had stay as they were, so its store reopens
+    new_options = ("compare", "task_state_policy", "task_state_policy_dtype", "export")
+    settings = {**{k: v for k, v in args.to_dict().items() if k not in ("out", "threads", "checkpoint", *new_options)},
                 "checkpoint_sha256": digests}
+    overrides = args.overrides()
+    if overrides:
+        settings["task_state_policy_sha256"] = {t: file_sha256(d / "model.safetensors") for t, d in overrides.items()}
+        settings["task_state_policy_dtype"] = args.task_state_policy_dtype
+    if args.compare:
+        settings["compare_sha256"] = checkpoint_digests(args.compare)
     store = output.store(settings, volatile=("tasks", "arms"))
     seeds = list(range(args.seed, args.seed + args.episodes))
-    policy = None
-    if "modular" in args.arms:
-        policy = ModularCameraPolicy.from_pretrained(directory, bundle=resolve_bundle(args.bundle or None))
+    bundle = resolve_bundle(args.bundle or None)
+    policies = {}
+    if "modular" in args.arms or args.export:
+        policies["modular"] = ModularCameraPolicy.from_pretrained(directory, bundle=bundle)
+        for task, d in overrides.items():
+            if task not in policies["modular"].estimators:
+                raise ValueError(f"task_state_policy: checkpoint {directory} has no estimator for {task!r}")
+            policies["modular"].task_state_policies[task] = rounded_state_policy(d, args.task_state_policy_dtype)
+    if "compare" in args.arms:
+        policies["compare"] = ModularCameraPolicy.from_pretrained(args.compare, bundle=bundle)
+    for arm, policy in policies.items():
         missing = [t for t in args.tasks if t not in policy.estimators]
         if missing:
-            raise ValueError(f"checkpoint {directory} has no estimator for {missing} (has {sorted(policy.estimators)})")
+            raise ValueError(f"{arm} checkpoint has no estimator for {missing} (has {sorted(policy.estimators)})")
     for task in args.tasks:
         for arm in args.arms:
             def evaluate(arm=arm, task=task):
                 if arm == "image_policy":
                     eps = image_policy_episodes(args.bundle, TASK_ENVS[task], seeds, args.max_steps)
                 else:
-                    eps = run_modular(policy, TASK_ENVS[task], task, seeds, args.max_steps, progress=True)
+                    eps = run_modular(policies[arm], TASK_ENVS[task], task, seeds, args.max_steps, progress=True)
                 return {"kind": "eval", "arm": arm, "task": task, "per_episode": eps}, None
 
             store.run(f"eval_{arm}_{task}", evaluate)
@@ -130,6 +221,9 @@ def main(argv=None) -> int:
     output.write({"settings": settings, "checkpoint": json.loads((directory / "modular.json").read_text()),
                   "summary": summary, "cells": records}, markdown=markdown)
     print(markdown)
+    if args.export:
+        written = export(directory, args.export, policies["modular"], overrides, args.task_state_policy_dtype)
+        print(f"wrote the policy to {written}")
     return 0
 
 

@@ -237,8 +237,13 @@ def export_policy(directory: str | Path, policy, task: str) -> Path:
 
         estimators = {**{t: ObjectEstimator.from_pretrained(d / f"estimator_{t}") for t in old["tasks"]},
                       **estimators}
+        # a task's own state policy (added by dt-gym exp modular-eval --export) stays unless this task is it
+        own = {t: StateChunkPolicy.from_pretrained(d / f"state_policy_{t}")
+               for t in old.get("task_state_policies", []) if t != task}
+    else:
+        own = {}
     return ModularCameraPolicy(policy.encoder_model, estimators, policy.state_policy, policy.execute,
-                               encoder_sha256=policy.encoder_sha256).save_pretrained(d)
+                               encoder_sha256=policy.encoder_sha256, task_state_policies=own).save_pretrained(d)
 
 
 def main(argv=None) -> int:
