@@ -405,7 +405,8 @@ def test_the_modular_preregistration_is_what_its_committed_run_did():
 
 def test_the_shipped_modular_preregistration_is_what_its_committed_run_did():
     """docs/preregistration/modular_shipped.md against its run (docs/results/modular_shipped/): the checkpoint that
-    ran is the registered one and the one shipped now, every arm on every registered seed and task, at the
+    ran is the registered one, every part of it is still in the shipped checkpoint unchanged (which since added
+    CloseDrawer's own state policy: modular_shipped_2), every arm on every registered seed and task, at the
     registered library code with nothing uncommitted, and the reported p-values are the registered test's."""
     from dt_gym.assets import shipped_bundle
     from dt_gym.experiments.modular_eval import checkpoint_digests
@@ -414,8 +415,12 @@ def test_the_shipped_modular_preregistration_is_what_its_committed_run_did():
     plan = json.loads(re.search(r"```json\n(.*?)\n```", text, re.S)[1])
     res = ROOT / "docs" / "results" / "modular_shipped"
     run = json.loads((res / "modular_eval.json").read_text())
-    assert run["settings"]["checkpoint_sha256"] == plan["checkpoint_sha256"] == checkpoint_digests(
-        shipped_bundle("modular"))
+    assert run["settings"]["checkpoint_sha256"] == plan["checkpoint_sha256"]
+    shipped = checkpoint_digests(shipped_bundle("modular"))
+    parts = {k: v for k, v in plan["checkpoint_sha256"].items() if k != "modular.json"}
+    assert parts and {k: shipped.get(k) for k in parts} == parts
+    assert json.loads((shipped_bundle("modular") / "modular.json").read_text()).get("task_state_policies") == [
+        "close_drawer"]  # the only task that no longer runs the registered parts
     lo, hi = plan["seeds"]
     seeds = list(range(lo, hi + 1))
     assert (run["settings"]["seed"], run["settings"]["episodes"]) == (lo, len(seeds))
