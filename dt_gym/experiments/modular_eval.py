@@ -64,8 +64,10 @@ class ModularEvalArgs(ExperimentArgs):
             d = getattr(self, name)
             if d and not (Path(d) / "modular.json").is_file():
                 raise ValueError(f"{name}: no modular.json in {d} (a ModularCameraPolicy directory)")
-        if ("compare" in self.arms) != bool(self.compare):
-            raise ValueError("the arm 'compare' and --compare DIR go together (one without the other)")
+        if "compare" in self.arms and not self.compare:
+            # (--compare without the arm is fine: the process that runs only "modular" of a split run names it too,
+            # so both write one store)
+            raise ValueError("the arm 'compare' needs --compare DIR (the ModularCameraPolicy it runs)")
         if self.task_state_policy_dtype not in WEIGHT_DTYPES:
             raise ValueError(f"task_state_policy_dtype must be one of {', '.join(WEIGHT_DTYPES)}, got "
                              f"{self.task_state_policy_dtype!r}")
