@@ -36,12 +36,18 @@ ABLATIONS = ("ablation_arx", "ablation_arx_first_release", "ablation_fetch", "ab
 SWEEPS = ("heldout", "validation", "validation_v2", "validation_first")
 EXPERTS = ("heldout", "fetch", "arx", "arx_noise")  # docs/results/experts/<name>/expert_success.{json,md}
 CONFIRMED = ("first_replan_consensus",)  # docs/preregistration/<name>.md, run into docs/results/confirm_<name>/
+# the same configuration's pre-registered runs on issue 25's secondary tasks (one family: Holm over the two)
+SECONDARY = ("first_replan_consensus_pick_place", "first_replan_consensus_close_drawer")
 # docs/results/dagger_open_drawer/<dir>: dt-gym eval of each DAgger round's policy and of the shipped one
 DAGGER = (("eval_shipped", "shipped policy"), ("eval_round_01", "DAgger round 1 (beta 0.5)"),
           ("eval_round_02", "DAgger round 2 (beta 0)"))
 # docs/results/modular_policy/<name>/: runs of dt-gym exp modular-policy (validation_<task>_r<R>: R estimator rounds)
 MODULAR = ("validation", "heldout", "validation_open_drawer", "validation_close_drawer",
            *(f"validation_{t}_r{r}" for t in ("pick_place", "open_drawer", "close_drawer") for r in (2, 4)))
+# docs/results/<name>/: runs of dt-gym exp modular-eval (the shipped checkpoint held out; CloseDrawer's own state
+# policy on validation, OpenDrawer's tried and dropped, and its pre-registered check)
+MODULAR_EVALS = ("modular_shipped", "modular_policy/validation_close_drawer_demos",
+                 "modular_policy/validation_open_drawer_demos", "modular_shipped_2")
 PROBES = ("first_frames_400", "first_frames_1600_pick_place")  # docs/results/perception_probe/<name>/
 TASKS = ("ArxLift-PickPlace-v0", "ArxLift-OpenDrawer-v0", "ArxLift-CloseDrawer-v0")
 RATE = re.compile(r"(\d+(?:\.\d+)?)% \[(\d+(?:\.\d+)?), (\d+(?:\.\d+)?)\] \((\d+)/(\d+)\)")
@@ -81,14 +87,15 @@ def _generated(root: Path) -> dict[Path, str]:
         baselines = [{**b, "per_episode": [e for e in b["per_episode"] if e["seed"] in seeds]} for b in base]
         out[res / "modular_policy" / d / "modular_policy.md"] = modular_table(
             modular["cells"], baselines, modular["settings"]["task"], modular["settings"].get("estimator_rounds", 0))
-    shipped = json.loads((res / "modular_shipped" / "modular_eval.json").read_text())  # the shipped one, held out
-    out[res / "modular_shipped" / "modular_eval.md"] = modular_eval_tables(shipped["cells"])[0]
+    for d in MODULAR_EVALS:
+        out[res / d / "modular_eval.md"] = modular_eval_tables(json.loads((res / d / "modular_eval.json").read_text(
+        ))["cells"])[0]
 
     out[res / "modular_policy" / "curve" / "modular_curve.md"] = curve_table(
         collect_runs(res / "modular_policy", 300_000, 100, root))[0]
     for path in sorted((res / "pixel_modular").glob("*/*/pixel_modular.json")):  # dt-gym exp pixel-modular runs
         out[path.with_suffix(".md")] = pixel_modular_table(json.loads(path.read_text())["cells"])[0]
-    for name in CONFIRMED:  # pre-registered runs: the analysis of every committed episode cell, under the plan
+    for name in CONFIRMED + SECONDARY:  # pre-registered runs: the analysis of every committed cell, under the plan
         out[res / f"confirm_{name}" / "confirm.md"] = _confirmed_table(root, name)
     for d in EXPERTS:
         data = json.loads((res / "experts" / d / "expert_success.json").read_text())
@@ -236,7 +243,7 @@ def check_results(root: Path) -> list[str]:
     ceiling_tables = "\n".join([generated[root / "docs" / "results" / "state_ceiling" / "state_ceiling.md"]] + [
         generated[root / "docs" / "results" / "modular_policy" / d / "modular_policy.md"] for d in MODULAR] + [
         generated[root / "docs" / "results" / "perception_probe" / d / "perception_probe.md"] for d in PROBES
-    ] + [generated[root / "docs" / "results" / "modular_shipped" / "modular_eval.md"]]).splitlines()
+    ] + [generated[root / "docs" / "results" / d / "modular_eval.md"] for d in MODULAR_EVALS]).splitlines()
     for line in (x for x in section.splitlines() if x.startswith(("| pick_place |", "| open_drawer |",
                                                                   "| close_drawer |"))):
         if line not in ceiling_tables:
@@ -405,8 +412,7 @@ def test_the_modular_preregistration_is_what_its_committed_run_did():
 
 def test_the_shipped_modular_preregistration_is_what_its_committed_run_did():
     """docs/preregistration/modular_shipped.md against its run (docs/results/modular_shipped/): the checkpoint that
-    ran is the registered one, every part of it is still in the shipped checkpoint unchanged (which since added
-    CloseDrawer's own state policy: modular_shipped_2), every arm on every registered seed and task, at the
+    ran is the registered one and the one shipped now, every arm on every registered seed and task, at the
     registered library code with nothing uncommitted, and the reported p-values are the registered test's."""
     from dt_gym.assets import shipped_bundle
     from dt_gym.experiments.modular_eval import checkpoint_digests
@@ -415,12 +421,8 @@ def test_the_shipped_modular_preregistration_is_what_its_committed_run_did():
     plan = json.loads(re.search(r"```json\n(.*?)\n```", text, re.S)[1])
     res = ROOT / "docs" / "results" / "modular_shipped"
     run = json.loads((res / "modular_eval.json").read_text())
-    assert run["settings"]["checkpoint_sha256"] == plan["checkpoint_sha256"]
-    shipped = checkpoint_digests(shipped_bundle("modular"))
-    parts = {k: v for k, v in plan["checkpoint_sha256"].items() if k != "modular.json"}
-    assert parts and {k: shipped.get(k) for k in parts} == parts
-    assert json.loads((shipped_bundle("modular") / "modular.json").read_text()).get("task_state_policies") == [
-        "close_drawer"]  # the only task that no longer runs the registered parts
+    assert run["settings"]["checkpoint_sha256"] == plan["checkpoint_sha256"] == checkpoint_digests(
+        shipped_bundle("modular"))
     lo, hi = plan["seeds"]
     seeds = list(range(lo, hi + 1))
     assert (run["settings"]["seed"], run["settings"]["episodes"]) == (lo, len(seeds))
@@ -436,6 +438,41 @@ def test_the_shipped_modular_preregistration_is_what_its_committed_run_did():
         if e["arm"] == "modular":
             a, b = paired_by_seed(cells[(e["task"], "modular")], cells[(e["task"], "image_policy")])
             assert e["mcnemar_p"] == mcnemar_exact(a, b)
+
+
+def test_the_close_drawer_state_policy_preregistration_is_what_its_committed_run_did():
+    """docs/preregistration/modular_shipped_2.md against its run (docs/results/modular_shipped_2/): the swapped
+    checkpoint that ran is the registered one, the compared one is the checkpoint modular_shipped.md registered and
+    still the shipped one (the swap made no difference, so it was not shipped), both arms on every registered seed
+    at the registered code, and the table and the paired p-value are what the episodes give."""
+    from dt_gym.assets import shipped_bundle
+    from dt_gym.experiments.modular_eval import checkpoint_digests
+
+    def plan_of(name):
+        text = (ROOT / "docs" / "preregistration" / f"{name}.md").read_text()
+        return json.loads(re.search(r"```json\n(.*?)\n```", text, re.S)[1])
+
+    plan, previous = plan_of("modular_shipped_2"), plan_of("modular_shipped")
+    res = ROOT / "docs" / "results" / "modular_shipped_2"
+    run = json.loads((res / "modular_eval.json").read_text())
+    assert run["settings"]["checkpoint_sha256"] == plan["checkpoint_sha256"]
+    assert run["settings"]["compare_sha256"] == previous["checkpoint_sha256"] == checkpoint_digests(
+        shipped_bundle("modular"))
+    assert plan["checkpoint_sha256"]["state_policy_close_drawer/model.safetensors"]  # the swap it registered
+    lo, hi = plan["seeds"]
+    seeds = list(range(lo, hi + 1))
+    assert (run["settings"]["seed"], run["settings"]["episodes"]) == (lo, len(seeds))
+    cells = {(c["task"], c["arm"]): c for c in run["cells"]}
+    assert set(cells) == {(t, a) for t in plan["tasks"] for a in plan["arms"]}
+    assert plan["test"] == "mcnemar_exact" and plan["baseline"] == "compare"
+    for cell in cells.values():
+        assert [e["seed"] for e in cell["per_episode"]] == seeds
+        _assert_ran_registered_code(cell, plan["code_commit"])
+    markdown, summary = modular_eval_tables(run["cells"])
+    assert markdown == (res / "modular_eval.md").read_text().strip()
+    (pair,) = summary["modular_vs_compare"]
+    a, b = paired_by_seed(cells[("close_drawer", "modular")], cells[("close_drawer", "compare")])
+    assert pair["mcnemar_p"] == mcnemar_exact(a, b) and pair["n"] == len(seeds)
 
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in (ROOT / "docs" / "preregistration").glob(
