@@ -68,8 +68,9 @@ class ModularCameraPolicy(ChunkQueuePolicy):
         execute: actions run from each chunk before replanning (``1 <= execute <= H``).
         task: the default task (one of ``estimators``); ``predict`` / ``predict_chunk`` take ``task=`` too.
         encoder_sha256: digest of the encoder model's weights, checked against every estimator's (skipped if "").
-        task_state_policies: ``{task: StateChunkPolicy}``, a task's own state policy (the shipped checkpoint's
-            CloseDrawer runs one trained on clean demos only: it tolerates the estimator's error better).
+        task_state_policies: ``{task: StateChunkPolicy}``, a task's own state policy (``dt-gym exp modular-eval
+            --task-state-policy`` tries one; the shipped checkpoint has none: CloseDrawer's demos-only swap made no
+            difference in its pre-registered run, docs/preregistration/modular_shipped_2.md).
     """
 
     def __init__(self, encoder_model, estimators: Mapping[str, ObjectEstimator], state_policy: StateChunkPolicy,
