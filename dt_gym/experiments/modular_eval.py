@@ -197,11 +197,14 @@ def main(argv=None) -> int:
     bundle = resolve_bundle(args.bundle or None)
     policies = {}
     if "modular" in args.arms or args.export:
-        policies["modular"] = ModularCameraPolicy.from_pretrained(directory, bundle=bundle)
-        for task, d in overrides.items():
-            if task not in policies["modular"].estimators:
-                raise ValueError(f"task_state_policy: checkpoint {directory} has no estimator for {task!r}")
-            policies["modular"].task_state_policies[task] = rounded_state_policy(d, args.task_state_policy_dtype)
+        base = ModularCameraPolicy.from_pretrained(directory, bundle=bundle)
+        swapped = {t: rounded_state_policy(d, args.task_state_policy_dtype) for t, d in overrides.items()}
+        try:  # the constructor checks each swapped policy (its task, its input size) by name
+            policies["modular"] = ModularCameraPolicy(
+                base.encoder_model, base.estimators, base.state_policy, base.execute,
+                encoder_sha256=base.encoder_sha256, task_state_policies={**base.task_state_policies, **swapped})
+        except ValueError as e:
+            raise ValueError(f"task_state_policy: {e}") from None
     if "compare" in args.arms:
         policies["compare"] = ModularCameraPolicy.from_pretrained(args.compare, bundle=bundle)
     for arm, policy in policies.items():

@@ -68,6 +68,12 @@ STUDIES: dict[str, tuple[str, str, str]] = {
     "confirm_first_replan_consensus": ("pre-registered: refine the first chunk vs unrefined, the default and a "
                                        "random candidate, OpenDrawer, n = 400 per arm", "dt-gym exp confirm",
                                        "confirmatory-run-refinement-helps-on-opendrawer"),
+    "confirm_first_replan_consensus_pick_place": (
+        "pre-registered: the confirmed first-replan refiner vs unrefined on PickPlace (issue 25's secondary tasks), "
+        "n = 300 per arm", "dt-gym exp confirm", "the-secondary-tasks-pickplace-and-closedrawer"),
+    "confirm_first_replan_consensus_close_drawer": (
+        "pre-registered: the same on CloseDrawer, n = 300 per arm", "dt-gym exp confirm",
+        "the-secondary-tasks-pickplace-and-closedrawer"),
     "dagger_open_drawer": ("DAgger rounds on OpenDrawer: each round's policy, unrefined, validation seeds",
                            "dt-gym exp dagger + dt-gym eval", "dagger-on-opendrawer"),
     "labels_open_drawer": ("counterfactual candidate labels, OpenDrawer validation: where the chunk effect is",
@@ -85,6 +91,9 @@ STUDIES: dict[str, tuple[str, str, str]] = {
                       "a-pickcube-camera-policy-that-grasps"),
     "modular_shipped": ("the shipped modular camera policy vs the image policy, three ARX tasks, pre-registered "
                         "held-out run", "dt-gym exp modular-eval", "the-shipped-modular-policy-on-held-out-seeds"),
+    "modular_shipped_2": ("pre-registered: CloseDrawer's modular policy on its own (demos-only) state policy vs "
+                          "the shipped one; no difference, not shipped", "dt-gym exp modular-eval",
+                          "closedrawer-on-its-own-state-policy-pre-registered-no-difference-not-shipped"),
     "perception_probe": ("how precisely the image policy's frozen camera features locate the object",
                          "dt-gym exp perception-probe", "vision-or-data-a-state-only-ceiling"),
     "verifier_open_drawer": ("same-state verifier vs consensus, value and the expert's chunk, OpenDrawer validation "
