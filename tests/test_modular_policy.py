@@ -321,6 +321,10 @@ def test_modular_eval_overrides_a_tasks_state_policy_compares_two_checkpoints_an
                               "--tasks", "pick_place", "--max-steps", "10", "--seed", "7", "--arms", "modular"]) == 0
     again = json.loads((tmp_path / "run2" / "modular_eval.json").read_text())["cells"][0]["per_episode"]
     assert again == cells["modular"]["per_episode"]
+    with pytest.raises(ValueError, match="task_state_policy: .*which have no estimator"):
+        modular_eval.main(["--out", str(tmp_path / "r4"), "--checkpoint", str(tmp_path / "m"), "--tasks",
+                           "pick_place", "--episodes", "1", "--max-steps", "5", "--arms", "modular",
+                           "--task-state-policy", f"close_drawer={sp_dir}"])
     with pytest.raises(SystemExit):  # the arm without the directory: one line from the parser
         modular_eval.main(["--out", str(tmp_path / "r3"), "--arms", "compare"])
     with pytest.raises(SystemExit):
