@@ -106,6 +106,22 @@ def _generated(root: Path) -> dict[Path, str]:
     return out
 
 
+def _secondary_holm(root: Path) -> dict[str, float]:
+    """Holm over the SECONDARY runs' single comparisons (the family their plans declare), from the cells."""
+    from dt_gym.experiments.cell_store import CellStore
+    from dt_gym.experiments.preregistered import analyse, holm, read_preregistration
+    from dt_gym.experiments.refiner_sweep import cells_from_store
+
+    ps = {}
+    for name in SECONDARY:
+        plan = read_preregistration(root / "docs" / "preregistration" / f"{name}.md")
+        d = root / "docs" / "results" / f"confirm_{name}"
+        store = CellStore(d, json.loads((d / "store.json").read_text())["settings"])
+        (cmp,) = analyse(plan, cells_from_store(store, seeds=plan.seed_list))[0]["comparisons"].values()
+        ps[name] = cmp["p"]
+    return holm(ps)
+
+
 def _confirmed_table(root: Path, name: str) -> str:
     """The confirmatory table ``dt-gym exp confirm --analyse-only`` writes, from the committed plan and cells."""
     from dt_gym.experiments.cell_store import CellStore
@@ -239,6 +255,15 @@ def check_results(root: Path) -> list[str]:
     for line in (x for x in section.splitlines() if x.startswith("| ") and not x.startswith("| scorer")):
         if line not in verifier_md.splitlines():
             problems.append(f"docs/results.md verifier row is not in verifier_offline.md: {line[:100]}")
+    section = results_md.split("### The secondary tasks: PickPlace and CloseDrawer", 1)[-1].split("\n## ", 1)[0]
+    secondary = "\n".join(generated[root / "docs" / "results" / f"confirm_{n}" / "confirm.md"] for n in SECONDARY)
+    rows = [x for x in section.splitlines() if x.startswith(("| unrefined |", "| policy16_consensus_first1 |"))]
+    if len(rows) != 2 * len(SECONDARY) or any(r not in secondary.splitlines() for r in rows):
+        problems.append("docs/results.md's secondary-task rows are not the confirm tables' rows")
+    family = _secondary_holm(root)
+    hi = max(family.values())
+    if f"Holm over the two tasks gives p = {'1.0' if hi == 1 else f'{hi:.2g}'}" not in " ".join(section.split()):
+        problems.append(f"docs/results.md: the secondary tasks' Holm p-values are {family}")
     section = results_md.split("## Vision or data: a state-only ceiling", 1)[-1].split("\n## ", 1)[0]
     ceiling_tables = "\n".join([generated[root / "docs" / "results" / "state_ceiling" / "state_ceiling.md"]] + [
         generated[root / "docs" / "results" / "modular_policy" / d / "modular_policy.md"] for d in MODULAR] + [
