@@ -197,18 +197,19 @@ def test_sb3_evaluate_policy_runs_the_shipped_modular_policy_on_a_vec_env():
 def test_the_rounds_curve_reads_runs_on_the_same_seeds_and_refuses_two_runs_of_one_setting(tmp_path):
     from dt_gym.experiments.modular_curve import collect_runs, curve_table
 
-    def run(name, rounds, seeds, wins):
+    def run(name, rounds, seeds, wins, **settings):
         d = tmp_path / "res" / name
         d.mkdir(parents=True)
         cells = [{"kind": "frames", "round": r + 1, "episodes": 60, "frames": 100, "success": 30 + r}
                  for r in range(rounds)]
         cells.append({"kind": "eval", "per_episode": [{"seed": s, "success": s < seeds[0] + wins} for s in seeds]})
         (d / "modular_policy.json").write_text(json.dumps({"settings": {
-            "task": "open_drawer", "estimator_rounds": rounds, "baseline": "none.json"}, "cells": cells}))
+            "task": "open_drawer", "estimator_rounds": rounds, "baseline": "none.json", **settings}, "cells": cells}))
 
     run("a", 0, range(5, 9), 1)
     run("b", 2, range(5, 9), 3)
     run("other_seeds", 1, range(50, 54), 4)
+    run("other_state_policy", 2, range(5, 9), 4, state_policy="runs/state_ceiling/models/state_demos")  # not on it
     runs = collect_runs(tmp_path / "res", 5, 4, root=tmp_path)
     assert [(r["rounds"], r["onpolicy_frames"], r["rollout_success"]) for r in runs] == [
         (0, 0, []), (2, 200, ["30/60", "31/60"])]

@@ -43,7 +43,8 @@ DAGGER = (("eval_shipped", "shipped policy"), ("eval_round_01", "DAgger round 1 
           ("eval_round_02", "DAgger round 2 (beta 0)"))
 # docs/results/modular_policy/<name>/: runs of dt-gym exp modular-policy (validation_<task>_r<R>: R estimator rounds)
 MODULAR = ("validation", "heldout", "validation_open_drawer", "validation_close_drawer",
-           *(f"validation_{t}_r{r}" for t in ("pick_place", "open_drawer", "close_drawer") for r in (2, 4)))
+           *(f"validation_{t}_r{r}" for t in ("pick_place", "open_drawer", "close_drawer") for r in (2, 4)),
+           "validation_close_drawer_demos_r2")  # the last: rounds rolled out with the demos-only state policy
 # docs/results/<name>/: runs of dt-gym exp modular-eval (the shipped checkpoint held out; CloseDrawer's own state
 # policy on validation, OpenDrawer's tried and dropped, and its pre-registered check)
 MODULAR_EVALS = ("modular_shipped", "modular_policy/validation_close_drawer_demos",

@@ -32,15 +32,20 @@ class ModularCurveArgs(ExperimentArgs):
 def collect_runs(results: str | Path, seed: int, episodes: int, root: str | Path = ".") -> list[dict]:
     """``[{task, rounds, onpolicy_frames, rollout_success, eval, baselines}]`` of every run in ``results`` whose
     evaluation used seeds ``seed .. seed + episodes - 1`` (each run's ``baseline`` file is read relative to
-    ``root``, the repository); ``ValueError`` if two runs claim the same (task, rounds)."""
+    ``root``, the repository); ``ValueError`` if two runs claim the same (task, rounds). The curve is the shipped
+    recipe's: a run whose estimator rounds rolled out another state policy than the default DART one (a follow-up
+    study's) is left out."""
+    from dt_gym.experiments.modular_policy import ModularPolicyArgs
+
     want = list(range(seed, seed + episodes))
     runs: dict[tuple[str, int], dict] = {}
     for path in sorted(Path(results).glob("*/modular_policy.json")):
         data = json.loads(path.read_text())
         ev = next(c for c in data["cells"] if c.get("kind") == "eval")
-        if [e["seed"] for e in ev["per_episode"]] != want:
-            continue
         s = data["settings"]
+        if [e["seed"] for e in ev["per_episode"]] != want or s.get(
+                "state_policy", ModularPolicyArgs.state_policy) != ModularPolicyArgs.state_policy:
+            continue
         key = (s["task"], int(s.get("estimator_rounds", 0)))
         if key in runs:
             raise ValueError(f"{path.parent} and {runs[key]['dir']} both hold {key[0]} at {key[1]} rounds")
