@@ -330,3 +330,19 @@ def test_modular_eval_overrides_a_tasks_state_policy_compares_two_checkpoints_an
         modular_eval.main(["--out", str(tmp_path / "r3"), "--arms", "compare"])
     with pytest.raises(SystemExit):
         modular_eval.main(["--out", str(tmp_path / "r3"), "--task-state-policy", "pick_place"])
+
+
+def test_exporting_a_second_task_leaves_the_first_tasks_files_as_they_were(parts, tmp_path):
+    from dt_gym.experiments.modular_policy import export_policy
+
+    encoder, estimators, sp, digest = parts
+    for task in ("pick_place", "open_drawer"):
+        export_policy(tmp_path / "m", ModularCameraPolicy(encoder, {task: estimators[task]}, sp, task=task,
+                                                          encoder_sha256=digest), task)
+        if task == "pick_place":
+            first = {p: (file_sha256(f), f.stat().st_ino) for p in ("state_policy", "estimator_pick_place")
+                     for f in [tmp_path / "m" / p / "model.safetensors"]}
+    # not rewritten at all (an atomic re-save is a new inode even where its bytes come out the same)
+    assert {p: (file_sha256(f), f.stat().st_ino) for p in first for f in [tmp_path / "m" / p / "model.safetensors"]
+            } == first
+    assert set(ModularCameraPolicy.from_pretrained(tmp_path / "m").estimators) == {"pick_place", "open_drawer"}

@@ -170,6 +170,7 @@ def main(argv=None) -> int:
     from dt_gym.bundle import resolve_bundle
     from dt_gym.experiments.modular_policy import TASK_ENVS, run_modular
     from dt_gym.experiments.state_ceiling import image_policy_episodes
+    from dt_gym.models.object_estimator import file_sha256
     from dt_gym.modular_policy import SHIPPED_MODULAR, ModularCameraPolicy
 
     if args.checkpoint:
@@ -178,8 +179,6 @@ def main(argv=None) -> int:
         from dt_gym.assets import shipped_bundle
 
         directory = shipped_bundle(SHIPPED_MODULAR)
-    from dt_gym.models.object_estimator import file_sha256
-
     output = ExperimentOutput(args.out, "modular_eval")
     digests = checkpoint_digests(directory)
     # settings a run without the newer options had stay as they were, so its store reopens

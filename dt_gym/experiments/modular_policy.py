@@ -215,7 +215,8 @@ def table(cells: list[dict], baselines: list[dict], task: str, rounds: int = 0) 
 
 def export_policy(directory: str | Path, policy, task: str) -> Path:
     """Add ``policy``'s estimator for ``task`` (and its state policy) to the ModularCameraPolicy checkpoint at
-    ``directory``; the tasks already there are kept if they share the encoder and the state policy."""
+    ``directory``; the tasks already there are kept if they share the encoder and the state policy, and their
+    files are left as they are (only ``estimator_<task>/`` and ``modular.json`` are written)."""
     from dt_gym.modular_policy import ModularCameraPolicy
 
     d = Path(directory)
@@ -240,10 +241,12 @@ def export_policy(directory: str | Path, policy, task: str) -> Path:
         # a task's own state policy (added by dt-gym exp modular-eval --export) stays unless this task is it
         own = {t: StateChunkPolicy.from_pretrained(d / f"state_policy_{t}")
                for t in old.get("task_state_policies", []) if t != task}
+        parts = (f"estimator_{task}",)
     else:
-        own = {}
+        own, parts = {}, None
     return ModularCameraPolicy(policy.encoder_model, estimators, policy.state_policy, policy.execute,
-                               encoder_sha256=policy.encoder_sha256, task_state_policies=own).save_pretrained(d)
+                               encoder_sha256=policy.encoder_sha256, task_state_policies=own
+                               ).save_pretrained(d, parts=parts)
 
 
 def main(argv=None) -> int:
