@@ -1,5 +1,6 @@
 """ModularCameraPolicy: checkpoint round trip, the encoder check, the queue, the SB3 protocol, bad input."""
 
+import copy
 import json
 import shutil
 from pathlib import Path
@@ -346,3 +347,37 @@ def test_exporting_a_second_task_leaves_the_first_tasks_files_as_they_were(parts
     assert {p: (file_sha256(f), f.stat().st_ino) for p in first for f in [tmp_path / "m" / p / "model.safetensors"]
             } == first
     assert set(ModularCameraPolicy.from_pretrained(tmp_path / "m").estimators) == {"pick_place", "open_drawer"}
+
+
+def test_exporting_a_task_with_another_state_policy_stores_it_as_that_tasks_own(parts, tmp_path):
+    from dt_gym.experiments.modular_policy import export_policy
+
+    encoder, estimators, sp, digest = parts
+    other = copy.deepcopy(sp)
+    with torch.no_grad():
+        for p in other.parameters():
+            p.add_(0.01)
+    export_policy(tmp_path / "m", ModularCameraPolicy(encoder, {"pick_place": estimators["pick_place"]}, sp,
+                                                      task="pick_place", encoder_sha256=digest), "pick_place")
+    first = {p: (file_sha256(f), f.stat().st_ino) for p in ("state_policy", "estimator_pick_place")
+             for f in [tmp_path / "m" / p / "model.safetensors"]}
+    own = ModularCameraPolicy(encoder, {"open_drawer": estimators["open_drawer"]}, other, task="open_drawer",
+                              encoder_sha256=digest)
+    export_policy(tmp_path / "m", own, "open_drawer", "float16")
+    assert {p: (file_sha256(f), f.stat().st_ino) for p in first for f in [tmp_path / "m" / p / "model.safetensors"]
+            } == first
+    loaded = ModularCameraPolicy.from_pretrained(tmp_path / "m")
+    assert set(loaded.task_state_policies) == {"open_drawer"}
+    assert json.loads((tmp_path / "m" / "state_policy_open_drawer" / "config.json").read_text())[
+        "weights_dtype"] == "float16"
+    # the parameters rounded to float16 (the normalization statistics stay float32)
+    rounded = {k: v.detach().half().float() for k, v in other.named_parameters()}
+    stored = dict(loaded.state_policy_for("open_drawer").named_parameters())
+    assert all(torch.equal(stored[k], rounded[k]) for k in rounded)
+    shared = dict(loaded.state_policy.named_parameters())
+    assert any(not torch.equal(stored[k], shared[k]) for k in shared)
+    # exported again with the shared state policy, the task's own is dropped from the file list and the disk
+    export_policy(tmp_path / "m", ModularCameraPolicy(encoder, {"open_drawer": estimators["open_drawer"]}, sp,
+                                                      task="open_drawer", encoder_sha256=digest), "open_drawer")
+    assert not (tmp_path / "m" / "state_policy_open_drawer").exists()
+    assert ModularCameraPolicy.from_pretrained(tmp_path / "m").task_state_policies == {}

@@ -56,6 +56,7 @@ class ModularPolicyArgs(ExperimentArgs):
     execute: int = 8  # actions run per chunk
     max_steps: int = 0  # cut every episode at this many steps (0: the task's limit; CI only)
     export: str = ""  # also write the policy as a ModularCameraPolicy checkpoint here (adds this task's estimator)
+    export_state_policy_dtype: str = "float32"  # precision --export stores a state policy's weights at
 
     def __post_init__(self):
         super().__post_init__()
@@ -71,6 +72,11 @@ class ModularPolicyArgs(ExperimentArgs):
         if not (Path(self.state_policy) / "config.json").is_file():
             raise ValueError(f"state_policy: no checkpoint at {self.state_policy} (run dt-gym exp state-ceiling)")
         ExpertNoise.preset(self.record_noise)
+        from dt_gym.checkpoint import WEIGHT_DTYPES
+
+        if self.export_state_policy_dtype not in WEIGHT_DTYPES:
+            raise ValueError(f"export_state_policy_dtype: unknown {self.export_state_policy_dtype!r}; choose from "
+                             f"{', '.join(WEIGHT_DTYPES)}")
 
 
 def record_frames(policy_model, env_id: str, seeds, noise: str, max_steps: int = 0,
@@ -213,40 +219,48 @@ def table(cells: list[dict], baselines: list[dict], task: str, rounds: int = 0) 
     return "\n".join(rows)
 
 
-def export_policy(directory: str | Path, policy, task: str) -> Path:
-    """Add ``policy``'s estimator for ``task`` (and its state policy) to the ModularCameraPolicy checkpoint at
-    ``directory``; the tasks already there are kept if they share the encoder and the state policy, and their
-    files are left as they are (only ``estimator_<task>/`` and ``modular.json`` are written)."""
+def export_policy(directory: str | Path, policy, task: str, state_policy_dtype: str = "float32") -> Path:
+    """Add ``policy``'s estimator for ``task`` to the ModularCameraPolicy checkpoint at ``directory`` (a new one if
+    there is none). The tasks already there are kept if they share the encoder; if ``policy``'s state policy is not
+    the checkpoint's shared one, it is stored as ``task``'s own (``state_policy_<task>/``, weights at
+    ``state_policy_dtype``). Only the parts this task adds and ``modular.json`` are written: the other files stay
+    byte-identical (safetensors orders its header freely, so a re-save could change a digest a plan names)."""
+    import shutil
+
     from dt_gym.modular_policy import ModularCameraPolicy
 
     d = Path(directory)
     estimators = {task: policy.estimators[task]}
-    if (d / "modular.json").is_file():
-        import torch
+    if not (d / "modular.json").is_file():
+        return ModularCameraPolicy(policy.encoder_model, estimators, policy.state_policy, policy.execute,
+                                   encoder_sha256=policy.encoder_sha256
+                                   ).save_pretrained(d, weights_dtype={"state_policy": state_policy_dtype})
+    import torch
 
-        from dt_gym.models.state_policy import StateChunkPolicy
+    from dt_gym.models.object_estimator import ObjectEstimator
+    from dt_gym.models.state_policy import StateChunkPolicy
 
-        old = json.loads((d / "modular.json").read_text())
-        # tensors, not file digests: safetensors writes its metadata in no fixed order
-        theirs = StateChunkPolicy.from_pretrained(d / "state_policy").state_dict()
-        mine = policy.state_policy.state_dict()
-        same = theirs.keys() == mine.keys() and all(torch.equal(theirs[k], mine[k]) for k in mine)
-        if old.get("encoder_sha256") != policy.encoder_sha256 or not same:
-            raise ValueError(f"export: {d} holds a modular policy of another encoder or state policy; export to a "
-                             f"new directory")
-        from dt_gym.models.object_estimator import ObjectEstimator
-
-        estimators = {**{t: ObjectEstimator.from_pretrained(d / f"estimator_{t}") for t in old["tasks"]},
-                      **estimators}
-        # a task's own state policy (added by dt-gym exp modular-eval --export) stays unless this task is it
-        own = {t: StateChunkPolicy.from_pretrained(d / f"state_policy_{t}")
-               for t in old.get("task_state_policies", []) if t != task}
-        parts = (f"estimator_{task}",)
-    else:
-        own, parts = {}, None
-    return ModularCameraPolicy(policy.encoder_model, estimators, policy.state_policy, policy.execute,
+    old = json.loads((d / "modular.json").read_text())
+    if old.get("encoder_sha256") != policy.encoder_sha256:
+        raise ValueError(f"export: {d} holds a modular policy of another encoder; export to a new directory")
+    shared = StateChunkPolicy.from_pretrained(d / "state_policy")
+    # tensors, not file digests: safetensors writes its metadata in no fixed order
+    theirs, mine = shared.state_dict(), policy.state_policy.state_dict()
+    same = theirs.keys() == mine.keys() and all(torch.equal(theirs[k], mine[k]) for k in mine)
+    estimators = {**{t: ObjectEstimator.from_pretrained(d / f"estimator_{t}") for t in old["tasks"]}, **estimators}
+    # the other tasks' own state policies stay; this task's is the exported one unless that is the shared one
+    own = {t: StateChunkPolicy.from_pretrained(d / f"state_policy_{t}")
+           for t in old.get("task_state_policies", []) if t != task}
+    parts = (f"estimator_{task}",)
+    if not same:
+        own[task] = policy.state_policy
+        parts += (f"state_policy_{task}",)
+    elif (d / f"state_policy_{task}").is_dir():
+        shutil.rmtree(d / f"state_policy_{task}")  # no longer listed in modular.json: do not ship it
+    return ModularCameraPolicy(policy.encoder_model, estimators, shared, policy.execute,
                                encoder_sha256=policy.encoder_sha256, task_state_policies=own
-                               ).save_pretrained(d, parts=parts)
+                               ).save_pretrained(d, parts=parts, weights_dtype=(
+                                   {f"state_policy_{task}": state_policy_dtype} if not same else None))
 
 
 def main(argv=None) -> int:
@@ -261,7 +275,8 @@ def main(argv=None) -> int:
     settings = {k: v for k, v in args.to_dict().items() if k not in ("out", "threads")}
     # the estimator does not depend on the evaluation seeds: one run directory evaluates it on several ranges;
     # round r's cells depend only on the rounds before it, so a run with more rounds extends the same directory
-    store = output.store(settings, volatile=("seed", "episodes", "baseline", "estimator_rounds", "export"))
+    store = output.store(settings, volatile=("seed", "episodes", "baseline", "estimator_rounds", "export",
+                                                 "export_state_policy_dtype"))
     policy_dir = resolve_bundle(args.bundle or None).require("policy_traj", "the modular policy's camera encoder")
     model = TrajectoryGuidedPolicyModel.from_pretrained(policy_dir)
     digest = file_sha256(Path(policy_dir) / "model.safetensors")
@@ -303,7 +318,8 @@ def main(argv=None) -> int:
     store.run(key, lambda: ({"kind": "eval", "task": args.task, "per_episode": run_modular(
         policy, env_id, args.task, seeds, args.max_steps, progress=True)}, None))
     if args.export:
-        print(f"exported the policy to {export_policy(args.export, policy, args.task)}")
+        written = export_policy(args.export, policy, args.task, args.export_state_policy_dtype)
+        print(f"exported the policy to {written}")
     base_path = Path(args.baseline)
     baselines = [c for c in json.loads(base_path.read_text())["cells"]] if base_path.is_file() else []
     baselines = [{**b, "per_episode": [e for e in b["per_episode"] if e["seed"] in set(seeds)]} for b in baselines]
