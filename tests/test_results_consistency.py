@@ -48,7 +48,8 @@ MODULAR = ("validation", "heldout", "validation_open_drawer", "validation_close_
 # docs/results/<name>/: runs of dt-gym exp modular-eval (the shipped checkpoint held out; CloseDrawer's own state
 # policy on validation, OpenDrawer's tried and dropped, and its pre-registered check)
 MODULAR_EVALS = ("modular_shipped", "modular_policy/validation_close_drawer_demos",
-                 "modular_policy/validation_open_drawer_demos", "modular_shipped_2")
+                 "modular_policy/validation_open_drawer_demos", "modular_shipped_2",
+                 "modular_policy/validation_close_drawer_demos_r2_export")
 PROBES = ("first_frames_400", "first_frames_1600_pick_place")  # docs/results/perception_probe/<name>/
 TASKS = ("ArxLift-PickPlace-v0", "ArxLift-OpenDrawer-v0", "ArxLift-CloseDrawer-v0")
 RATE = re.compile(r"(\d+(?:\.\d+)?)% \[(\d+(?:\.\d+)?), (\d+(?:\.\d+)?)\] \((\d+)/(\d+)\)")
