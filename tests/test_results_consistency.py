@@ -49,7 +49,7 @@ MODULAR = ("validation", "heldout", "validation_open_drawer", "validation_close_
 # policy on validation, OpenDrawer's tried and dropped, and its pre-registered check)
 MODULAR_EVALS = ("modular_shipped", "modular_policy/validation_close_drawer_demos",
                  "modular_policy/validation_open_drawer_demos", "modular_shipped_2",
-                 "modular_policy/validation_close_drawer_demos_r2_export")
+                 "modular_policy/validation_close_drawer_demos_r2_export", "modular_shipped_3")
 PROBES = ("first_frames_400", "first_frames_1600_pick_place")  # docs/results/perception_probe/<name>/
 TASKS = ("ArxLift-PickPlace-v0", "ArxLift-OpenDrawer-v0", "ArxLift-CloseDrawer-v0")
 RATE = re.compile(r"(\d+(?:\.\d+)?)% \[(\d+(?:\.\d+)?), (\d+(?:\.\d+)?)\] \((\d+)/(\d+)\)")
@@ -448,8 +448,11 @@ def test_the_shipped_modular_preregistration_is_what_its_committed_run_did():
     plan = json.loads(re.search(r"```json\n(.*?)\n```", text, re.S)[1])
     res = ROOT / "docs" / "results" / "modular_shipped"
     run = json.loads((res / "modular_eval.json").read_text())
-    assert run["settings"]["checkpoint_sha256"] == plan["checkpoint_sha256"] == checkpoint_digests(
-        shipped_bundle("modular"))
+    assert run["settings"]["checkpoint_sha256"] == plan["checkpoint_sha256"]
+    # still shipped, except CloseDrawer's parts, which modular_shipped_3.md's registered run replaced
+    shipped = checkpoint_digests(shipped_bundle("modular"))
+    kept = {k: v for k, v in plan["checkpoint_sha256"].items() if "close_drawer" not in k and k != "modular.json"}
+    assert kept and {k: shipped[k] for k in kept} == kept
     lo, hi = plan["seeds"]
     seeds = list(range(lo, hi + 1))
     assert (run["settings"]["seed"], run["settings"]["episodes"]) == (lo, len(seeds))
@@ -470,10 +473,8 @@ def test_the_shipped_modular_preregistration_is_what_its_committed_run_did():
 def test_the_close_drawer_state_policy_preregistration_is_what_its_committed_run_did():
     """docs/preregistration/modular_shipped_2.md against its run (docs/results/modular_shipped_2/): the swapped
     checkpoint that ran is the registered one, the compared one is the checkpoint modular_shipped.md registered and
-    still the shipped one (the swap made no difference, so it was not shipped), both arms on every registered seed
-    at the registered code, and the table and the paired p-value are what the episodes give."""
-    from dt_gym.assets import shipped_bundle
-    from dt_gym.experiments.modular_eval import checkpoint_digests
+    was shipped then (the swap made no difference, so it was not shipped), both arms on every registered seed at the
+    registered code, and the table and the paired p-value are what the episodes give."""
 
     def plan_of(name):
         text = (ROOT / "docs" / "preregistration" / f"{name}.md").read_text()
@@ -483,8 +484,7 @@ def test_the_close_drawer_state_policy_preregistration_is_what_its_committed_run
     res = ROOT / "docs" / "results" / "modular_shipped_2"
     run = json.loads((res / "modular_eval.json").read_text())
     assert run["settings"]["checkpoint_sha256"] == plan["checkpoint_sha256"]
-    assert run["settings"]["compare_sha256"] == previous["checkpoint_sha256"] == checkpoint_digests(
-        shipped_bundle("modular"))
+    assert run["settings"]["compare_sha256"] == previous["checkpoint_sha256"]
     assert plan["checkpoint_sha256"]["state_policy_close_drawer/model.safetensors"]  # the swap it registered
     lo, hi = plan["seeds"]
     seeds = list(range(lo, hi + 1))
@@ -500,6 +500,42 @@ def test_the_close_drawer_state_policy_preregistration_is_what_its_committed_run
     (pair,) = summary["modular_vs_compare"]
     a, b = paired_by_seed(cells[("close_drawer", "modular")], cells[("close_drawer", "compare")])
     assert pair["mcnemar_p"] == mcnemar_exact(a, b) and pair["n"] == len(seeds)
+
+
+def test_the_close_drawer_estimator_refit_preregistration_is_what_its_committed_run_did():
+    """docs/preregistration/modular_shipped_3.md against its run (docs/results/modular_shipped_3/): the candidate
+    that ran is the registered one, the compared one the checkpoint modular_shipped.md registered, both arms on
+    every registered seed at the registered code, the table and p what the episodes give; and the wheel ships the
+    candidate exactly when H1 held (the registered decision rule), else the previous checkpoint."""
+    from dt_gym.assets import shipped_bundle
+    from dt_gym.experiments.modular_eval import checkpoint_digests
+
+    def plan_of(name):
+        text = (ROOT / "docs" / "preregistration" / f"{name}.md").read_text()
+        return json.loads(re.search(r"```json\n(.*?)\n```", text, re.S)[1])
+
+    plan, previous = plan_of("modular_shipped_3"), plan_of("modular_shipped")
+    res = ROOT / "docs" / "results" / "modular_shipped_3"
+    run = json.loads((res / "modular_eval.json").read_text())
+    assert run["settings"]["checkpoint_sha256"] == plan["checkpoint_sha256"]
+    assert run["settings"]["compare_sha256"] == previous["checkpoint_sha256"]
+    lo, hi = plan["seeds"]
+    seeds = list(range(lo, hi + 1))
+    assert (run["settings"]["seed"], run["settings"]["episodes"]) == (lo, len(seeds))
+    cells = {(c["task"], c["arm"]): c for c in run["cells"]}
+    assert set(cells) == {(t, a) for t in plan["tasks"] for a in plan["arms"]}
+    assert plan["test"] == "mcnemar_exact" and plan["baseline"] == "compare"
+    for cell in cells.values():
+        assert [e["seed"] for e in cell["per_episode"]] == seeds
+        _assert_ran_registered_code(cell, plan["code_commit"])
+    markdown, summary = modular_eval_tables(run["cells"])
+    assert markdown == (res / "modular_eval.md").read_text().strip()
+    (pair,) = summary["modular_vs_compare"]
+    a, b = paired_by_seed(cells[("close_drawer", "modular")], cells[("close_drawer", "compare")])
+    assert pair["mcnemar_p"] == mcnemar_exact(a, b) and pair["n"] == len(seeds)
+    h1 = pair["mcnemar_p"] < plan["alpha"] and pair["wins"] > pair["losses"]
+    shipped = checkpoint_digests(shipped_bundle("modular"))
+    assert shipped == (plan["checkpoint_sha256"] if h1 else previous["checkpoint_sha256"])
 
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in (ROOT / "docs" / "preregistration").glob(

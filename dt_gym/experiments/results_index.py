@@ -94,6 +94,10 @@ STUDIES: dict[str, tuple[str, str, str]] = {
     "modular_shipped_2": ("pre-registered: CloseDrawer's modular policy on its own (demos-only) state policy vs "
                           "the shipped one; no difference, not shipped", "dt-gym exp modular-eval",
                           "closedrawer-on-its-own-state-policy-pre-registered-no-difference-not-shipped"),
+    "modular_shipped_3": ("pre-registered: CloseDrawer's demos-only state policy with an estimator refit on its own "
+                          "rollouts vs the shipped checkpoint; better (972 vs 950 of 1000), shipped",
+                          "dt-gym exp modular-eval",
+                          "closedrawer-with-its-estimator-refit-on-its-own-rollouts-pre-registered-shipped"),
     "perception_probe": ("how precisely the image policy's frozen camera features locate the object",
                          "dt-gym exp perception-probe", "vision-or-data-a-state-only-ceiling"),
     "verifier_open_drawer": ("same-state verifier vs consensus, value and the expert's chunk, OpenDrawer validation "
