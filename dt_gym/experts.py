@@ -57,12 +57,15 @@ class ExpertNoise:
 
     @classmethod
     def preset(cls, name: str) -> ExpertNoise:
-        """``"none"``, ``"low"``, ``"medium"``, ``"high"``: the levels ``dt-gym collect --noise`` accepts."""
+        """``"none"``, ``"low"``, ``"medium"``, ``"high"``: the levels ``dt-gym collect --noise`` accepts;
+        ``"actuation"``: ``"medium"``'s action noise and perturbations with exact goals (no waypoint offsets), so a
+        closed-loop expert's intended actions stay clean labels of the states the noise leads it to (DART)."""
         presets = {
             "none": cls(),
             "low": cls(action_std=0.05, waypoint_std=0.005, perturb_prob=0.01),
             "medium": cls(action_std=0.1, waypoint_std=0.01, perturb_prob=0.03),
             "high": cls(action_std=0.2, waypoint_std=0.02, perturb_prob=0.06),
+            "actuation": cls(action_std=0.1, perturb_prob=0.03),
         }
         if name not in presets:
             raise ValueError(f"unknown noise preset {name!r}; choose from {sorted(presets)}")
@@ -74,10 +77,13 @@ class ScriptedExpert(abc.ABC):
 
     Implementations read privileged simulator state through the env they were made by, add
     :class:`ExpertNoise` where asked, and set :attr:`done` once their script has finished (the collector then
-    stops the episode even if the env has not terminated).
+    stops the episode even if the env has not terminated). An expert that closes its loop on the simulator
+    state every step may also report :attr:`intended_action`: the latest :meth:`act`'s action before the noise,
+    which is then the clean expert's action at the state the noise led to (DART's label).
     """
 
     done: bool = False
+    intended_action: np.ndarray | None = None
 
     @abc.abstractmethod
     def act(self, obs: dict, info: dict) -> np.ndarray:

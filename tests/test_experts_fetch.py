@@ -60,3 +60,34 @@ def test_noisy_expert_differs_and_sometimes_fails():
     assert np.abs(clean[:n] - noisy[:n]).mean() > 0.05  # same seed, corrupted actions
     with pytest.raises(ValueError, match="action_std"):
         ExpertNoise(action_std=-1.0)
+
+
+def test_intended_actions_are_dart_labels_of_the_noisy_path():
+    """The Fetch expert reports the action it meant before the noise; ``record_windows(labels="intended")`` cuts
+    those (not the executed, noisy ones) into windows at every state, and refuses a noise with waypoint offsets
+    (the expert would mean to reach the wrong place). Its privileged state is empty: the observation holds it."""
+    from dt_gym.experiments.state_ceiling import record_windows
+
+    env_id, seed, steps = "dt_gym/FetchSetTable-OpenDrawer-v0", 3, 30
+    env = gym.make(env_id, obs_mode="state", max_episode_steps=steps)
+    assert env.get_wrapper_attr("privileged_state")().shape == (0,)
+    obs, info = env.reset(seed=seed)
+    expert = env.unwrapped.make_expert(noise=ExpertNoise.preset("actuation"), seed=seed)
+    meant, done, executed = [], [], []
+    while not done:
+        a = expert.act(obs, info)
+        meant.append(expert.intended_action.copy())
+        executed.append(a)
+        obs, _, _, truncated, info = env.step(a)
+        done = truncated or expert.done
+    env.close()
+    meant, executed = np.stack(meant), np.stack(executed)
+    assert np.abs(meant - executed).mean() > 0.02  # the noise is there
+    record, arrays = record_windows(env_id, [seed], noise="actuation", max_steps=steps, labels="intended")
+    assert record["labels"] == "intended" and record["windows"] == len(meant) == steps
+    assert arrays["inputs"].shape == (steps, 42)
+    np.testing.assert_allclose(arrays["targets"][:, 0], meant, atol=1e-6)
+    np.testing.assert_allclose(arrays["targets"][0, :16], meant[:16], atol=1e-6)
+    assert arrays["mask"][-1].sum() == 1  # the last state's chunk holds one action, the rest is padding
+    with pytest.raises(ValueError, match="without waypoint offsets"):
+        record_windows(env_id, [seed], noise="medium", max_steps=5, labels="intended")

@@ -69,6 +69,11 @@ def test_recorded_demo_windows_are_the_executed_actions_and_dart_windows_the_cle
     # t = 0 is the reset state, the same with or without noise: its label is the clean expert's chunk there
     np.testing.assert_allclose(dart["targets"][0], arr["targets"][0], atol=1e-4)
     assert not np.allclose(dart["inputs"][5], arr["inputs"][10])  # later the noisy rollout went elsewhere
+    # the ARX experts replay scripts with memory and report no intended action: they need their labeller
+    with pytest.raises(TypeError, match="reports no intended_action"):
+        record_windows("dt_gym/ArxLift-OpenDrawer-v0", [5], noise="actuation", max_steps=5, labels="intended")
+    with pytest.raises(ValueError, match="labels: unknown"):
+        record_windows("dt_gym/ArxLift-OpenDrawer-v0", [5], labels="guess")
 
 
 def test_the_regressor_learns_a_known_chunk_map_deterministically_and_reloads_exactly(tmp_path):

@@ -22,7 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--format", default="dt_gym", choices=["dt_gym", "lerobot"],
                    help="dt_gym: an HDF5 episode file; lerobot: a LeRobot v3 dataset directory (recorded into a "
                         "temporary episode file first, exported when every episode is in)")
-    p.add_argument("--noise", default="none", choices=["none", "low", "medium", "high"],
+    p.add_argument("--noise", default="none", choices=["none", "low", "medium", "high", "actuation"],
                    help="expert noise preset (noisy experts also fail: Stage II data)")
     p.add_argument("--policy", default=None, help="record rollouts of this policy checkpoint instead of the expert")
     p.add_argument("--selection", default="random", choices=["random", "original"],

@@ -54,6 +54,9 @@ class PixelModularArgs(ExperimentArgs):
     dart_episodes: int = 100  # noise-injected expert episodes labelled by the state-only expert
     dart_noise: str = "medium"  # their ExpertNoise preset
     dart_label_every: int = 2  # label every this-many-th visited state (a label costs 16 simulated steps)
+    # "labeller": the env's make_labeller() chunk at a state; "intended": the actions the closed-loop expert meant
+    # along its noisy path (an env without a state-only labeller; a noise without waypoint offsets: "actuation")
+    dart_labels: str = "labeller"
     train_steps: int = 20_000  # optimizer steps of the state policy
     # std of the Gaussian noise added to each privileged entry of the state policy's training inputs (empty: none);
     # the policy then reads estimates without leaning on what they get wrong (PickCube: 0.01 0.01 0.05 0.5 0.5)
@@ -98,6 +101,13 @@ class PixelModularArgs(ExperimentArgs):
             raise ValueError("demos + dart_episodes must be >= 1")
         if not 1 <= self.execute <= 16:
             raise ValueError(f"execute must be in [1, 16], got {self.execute}")
+        from dt_gym.experiments.state_ceiling import DART_LABELS
+
+        if self.dart_labels not in DART_LABELS:
+            raise ValueError(f"dart_labels: unknown {self.dart_labels!r}; choose from {', '.join(DART_LABELS)}")
+        if self.dart_labels == "intended" and self.dart_episodes and ExpertNoise.preset(self.dart_noise).waypoint_std:
+            raise ValueError(f"dart_labels 'intended' needs a dart_noise without waypoint offsets (e.g. 'actuation'), "
+                             f"got {self.dart_noise!r}")
         ExpertNoise.preset(self.dart_noise)
         ExpertNoise.preset(self.record_noise)
         if any(not (np.isfinite(v) and v >= 0) for v in self.policy_input_noise):
@@ -110,20 +120,21 @@ def _make(env_id: str, max_steps: int, **kwargs):
     return gym.make(env_id, **kwargs, **({"max_episode_steps": max_steps} if max_steps else {}))
 
 
-def env_embodiment(env_id: str):
+def env_embodiment(env_id: str, labeller: bool = True):
     """``(embodiment, privileged names)`` of an env id (its ``privileged_names``, else ``privileged_0..``);
-    ``TypeError`` naming what it lacks."""
+    ``TypeError`` naming what it lacks (``make_labeller`` only with ``labeller``)."""
     from dt_gym.env_attrs import env_attr
 
     env = _make(env_id, 0, obs_mode="state")
     try:
-        missing = [a for a in ("embodiment", "privileged_state", "make_expert", "make_labeller")
+        missing = [a for a in ("embodiment", "privileged_state", "make_expert", "make_labeller")[:4 if labeller else 3]
                    if env_attr(env, a) is None]
         if missing:
             raise TypeError(f"{env_id}: the pixel modular recipe needs {missing} on the env (see ForeignEnvAdapter's "
                             f"make_expert / make_labeller / privileged_state)")
-        names = env_attr(env, "privileged_names") or tuple(
-            f"privileged_{i}" for i in range(len(env_attr(env, "privileged_state")())))
+        names = env_attr(env, "privileged_names")
+        if names is None:
+            names = tuple(f"privileged_{i}" for i in range(len(env_attr(env, "privileged_state")())))
         return env_attr(env, "embodiment"), tuple(names)
     finally:
         env.close()
@@ -276,13 +287,18 @@ def main(argv=None) -> int:
 
     output = ExperimentOutput(args.out, "pixel_modular")
     settings = {k: v for k, v in args.to_dict().items() if k not in ("out", "threads")}
+    if settings["dart_labels"] == "labeller":  # the default: the settings of stores from before the option
+        del settings["dart_labels"]
     # round r depends only on the rounds before it and the evaluation on nothing upstream: one store serves them
     # and the ensemble's size is in the name of every cell it changes (estimator_key)
     store = output.store(settings, volatile=("seed", "episodes", "arms", "estimator_rounds", "estimator_fits",
                                              "export", "stage"))
     K = args.estimator_fits
     models = Path(args.out) / "models"
-    emb, names = env_embodiment(args.env_id)
+    emb, names = env_embodiment(args.env_id, labeller=args.dart_labels == "labeller" and args.dart_episodes > 0)
+    if not names and (args.stage == "perception" or (args.stage == "all" and "modular" in args.arms)):
+        raise ValueError(f"{args.env_id}: privileged_state() is empty (its observation already holds the object "
+                         f"state), so there is nothing for a camera estimator to learn; run --arms state_true")
     if args.policy_input_noise and len(args.policy_input_noise) != len(names):
         raise ValueError(f"policy_input_noise: {len(args.policy_input_noise)} stds for the {len(names)} privileged "
                          f"entries {list(names)} of {args.env_id}")
@@ -339,7 +355,8 @@ def main(argv=None) -> int:
             (args.dart_episodes, DART_SEED, args.dart_noise)
         store.run_or_wait(f"data_{source}", lambda: record_windows(
             args.env_id, range(first, first + n), noise=noise, max_steps=args.max_steps,
-            label_every=args.dart_label_every, progress=True))
+            label_every=args.dart_label_every, progress=True,
+            **({"labels": args.dart_labels} if source == "dart" and args.dart_labels != "labeller" else {})))
         return store.arrays(f"data_{source}")
 
     def train_state():

@@ -29,10 +29,11 @@ import numpy as np
 
 from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
 
-__all__ = ["StateCeilingArgs", "ARMS", "record_windows", "state_input", "run_state_policy", "image_policy_episodes",
-           "tables", "main"]
+__all__ = ["StateCeilingArgs", "ARMS", "DART_LABELS", "record_windows", "state_input", "run_state_policy",
+           "image_policy_episodes", "tables", "main"]
 
 ARMS = ("image_policy", "state_demos", "state_dart")
+DART_LABELS = ("labeller", "intended")  # record_windows' DART labels: a state-only labeller's chunk, or intended
 TASK_ENVS = {"pick_place": "dt_gym/ArxLift-PickPlace-v0", "open_drawer": "dt_gym/ArxLift-OpenDrawer-v0",
              "close_drawer": "dt_gym/ArxLift-CloseDrawer-v0"}
 SHIPPED_DEMOS = {"pick_place": 240, "open_drawer": 120, "close_drawer": 120}  # reproduce.SCALES arx_lift shipped
@@ -103,14 +104,17 @@ def _make_env(env_id: str, max_steps: int):
 
 
 def record_windows(env_id: str, seeds, horizon: int = 16, noise: str = "none", max_steps: int = 0,
-                   label_every: int = 1, progress: bool = False) -> tuple[dict, dict]:
+                   label_every: int = 1, progress: bool = False, labels: str = "labeller") -> tuple[dict, dict]:
     """Drive the env's expert (``noise``: an ExpertNoise preset) from each seed until its script ends (past
     success) or the episode is truncated, and cut every visited state into a window.
 
     Clean expert: the window's targets are the next ``horizon`` executed actions (a demo). Noisy expert (DART):
     the clean expert's chunk from that state (simulated and undone), so the label never holds the noise, at every
     ``label_every``-th state (the others get no window); a state the labeller cannot label gets none either and
-    is counted. Returns ``(record, arrays)`` (a cell store's work):
+    is counted. With ``labels="intended"`` (an expert that reports ``intended_action``, a noise without waypoint
+    offsets such as ``"actuation"``) the targets are instead the next ``horizon`` actions the expert *meant* along
+    the noisy path, at every state: DART in its first form (Laskey et al. 2017), no state-only labeller needed.
+    Returns ``(record, arrays)`` (a cell store's work):
     the episodes' outcomes, and ``inputs (N, 40)``, ``targets (N, H, A)``, ``mask (N, H)``, ``episode (N,)`` (the
     seed)."""
     from tqdm.auto import tqdm
@@ -120,7 +124,12 @@ def record_windows(env_id: str, seeds, horizon: int = 16, noise: str = "none", m
     from dt_gym.experiments.relabel import expert_chunk, make_labeller
     from dt_gym.experts import ExpertNoise
 
+    if labels not in DART_LABELS:
+        raise ValueError(f"labels: unknown {labels!r}; choose from {', '.join(DART_LABELS)}")
     expert_noise = ExpertNoise.preset(noise)
+    intended = labels == "intended" and not expert_noise.is_clean
+    if intended and expert_noise.waypoint_std > 0:  # the expert would mean to reach the wrong place
+        raise ValueError(f"labels='intended' needs a noise without waypoint offsets (e.g. 'actuation'), got {noise!r}")
     env = _make_env(env_id, max_steps)
     inputs, targets, mask, episode = [], [], [], []
     success, skipped = [], {}
@@ -128,27 +137,29 @@ def record_windows(env_id: str, seeds, horizon: int = 16, noise: str = "none", m
         for seed in tqdm(list(seeds), desc=f"record {env_id.split('/')[-1]} ({noise})", disable=not progress):
             obs, info = env.reset(seed=int(seed))
             expert = env_attr(env, "make_expert")(noise=expert_noise, seed=int(seed))
-            labeller = None if expert_noise.is_clean else make_labeller(env)
-            rows, acts, labels = [], [], []
+            labeller = None if expert_noise.is_clean or intended else make_labeller(env)
+            rows, acts, chunks = [], [], []
             while True:
                 rows.append(state_input(env, obs))
                 if labeller is not None and (len(rows) - 1) % label_every:
-                    labels.append(None)  # not one of the labelled states
+                    chunks.append(None)  # not one of the labelled states
                 elif labeller is not None:
                     try:
-                        labels.append(expert_chunk(env, labeller, horizon)[0])
+                        chunks.append(expert_chunk(env, labeller, horizon)[0])
                     except LabelUnavailable as e:
-                        labels.append(None)
+                        chunks.append(None)
                         skipped[e.reason] = skipped.get(e.reason, 0) + 1
                 a = expert.act(obs, info)
-                acts.append(np.asarray(a, np.float32))
+                if intended and expert.intended_action is None:
+                    raise TypeError(f"labels='intended': the expert of {env_id} reports no intended_action")
+                acts.append(np.asarray(expert.intended_action if intended else a, np.float32))
                 obs, _, _, truncated, info = env.step(a)
                 if truncated or expert.done:
                     break
             success.append(bool(info["is_success"]))
             acts = np.stack(acts)
             for t, row in enumerate(rows):
-                chunk = acts[t:t + horizon] if labeller is None else labels[t]
+                chunk = acts[t:t + horizon] if labeller is None else chunks[t]
                 if chunk is None:
                     continue
                 h = len(chunk)
@@ -160,7 +171,8 @@ def record_windows(env_id: str, seeds, horizon: int = 16, noise: str = "none", m
         env.close()
     arrays = {"inputs": np.stack(inputs), "targets": np.stack(targets).astype(np.float32),
               "mask": np.stack(mask), "episode": np.asarray(episode, np.int64)}
-    return {"kind": "data", "env_id": env_id, "noise": noise, "episodes": len(success),
+    return {"kind": "data", "env_id": env_id, "noise": noise, **({"labels": "intended"} if intended else {}),
+            "episodes": len(success),
             "expert_successes": sum(success), "windows": len(inputs), "skipped_states": skipped}, arrays
 
 

@@ -236,6 +236,15 @@ class FetchGymAdapter(gym.Env):
         self.sim_env.set_state_dict(state["sim"])
         self._last_info = dict(state["last_info"])
 
+    #: a state policy's inputs beyond ``obs["state"]``: none. MS-HAB's observation already holds the object pose and
+    #: the handle position in the base frame (``obj_pose_wrt_base``, ``goal_pos_wrt_base``), so a policy of the
+    #: state alone is a complete Fetch policy, and there is nothing left for a camera estimator to find.
+    privileged_names: tuple[str, ...] = ()
+
+    def privileged_state(self) -> np.ndarray:
+        """``(0,)`` float32: see :attr:`privileged_names`."""
+        return np.zeros(0, np.float32)
+
     def make_expert(self, noise=None, seed: int | None = None):
         """The privileged scripted expert for this subtask (``dt_gym.experts.ScriptedExpert``).
 

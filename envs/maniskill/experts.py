@@ -68,6 +68,8 @@ class FetchSetTableExpert(ScriptedExpert):
                 cmd = Command(arm=None, grip=self._last_grip)
         self._last_grip = cmd.grip
         a = self.motion.action(cmd)
+        # the script reads the live state every step, so this is the clean expert's action here (a DART label)
+        self.intended_action = np.asarray(a, np.float32).copy()
         return self._corrupt(a).astype(np.float32)
 
     def _corrupt(self, a: np.ndarray) -> np.ndarray:
