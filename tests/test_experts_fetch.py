@@ -65,13 +65,15 @@ def test_noisy_expert_differs_and_sometimes_fails():
 def test_intended_actions_are_dart_labels_of_the_noisy_path():
     """The Fetch expert reports the action it meant before the noise; ``record_windows(labels="intended")`` cuts
     those (not the executed, noisy ones) into windows at every state, and refuses a noise with waypoint offsets
-    (the expert would mean to reach the wrong place). Its privileged state is empty: the observation holds it."""
+    (the expert would mean to reach the wrong place). The privileged state is the drawer's opening, which no
+    observed quantity holds while the base pulls the handle along."""
     from dt_gym.experiments.state_ceiling import record_windows
 
     env_id, seed, steps = "dt_gym/FetchSetTable-OpenDrawer-v0", 3, 30
     env = gym.make(env_id, obs_mode="state", max_episode_steps=steps)
-    assert env.get_wrapper_attr("privileged_state")().shape == (0,)
     obs, info = env.reset(seed=seed)
+    opening = env.get_wrapper_attr("privileged_state")()
+    assert opening.shape == (1,) and opening[0] == pytest.approx(info["articulation_qpos"], abs=1e-6)
     expert = env.unwrapped.make_expert(noise=ExpertNoise.preset("actuation"), seed=seed)
     meant, done, executed = [], [], []
     while not done:
@@ -85,7 +87,7 @@ def test_intended_actions_are_dart_labels_of_the_noisy_path():
     assert np.abs(meant - executed).mean() > 0.02  # the noise is there
     record, arrays = record_windows(env_id, [seed], noise="actuation", max_steps=steps, labels="intended")
     assert record["labels"] == "intended" and record["windows"] == len(meant) == steps
-    assert arrays["inputs"].shape == (steps, 42)
+    assert arrays["inputs"].shape == (steps, 43)
     np.testing.assert_allclose(arrays["targets"][:, 0], meant, atol=1e-6)
     np.testing.assert_allclose(arrays["targets"][0, :16], meant[:16], atol=1e-6)
     assert arrays["mask"][-1].sum() == 1  # the last state's chunk holds one action, the rest is padding

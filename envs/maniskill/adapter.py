@@ -236,14 +236,19 @@ class FetchGymAdapter(gym.Env):
         self.sim_env.set_state_dict(state["sim"])
         self._last_info = dict(state["last_info"])
 
-    #: a state policy's inputs beyond ``obs["state"]``: none. MS-HAB's observation already holds the object pose and
-    #: the handle position in the base frame (``obj_pose_wrt_base``, ``goal_pos_wrt_base``), so a policy of the
-    #: state alone is a complete Fetch policy, and there is nothing left for a camera estimator to find.
-    privileged_names: tuple[str, ...] = ()
+    #: what a state policy reads beyond ``obs["state"]``: the joint value of the subtask's articulation (drawer
+    #: opening in m, fridge door angle in rad). MS-HAB's observation holds the object pose and the handle position in
+    #: the base frame, but while the base pulls or pushes the drawer the handle moves *with* the base, so how far the
+    #: drawer has gone is in no observed quantity (the base's world pose is not observed either): the cameras have
+    #: to see it, and a state policy without it cannot tell when to stop.
+    privileged_names: tuple[str, ...] = ("articulation_qpos",)
 
     def privileged_state(self) -> np.ndarray:
-        """``(0,)`` float32: see :attr:`privileged_names`."""
-        return np.zeros(0, np.float32)
+        """``(1,)`` float32: see :attr:`privileged_names`."""
+        art = getattr(self.sim_env, "articulation", None)
+        if art is None:
+            raise NotImplementedError(f"{self.source or type(self.sim_env).__name__} exposes no articulation")
+        return _np(art.qpos).reshape(-1)[:1].astype(np.float32)
 
     def make_expert(self, noise=None, seed: int | None = None):
         """The privileged scripted expert for this subtask (``dt_gym.experts.ScriptedExpert``).
