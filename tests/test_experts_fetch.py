@@ -93,3 +93,25 @@ def test_intended_actions_are_dart_labels_of_the_noisy_path():
     assert arrays["mask"][-1].sum() == 1  # the last state's chunk holds one action, the rest is padding
     with pytest.raises(ValueError, match="without waypoint offsets"):
         record_windows(env_id, [seed], noise="medium", max_steps=5, labels="intended")
+
+
+def test_views_rendered_on_demand_in_state_mode_are_the_rgb_observation():
+    """``render_views()`` of an env made with ``obs_mode="state"`` (no per-step rendering) gives the very pixels the
+    rgb observation of the same state has, so frames can be recorded only where they are wanted."""
+    rgb = gym.make("dt_gym/FetchSetTable-CloseDrawer-v0", image_size=32)
+    state = gym.make("dt_gym/FetchSetTable-CloseDrawer-v0", image_size=32, obs_mode="state")
+    obs, _ = rgb.reset(seed=4)
+    state.reset(seed=4)
+    a = np.zeros(13, np.float32)
+    a[11] = 0.5  # drive: the views change
+    for _ in range(3):
+        obs, *_ = rgb.step(a)
+        seen = state.step(a)[0]
+    assert set(seen) == {"state"}
+    views = state.unwrapped.render_views()
+    assert set(views) == {"head_rgb", "wrist_rgb"}
+    for k, v in views.items():
+        assert v.shape == (32, 32, 3) and v.dtype == np.uint8 and v.std() > 0
+        np.testing.assert_array_equal(v, obs[k])
+    rgb.close()
+    state.close()

@@ -250,6 +250,13 @@ class FetchGymAdapter(gym.Env):
             raise NotImplementedError(f"{self.source or type(self.sim_env).__name__} exposes no articulation")
         return _np(art.qpos).reshape(-1)[:1].astype(np.float32)
 
+    def render_views(self) -> dict[str, np.ndarray]:
+        """``{"head_rgb", "wrist_rgb"}``: ``(H, W, 3)`` uint8 views of the current state, rendered now, in either obs
+        mode (``obs_mode="rgb"`` renders them at every step; rendering is most of a Fetch step's cost, so a
+        recorder that wants frames only every few steps makes the env with ``obs_mode="state"`` and calls this)."""
+        data = self.sim_env._get_obs_sensor_data()
+        return {key: _np(data[cam]["rgb"])[0].astype(np.uint8, copy=False) for key, cam in _CAMERAS}
+
     def make_expert(self, noise=None, seed: int | None = None):
         """The privileged scripted expert for this subtask (``dt_gym.experts.ScriptedExpert``).
 
