@@ -257,6 +257,9 @@ def test_pixel_modular_experiment_end_to_end_resumes_and_exports(tmp_path):
     assert pixel_modular.main([*argv, "--stage", "control"]) == 0
     assert (out / "cells" / "eval_state_true_300000-300000.json").is_file()
     assert not list((out / "cells").glob("eval_modular*"))
+    ceiling = json.loads((out / "pixel_modular.json").read_text())  # the state half's own table
+    assert [a["arm"] for a in ceiling["summary"]["arms"]] == ["state_true"] and ceiling["estimators"] == []
+    assert (out / "pixel_modular.md").read_text().count("| state_true |") == 1
     assert pixel_modular.main(argv) == 0
     result = json.loads((out / "pixel_modular.json").read_text())
     arms = {(a["arm"], a["rounds"]): a for a in result["summary"]["arms"]}

@@ -539,19 +539,21 @@ def test_the_close_drawer_estimator_refit_preregistration_is_what_its_committed_
 
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in (ROOT / "docs" / "preregistration").glob(
-    "pixel_modular_pick_cube*.md")))
-def test_the_pick_cube_camera_preregistration_is_what_its_committed_run_did(name):
-    """docs/preregistration/pixel_modular_pick_cube*.md against its run (docs/results/pixel_modular/pick_cube_ee/
-    <plan's "results", default heldout>/): the registered models ran (their digests), with the registered settings,
-    every arm on every registered seed, at the registered library code with nothing uncommitted; the table and the
-    reported one-sided binomial p against the goal are what the episodes give."""
+    "pixel_modular_*.md")))
+def test_a_camera_policy_preregistration_is_what_its_committed_run_did(name):
+    """docs/preregistration/pixel_modular_*.md against its run (docs/results/pixel_modular/<plan's "env_dir",
+    default pick_cube_ee>/<plan's "results", default heldout>/): the registered models ran (their digests), with the
+    registered settings, every arm on every registered seed, at the registered library code with nothing
+    uncommitted; the table and the reported one-sided binomial p against the goal are what the episodes give."""
     from dt_gym.evaluation.stats import binomial_greater
 
     text = (ROOT / "docs" / "preregistration" / f"{name}.md").read_text()
     plan = json.loads(re.search(r"```json\n(.*?)\n```", text, re.S)[1])
     assert plan["name"] == name
-    res = ROOT / "docs" / "results" / "pixel_modular" / "pick_cube_ee" / plan.get("results", "heldout")
+    res = ROOT / "docs" / "results" / "pixel_modular" / plan.get("env_dir", "pick_cube_ee") / plan.get("results",
+                                                                                                   "heldout")
     run = json.loads((res / "pixel_modular.json").read_text())
+    assert run["settings"]["env_id"] == plan["env_id"]
     lo, hi = plan["seeds"]
     seeds = list(range(lo, hi + 1))
     assert (run["settings"]["seed"], run["settings"]["episodes"]) == (lo, len(seeds))
@@ -574,20 +576,23 @@ def test_the_pick_cube_camera_preregistration_is_what_its_committed_run_did(name
 
 
 def test_the_camera_policy_rows_in_results_md_are_the_committed_cells():
-    """docs/results.md's pixel-modular tables (PickCube, ARX) quote every committed run's arms: each arm's success
-    string (k/n [Wilson]) and its paired counts against the true-state arm, from the cells."""
+    """docs/results.md's pixel-modular tables (Fetch, PickCube, ARX) quote every committed run's arms: each arm's
+    success string (k/n [Wilson]) and its paired counts against the true-state arm, from the cells."""
     from dt_gym.evaluation.stats import cell_summary, format_rate
 
-    section = (ROOT / "docs" / "results.md").read_text().split("### A PickCube camera policy that grasps", 1)[1]
+    section = (ROOT / "docs" / "results.md").read_text().split("## Fetch set-table scene", 1)[1]
     for path in sorted((ROOT / "docs" / "results" / "pixel_modular").glob("*/*/pixel_modular.json")):
         cells = {c["arm"]: c for c in json.loads(path.read_text())["cells"]}
-        e = cell_summary(cells["modular"], cells["state_true"])
         run = f"{path.parent.parent.name}/{path.parent.name}"
         row = next((line for line in section.splitlines()
                     if line.startswith("|") and f"/{run}/pixel_modular.md" in line), None)
         assert row is not None, f"no row for {run}"
-        assert format_rate(e["successes"], e["n"]) in row and f"+{e['wins']} / -{e['losses']}" in row, row
         truth = cell_summary(cells["state_true"])
+        if "modular" not in cells:  # a run of the state half alone: its row quotes the ceiling
+            assert format_rate(truth["successes"], truth["n"]) in row, row
+            continue
+        e = cell_summary(cells["modular"], cells["state_true"])
+        assert format_rate(e["successes"], e["n"]) in row and f"+{e['wins']} / -{e['losses']}" in row, row
         assert format_rate(truth["successes"], truth["n"]) in section
 
 

@@ -16,7 +16,8 @@ that recipe on one env id from scratch, with no DreamTrajectory checkpoint (the 
    estimator ``r - 1`` out on ``round_episodes`` fresh seeds (36000+), labels the frames it visits, refits on all;
    ``--estimator-fits K`` fits K estimators per round (seeds 0..K-1) and the policy averages them;
 5. arms on the evaluation seeds, paired by seed: ``state_true`` (the state policy with true object state: the
-   ceiling) and ``modular`` (cameras only); ``--export DIR`` writes the policy as a checkpoint.
+   ceiling) and ``modular`` (cameras only); ``--export DIR`` writes the policy as a checkpoint. ``--arms
+   state_true`` alone (or ``--stage control``) stops after the ceiling and writes its table, fitting no estimator.
 
 Logged per modular episode: the estimate's position error (cm; the worst of the named ``<obj>_x/_y/_z`` objects)
 at the first replan and over all replans, so a failure can be put on perception or on control. Every cell resumes
@@ -384,9 +385,14 @@ def main(argv=None) -> int:
             {"kind": "eval", "arm": "state_true", "env_id": args.env_id, "models_sha256": model_digests(models, None),
              "per_episode": run_state_policy(state_policy, args.env_id, seeds, args.execute, args.max_steps,
                                              progress=True)}, None))
-    if args.stage == "control":
-        print(table([store.get(f"eval_state_true_{span}")])[0] if store.has(f"eval_state_true_{span}") else
-              "control stage done")
+    if args.stage == "control" or (args.arms == ("state_true",) and not args.export):
+        # the state half alone (no camera needed): its table is the output, written as a full run's would be
+        cells = [store.get(f"eval_state_true_{span}")] if store.has(f"eval_state_true_{span}") else []
+        markdown = table(cells)[0] if cells else "control stage done (no state_true evaluation asked for)"
+        if cells:
+            output.write({"settings": settings, "summary": table(cells)[1], "estimators": [], "rounds": [],
+                          "cells": cells}, markdown=markdown)
+        print(markdown)
         return 0
     parts = [frames("frames_expert", range(FRAME_SEED, FRAME_SEED + args.record_episodes))]
     policy = PixelModularPolicy(estimators(0, parts), state_policy, args.execute)

@@ -85,8 +85,9 @@ STUDIES: dict[str, tuple[str, str, str]] = {
     "modular_policy": ("cameras -> frozen features -> position estimator -> state policy: validation per task "
                        "and estimator round, and the PickPlace pre-registered held-out run",
                        "dt-gym exp modular-policy", "vision-or-data-a-state-only-ceiling"),
-    "pixel_modular": ("PickCube (and ARX CloseDrawer, exploratory) from pixels: CNN object estimators (ensembles) "
-                      "+ a DART state policy (no DT), validation runs and two pre-registered held-out runs",
+    "pixel_modular": ("PickCube, the Fetch drawers (and ARX CloseDrawer, exploratory) from pixels: CNN estimators "
+                      "of the object state (ensembles) + a DART state policy (no DT), validation runs and "
+                      "pre-registered held-out runs",
                       "dt-gym exp pixel-modular",
                       "a-pickcube-camera-policy-that-grasps"),
     "modular_shipped": ("the shipped modular camera policy vs the image policy, three ARX tasks, pre-registered "
