@@ -23,7 +23,8 @@ Logged per modular episode: the estimate's position error (cm; the worst of the 
 at the first replan and over all replans, so a failure can be put on perception or on control. Every cell resumes
 through the cell store, and a cell another process is computing is waited for, so the same command run in two
 processes shares the work (the ensemble's fits split between them); the env must define ``privileged_state()``,
-``make_expert`` and ``make_labeller()`` (PickCube's adapter and the ARX envs do).
+``make_expert`` and ``make_labeller()`` (PickCube's adapter and the ARX envs do; the Fetch scene has no labeller
+and runs with ``--dart-labels intended``, docs/results.md "A Fetch camera policy for the drawers").
 """
 
 from __future__ import annotations
