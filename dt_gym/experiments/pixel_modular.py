@@ -36,10 +36,10 @@ from pathlib import Path
 import numpy as np
 
 from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
+from dt_gym.experiments.pixel_modular_table import ARMS, table
 
 __all__ = ["PixelModularArgs", "ARMS", "env_embodiment", "rollouts", "model_digests", "table", "main"]
 
-ARMS = ("state_true", "modular")
 STAGES = ("all", "perception", "control")  # the two independent halves can run side by side, one per core
 DART_SEED, FRAME_SEED, ROUND_SEED = 20_000, 35_000, 36_000
 
@@ -246,36 +246,6 @@ def estimator_key(r: int, fit: int, fits: int) -> str:
 def _suffix(fits: int) -> str:
     """The ensemble-size part of a cell name (none for one estimator: the cells of stores before ensembles)."""
     return f"_x{fits}" if fits > 1 else ""
-
-
-def table(cells: list[dict]) -> tuple[str, dict]:
-    """Markdown + JSON summary of the evaluation cells: each arm's success [Wilson 95%], the camera policy paired
-    against the state policy with true object state (+wins / -losses, exact McNemar), failure modes, estimate
-    error."""
-    from dt_gym.evaluation.failures import format_failures
-    from dt_gym.evaluation.stats import cell_summary, format_rate
-
-    evals = [c for c in cells if c.get("kind") == "eval"]
-    base = next((c for c in evals if c["arm"] == "state_true"), None)
-    rows = ["| env | arm | success [Wilson 95%] (k/n) | vs state_true: +wins / -losses | McNemar p | "
-            "estimate error at the first replan (cm, median) | failures |", "|---|---|---|---|---|---|---|"]
-    summary = []
-    for c in sorted(evals, key=lambda c: (ARMS.index(c["arm"]), c.get("rounds", 0), c.get("fits", 1))):
-        entry = {"arm": c["arm"], "rounds": c.get("rounds", 0), **({"fits": c["fits"]} if "fits" in c else {}),
-                 **cell_summary(c, base if c is not base else None)}
-        vs, p = "-", "-"
-        if "mcnemar_p" in entry:
-            vs, p = f"+{entry['wins']} / -{entry['losses']}", f"{entry['mcnemar_p']:.3g}"
-        eps = c["per_episode"]
-        err = f"{np.median([e['first_error_cm'] for e in eps]):.2f}" if "first_error_cm" in eps[0] else "-"
-        if err != "-":
-            entry["median_first_error_cm"] = float(err)
-        name = c["arm"] if c["arm"] != "modular" else f"modular ({entry['rounds']} estimator rounds" + (
-            f", ensemble of {c['fits']})" if "fits" in c else ")")
-        summary.append(entry)
-        rows.append(f"| {c['env_id']} | {name} | {format_rate(entry['successes'], entry['n'])} | {vs} | {p} | {err} | "
-                    f"{format_failures(entry['failures'])} |")
-    return "\n".join(rows), {"arms": summary}
 
 
 def main(argv=None) -> int:
