@@ -403,6 +403,12 @@ def test_a_state_ceiling_episode_changed_after_the_run_fails_its_table_and_the_c
     assert any("differ on OpenDrawer seeds [300000]" in p for p in problems)
 
 
+def _plan(name: str) -> dict:
+    """The plan (first fenced json block) of docs/preregistration/<name>.md."""
+    text = (ROOT / "docs" / "preregistration" / f"{name}.md").read_text()
+    return json.loads(re.search(r"```json\n(.*?)\n```", text, re.S)[1])
+
+
 def _assert_ran_registered_code(cell: dict, code_commit: str) -> None:
     """A pre-registered run's cell ran at a commit whose library code is the registered one, nothing uncommitted."""
     import subprocess
@@ -414,8 +420,7 @@ def _assert_ran_registered_code(cell: dict, code_commit: str) -> None:
 
 
 def test_the_modular_preregistration_is_what_its_committed_run_did():
-    text = (ROOT / "docs" / "preregistration" / "modular_pick_place.md").read_text()
-    plan = json.loads(re.search(r"```json\n(.*?)\n```", text, re.S)[1])
+    plan = _plan("modular_pick_place")
     res = ROOT / "docs" / "results" / "modular_policy" / "heldout"
     run = json.loads((res / "modular_policy.json").read_text())
     image = next(c for c in json.loads((res / "state_ceiling.json").read_text())["cells"]
@@ -444,8 +449,7 @@ def test_the_shipped_modular_preregistration_is_what_its_committed_run_did():
     from dt_gym.assets import shipped_bundle
     from dt_gym.experiments.modular_eval import checkpoint_digests
 
-    text = (ROOT / "docs" / "preregistration" / "modular_shipped.md").read_text()
-    plan = json.loads(re.search(r"```json\n(.*?)\n```", text, re.S)[1])
+    plan = _plan("modular_shipped")
     res = ROOT / "docs" / "results" / "modular_shipped"
     run = json.loads((res / "modular_eval.json").read_text())
     assert run["settings"]["checkpoint_sha256"] == plan["checkpoint_sha256"]
@@ -475,17 +479,19 @@ def test_the_close_drawer_state_policy_preregistration_is_what_its_committed_run
     checkpoint that ran is the registered one, the compared one is the checkpoint modular_shipped.md registered and
     was shipped then (the swap made no difference, so it was not shipped), both arms on every registered seed at the
     registered code, and the table and the paired p-value are what the episodes give."""
+    plan, previous = _plan("modular_shipped_2"), _plan("modular_shipped")
+    assert plan["checkpoint_sha256"]["state_policy_close_drawer/model.safetensors"]  # the swap it registered
+    _assert_close_drawer_swap_run(plan, previous, "modular_shipped_2")
 
-    def plan_of(name):
-        text = (ROOT / "docs" / "preregistration" / f"{name}.md").read_text()
-        return json.loads(re.search(r"```json\n(.*?)\n```", text, re.S)[1])
 
-    plan, previous = plan_of("modular_shipped_2"), plan_of("modular_shipped")
-    res = ROOT / "docs" / "results" / "modular_shipped_2"
+def _assert_close_drawer_swap_run(plan: dict, previous: dict, results: str) -> dict:
+    """A registered CloseDrawer checkpoint swap (docs/results/<results>/) against its plan: the candidate that ran is
+    the registered one, the compared one ``previous``'s checkpoint, both arms on every registered seed at the
+    registered code, the table and the paired p what the episodes give. Returns the modular-vs-compare pair."""
+    res = ROOT / "docs" / "results" / results
     run = json.loads((res / "modular_eval.json").read_text())
     assert run["settings"]["checkpoint_sha256"] == plan["checkpoint_sha256"]
     assert run["settings"]["compare_sha256"] == previous["checkpoint_sha256"]
-    assert plan["checkpoint_sha256"]["state_policy_close_drawer/model.safetensors"]  # the swap it registered
     lo, hi = plan["seeds"]
     seeds = list(range(lo, hi + 1))
     assert (run["settings"]["seed"], run["settings"]["episodes"]) == (lo, len(seeds))
@@ -500,6 +506,7 @@ def test_the_close_drawer_state_policy_preregistration_is_what_its_committed_run
     (pair,) = summary["modular_vs_compare"]
     a, b = paired_by_seed(cells[("close_drawer", "modular")], cells[("close_drawer", "compare")])
     assert pair["mcnemar_p"] == mcnemar_exact(a, b) and pair["n"] == len(seeds)
+    return pair
 
 
 def test_the_close_drawer_estimator_refit_preregistration_is_what_its_committed_run_did():
@@ -510,29 +517,8 @@ def test_the_close_drawer_estimator_refit_preregistration_is_what_its_committed_
     from dt_gym.assets import shipped_bundle
     from dt_gym.experiments.modular_eval import checkpoint_digests
 
-    def plan_of(name):
-        text = (ROOT / "docs" / "preregistration" / f"{name}.md").read_text()
-        return json.loads(re.search(r"```json\n(.*?)\n```", text, re.S)[1])
-
-    plan, previous = plan_of("modular_shipped_3"), plan_of("modular_shipped")
-    res = ROOT / "docs" / "results" / "modular_shipped_3"
-    run = json.loads((res / "modular_eval.json").read_text())
-    assert run["settings"]["checkpoint_sha256"] == plan["checkpoint_sha256"]
-    assert run["settings"]["compare_sha256"] == previous["checkpoint_sha256"]
-    lo, hi = plan["seeds"]
-    seeds = list(range(lo, hi + 1))
-    assert (run["settings"]["seed"], run["settings"]["episodes"]) == (lo, len(seeds))
-    cells = {(c["task"], c["arm"]): c for c in run["cells"]}
-    assert set(cells) == {(t, a) for t in plan["tasks"] for a in plan["arms"]}
-    assert plan["test"] == "mcnemar_exact" and plan["baseline"] == "compare"
-    for cell in cells.values():
-        assert [e["seed"] for e in cell["per_episode"]] == seeds
-        _assert_ran_registered_code(cell, plan["code_commit"])
-    markdown, summary = modular_eval_tables(run["cells"])
-    assert markdown == (res / "modular_eval.md").read_text().strip()
-    (pair,) = summary["modular_vs_compare"]
-    a, b = paired_by_seed(cells[("close_drawer", "modular")], cells[("close_drawer", "compare")])
-    assert pair["mcnemar_p"] == mcnemar_exact(a, b) and pair["n"] == len(seeds)
+    plan, previous = _plan("modular_shipped_3"), _plan("modular_shipped")
+    pair = _assert_close_drawer_swap_run(plan, previous, "modular_shipped_3")
     h1 = pair["mcnemar_p"] < plan["alpha"] and pair["wins"] > pair["losses"]
     shipped = checkpoint_digests(shipped_bundle("modular"))
     assert shipped == (plan["checkpoint_sha256"] if h1 else previous["checkpoint_sha256"])
@@ -547,8 +533,7 @@ def test_a_camera_policy_preregistration_is_what_its_committed_run_did(name):
     uncommitted; the table and the reported one-sided binomial p against the goal are what the episodes give."""
     from dt_gym.evaluation.stats import binomial_greater
 
-    text = (ROOT / "docs" / "preregistration" / f"{name}.md").read_text()
-    plan = json.loads(re.search(r"```json\n(.*?)\n```", text, re.S)[1])
+    plan = _plan(name)
     assert plan["name"] == name
     res = ROOT / "docs" / "results" / "pixel_modular" / plan.get("env_dir", "pick_cube_ee") / plan.get("results",
                                                                                                    "heldout")

@@ -358,11 +358,13 @@ def main(argv=None) -> int:
                                              progress=True)}, None))
     if args.stage == "control" or (args.arms == ("state_true",) and not args.export):
         # the state half alone (no camera needed): its table is the output, written as a full run's would be
-        cells = [store.get(f"eval_state_true_{span}")] if store.has(f"eval_state_true_{span}") else []
-        markdown = table(cells)[0] if cells else "control stage done (no state_true evaluation asked for)"
-        if cells:
-            output.write({"settings": settings, "summary": table(cells)[1], "estimators": [], "rounds": [],
-                          "cells": cells}, markdown=markdown)
+        if not store.has(f"eval_state_true_{span}"):
+            print("control stage done (no state_true evaluation asked for)")
+            return 0
+        cells = [store.get(f"eval_state_true_{span}")]
+        markdown, summary = table(cells)
+        output.write({"settings": settings, "summary": summary, "estimators": [], "rounds": [], "cells": cells},
+                     markdown=markdown)
         print(markdown)
         return 0
     parts = [frames("frames_expert", range(FRAME_SEED, FRAME_SEED + args.record_episodes))]

@@ -41,6 +41,11 @@ _CAMERAS = (("head_rgb", "fetch_head"), ("wrist_rgb", "fetch_hand"))
 _STATE_BOUND = 100.0
 
 
+def _views(sensor_data: dict) -> dict[str, np.ndarray]:
+    """``{"head_rgb", "wrist_rgb"}``: the first env's ``(H, W, 3)`` uint8 views in ManiSkill's ``sensor_data``."""
+    return {key: _np(sensor_data[cam]["rgb"])[0].astype(np.uint8, copy=False) for key, cam in _CAMERAS}
+
+
 def check_obs_mode(obs_mode: str) -> None:
     if obs_mode not in OBS_MODES:
         raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {obs_mode!r}")
@@ -117,8 +122,7 @@ class FetchGymAdapter(gym.Env):
     def _observation(self, raw: dict) -> dict:
         obs = {"state": fetch_state_from_obs(raw)}
         if self.obs_mode == "rgb":
-            for key, cam in _CAMERAS:
-                obs[key] = _np(raw["sensor_data"][cam]["rgb"])[0].astype(np.uint8, copy=False)
+            obs.update(_views(raw["sensor_data"]))
         return obs
 
     def base_pose(self) -> np.ndarray:
@@ -254,8 +258,7 @@ class FetchGymAdapter(gym.Env):
         """``{"head_rgb", "wrist_rgb"}``: ``(H, W, 3)`` uint8 views of the current state, rendered now, in either obs
         mode (``obs_mode="rgb"`` renders them at every step; rendering is most of a Fetch step's cost, so a
         recorder that wants frames only every few steps makes the env with ``obs_mode="state"`` and calls this)."""
-        data = self.sim_env._get_obs_sensor_data()
-        return {key: _np(data[cam]["rgb"])[0].astype(np.uint8, copy=False) for key, cam in _CAMERAS}
+        return _views(self.sim_env._get_obs_sensor_data())
 
     def make_expert(self, noise=None, seed: int | None = None):
         """The privileged scripted expert for this subtask (``dt_gym.experts.ScriptedExpert``).
