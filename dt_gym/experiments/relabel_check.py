@@ -1,19 +1,24 @@
 """``dt-gym exp relabel-check``: do the state-only expert labels say what the expert does, and do they recover?
 
     dt-gym exp relabel-check --episodes 20 --out runs/relabel_check
+    dt-gym exp relabel-check --ids dt_gym/FetchSetTable-OpenDrawer-v0 dt_gym/FetchSetTable-CloseDrawer-v0 ...
 
 * **Agreement** (clean expert episodes, seeds from ``--seed``): before the expert acts on a state, the labeller
-  (``env.unwrapped.make_labeller()``) labels the same state. A step agrees on the grip when both grip commands have
-  the same sign, and on the motion when every base, lift and arm channel is within ``--tol`` (normalized units) of
-  the expert's. The expert's fixed waits (settle, close, release) are where the two part: the labeller ends a wait
-  when the state says it is over (the arm has caught up, the fingers have stopped), one to three steps apart.
+  (``env.unwrapped.make_labeller()``) labels the same state. A step agrees on the grip when both grip commands (the
+  embodiment's ``gripper_action`` channel) have the same sign, and on the motion when every other channel (base,
+  lift or torso, arm, head) is within ``--tol`` (normalized units) of the expert's. The expert's fixed waits
+  (settle, close, release) are where the two part: the labeller ends a wait when the state says it is over (the arm
+  has caught up, the fingers have stopped), one to three steps apart.
 * **Recovery** (seeds from ``--recovery-seed``): the noise-injected expert (``--noise``) acts for ``K ~ U[--k-min,
   --k-max]`` steps, then ``--random-steps`` smooth random motions (the grip held, as :class:`ExpertNoise`'s
   perturbations do), then the labeller alone until success or the env's step limit. On a state it cannot label the
   robot holds still (grip unchanged) and waits; ``--patience`` such steps in a row end the episode as a failure.
-  Episodes that succeed before the switch are reported apart, not counted. With ``--policy CKPT`` a learned policy
-  drives the steps before the switch instead (``--random-steps 0``): the labeller then takes over from the states
-  DAgger rollouts visit (a missed grasp, a handle lost mid-pull).
+  Episodes that succeed before the switch are reported apart, not counted; one that ends unsolved (the Fetch scene's
+  force limit) fails as ``terminated_unsolved``. A late switch can leave the labeller less time than the whole
+  script needs: ``--extra-steps N`` runs past the env's limit, and the table counts the successes within the limit
+  apart, so a labeller that recovers too slowly is told from one that does not recover. With ``--policy CKPT`` a
+  learned policy drives the steps before the switch instead (``--random-steps 0``): the labeller then takes over
+  from the states DAgger rollouts visit (a missed grasp, a handle lost mid-pull).
 
 One resumable cell per env id in ``OUT/cells/``; writes ``relabel_check.json`` (every episode) and ``.md``.
 """
@@ -36,12 +41,31 @@ __all__ = ["RelabelCheckArgs", "agreement", "recovery", "RecoveryEpisode", "main
 DEFAULT_IDS = ("dt_gym/ArxLift-PickPlace-v0", "dt_gym/ArxLift-OpenDrawer-v0", "dt_gym/ArxLift-CloseDrawer-v0")
 
 
-def _env(env_id: str, images: bool = False):
+def _env(env_id: str, images: bool = False, extra_steps: int = 0):
     import gymnasium as gym
 
     import dt_gym  # noqa: F401  (registers the ids)
 
-    return gym.make(env_id, **({"image_size": 64} if images else {"obs_mode": "state"}))
+    kw = {"image_size": 64} if images else {"obs_mode": "state"}
+    if extra_steps:
+        kw["max_episode_steps"] = gym.spec(env_id).max_episode_steps + extra_steps
+    return gym.make(env_id, **kw)
+
+
+def _grip_channel(env) -> int:
+    """Index of the gripper channel of ``env``'s action (its embodiment's ``gripper_action``; else the last)."""
+    from dt_gym.env_attrs import env_attr
+
+    emb = env_attr(env, "embodiment")
+    return int(emb.gripper_action[0]) if emb is not None and emb.gripper_action else env.action_space.shape[0] - 1
+
+
+def _grip_as_it_is(env, last: np.ndarray | None) -> float:
+    """The grip command that keeps the gripper as it is: an ARX robot's finger target, else the last action's."""
+    robot = getattr(env.unwrapped, "robot", None)
+    if robot is not None and hasattr(robot, "finger_target"):
+        return 1.0 if robot.finger_target > 0.022 else -1.0
+    return float(last[_grip_channel(env)]) if last is not None else 1.0
 
 
 def agreement(env_id: str, seeds, tol: float = 0.3, make_labeller=None) -> dict:
@@ -53,10 +77,12 @@ def agreement(env_id: str, seeds, tol: float = 0.3, make_labeller=None) -> dict:
     from dt_gym.envs.errors import LabelUnavailable
 
     env = _env(env_id)
+    g_idx = _grip_channel(env)
     grip, motion, tight, unl = [], [], [], Counter()
     phases: dict = defaultdict(lambda: {"steps": 0, "grip": 0, "motion": 0})
     try:
         labeller = make_labeller(env) if make_labeller is not None else env.unwrapped.make_labeller()
+        moves = np.arange(env.action_space.shape[0]) != g_idx
         for seed in seeds:
             obs, info = env.reset(seed=seed)
             expert = env.unwrapped.make_expert(seed=seed)
@@ -68,10 +94,11 @@ def agreement(env_id: str, seeds, tol: float = 0.3, make_labeller=None) -> dict:
                     unl[e.reason] += 1
                 action = expert.act(obs, info)
                 if label is not None:
-                    d = float(np.abs(label[:-1] - action[:-1]).max())
-                    g = bool(np.sign(label[-1]) == np.sign(action[-1]))
+                    d = float(np.abs(label[moves] - action[moves]).max())
+                    g = bool(np.sign(label[g_idx]) == np.sign(action[g_idx]))
                     grip.append(g), motion.append(d <= tol), tight.append(d <= 0.1)
-                    ph = phases[expert.phase]
+                    # the expert's phase where it names one (ARX), else the one the labeller inferred (Fetch)
+                    ph = phases[getattr(expert, "phase", None) or getattr(labeller, "phase", "")]
                     ph["steps"] += 1
                     ph["grip"] += g
                     ph["motion"] += d <= tol
@@ -94,22 +121,29 @@ class RecoveryEpisode:
     before_switch: bool  # already solved before the switch (not a recovery; reported apart)
     steps: int  # env steps in all
     held: int  # labeller steps spent holding still on unlabelable states
-    failure: str = ""  # "" | "timeout" | "unlabelable:<reason>"
+    failure: str = ""  # "" | "timeout" | "unlabelable:<reason>" | "terminated_unsolved"
+    limit: int = 0  # the env's own step limit (0: not recorded); with extra steps, a success may come after it
 
 
 def recovery(env_id: str, seeds, noise: str = "high", k_range: tuple[int, int] = (5, 50), random_steps: int = 8,
              random_scale: float = 0.5, patience: int = 10, progress: bool = False,
-             policy=None) -> list[RecoveryEpisode]:
+             policy=None, extra_steps: int = 0) -> list[RecoveryEpisode]:
     """Perturb each episode (noisy expert, then random motions), then let the labeller alone finish it.
 
     ``policy`` (a :class:`~dt_gym.policy.DreamTrajectoryPolicy`): it drives the steps before the switch instead of
-    the noisy expert, so the labeller takes over from the states a learned policy reaches (64x64 images)."""
+    the noisy expert, so the labeller takes over from the states a learned policy reaches (64x64 images).
+    ``extra_steps``: run this many steps past the env's own limit (a late perturbation leaves the labeller less
+    time than the script had; :func:`recovery_row` counts the successes within the limit apart)."""
     from dt_gym.envs.errors import LabelUnavailable
     from dt_gym.experts import ExpertNoise
 
     preset = ExpertNoise.preset(noise)
-    env = _env(env_id, images=policy is not None)
+    import gymnasium as gym
+
+    limit = int(gym.spec(env_id).max_episode_steps or 0)
+    env = _env(env_id, images=policy is not None, extra_steps=extra_steps)
     out = []
+    g_idx = _grip_channel(env)
     try:
         labeller = env.unwrapped.make_labeller()
         for seed in tqdm(list(seeds), desc=f"recovery {env_id.split('/')[-1]}", disable=not progress, leave=False):
@@ -121,14 +155,14 @@ def recovery(env_id: str, seeds, noise: str = "high", k_range: tuple[int, int] =
                 policy.reset(seed=seed)
                 instruction = info["instruction"]
             a0, a1 = (rng.uniform(-random_scale, random_scale, env.action_space.shape) for _ in range(2))
-            t, held, waiting, failure, ended, before = 0, 0, 0, "timeout", False, False
+            t, held, waiting, failure, ended, before, last = 0, 0, 0, "timeout", False, False, None
             while not ended:
                 if t < switch - random_steps:
                     a = expert.act(obs, info) if policy is None else policy.select_action(obs, instruction=instruction)
                 elif t < switch:
                     w = (t - switch + random_steps) / max(random_steps - 1, 1)
                     a = np.clip((1 - w) * a0 + w * a1, -1, 1).astype(np.float32)
-                    a[-1] = 1.0 if env.unwrapped.robot.finger_target > 0.022 else -1.0  # the grip as it is
+                    a[g_idx] = _grip_as_it_is(env, last)
                 else:
                     try:
                         a, waiting = labeller.label(obs, info), 0
@@ -139,26 +173,33 @@ def recovery(env_id: str, seeds, noise: str = "high", k_range: tuple[int, int] =
                             failure, ended = f"unlabelable:{e.reason}", True
                             continue
                         a = np.zeros(env.action_space.shape, np.float32)
-                        a[-1] = 1.0 if env.unwrapped.robot.finger_target > 0.022 else -1.0
+                        a[g_idx] = _grip_as_it_is(env, last)
                 obs, _, terminated, truncated, info = env.step(a)
+                last = a
                 t += 1
-                if terminated and t <= switch:
+                if terminated and not info.get("is_success", True):  # a failure that ends the episode (Fetch: force)
+                    failure, ended = "terminated_unsolved", True
+                elif terminated and t <= switch:
                     before, ended = True, True
                 elif terminated:
                     failure, ended = "", True
                 elif truncated:
                     ended = True
             out.append(RecoveryEpisode(env_id, int(seed), switch, failure == "" and not before, before, t, held,
-                                       "" if before else failure))
+                                       "" if before else failure, limit))
     finally:
         env.close()
     return out
 
 
 def recovery_row(episodes: list[RecoveryEpisode]) -> dict:
+    """Success over the episodes not solved before the switch; ``within_limit``: those solved by the env's own step
+    limit (the same as ``successes`` unless the recovery ran with extra steps)."""
     counted = [e for e in episodes if not e.before_switch]
     k = sum(e.success for e in counted)
+    k_limit = sum(e.success and (not e.limit or e.steps <= e.limit) for e in counted)
     return {"rate": format_rate(k, len(counted)), "successes": k, "episodes": len(counted),
+            "within_limit": k_limit, "rate_within_limit": format_rate(k_limit, len(counted)),
             "solved_before_switch": len(episodes) - len(counted),
             "failures": dict(Counter(e.failure for e in counted if not e.success))}
 
@@ -180,11 +221,13 @@ class RelabelCheckArgs(ExperimentArgs):
     random_scale: float = 0.5  # their scale (normalized action units)
     patience: int = 10  # unlabelable steps in a row that end a recovery as a failure
     policy: str = ""  # a policy checkpoint that drives the steps before the switch instead of the noisy expert
+    extra_steps: int = 0  # recovery episodes run this many steps past the env's limit (success within it: apart)
 
     def __post_init__(self):
         super().__post_init__()
-        if min(self.recovery_seed, self.k_min, self.k_max, self.random_steps) < 0 or self.patience < 1:
-            raise ValueError("recovery_seed, k_min, k_max and random_steps must be >= 0 and patience >= 1")
+        if min(self.recovery_seed, self.k_min, self.k_max, self.random_steps, self.extra_steps) < 0 or \
+                self.patience < 1:
+            raise ValueError("recovery_seed, k_min, k_max, random_steps and extra_steps must be >= 0 and patience >= 1")
         if self.k_max < max(self.k_min, self.random_steps):
             raise ValueError("k_max must be >= k_min and >= random_steps")
         if not (self.tol > 0 and self.random_scale >= 0):
@@ -203,13 +246,15 @@ def main(argv: list[str] | None = None) -> int:
 
         policy = DreamTrajectoryPolicy.from_pretrained(args.policy)
     lines = ["| env id | agreement steps | grip sign | motion within tol | motion within 0.1 | unlabelable | "
-             "recovery success [Wilson 95%] | solved before switch | failures |", "|---" * 9 + "|"]
+             "recovery success [Wilson 95%] | within the env's step limit | solved before switch | failures |",
+             "|---" * 10 + "|"]
     for env_id in args.ids:
         def work(env_id=env_id):
             ag = agreement(env_id, range(args.seed, args.seed + args.episodes), args.tol)
             seeds = range(args.recovery_seed, args.recovery_seed + args.episodes)
             eps = recovery(env_id, seeds, args.noise, (args.k_min, args.k_max), args.random_steps,
-                           args.random_scale, args.patience, progress=True, policy=policy)
+                           args.random_scale, args.patience, progress=True, policy=policy,
+                           extra_steps=args.extra_steps)
             return {"agreement": ag, "recovery": {**recovery_row(eps), "episodes_detail": [asdict(e) for e in eps]}}, \
                 None
 
@@ -221,7 +266,8 @@ def main(argv: list[str] | None = None) -> int:
         report["recovery"][env_id] = row
         lines.append(f"| {env_id} | {ag['steps']} | {100 * ag['grip']:.1f}% | {100 * ag['motion']:.1f}% | "
                      f"{100 * ag['motion_0.1']:.1f}% | {sum(ag['unlabelable'].values())} | {row['rate']} | "
-                     f"{row['solved_before_switch']} | {row['failures'] or '-'} |")
+                     f"{row.get('rate_within_limit', row['rate'])} | {row['solved_before_switch']} | "
+                     f"{row['failures'] or '-'} |")
     table = "\n".join(lines)
     before = f"policy {args.policy}" if args.policy else f"noise {args.noise}"
     print(f"relabel check, {args.episodes} episodes per task and check, tol {args.tol}, {before} before the switch, "

@@ -87,13 +87,16 @@ class FetchGymAdapter(gym.Env):
         obs_mode: ``"rgb"`` or ``"state"`` (must match how ``sim_env`` was made).
         horizon: the subtask horizon (MS-HAB: 200); ``gym.make`` adds the matching ``TimeLimit``.
         expert_factory: ``(adapter, noise, seed) -> ScriptedExpert`` behind :meth:`make_expert`, or ``None``.
+        labeller_factory: ``(adapter) -> labeller`` (``label(obs, info) -> action`` at any state, DAgger / DART
+            labels): the adapter then has ``make_labeller()``; without one it has no such attribute, so callers that
+            look for a state-only labeller (``env_attr(env, "make_labeller")``) see that there is none.
         source: a one-line description of what is simulated (shown by ``repr``).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
     def __init__(self, sim_env, task: str, instruction: str, obs_mode: str = "rgb", horizon: int = 200,
-                 expert_factory: Callable | None = None, source: str = ""):
+                 expert_factory: Callable | None = None, source: str = "", labeller_factory: Callable | None = None):
         check_obs_mode(obs_mode)
         if getattr(sim_env, "num_envs", 1) != 1:
             raise ValueError(f"FetchGymAdapter needs num_envs=1, got {sim_env.num_envs}")
@@ -108,6 +111,8 @@ class FetchGymAdapter(gym.Env):
         self.horizon = int(horizon)
         self.render_mode = sim_env.render_mode
         self._expert_factory = expert_factory
+        if labeller_factory is not None:
+            self.make_labeller = lambda: labeller_factory(self)
         self.source = source
         self.action_space = spaces.Box(-1.0, 1.0, (FETCH.action_dim,), np.float32)
         obs_spaces = {"state": spaces.Box(-_STATE_BOUND, _STATE_BOUND, (FETCH.state_dim,), np.float32)}

@@ -19,14 +19,14 @@ from dt_gym.geometry import wrap_angle
 if TYPE_CHECKING:  # the expert calls these scripts; they only use its primitives
     from dt_gym.envs.maniskill.experts import FetchSetTableExpert
 
-__all__ = ["SCRIPTS"]
+__all__ = ["SCRIPTS", "base_path", "Q_TOPDOWN", "OPEN", "CLOSED", "HALF", "REACH"]
 
 OPEN, CLOSED = 1.0, -1.0
 HALF = 1.0 / 3.0  # finger targets 0.03 m: open enough for a 2 cm bar, narrow enough to fit behind it
 REACH = 0.6  # m, base centre to a top-down grasp point
 APPLE_REACH = 0.7  # m, base centre to the apple
 DOOR_OPEN_TARGET = 0.79  # open_fridge pulls the door to this fraction of its range (success: > 0.75)
-_Q_TOPDOWN = rotation([0, 0, -1], [1, 0, 0])  # approach straight down, fingers close along x
+Q_TOPDOWN = rotation([0, 0, -1], [1, 0, 0])  # approach straight down, fingers close along x
 
 
 def _np(t) -> np.ndarray:
@@ -76,7 +76,7 @@ def _robot_heading(direction: float, yaw: float, length: float) -> float:
     return direction
 
 
-def _base_path(ex: FetchSetTableExpert, goal: np.ndarray) -> list[np.ndarray]:
+def base_path(ex: FetchSetTableExpert, goal: np.ndarray) -> list[np.ndarray]:
     """Via points from the current base pose to ``goal`` (x, y, yaw): none, or one staging point chosen so that
     neither the base nor the folded arm brushes the furniture while driving and turning; cheapest such path
     (distance + turning), else the one with the most clearance."""
@@ -113,9 +113,9 @@ def _base_path(ex: FetchSetTableExpert, goal: np.ndarray) -> list[np.ndarray]:
 
 def _drive(ex: FetchSetTableExpert, base_goal: np.ndarray, arm: np.ndarray | None, grip: float = OPEN,
            arm_radius: float = np.inf) -> Iterator[Command]:
-    """Drive to ``base_goal`` (x, y, yaw) through :func:`_base_path`'s via points, pre-shaping the arm to ``arm``
+    """Drive to ``base_goal`` (x, y, yaw) through :func:`base_path`'s via points, pre-shaping the arm to ``arm``
     on the last stretch, then finish the pre-shaping in joint space."""
-    for via in _base_path(ex, base_goal):
+    for via in base_path(ex, base_goal):
         yield from ex.drive_to(via, None, grip=grip, pos_tol=0.15)
     yield from ex.drive_to(base_goal[:2], base_goal[2], grip=grip, arm=arm, arm_radius=arm_radius)
     if arm is not None:  # finish the pre-shaping in joint space (faster than a Cartesian move)
@@ -155,10 +155,10 @@ def open_drawer(ex: FetchSetTableExpert) -> Iterator[Command]:
     handle = _handle(ex)
     h0 = handle()
     base_goal = np.array([h0[0] - REACH, h0[1], 0.0])
-    above = _pose(h0 + [0, 0, 0.1], _Q_TOPDOWN)
+    above = _pose(h0 + [0, 0, 0.1], Q_TOPDOWN)
     yield from _drive(ex, base_goal, ex.motion.plan(above, base_goal), grip=HALF)
-    yield from ex.move_ee(lambda: _pose(handle() + [0, 0, 0.1], _Q_TOPDOWN), HALF, tol=0.015, ang_tol=0.08)
-    yield from ex.move_ee(lambda: _pose(handle() - [0, 0, 0.004], _Q_TOPDOWN), HALF, tol=0.006, lin_speed=0.25)
+    yield from ex.move_ee(lambda: _pose(handle() + [0, 0, 0.1], Q_TOPDOWN), HALF, tol=0.015, ang_tol=0.08)
+    yield from ex.move_ee(lambda: _pose(handle() - [0, 0, 0.004], Q_TOPDOWN), HALF, tol=0.006, lin_speed=0.25)
     arm = _arm_now(ex)
     yield from ex.hold(5, CLOSED, arm)
     # whole-body pull: the arm holds its joints and the base backs off, dragging the drawer out
@@ -177,10 +177,10 @@ def close_drawer(ex: FetchSetTableExpert) -> Iterator[Command]:
     # closed fingers in front of the bar; the side of the front finger pad pushes it
     push = np.array([-(0.5 * L.handle_bar + 0.035), 0.0, 0.0])
     base_goal = np.array([h0[0] - REACH, h0[1], 0.0])
-    above = _pose(h0 + push + [0, 0, 0.1], _Q_TOPDOWN)
+    above = _pose(h0 + push + [0, 0, 0.1], Q_TOPDOWN)
     yield from _drive(ex, base_goal, ex.motion.plan(above, base_goal), grip=CLOSED)
-    yield from ex.move_ee(lambda: _pose(handle() + push + [0, 0, 0.1], _Q_TOPDOWN), CLOSED, tol=0.015, ang_tol=0.08)
-    yield from ex.move_ee(lambda: _pose(handle() + push, _Q_TOPDOWN), CLOSED, tol=0.008, lin_speed=0.25)
+    yield from ex.move_ee(lambda: _pose(handle() + push + [0, 0, 0.1], Q_TOPDOWN), CLOSED, tol=0.015, ang_tol=0.08)
+    yield from ex.move_ee(lambda: _pose(handle() + push, Q_TOPDOWN), CLOSED, tol=0.008, lin_speed=0.25)
     arm = _arm_now(ex)
     # whole-body push: the arm holds its joints and the base drives the drawer home
     for _ in range(80):
@@ -198,10 +198,10 @@ def pick_bowl(ex: FetchSetTableExpert) -> Iterator[Command]:
     rim_top = bowl[2] + L.bowl_height
     grasp = np.array([bowl[0] - L.bowl_radius + 0.004, bowl[1], rim_top - 0.004]) + ex.goal_offset
     base_goal = np.array([grasp[0] - REACH, grasp[1], 0.0])
-    above = _pose(grasp + [0, 0, 0.12], _Q_TOPDOWN)
+    above = _pose(grasp + [0, 0, 0.12], Q_TOPDOWN)
     yield from _drive(ex, base_goal, ex.motion.plan(above, base_goal))
     yield from ex.move_ee(above, OPEN, tol=0.015, ang_tol=0.08)
-    yield from ex.move_ee(_pose(grasp, _Q_TOPDOWN), OPEN, tol=0.006, lin_speed=0.25)
+    yield from ex.move_ee(_pose(grasp, Q_TOPDOWN), OPEN, tol=0.006, lin_speed=0.25)
     yield from ex.hold(6, CLOSED)
     lift = ex.motion.ee_pose()
     yield from ex.move_ee(_pose(lift[:3] + [0, 0, 0.15], lift[3:]), CLOSED, tol=0.02, ang_tol=0.2, max_steps=25)

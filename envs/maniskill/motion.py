@@ -14,13 +14,14 @@ from dt_gym.envs.maniskill.tasks import FETCH_REST_QPOS
 from dt_gym.geometry import matrix_to_quat, pose_compose, pose_inverse, pose_to_se2, quat_angle, se2_to_pose, wrap_angle
 from dt_gym.kinematics import RobotKinematics
 
-__all__ = ["FetchMotion", "Command", "rotation", "ARM_REST", "REVERSE_RANGE", "JOINT_STEP", "GRIP_OPEN",
-           "GRIP_CLOSED", "NEAR"]
+__all__ = ["FetchMotion", "Command", "rotation", "ARM_REST", "TORSO_ARM_REST", "REVERSE_RANGE", "JOINT_STEP",
+           "GRIP_OPEN", "GRIP_CLOSED", "NEAR"]
 
 _REST = np.asarray(FETCH_REST_QPOS)
 _ARM_IDX = np.array([5, 7, 8, 9, 10, 11, 12])  # sim qpos indices of the 7 arm joints (FETCH_ARM_JOINTS order)
 ARM_REST = _REST[_ARM_IDX]
 _HEAD_IDX, _TORSO_IDX = (4, 6), 3
+TORSO_ARM_REST = np.concatenate([_REST[[_TORSO_IDX]], ARM_REST])  # (8,) the IK joints at reset: torso + arm
 GRIP_OPEN, GRIP_CLOSED = 1.0, -1.0
 NEAR = 0.15  # m: inside this radius the base stops steering towards the goal point
 REVERSE_RANGE = 1.2  # m: the base backs up to goals behind it that are closer than this
@@ -112,15 +113,17 @@ class FetchMotion:
         return sol[1:], dist, ang
 
     def plan(self, target_world: np.ndarray, base_se2: np.ndarray | None = None, seeds: int = 8,
-             rng: np.random.Generator | None = None, seed_q: np.ndarray | None = None) -> np.ndarray | None:
+             rng: np.random.Generator | None = None, seed_q: np.ndarray | None = None,
+             from_q: np.ndarray | None = None) -> np.ndarray | None:
         """Arm joints (7,) putting the gripper at ``target_world`` when the base is at ``base_se2`` (default: where
-        it is now), closest (max joint change) to the current arm among IK solutions from several seeds (``seed_q``
-        first if given); ``None`` if no seed converges (< 3 mm, < 0.02 rad)."""
+        it is now), closest (max joint change) to the current arm (``from_q``: to these (8,) torso + arm joints
+        instead) among IK solutions from several seeds (``seed_q`` first if given); ``None`` if no seed converges
+        (< 3 mm, < 0.02 rad)."""
         base = self.base_pose() if base_se2 is None else se2_to_pose(base_se2)
         if base_se2 is not None:
             base[2] = self.base_pose()[2]  # base_link height is fixed
         target = pose_compose(pose_inverse(base), target_world)
-        q8 = self.arm_q()
+        q8 = self.arm_q() if from_q is None else np.asarray(from_q, dtype=np.float64)
         rng = rng or np.random.default_rng(0)
         best, best_cost = None, np.inf
         fixed = [np.concatenate([q8[:1], seed_q])] if seed_q is not None else []
