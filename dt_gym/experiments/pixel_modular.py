@@ -36,12 +36,21 @@ from pathlib import Path
 import numpy as np
 
 from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
+from dt_gym.experiments.pixel_modular_cells import (
+    control_tag,
+    estimator_key,
+    model_digests,
+    position_error,
+    position_triples,
+    suffix,
+)
 from dt_gym.experiments.pixel_modular_table import ARMS, table
 
-__all__ = ["PixelModularArgs", "ARMS", "env_embodiment", "rollouts", "model_digests", "table", "main"]
+__all__ = ["PixelModularArgs", "ARMS", "env_embodiment", "rollouts", "model_digests", "position_error",
+           "position_triples", "table", "main"]
 
 STAGES = ("all", "perception", "control")  # the two independent halves can run side by side, one per core
-DART_SEED, FRAME_SEED, ROUND_SEED = 20_000, 35_000, 36_000
+DART_SEED, FRAME_SEED, ROUND_SEED, CONTROL_SEED = 20_000, 35_000, 36_000, 37_000
 
 
 @dataclass
@@ -75,6 +84,13 @@ class PixelModularArgs(ExperimentArgs):
     execute: int = 8  # actions run per chunk
     max_steps: int = 0  # cut every episode at this many steps (0: the env's limit; CI only)
     export: str = ""  # also write the camera policy as a PixelModularPolicy checkpoint here
+    # DAgger rounds of the state policy (make_labeller() needed): roll it out with the true privileged state on
+    # control_episodes fresh seeds (37000+), label every control_label_every-th state it visits with the expert's
+    # chunk, retrain on demos + DART + every round's windows (the camera half then drives the last one)
+    control_rounds: int = 0
+    control_episodes: int = 100
+    control_label_every: int = 4
+    control_beta: float = 0.0  # the chance per chunk that the expert's chunk runs instead (DAgger's beta)
     # "perception": expert frames + the first estimator(s) only; "control": state data + state policy + ceiling
     stage: str = "all"
 
@@ -89,11 +105,12 @@ class PixelModularArgs(ExperimentArgs):
         bad = [a for a in self.arms if a not in ARMS]
         if bad:
             raise ValueError(f"arms: unknown {bad}; choose from {', '.join(ARMS)}")
-        for k in ("demos", "dart_episodes", "max_steps", "estimator_rounds"):
+        for k in ("demos", "dart_episodes", "max_steps", "estimator_rounds", "control_rounds"):
             if getattr(self, k) < 0:
                 raise ValueError(f"{k} must be >= 0, got {getattr(self, k)}")
         for k in ("image_size", "train_steps", "batch_size", "estimator_steps", "estimator_batch", "frame_every",
-                  "dart_label_every", "episodes", "round_episodes", "estimator_fits"):
+                  "dart_label_every", "episodes", "round_episodes", "estimator_fits", "control_episodes",
+                  "control_label_every"):
             if getattr(self, k) < 1:
                 raise ValueError(f"{k} must be >= 1, got {getattr(self, k)}")
         if self.record_episodes < 2:
@@ -101,6 +118,8 @@ class PixelModularArgs(ExperimentArgs):
                              f"{self.record_episodes}")
         if self.demos + self.dart_episodes < 1:
             raise ValueError("demos + dart_episodes must be >= 1")
+        if not 0.0 <= self.control_beta <= 1.0:
+            raise ValueError(f"control_beta must be in [0, 1], got {self.control_beta}")
         if not 1 <= self.execute <= 16:
             raise ValueError(f"execute must be in [1, 16], got {self.execute}")
         from dt_gym.experiments.state_ceiling import DART_LABELS
@@ -211,46 +230,10 @@ def rollouts(env_id: str, image_size: int, seeds, policy=None, noise: str = "med
     return out, arrays
 
 
-def position_triples(names) -> list[tuple[int, int, int]]:
-    """Indices of the object positions among privileged entry ``names``: each ``<obj>_x, <obj>_y, <obj>_z`` run
-    (PickCube: the cube; ARX: fruit, bowl, handle)."""
-    names = list(names)
-    return [(i, i + 1, i + 2) for i, n in enumerate(names[:-2]) if n.endswith("_x")
-            and names[i + 1] == n[:-2] + "_y" and names[i + 2] == n[:-2] + "_z"]
-
-
-def position_error(estimate: np.ndarray, truth: np.ndarray, triples) -> float:
-    """The worst object's position error (target units, metres here) of an estimate: with one object (PickCube's
-    cube) its error, with several (ARX) the one the policy is most wrong about."""
-    return max(float(np.linalg.norm(estimate[list(t)] - truth[list(t)])) for t in triples)
-
-
-def model_digests(models: Path, estimators: list[str] | None) -> dict[str, str]:
-    """SHA-256 of the state policy's weights and of the named estimators' (``models/<name>``; one: key
-    ``estimator``, several: ``estimators``, a list): which models an evaluation ran."""
-    from dt_gym.models.object_estimator import file_sha256
-
-    out = {"state_policy": file_sha256(models / "state_policy" / "model.safetensors")}
-    if estimators:
-        digests = [file_sha256(models / e / "model.safetensors") for e in estimators]
-        out.update({"estimator": digests[0]} if len(digests) == 1 else {"estimators": digests})
-    return out
-
-
-def estimator_key(r: int, fit: int, fits: int) -> str:
-    """Cell (and ``models/``) name of round ``r``'s estimator ``fit`` in an ensemble of ``fits``. Round 0's fits
-    depend on nothing but their seed; later rounds on the ensemble that recorded their frames (``_x<fits>``)."""
-    return f"estimator_{r}" + (_suffix(fits) if r else "") + (f"_fit{fit}" if fit else "")
-
-
-def _suffix(fits: int) -> str:
-    """The ensemble-size part of a cell name (none for one estimator: the cells of stores before ensembles)."""
-    return f"_x{fits}" if fits > 1 else ""
-
-
 def main(argv=None) -> int:
     args = parse_experiment_args(PixelModularArgs, argv, prog="dt-gym exp pixel-modular", description=__doc__)
     from dt_gym.experiments.state_ceiling import record_windows, run_state_policy
+    from dt_gym.experiments.state_dagger import policy_windows
     from dt_gym.models.pixel_estimator import PixelEstimatorConfig, PixelObjectEstimator
     from dt_gym.models.state_policy import StateChunkPolicy, StatePolicyConfig
     from dt_gym.pixel_modular_policy import PixelModularPolicy
@@ -261,13 +244,23 @@ def main(argv=None) -> int:
     settings = {k: v for k, v in args.to_dict().items() if k not in ("out", "threads")}
     if settings["dart_labels"] == "labeller":  # the default: the settings of stores from before the option
         del settings["dart_labels"]
+    Rc = args.control_rounds
+    ctag = control_tag(Rc, args.control_episodes, args.control_label_every, args.control_beta)
+    # the DAgger rounds' settings are in the names of the cells they change (control_tag): a store from before them
+    # serves a run with them
+    stored = {k: v for k, v in settings.items() if not k.startswith("control_")}
     # round r depends only on the rounds before it and the evaluation on nothing upstream: one store serves them
     # and the ensemble's size is in the name of every cell it changes (estimator_key)
-    store = output.store(settings, volatile=("seed", "episodes", "arms", "estimator_rounds", "estimator_fits",
-                                             "export", "stage"))
+    store = output.store(stored, volatile=("seed", "episodes", "arms", "estimator_rounds", "estimator_fits",
+                                           "export", "stage"))
     K = args.estimator_fits
+
+    def ekey(r: int, fit: int) -> str:  # a refit's frames come from rollouts of the (DAgger-trained) state policy
+        return estimator_key(r, fit, K) + (ctag if r else "")
+
     models = Path(args.out) / "models"
-    emb, names = env_embodiment(args.env_id, labeller=args.dart_labels == "labeller" and args.dart_episodes > 0)
+    emb, names = env_embodiment(args.env_id, labeller=(args.dart_labels == "labeller" and args.dart_episodes > 0)
+                                or Rc > 0)
     if not names and (args.stage == "perception" or (args.stage == "all" and "modular" in args.arms)):
         raise ValueError(f"{args.env_id}: privileged_state() is empty (its observation already holds the object "
                          f"state), so there is nothing for a camera estimator to learn; run --arms state_true")
@@ -287,7 +280,7 @@ def main(argv=None) -> int:
 
     def fit_work(r: int, k: int, parts: list[dict]):
         """The cell work that fits round ``r``'s estimator ``k`` on the frames ``parts``."""
-        key = estimator_key(r, k, K)
+        key = ekey(r, k)
 
         def fit():
             joined = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
@@ -307,10 +300,10 @@ def main(argv=None) -> int:
     def estimators(r: int, parts: list[dict]) -> list[PixelObjectEstimator]:
         # fits another process is running are waited for after this one's own: two processes split an ensemble
         works = [fit_work(r, k, parts) for k in range(K)]
-        busy = [k for k in range(K) if store.run(estimator_key(r, k, K), works[k]) is None]
+        busy = [k for k in range(K) if store.run(ekey(r, k), works[k]) is None]
         for k in busy:
-            store.run_or_wait(estimator_key(r, k, K), works[k])
-        return [PixelObjectEstimator.from_pretrained(models / estimator_key(r, k, K), embodiment=emb)
+            store.run_or_wait(ekey(r, k), works[k])
+        return [PixelObjectEstimator.from_pretrained(models / ekey(r, k), embodiment=emb)
                 for k in range(K)]
 
     # the expert frames and the first estimator need no state policy: --stage perception fits them on one core
@@ -318,8 +311,8 @@ def main(argv=None) -> int:
     if args.stage == "perception":
         estimators(0, [frames("frames_expert", range(FRAME_SEED, FRAME_SEED + args.record_episodes))])
         for k in range(K):
-            mae = store.get(estimator_key(0, k, K))["history"]["val_mae"]
-            print(f"perception stage done; {estimator_key(0, k, K)}'s validation error (target units): {mae}")
+            mae = store.get(ekey(0, k))["history"]["val_mae"]
+            print(f"perception stage done; {ekey(0, k)}'s validation error (target units): {mae}")
         return 0
 
     def windows(source: str) -> dict:
@@ -331,8 +324,7 @@ def main(argv=None) -> int:
             **({"labels": args.dart_labels} if source == "dart" and args.dart_labels != "labeller" else {})))
         return store.arrays(f"data_{source}")
 
-    def train_state():
-        parts = [windows(s) for s, n in (("demos", args.demos), ("dart", args.dart_episodes)) if n]
+    def train_state(parts: list[dict], name: str):
         data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
         data["episode"] = np.concatenate([p["episode"] + 1_000_000 * i for i, p in enumerate(parts)])
         cfg = StatePolicyConfig(input_dim=data["inputs"].shape[1], horizon=data["targets"].shape[1],
@@ -344,53 +336,69 @@ def main(argv=None) -> int:
         model, history = fit_state_policy(data["inputs"], data["targets"], data["mask"], data["episode"], cfg,
                                           steps=args.train_steps, batch_size=args.batch_size, embodiment=emb,
                                           input_noise=noise)
-        model.save_pretrained(models / "state_policy")
+        model.save_pretrained(models / name)
         return {"kind": "model", "windows": int(len(data["inputs"])), "history": history}, None
 
-    store.run_or_wait("model_state", train_state)
+    parts = [windows(s) for s, n in (("demos", args.demos), ("dart", args.dart_episodes)) if n]
+    store.run_or_wait("model_state", lambda: train_state(parts, "state_policy"))
     state_policy = StateChunkPolicy.from_pretrained(models / "state_policy")
+    dagger = []
+    for r in range(1, Rc + 1):  # round r rolls out the policy of round r - 1 and retrains on everything so far
+        tag, start = control_tag(r, args.control_episodes, args.control_label_every, args.control_beta), \
+            CONTROL_SEED + (r - 1) * args.control_episodes
+        store.run_or_wait(f"data_dagger{tag}", lambda start=start, model=state_policy: policy_windows(
+            model, args.env_id, range(start, start + args.control_episodes), execute=args.execute,
+            label_every=args.control_label_every, beta=args.control_beta, max_steps=args.max_steps, progress=True))
+        parts.append(store.arrays(f"data_dagger{tag}"))
+        dagger.append({**store.get(f"data_dagger{tag}"), "round": r})
+        store.run_or_wait(f"model_state{tag}", lambda tag=tag, used=list(parts): train_state(used,
+                                                                                             f"state_policy{tag}"))
+        state_policy = StateChunkPolicy.from_pretrained(models / f"state_policy{tag}")
     seeds = list(range(args.seed, args.seed + args.episodes))
     span = f"{seeds[0]}-{seeds[-1]}"
+    true_key = f"eval_state_true{ctag}_{span}"
     if "state_true" in args.arms:  # the ceiling first: it needs no camera and tells at once what to expect
-        store.run_or_wait(f"eval_state_true_{span}", lambda: (
-            {"kind": "eval", "arm": "state_true", "env_id": args.env_id, "models_sha256": model_digests(models, None),
+        store.run_or_wait(true_key, lambda: (
+            {"kind": "eval", "arm": "state_true", "env_id": args.env_id, **({"control_rounds": Rc} if Rc else {}),
+             "models_sha256": model_digests(models, None, f"state_policy{ctag}"),
              "per_episode": run_state_policy(state_policy, args.env_id, seeds, args.execute, args.max_steps,
                                              progress=True)}, None))
     if args.stage == "control" or (args.arms == ("state_true",) and not args.export):
         # the state half alone (no camera needed): its table is the output, written as a full run's would be
-        if not store.has(f"eval_state_true_{span}"):
+        if not store.has(true_key):
             print("control stage done (no state_true evaluation asked for)")
             return 0
-        cells = [store.get(f"eval_state_true_{span}")]
+        cells = [store.get(true_key)]
         markdown, summary = table(cells)
-        output.write({"settings": settings, "summary": summary, "estimators": [], "rounds": [], "cells": cells},
-                     markdown=markdown)
+        output.write({"settings": settings, "summary": summary, "estimators": [], "rounds": [],
+                      **({"dagger": dagger} if dagger else {}), "cells": cells}, markdown=markdown)
         print(markdown)
         return 0
     parts = [frames("frames_expert", range(FRAME_SEED, FRAME_SEED + args.record_episodes))]
     policy = PixelModularPolicy(estimators(0, parts), state_policy, args.execute)
     for r in range(1, args.estimator_rounds + 1):
         start = ROUND_SEED + (r - 1) * args.round_episodes
-        parts.append(frames(f"frames_round_{r}{_suffix(K)}", range(start, start + args.round_episodes), policy))
+        parts.append(frames(f"frames_round_{r}{suffix(K)}{ctag}", range(start, start + args.round_episodes), policy))
         policy = PixelModularPolicy(estimators(r, parts), state_policy, args.execute)
     R = args.estimator_rounds
-    eval_key = f"eval_modular_r{R}{_suffix(K)}_{span}"
+    eval_key = f"eval_modular_r{R}{suffix(K)}{ctag}_{span}"
     if "modular" in args.arms:
         store.run_or_wait(eval_key, lambda: (
             {"kind": "eval", "arm": "modular", "rounds": R, **({"fits": K} if K > 1 else {}), "env_id": args.env_id,
-             "models_sha256": model_digests(models, [estimator_key(R, k, K) for k in range(K)]),
+             **({"control_rounds": Rc} if Rc else {}),
+             "models_sha256": model_digests(models, [ekey(R, k) for k in range(K)], f"state_policy{ctag}"),
              "per_episode": rollouts(args.env_id, args.image_size, seeds, policy, max_steps=args.max_steps,
                                      progress=True)[0]}, None))
     if args.export:
         print(f"exported the camera policy to {policy.save_pretrained(args.export)}")
-    cells = [store.get(k) for k in (f"eval_state_true_{span}", eval_key) if store.has(k)]
+    cells = [store.get(k) for k in (true_key, eval_key) if store.has(k)]
     markdown, summary = table(cells)
-    fits = [{k: v for k, v in store.get(estimator_key(r, f, K)).items() if k != "history"} |
-            {"val_mae": store.get(estimator_key(r, f, K))["history"].get("val_mae")}
+    fits = [{k: v for k, v in store.get(ekey(r, f)).items() if k != "history"} |
+            {"val_mae": store.get(ekey(r, f))["history"].get("val_mae")}
             for r in range(R + 1) for f in range(K)]
-    rounds = [{**store.get(f"frames_round_{r}{_suffix(K)}"), "round": r} for r in range(1, R + 1)]
-    output.write({"settings": settings, "summary": summary, "estimators": fits, "rounds": rounds, "cells": cells},
-                 markdown=markdown)
+    rounds = [{**store.get(f"frames_round_{r}{suffix(K)}{ctag}"), "round": r} for r in range(1, R + 1)]
+    output.write({"settings": settings, "summary": summary, "estimators": fits, "rounds": rounds,
+                  **({"dagger": dagger} if dagger else {}), "cells": cells}, markdown=markdown)
     print(markdown)
     print(json.dumps({"estimator_val_mae": fits[-1]["val_mae"]}))
     return 0

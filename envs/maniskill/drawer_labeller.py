@@ -50,6 +50,7 @@ PRESHAPED = 0.02  # rad, the script's joint tolerance for the pre-grasp arm pose
 AT_REST = 0.03  # rad, move_joints' default tolerance (the rest pose)
 CLEAR_X = 0.05  # m, gripper ahead of the grasp / push point (over the counter) beyond which it backs out first
 #   (the pre-shape may leave it ~3 cm ahead: the base parks within 3 cm)
+CLEAR_Z = 0.06  # m, gripper_link height above the counter top below which a gripper over it touches it
 _PAD_ON_BAR = np.array([-0.024, 0.0, 0.001])  # m, gripper_link relative to the bar's centre while pushing (measured)
 
 
@@ -171,9 +172,9 @@ class DrawerLabeller:
         if np.hypot(d[0], d[1]) < 0.015 and -0.02 < d[2] < 0.115:  # over the grasp point: straight down
             return self._first("descend", ex.move_ee(_pose(target), grip, tol=0.006 if self.opening else 0.008,
                                                      lin_speed=0.25))
-        if d[0] > CLEAR_X:
-            # the gripper is over the counter (or the open drawer): a joint-space swing or a drive from here would
-            # sweep it through the furniture, so first back it out in a straight line, a little up
+        if d[0] > CLEAR_X and ee[2] < self.sim.layout.counter_height + CLEAR_Z:
+            # the gripper is over the counter (or in the open drawer), low: a joint-space swing or a drive from here
+            # would sweep it through the furniture, so first back it out in a straight line, a little up
             goal = _pose([h[0] - 0.08, ee[1], max(ee[2] + 0.03, h[2] + 0.1)], ee[3:])
             cmd = self._first("clear", ex.move_ee(goal, grip, tol=0.02, ang_tol=np.pi, max_steps=40))
             if cmd is not None:
