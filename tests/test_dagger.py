@@ -210,3 +210,33 @@ def test_the_dagger_loop_resumes_per_round_and_counts_provenance(tmp_path, monke
     monkeypatch.setattr(tp, "train_policy", lambda *a, **kw: pytest.fail("a finished legacy round was retrained"))
     assert [s["round"] for s in run_dagger(cfg, legacy, progress=False)] == [0, 1, 2]
     assert (legacy / "cells" / "round_02.json").is_file()
+
+
+class _ZeroChunks:
+    """A state policy that never moves (chunks of zeros), counting its calls."""
+
+    calls = 0
+
+    def predict_chunk(self, x):
+        import torch
+
+        self.calls += 1
+        return torch.zeros(1, 16, ARX_LIFT.action_dim)
+
+
+def test_state_policy_dagger_windows_label_what_the_policy_visits_and_beta_hands_chunks_to_the_expert():
+    from dt_gym.experiments.state_dagger import policy_windows
+
+    still = _ZeroChunks()
+    rec, arr = policy_windows(still, "dt_gym/ArxLift-CloseDrawer-v0", [300000], label_every=4, max_steps=40)
+    assert rec["source"] == "dagger" and rec["policy_successes"] == 0 and rec["expert_chunks"] == 0
+    assert still.calls == 5 and rec["windows"] == len(arr["inputs"]) == 10  # 40 steps: a chunk per 8, a label per 4
+    # the policy stood still, so every label is the expert's chunk from (about) the start: it moves
+    assert np.abs(arr["targets"][:, :, :10]).max() > 0.2 and np.all(arr["episode"] == 300000)
+    expert = _ZeroChunks()
+    rec, _ = policy_windows(expert, "dt_gym/ArxLift-CloseDrawer-v0", [300000], label_every=4, beta=1.0)
+    assert expert.calls == 0 and rec["policy_successes"] == 1  # beta 1: the expert's chunks solve the task
+    c = rec["expert_chunks"]  # every chunk the expert's: one per 8 steps, a window per 4
+    assert c >= 5 and rec["windows"] in (2 * c - 1, 2 * c)
+    with pytest.raises(ValueError, match="beta"):
+        policy_windows(still, "dt_gym/ArxLift-CloseDrawer-v0", [0], beta=1.5)

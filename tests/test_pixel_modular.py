@@ -283,6 +283,25 @@ def test_pixel_modular_experiment_end_to_end_resumes_and_exports(tmp_path):
     cell = json.loads((out / "cells" / "eval_modular_r1_x2_300000-300000.json").read_text())
     assert cell["fits"] == 2 and len(set(cell["models_sha256"]["estimators"])) == 2
     assert len(PixelModularPolicy.from_pretrained(tmp_path / "ens").estimators) == 2
+    # a DAgger round of the state policy on the same store: the demos, DART data and first policy are reused
+    before = {p.name: p.stat().st_mtime_ns for p in (out / "cells").glob("*.json")}
+    dagger = [*argv[:-2], "--control-rounds", "1", "--control-episodes", "1", "--stage", "control"]
+    assert pixel_modular.main(dagger) == 0
+    new = sorted(p.stem for p in (out / "cells").glob("*.json") if p.name not in before)
+    assert new == ["data_dagger_c1_n1_e4_b0", "eval_state_true_c1_n1_e4_b0_300000-300000",
+                   "model_state_c1_n1_e4_b0"], new
+    assert {p.name: p.stat().st_mtime_ns for p in (out / "cells").glob("*.json") if p.name in before} == before
+    rollout = json.loads((out / "cells" / "data_dagger_c1_n1_e4_b0.json").read_text())
+    assert rollout["source"] == "dagger" and rollout["episodes"] == 1 and rollout["windows"] == 4  # 16 steps / 4
+    retrained = json.loads((out / "cells" / "model_state_c1_n1_e4_b0.json").read_text())
+    first = json.loads((out / "cells" / "model_state.json").read_text())
+    assert retrained["windows"] == first["windows"] + 4
+    ev = json.loads((out / "cells" / "eval_state_true_c1_n1_e4_b0_300000-300000.json").read_text())
+    r0 = json.loads((out / "cells" / "eval_state_true_300000-300000.json").read_text())
+    assert ev["control_rounds"] == 1 and ev["models_sha256"]["state_policy"] != r0["models_sha256"]["state_policy"]
+    report = json.loads((out / "pixel_modular.json").read_text())
+    assert [d["round"] for d in report["dagger"]] == [1]
+    assert "state_true [state policy after 1 DAgger rounds]" in (out / "pixel_modular.md").read_text()
     with pytest.raises(SystemExit):
         pixel_modular.main(["--out", str(out), "--arms", "image"])
     with pytest.raises(ValueError, match="1 stds for the 5 privileged entries"):

@@ -23,8 +23,10 @@ def table(cells: list[dict]) -> tuple[str, dict]:
     rows = ["| env | arm | success [Wilson 95%] (k/n) | vs state_true: +wins / -losses | McNemar p | "
             "estimate error at the first replan (cm, median) | failures |", "|---|---|---|---|---|---|---|"]
     summary = []
-    for c in sorted(evals, key=lambda c: (ARMS.index(c["arm"]), c.get("rounds", 0), c.get("fits", 1))):
+    for c in sorted(evals, key=lambda c: (ARMS.index(c["arm"]), c.get("control_rounds", 0), c.get("rounds", 0),
+                                          c.get("fits", 1))):
         entry = {"arm": c["arm"], "rounds": c.get("rounds", 0), **({"fits": c["fits"]} if "fits" in c else {}),
+                 **({"control_rounds": c["control_rounds"]} if "control_rounds" in c else {}),
                  **cell_summary(c, base if c is not base else None)}
         vs, p = "-", "-"
         if "mcnemar_p" in entry:
@@ -35,6 +37,8 @@ def table(cells: list[dict]) -> tuple[str, dict]:
             entry["median_first_error_cm"] = float(err)
         name = c["arm"] if c["arm"] != "modular" else f"modular ({entry['rounds']} estimator rounds" + (
             f", ensemble of {c['fits']})" if "fits" in c else ")")
+        if c.get("control_rounds"):  # the state policy after DAgger rounds on its own rollouts
+            name += f" [state policy after {c['control_rounds']} DAgger rounds]"
         summary.append(entry)
         rows.append(f"| {c['env_id']} | {name} | {format_rate(entry['successes'], entry['n'])} | {vs} | {p} | {err} | "
                     f"{format_failures(entry['failures'])} |")
