@@ -240,3 +240,19 @@ def test_state_policy_dagger_windows_label_what_the_policy_visits_and_beta_hands
     assert c >= 5 and rec["windows"] in (2 * c - 1, 2 * c)
     with pytest.raises(ValueError, match="beta"):
         policy_windows(still, "dt_gym/ArxLift-CloseDrawer-v0", [0], beta=1.5)
+
+
+def test_path_labels_are_the_experts_actions_along_the_path_the_policy_took():
+    from dt_gym.experiments.state_dagger import policy_windows
+
+    rec, arr = policy_windows(_ZeroChunks(), "dt_gym/ArxLift-CloseDrawer-v0", [300000], labels="path",
+                              label_every=1, max_steps=24)
+    assert rec["labels"] == "path" and rec["windows"] == 24  # every visited state, no look-ahead
+    env = gym.make("dt_gym/ArxLift-CloseDrawer-v0", obs_mode="state")
+    env.reset(seed=300000)
+    first = make_labeller(env).label()  # the expert's action at the first state the policy visited
+    env.close()
+    np.testing.assert_allclose(arr["targets"][0, 0], first, atol=1e-6)
+    assert arr["mask"][0].all() and arr["mask"][-1].sum() == 1  # the last state has only its own label
+    # the policy stood still: the states barely change, so neither do their labels
+    np.testing.assert_allclose(arr["targets"][0, 1], arr["targets"][1, 0], atol=1e-6)

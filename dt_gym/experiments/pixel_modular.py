@@ -9,7 +9,8 @@ that recipe on one env id from scratch, with no DreamTrajectory checkpoint (the 
    whose every ``dart_label_every``-th state is labelled with the clean expert's chunk from that state (the env's
    ``make_labeller()``), recorded without rendering (``obs_mode="state"``);
 2. ``model_state``: a :class:`~dt_gym.models.state_policy.StateChunkPolicy` on proprioception + the true
-   ``privileged_state()``;
+   ``privileged_state()``; ``--control-rounds R``: DAgger, each round rolls the latest one out on fresh seeds
+   (37000+), labels what it visits with the expert (:mod:`~dt_gym.experiments.state_dagger`) and retrains on all;
 3. ``frames_expert``: camera frames of noise-injected expert episodes (seeds 35000+), each labelled with
    ``privileged_state()``; ``estimator_0``: a :class:`~dt_gym.models.pixel_estimator.PixelObjectEstimator` on them;
 4. ``--estimator-rounds R``: round ``r`` rolls the :class:`~dt_gym.pixel_modular_policy.PixelModularPolicy` with
@@ -23,8 +24,8 @@ Logged per modular episode: the estimate's position error (cm; the worst of the 
 at the first replan and over all replans, so a failure can be put on perception or on control. Every cell resumes
 through the cell store, and a cell another process is computing is waited for, so the same command run in two
 processes shares the work (the ensemble's fits split between them); the env must define ``privileged_state()``,
-``make_expert`` and ``make_labeller()`` (PickCube's adapter and the ARX envs do; the Fetch scene has no labeller
-and runs with ``--dart-labels intended``, docs/results.md "A Fetch camera policy for the drawers").
+``make_expert`` and ``make_labeller()`` (PickCube's adapter, the ARX envs and the Fetch drawers do; the Fetch
+camera policy's DART data used ``--dart-labels intended``, docs/results.md "A Fetch camera policy for the drawers").
 """
 
 from __future__ import annotations
@@ -91,6 +92,7 @@ class PixelModularArgs(ExperimentArgs):
     control_episodes: int = 100
     control_label_every: int = 4
     control_beta: float = 0.0  # the chance per chunk that the expert's chunk runs instead (DAgger's beta)
+    control_labels: str = "chunk"  # "chunk": the expert's simulated chunk; "path": its labels along the path taken
     # "perception": expert frames + the first estimator(s) only; "control": state data + state policy + ceiling
     stage: str = "all"
 
@@ -120,6 +122,8 @@ class PixelModularArgs(ExperimentArgs):
             raise ValueError("demos + dart_episodes must be >= 1")
         if not 0.0 <= self.control_beta <= 1.0:
             raise ValueError(f"control_beta must be in [0, 1], got {self.control_beta}")
+        if self.control_labels not in ("chunk", "path"):
+            raise ValueError(f"control_labels: unknown {self.control_labels!r}; choose from chunk, path")
         if not 1 <= self.execute <= 16:
             raise ValueError(f"execute must be in [1, 16], got {self.execute}")
         from dt_gym.experiments.state_ceiling import DART_LABELS
@@ -245,7 +249,7 @@ def main(argv=None) -> int:
     if settings["dart_labels"] == "labeller":  # the default: the settings of stores from before the option
         del settings["dart_labels"]
     Rc = args.control_rounds
-    ctag = control_tag(Rc, args.control_episodes, args.control_label_every, args.control_beta)
+    ctag = control_tag(Rc, args.control_episodes, args.control_label_every, args.control_beta, args.control_labels)
     # the DAgger rounds' settings are in the names of the cells they change (control_tag): a store from before them
     # serves a run with them
     stored = {k: v for k, v in settings.items() if not k.startswith("control_")}
@@ -344,11 +348,12 @@ def main(argv=None) -> int:
     state_policy = StateChunkPolicy.from_pretrained(models / "state_policy")
     dagger = []
     for r in range(1, Rc + 1):  # round r rolls out the policy of round r - 1 and retrains on everything so far
-        tag, start = control_tag(r, args.control_episodes, args.control_label_every, args.control_beta), \
-            CONTROL_SEED + (r - 1) * args.control_episodes
+        tag = control_tag(r, args.control_episodes, args.control_label_every, args.control_beta, args.control_labels)
+        start = CONTROL_SEED + (r - 1) * args.control_episodes
         store.run_or_wait(f"data_dagger{tag}", lambda start=start, model=state_policy: policy_windows(
             model, args.env_id, range(start, start + args.control_episodes), execute=args.execute,
-            label_every=args.control_label_every, beta=args.control_beta, max_steps=args.max_steps, progress=True))
+            label_every=args.control_label_every, beta=args.control_beta, max_steps=args.max_steps, progress=True,
+            labels=args.control_labels))
         parts.append(store.arrays(f"data_dagger{tag}"))
         dagger.append({**store.get(f"data_dagger{tag}"), "round": r})
         store.run_or_wait(f"model_state{tag}", lambda tag=tag, used=list(parts): train_state(used,

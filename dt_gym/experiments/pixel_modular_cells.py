@@ -47,7 +47,7 @@ def suffix(fits: int) -> str:
     return f"_x{fits}" if fits > 1 else ""
 
 
-def control_tag(r: int, episodes: int, label_every: int, beta: float) -> str:
+def control_tag(r: int, episodes: int, label_every: int, beta: float, labels: str = "chunk") -> str:
     """The name part of the state policy after ``r`` DAgger rounds (``""`` for none: the cells of stores before
     them); it holds the rounds' settings, so rounds with other settings never share a cell."""
-    return f"_c{r}_n{episodes}_e{label_every}_b{beta:g}" if r else ""
+    return f"_c{r}_n{episodes}_e{label_every}_b{beta:g}" + ("" if labels == "chunk" else f"_{labels}") if r else ""
