@@ -28,6 +28,7 @@ from dt_gym.experiments.modular_policy import table as modular_table
 from dt_gym.experiments.perception_probe import probe_table
 from dt_gym.experiments.pixel_modular import table as pixel_modular_table
 from dt_gym.experiments.refiner_sweep import merge_cells, sweep_markdown
+from dt_gym.experiments.relabel_check import report_table as relabel_table
 from dt_gym.experiments.state_ceiling import tables as state_ceiling_tables
 from dt_gym.experiments.verifier_offline import tables_from_data
 
@@ -99,6 +100,9 @@ def _generated(root: Path) -> dict[Path, str]:
         out[path.with_suffix(".md")] = pixel_modular_table(json.loads(path.read_text())["cells"])[0]
     for name in CONFIRMED + SECONDARY:  # pre-registered runs: the analysis of every committed cell, under the plan
         out[res / f"confirm_{name}" / "confirm.md"] = _confirmed_table(root, name)
+    for d in ("approach", "contact"):  # dt-gym exp relabel-check on the Fetch drawers, switch early / at contact
+        report = json.loads((res / "relabel_check_fetch" / d / "relabel_check.json").read_text())
+        out[res / "relabel_check_fetch" / d / "relabel_check.md"] = relabel_table(report)
     for d in EXPERTS:
         data = json.loads((res / "experts" / d / "expert_success.json").read_text())
         md = res / "experts" / d / "expert_success.md"
@@ -401,6 +405,21 @@ def test_a_state_ceiling_episode_changed_after_the_run_fails_its_table_and_the_c
     problems = check_results(tmp_path)
     assert any("state_ceiling/state_ceiling.md is not what its data generate" in p for p in problems)
     assert any("differ on OpenDrawer seeds [300000]" in p for p in problems)
+
+
+def test_a_fetch_relabel_episode_changed_after_the_run_fails_its_table_and_results_md(tmp_path):
+    shutil.copytree(ROOT / "docs", tmp_path / "docs")
+    shutil.copy(ROOT / "README.md", tmp_path / "README.md")
+    path = tmp_path / "docs" / "results" / "relabel_check_fetch" / "contact" / "relabel_check.json"
+    data = json.loads(path.read_text())
+    episode = data["recovery"]["dt_gym/FetchSetTable-CloseDrawer-v0"]["episodes_detail"][0]
+    episode.update(success=False, failure="timeout")
+    path.write_text(json.dumps(data))
+    problems = check_results(tmp_path)
+    assert any("contact/relabel_check.md is not what its data generate" in p for p in problems)
+    (path.parent / "relabel_check.md").write_text(relabel_table(data))  # regenerated: results.md's copy is stale
+    assert any("docs/results.md row is in no generated table: | dt_gym/FetchSetTable-CloseDrawer-v0" in p
+               for p in check_results(tmp_path))
 
 
 def _plan(name: str) -> dict:

@@ -36,7 +36,8 @@ from dt_gym.evaluation.stats import format_rate
 from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
 from dt_gym.experiments.registry import run_experiment_main
 
-__all__ = ["RelabelCheckArgs", "agreement", "recovery", "RecoveryEpisode", "main", "DEFAULT_IDS"]
+__all__ = ["RelabelCheckArgs", "agreement", "recovery", "RecoveryEpisode", "recovery_row", "report_table", "main",
+           "DEFAULT_IDS"]
 
 DEFAULT_IDS = ("dt_gym/ArxLift-PickPlace-v0", "dt_gym/ArxLift-OpenDrawer-v0", "dt_gym/ArxLift-CloseDrawer-v0")
 
@@ -204,6 +205,23 @@ def recovery_row(episodes: list[RecoveryEpisode]) -> dict:
             "failures": dict(Counter(e.failure for e in counted if not e.success))}
 
 
+def report_table(report: dict) -> str:
+    """The markdown table of a ``relabel_check.json`` report, recomputed from its data: agreement from the per-phase
+    step counts, recovery from every episode."""
+    lines = ["| env id | agreement steps | grip sign | motion within tol | motion within 0.1 | unlabelable | "
+             "recovery success [Wilson 95%] | within the env's step limit | solved before switch | failures |",
+             "|---" * 10 + "|"]
+    for ag in report["agreement"]:
+        env_id, phases = ag["env_id"], ag["phases"].values()
+        n = max(sum(p["steps"] for p in phases), 1)
+        grip, motion = sum(p["grip"] for p in phases) / n, sum(p["motion"] for p in phases) / n
+        row = recovery_row([RecoveryEpisode(**e) for e in report["recovery"][env_id]["episodes_detail"]])
+        lines.append(f"| {env_id} | {ag['steps']} | {100 * grip:.1f}% | {100 * motion:.1f}% | "
+                     f"{100 * ag['motion_0.1']:.1f}% | {sum(ag['unlabelable'].values())} | {row['rate']} | "
+                     f"{row['rate_within_limit']} | {row['solved_before_switch']} | {row['failures'] or '-'} |")
+    return "\n".join(lines)
+
+
 @dataclass
 class RelabelCheckArgs(ExperimentArgs):
     """Flags of ``dt-gym exp relabel-check``."""
@@ -245,9 +263,6 @@ def main(argv: list[str] | None = None) -> int:
         from dt_gym.policy import DreamTrajectoryPolicy
 
         policy = DreamTrajectoryPolicy.from_pretrained(args.policy)
-    lines = ["| env id | agreement steps | grip sign | motion within tol | motion within 0.1 | unlabelable | "
-             "recovery success [Wilson 95%] | within the env's step limit | solved before switch | failures |",
-             "|---" * 10 + "|"]
     for env_id in args.ids:
         def work(env_id=env_id):
             ag = agreement(env_id, range(args.seed, args.seed + args.episodes), args.tol)
@@ -261,14 +276,9 @@ def main(argv: list[str] | None = None) -> int:
         cell = store.run(env_id.replace("/", "_"), work)
         if cell is None:
             continue  # another process is running this env id
-        ag, row = cell["agreement"], cell["recovery"]
-        report["agreement"].append(ag)
-        report["recovery"][env_id] = row
-        lines.append(f"| {env_id} | {ag['steps']} | {100 * ag['grip']:.1f}% | {100 * ag['motion']:.1f}% | "
-                     f"{100 * ag['motion_0.1']:.1f}% | {sum(ag['unlabelable'].values())} | {row['rate']} | "
-                     f"{row.get('rate_within_limit', row['rate'])} | {row['solved_before_switch']} | "
-                     f"{row['failures'] or '-'} |")
-    table = "\n".join(lines)
+        report["agreement"].append(cell["agreement"])
+        report["recovery"][env_id] = cell["recovery"]
+    table = report_table(report)
     before = f"policy {args.policy}" if args.policy else f"noise {args.noise}"
     print(f"relabel check, {args.episodes} episodes per task and check, tol {args.tol}, {before} before the switch, "
           f"{time.perf_counter() - t0:.0f} s\n\n{table}")
