@@ -256,3 +256,16 @@ def test_path_labels_are_the_experts_actions_along_the_path_the_policy_took():
     assert arr["mask"][0].all() and arr["mask"][-1].sum() == 1  # the last state has only its own label
     # the policy stood still: the states barely change, so neither do their labels
     np.testing.assert_allclose(arr["targets"][0, 1], arr["targets"][1, 0], atol=1e-6)
+
+
+def test_step_labels_keep_only_the_experts_action_at_the_visited_state():
+    from dt_gym.experiments.state_dagger import policy_windows
+
+    _, path = policy_windows(_ZeroChunks(), "dt_gym/ArxLift-CloseDrawer-v0", [300000], labels="path", label_every=2,
+                             max_steps=24)
+    rec, step = policy_windows(_ZeroChunks(), "dt_gym/ArxLift-CloseDrawer-v0", [300000], labels="step",
+                               label_every=2, max_steps=24)
+    assert rec["labels"] == "step" and rec["windows"] == 12 and np.all(step["mask"].sum(1) == 1)
+    np.testing.assert_array_equal(step["targets"][:, 0], path["targets"][:, 0])  # the same first label
+    with pytest.raises(ValueError, match="labels"):
+        policy_windows(_ZeroChunks(), "dt_gym/ArxLift-CloseDrawer-v0", [0], labels="chunks")

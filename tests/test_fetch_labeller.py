@@ -84,8 +84,8 @@ def test_labelling_reads_the_state_and_changes_nothing_and_a_chunk_is_undone():
 
 
 def test_a_subtask_without_a_labeller_has_none():
-    env = gym.make("dt_gym/FetchSetTable-PickBowl-v0", obs_mode="state")
+    env = gym.make("dt_gym/FetchSetTable-OpenFridge-v0", obs_mode="state")
     assert env_attr(env, "make_labeller") is None  # callers see there is none (pixel-modular: --dart-labels intended)
-    with pytest.raises(TypeError, match="pick_bowl"):
+    with pytest.raises(TypeError, match="open_fridge"):
         DrawerLabeller(env.unwrapped)
     env.close()

@@ -92,7 +92,7 @@ class PixelModularArgs(ExperimentArgs):
     control_episodes: int = 100
     control_label_every: int = 4
     control_beta: float = 0.0  # the chance per chunk that the expert's chunk runs instead (DAgger's beta)
-    control_labels: str = "chunk"  # "chunk": the expert's simulated chunk; "path": its labels along the path taken
+    control_labels: str = "chunk"  # "chunk": the expert's simulated chunk; "path" / "step": state_dagger's labels
     # "perception": expert frames + the first estimator(s) only; "control": state data + state policy + ceiling
     stage: str = "all"
 
@@ -122,8 +122,10 @@ class PixelModularArgs(ExperimentArgs):
             raise ValueError("demos + dart_episodes must be >= 1")
         if not 0.0 <= self.control_beta <= 1.0:
             raise ValueError(f"control_beta must be in [0, 1], got {self.control_beta}")
-        if self.control_labels not in ("chunk", "path"):
-            raise ValueError(f"control_labels: unknown {self.control_labels!r}; choose from chunk, path")
+        from dt_gym.experiments.state_dagger import LABELS
+
+        if self.control_labels not in LABELS:
+            raise ValueError(f"control_labels: unknown {self.control_labels!r}; choose from {', '.join(LABELS)}")
         if not 1 <= self.execute <= 16:
             raise ValueError(f"execute must be in [1, 16], got {self.execute}")
         from dt_gym.experiments.state_ceiling import DART_LABELS

@@ -9,7 +9,9 @@ clean expert's next ``horizon`` actions from that state (the env's state-only la
 :func:`~dt_gym.experiments.relabel.expert_chunk`; 16 simulated steps per label). ``labels="path"`` is the cheap form
 (one labeller call per step, no look-ahead): every visited state is labelled with the expert's action there, and a
 window's targets are those labels at the next ``horizon`` states of the path the policy took, as DART's "intended"
-labels are along the noisy expert's path; a refused state ends the windows that would reach it. With ``beta > 0``
+labels are along the noisy expert's path; a refused state ends the windows that would reach it. ``labels="step"``
+keeps only the first of those (the expert's action at the visited state itself, the rest of the chunk masked): the
+one label along a policy's path that does not depend on what the policy did next. With ``beta > 0``
 each chunk is the expert's with that probability (the first rounds of DAgger's beta schedule), drawn from a
 per-episode stream that does not depend on the labels; ``beta = 0`` is the pure policy. A state the labeller
 refuses gets no window and is counted by reason.
@@ -23,10 +25,10 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["policy_windows"]
+__all__ = ["policy_windows", "LABELS"]
 
 
-LABELS = ("chunk", "path")
+LABELS = ("chunk", "path", "step")
 
 
 def policy_windows(model, env_id: str, seeds, horizon: int = 16, execute: int = 8, label_every: int = 4,
@@ -62,7 +64,7 @@ def policy_windows(model, env_id: str, seeds, horizon: int = 16, execute: int = 
             while not done:
                 row = state_input(env, obs)
                 chunk = None
-                if labels == "path":
+                if labels in ("path", "step"):
                     rows.append(row)
                     try:
                         steps.append(labeller.label())
@@ -97,7 +99,7 @@ def policy_windows(model, env_id: str, seeds, horizon: int = 16, execute: int = 
             successes.append(bool(info["is_success"]))
             for i in range(0, len(rows), label_every):  # path labels: the next horizon labels along the path
                 run = []
-                for a in steps[i:i + horizon]:
+                for a in steps[i:i + (horizon if labels == "path" else 1)]:
                     if a is None:
                         break
                     run.append(a)

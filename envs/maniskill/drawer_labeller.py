@@ -20,6 +20,9 @@ Phases (``phase`` after :meth:`DrawerLabeller.label`), in the order the state is
 * close: ``push`` (finger pad against the bar's front, the drawer not yet shut) / ``retract`` / ``descend`` /
   ``above`` / ``approach`` / ``rest`` / ``done``.
 
+The approach, pre-shape, pre-grasp move and descent are :meth:`ScriptLabeller.reach
+<dt_gym.envs.maniskill.script_labeller.ScriptLabeller.reach>`, shared with the picks.
+
 A lost handle (the gripper slipped off mid-pull, the finger rode over the bar mid-push, the drawer left part way)
 is a state the script handles by starting over from where the drawer now is: every drawer state has a scripted
 continuation, so this labeller refuses none (the ARX labellers refuse a fruit out of reach).
@@ -32,37 +35,27 @@ from __future__ import annotations
 
 import numpy as np
 
-from dt_gym.envs.maniskill.expert_scripts import CLOSED, HALF, Q_TOPDOWN, REACH, base_path
-from dt_gym.envs.maniskill.experts import FetchSetTableExpert
-from dt_gym.envs.maniskill.motion import ARM_REST, TORSO_ARM_REST, Command
-from dt_gym.geometry import pose_compose
+from dt_gym.envs.maniskill.expert_scripts import CLOSED, HALF, Q_TOPDOWN, REACH
+from dt_gym.envs.maniskill.script_labeller import FINGERS_STILL, ScriptLabeller, np_first
 
-__all__ = ["DrawerLabeller", "make_drawer_labeller", "LABELLED_SUBTASKS"]
+__all__ = ["DrawerLabeller", "make_drawer_labeller", "DRAWER_SUBTASKS"]
 
-LABELLED_SUBTASKS = ("open_drawer", "close_drawer")
-_FINGERS = (13, 14)  # sim qpos indices of the two finger joints (each 0 closed .. 0.05 m open)
+DRAWER_SUBTASKS = ("open_drawer", "close_drawer")
 OPENED = 0.97  # fraction of the drawer's travel at which open_drawer stops pulling
 SHUT = 0.002  # m, drawer opening below which close_drawer stops pushing
 EMPTY_GAP = 0.008  # m, finger gap (sum of both joints) below which a closed gripper holds nothing
 OPEN_GAP = 0.045  # m, finger gap above which the gripper is open round the 2 cm bar (HALF: 0.06)
-FINGERS_STILL = 0.01  # m/s, finger joint speed below which a closing grip has finished
-PRESHAPED = 0.02  # rad, the script's joint tolerance for the pre-grasp arm pose
-AT_REST = 0.03  # rad, move_joints' default tolerance (the rest pose)
+_PAD_ON_BAR = np.array([-0.024, 0.0, 0.001])  # m, gripper_link relative to the bar's centre while pushing (measured)
 CLEAR_X = 0.05  # m, gripper ahead of the grasp / push point (over the counter) beyond which it backs out first
 #   (the pre-shape may leave it ~3 cm ahead: the base parks within 3 cm)
-CLEAR_Z = 0.06  # m, gripper_link height above the counter top below which a gripper over it touches it
-_PAD_ON_BAR = np.array([-0.024, 0.0, 0.001])  # m, gripper_link relative to the bar's centre while pushing (measured)
-
-
-def _np(t) -> np.ndarray:
-    return t[0].cpu().numpy().astype(np.float64)
+CLEAR_Z = 0.15  # m, gripper_link height above the counter top below which a gripper over it may touch it
 
 
 def _pose(p, q=Q_TOPDOWN) -> np.ndarray:
     return np.concatenate([np.asarray(p, dtype=np.float64), q])
 
 
-class DrawerLabeller:
+class DrawerLabeller(ScriptLabeller):
     """The clean drawer expert's action at the env's current state, from that state alone (module docstring).
 
     Args:
@@ -74,15 +67,8 @@ class DrawerLabeller:
     """
 
     def __init__(self, adapter):
-        adapter = adapter.unwrapped  # a gym.make env: its FetchGymAdapter
-        self.adapter = adapter
-        self.sim = adapter.sim_env
-        name = self.sim.subtask.name
-        if name not in LABELLED_SUBTASKS:
-            raise TypeError(f"DrawerLabeller labels {LABELLED_SUBTASKS}, not the {name!r} subtask")
-        self.opening = name == "open_drawer"
-        self.expert = FetchSetTableExpert(adapter)  # clean: only its primitives are used
-        self.motion = self.expert.motion
+        super().__init__(adapter, DRAWER_SUBTASKS)
+        self.opening = self.subtask == "open_drawer"
         L = self.sim.layout
         # the grasp point (open: the fingers round the bar) or push point (close: the front finger pad before it)
         # relative to the handle bar's centre, and the grip the script approaches with (expert_scripts)
@@ -90,63 +76,41 @@ class DrawerLabeller:
                                                                                    0.0, 0.0])
         self.grip = HALF if self.opening else CLOSED
         self.above = (np.zeros(3) if self.opening else self.offset) + [0.0, 0.0, 0.1]  # the script's pre-grasp point
-        self.phase = ""
 
     # ------------------------------------------------------------------ state readers
     def _handle(self) -> np.ndarray:
-        return _np(self.sim.handle_pos_world())
+        return np_first(self.sim.handle_pos_world())
 
     def _drawer(self) -> float:
         return float(self.sim.articulation.qpos[0, 0])
 
-    def _gap(self) -> tuple[float, float]:
-        """``(finger gap m, mean finger joint speed m/s: < 0 closing, > 0 opening)``."""
-        q = self.motion.qpos()
-        v = _np(self.sim.agent.robot.get_qvel())
-        return float(q[_FINGERS[0]] + q[_FINGERS[1]]), float(v[list(_FINGERS)].mean())
+    def command(self):
+        return self._pull_phase() if self.opening else self._push_phase()
 
-    # ------------------------------------------------------------------ labelling
-    def label(self, obs: dict | None = None, info: dict | None = None) -> np.ndarray:
-        """Normalized ``(13,)`` float32 action for the current state (``obs`` / ``info`` are not needed: the
-        simulator is read directly); sets :attr:`phase`. Reads the state only: the scene is unchanged."""
-        cmd = self._pull_phase() if self.opening else self._push_phase()
-        return np.clip(self.motion.action(cmd), -1.0, 1.0).astype(np.float32)
-
-    def _first(self, phase: str, gen) -> Command | None:
-        """The first command of a fresh primitive (``None`` when it has already reached its goal)."""
-        cmd = next(gen, None)
-        if cmd is not None:
-            self.phase = phase
-        return cmd
-
-    def _hold(self, phase: str, grip: float, v: float = 0.0) -> Command:
-        self.phase = phase
-        return Command(arm=self.motion.arm_joints(), grip=grip, v=v)
-
-    def _pull_phase(self) -> Command:
+    def _pull_phase(self):
         h, ee = self._handle(), self.motion.ee_pose()
         d = ee[:3] - (h + self.offset)
-        gap, speed = self._gap()
+        gap, speed = self.gap()
         at_bar = abs(d[0]) < 0.02 and abs(d[1]) < 0.02 and -0.016 < d[2] < 0.016
         out = self._drawer() > OPENED * self.sim.layout.drawer_travel
         if not out:
             if at_bar and speed < -FINGERS_STILL:
-                return self._hold("close", CLOSED)  # the fingers are closing round the bar: let them
+                return self.hold("close", CLOSED)  # the fingers are closing round the bar: let them
             if at_bar and (gap < EMPTY_GAP or (speed > FINGERS_STILL and gap < OPEN_GAP)):
-                return self._hold("reopen", HALF)  # closed on nothing: open again before the next try
+                return self.hold("reopen", HALF)  # closed on nothing: open again before the next try
             if at_bar and gap < OPEN_GAP:
-                return self._hold("pull", CLOSED, v=-0.25)  # round the bar: the base backs off, the arm holds
-            return self._reach(h, ee) or self._hold("close", CLOSED)
+                return self.hold("pull", CLOSED, v=-0.25)  # round the bar: the base backs off, the arm holds
+            return self._reach(h, ee) or self.hold("close", CLOSED)
         if at_bar and (gap < OPEN_GAP or speed > FINGERS_STILL):
-            return self._hold("release", HALF)  # until the fingers have opened round the bar
+            return self.hold("release", HALF)  # until the fingers have opened round the bar
         if abs(d[0]) < 0.04 and abs(d[1]) < 0.04 and d[2] < 0.05:  # up off the bar (the script: 8 cm from the grasp)
             target = _pose([ee[0], ee[1], h[2] + self.offset[2] + 0.08 - 0.006], ee[3:])
-            cmd = self._first("retract", self.expert.move_ee(target, HALF, tol=0.02, ang_tol=0.2, max_steps=25))
+            cmd = self.first("retract", self.expert.move_ee(target, HALF, tol=0.02, ang_tol=0.2, max_steps=25))
             if cmd is not None:
                 return cmd
-        return self._rest(HALF)
+        return self.rest(HALF)
 
-    def _push_phase(self) -> Command:
+    def _push_phase(self):
         h, ee = self._handle(), self.motion.ee_pose()
         d = ee[:3] - (h + self.offset)
         shut = self._drawer() < SHUT
@@ -154,71 +118,30 @@ class DrawerLabeller:
         pushing = 0.006 < d[0] < 0.03 and abs(d[1]) < 0.02 and abs(d[2]) < 0.012
         if not shut:
             if pushing:  # the base drives the drawer home, the arm holds its joints
-                return self._hold("push", CLOSED, v=0.25)
-            return self._reach(h, ee) or self._hold("push", CLOSED, v=0.25)
+                return self.hold("push", CLOSED, v=0.25)
+            return self._reach(h, ee) or self.hold("push", CLOSED, v=0.25)
         if -0.02 < d[0] < 0.04 and abs(d[1]) < 0.04 and d[2] < 0.06:  # back and up off the bar
             target = _pose(h + _PAD_ON_BAR + [-0.03, 0.0, 0.08], ee[3:])  # the script: 3 cm back, 8 cm up
-            cmd = self._first("retract", self.expert.move_ee(target, CLOSED, tol=0.02, ang_tol=0.2, max_steps=25))
+            cmd = self.first("retract", self.expert.move_ee(target, CLOSED, tol=0.02, ang_tol=0.2, max_steps=25))
             if cmd is not None:
                 return cmd
-        return self._rest(CLOSED)
+        return self.rest(CLOSED)
 
-    def _reach(self, h: np.ndarray, ee: np.ndarray) -> Command | None:
+    def _reach(self, h: np.ndarray, ee: np.ndarray):
         """Approach, pre-shape, come above the grasp point and descend to it (the script's first four moves);
         ``None`` once the gripper is at the grasp point."""
-        ex, grip = self.expert, self.grip
-        target = h + self.offset
-        d = ee[:3] - target
-        if np.hypot(d[0], d[1]) < 0.015 and -0.02 < d[2] < 0.115:  # over the grasp point: straight down
-            return self._first("descend", ex.move_ee(_pose(target), grip, tol=0.006 if self.opening else 0.008,
-                                                     lin_speed=0.25))
-        if d[0] > CLEAR_X and ee[2] < self.sim.layout.counter_height + CLEAR_Z:
-            # the gripper is over the counter (or in the open drawer), low: a joint-space swing or a drive from here
-            # would sweep it through the furniture, so first back it out in a straight line, a little up
-            goal = _pose([h[0] - 0.08, ee[1], max(ee[2] + 0.03, h[2] + 0.1)], ee[3:])
-            cmd = self._first("clear", ex.move_ee(goal, grip, tol=0.02, ang_tol=np.pi, max_steps=40))
-            if cmd is not None:
-                return cmd
-        base_goal = np.array([h[0] - REACH, h[1], 0.0])
-        above = _pose(h + self.above)
-        # the script plans the pre-shape once, from the reset pose it starts in; so does the label, at every state
-        # (the arm is redundant: planned from where it is half way, the IK would land elsewhere on the solutions)
-        arm = self.motion.plan(above, base_goal, from_q=TORSO_ARM_REST)
-        x, y, th = self.motion.base_se2()
-        parked = np.hypot(base_goal[0] - x, base_goal[1] - y) < 0.15 and next(
-            ex.drive_to(base_goal[:2], base_goal[2], grip=grip, arm=arm), None) is None
-        if parked:
-            # the pre-shape puts the gripper near `above` (the base's lateral error is left to the arm): once the
-            # arm is there or the gripper already closer, the straight move above the grasp point takes over
-            near = arm is None or np.max(np.abs(arm - self.motion.arm_joints())) < PRESHAPED
-            if not near:
-                pre = pose_compose(self.motion.base_pose(), self.motion.kin.fk(np.concatenate([self.motion.arm_q()[:1],
-                                                                                             arm])))[:3]
-                near = np.linalg.norm(ee[:3] - above[:3]) <= np.linalg.norm(pre - above[:3]) + 0.01
-            if near:
-                cmd = self._first("above", ex.move_ee(lambda: _pose(self._handle() + self.above), grip,
-                                                      tol=0.015, ang_tol=0.08))
-                if cmd is not None:
-                    return cmd
-                return self._first("descend", ex.move_ee(_pose(target), grip, tol=0.006 if self.opening else 0.008,
-                                                         lin_speed=0.25))
-            return self._first("approach", ex.move_joints(arm, grip, tol=PRESHAPED))
-        for via in base_path(ex, base_goal):
-            if np.linalg.norm(via - base_goal[:2]) >= np.hypot(base_goal[0] - x, base_goal[1] - y):
-                continue  # a staging point no nearer the goal than the robot: that stage is behind it
-            cmd = self._first("approach", ex.drive_to(via, None, grip=grip, pos_tol=0.15))
-            if cmd is not None:
-                return cmd
-        return self._first("approach", ex.drive_to(base_goal[:2], base_goal[2], grip=grip, arm=arm))
+        target = _pose(h + self.offset)
 
-    def _rest(self, grip: float) -> Command:
-        """Fold the arm to rest, then hold it there (the script's ``settle``: done once the env reports success)."""
-        if np.max(np.abs(ARM_REST - self.motion.arm_joints())) >= AT_REST:
-            cmd = self._first("rest", self.expert.move_joints(ARM_REST, grip, max_steps=60))
-            if cmd is not None:
-                return cmd
-        self.phase = "done"
-        return Command(arm=ARM_REST, grip=grip)
+        def clear(ee):
+            # the gripper over the counter (or in the open drawer), low: a joint-space swing or a drive from here
+            # would sweep it through the furniture, so first back it out in a straight line, a little up
+            if ee[0] - target[0] > CLEAR_X and ee[2] < self.sim.layout.counter_height + CLEAR_Z:
+                return _pose([h[0] - 0.08, ee[1], max(ee[2] + 0.03, h[2] + 0.1)], ee[3:])
+            return None
+
+        return self.reach(lambda: target, lambda: _pose(self._handle() + self.above),
+                          np.array([h[0] - REACH, h[1], 0.0]), self.grip, tol=0.006 if self.opening else 0.008,
+                          clear=clear)
 
 
 def make_drawer_labeller(adapter) -> DrawerLabeller:

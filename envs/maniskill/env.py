@@ -204,8 +204,9 @@ def make_fetch_set_table_env(subtask: str, obs_mode: str = "rgb", image_size: in
         :class:`dt_gym.envs.maniskill.adapter.FetchGymAdapter` (``env.unwrapped`` of a ``gym.make`` env).
     """
     from dt_gym.envs.maniskill.adapter import FetchGymAdapter, check_obs_mode, check_render_mode
-    from dt_gym.envs.maniskill.drawer_labeller import LABELLED_SUBTASKS, make_drawer_labeller
+    from dt_gym.envs.maniskill.drawer_labeller import DRAWER_SUBTASKS, make_drawer_labeller
     from dt_gym.envs.maniskill.experts import make_set_table_expert
+    from dt_gym.envs.maniskill.pick_labeller import PICK_SUBTASKS, make_pick_labeller
 
     check_obs_mode(obs_mode)
     check_render_mode(render_mode)
@@ -223,5 +224,6 @@ def make_fetch_set_table_env(subtask: str, obs_mode: str = "rgb", image_size: in
     )
     return FetchGymAdapter(sim, task=sim.subtask.name, instruction=sim.subtask.instruction, obs_mode=obs_mode,
                            horizon=sim.subtask.horizon, expert_factory=make_set_table_expert,
-                           labeller_factory=make_drawer_labeller if sim.subtask.name in LABELLED_SUBTASKS else None,
+                           labeller_factory={**dict.fromkeys(DRAWER_SUBTASKS, make_drawer_labeller),
+                                             **dict.fromkeys(PICK_SUBTASKS, make_pick_labeller)}.get(sim.subtask.name),
                            source="dt_gym synthetic set-table scene (MS-HAB-compatible interface)")

@@ -76,11 +76,11 @@ def _robot_heading(direction: float, yaw: float, length: float) -> float:
     return direction
 
 
-def base_path(ex: FetchSetTableExpert, goal: np.ndarray) -> list[np.ndarray]:
-    """Via points from the current base pose to ``goal`` (x, y, yaw): none, or one staging point chosen so that
-    neither the base nor the folded arm brushes the furniture while driving and turning; cheapest such path
-    (distance + turning), else the one with the most clearance."""
-    x, y, th = ex.motion.base_se2()
+def base_path(ex: FetchSetTableExpert, goal: np.ndarray, start: np.ndarray | None = None) -> list[np.ndarray]:
+    """Via points from the current base pose (``start``: from this ``(x, y, yaw)`` instead) to ``goal`` (x, y,
+    yaw): none, or one staging point chosen so that neither the base nor the folded arm brushes the furniture while
+    driving and turning; cheapest such path (distance + turning), else the one with the most clearance."""
+    x, y, th = ex.motion.base_se2() if start is None else start
     start, g = np.array([x, y]), goal[:2]
     fwd = np.array([np.cos(goal[2]), np.sin(goal[2])])
     side = np.array([-fwd[1], fwd[0]])
