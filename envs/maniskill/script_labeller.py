@@ -43,6 +43,13 @@ def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
     return float(np.linalg.norm(p - (a + s * ab)))
 
 
+def _joint_segment_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """Largest joint offset (rad) of ``q`` from the nearest point of the joint-space segment ``a -> b``."""
+    ab = b - a
+    s = float(np.clip(np.dot(q - a, ab) / max(float(np.dot(ab, ab)), 1e-12), 0.0, 1.0))
+    return float(np.max(np.abs(q - (a + s * ab))))
+
+
 def np_first(t) -> np.ndarray:
     """The first env's row of a batched ManiSkill tensor, as float64."""
     return t[0].cpu().numpy().astype(np.float64)
@@ -162,9 +169,11 @@ class ScriptLabeller:
             return cmd if cmd is not None else self.first("descend", ex.move_ee(target, grip, tol=tol,
                                                                                    lin_speed=0.25))
         ready = abs(wrap_angle(base_goal[2] - th)) < 0.6  # drive_to's arm_yaw: the script pre-shapes from here on
-        if not ready and np.max(np.abs(ARM_REST - self.motion.arm_joints())) > SWUNG:
-            # the script drives and turns with the arm folded (it starts folded); an arm left out by a perturbation
-            # would sweep the furniture, so it folds first
+        q = self.motion.arm_joints()
+        if not ready and np.max(np.abs(ARM_REST - q)) > SWUNG and (arm is None or _joint_segment_distance(
+                q, ARM_REST, arm) > SWUNG):
+            # the script drives and turns with the arm folded, or part way along its pre-shape when a turn takes
+            # the heading out of range; an arm left elsewhere by a perturbation would sweep the furniture: fold it
             cmd = self.first("fold", ex.move_joints(ARM_REST, grip, tol=SWUNG))
             if cmd is not None:
                 return cmd
