@@ -69,13 +69,18 @@ def _grip_as_it_is(env, last: np.ndarray | None) -> float:
     return float(last[_grip_channel(env)]) if last is not None else 1.0
 
 
-def agreement(env_id: str, seeds, tol: float = 0.3, make_labeller=None) -> dict:
+def agreement(env_id: str, seeds, tol: float = 0.3, make_labeller=None, noise: str = "") -> dict:
     """Label every state of the clean expert's episodes and compare with what the expert did there.
+
+    ``noise`` (an ExpertNoise preset without waypoint offsets, e.g. ``"actuation"``): the expert's episodes are
+    noise-injected and each label is compared with the action the expert *meant* there (``intended_action``, its
+    clean closed-loop action at that state): agreement off the clean path, on the states DART and DAgger visit.
 
     ``make_labeller(env)`` (default: the env's own) lets a test check a broken labeller fails. Returns
     ``{"steps", "grip", "motion", "motion_0.1", "unlabelable", "phases": {expert phase: {...}}}`` (fractions of the
     labelled steps; ``unlabelable`` counts the states the labeller refused, by reason)."""
     from dt_gym.envs.errors import LabelUnavailable
+    from dt_gym.experts import ExpertNoise
 
     env = _env(env_id)
     g_idx = _grip_channel(env)
@@ -86,14 +91,15 @@ def agreement(env_id: str, seeds, tol: float = 0.3, make_labeller=None) -> dict:
         moves = np.arange(env.action_space.shape[0]) != g_idx
         for seed in seeds:
             obs, info = env.reset(seed=seed)
-            expert = env.unwrapped.make_expert(seed=seed)
+            expert = env.unwrapped.make_expert(seed=seed, noise=ExpertNoise.preset(noise) if noise else None)
             while True:
                 try:
                     label = labeller.label(obs, info)
                 except LabelUnavailable as e:
                     label = None
                     unl[e.reason] += 1
-                action = expert.act(obs, info)
+                executed = expert.act(obs, info)
+                action = expert.intended_action if noise else executed
                 if label is not None:
                     d = float(np.abs(label[moves] - action[moves]).max())
                     g = bool(np.sign(label[g_idx]) == np.sign(action[g_idx]))
@@ -103,14 +109,14 @@ def agreement(env_id: str, seeds, tol: float = 0.3, make_labeller=None) -> dict:
                     ph["steps"] += 1
                     ph["grip"] += g
                     ph["motion"] += d <= tol
-                obs, _, _, truncated, info = env.step(action)
+                obs, _, _, truncated, info = env.step(executed)
                 if truncated or expert.done:  # on past success, as the demonstrations are recorded
                     break
     finally:
         env.close()
     n = max(len(grip), 1)
-    return {"env_id": env_id, "tol": tol, "steps": len(grip), "grip": sum(grip) / n, "motion": sum(motion) / n,
-            "motion_0.1": sum(tight) / n, "unlabelable": dict(unl), "phases": {k: dict(v) for k, v in phases.items()}}
+    return {"env_id": env_id, "tol": tol, **({"noise": noise} if noise else {}), "steps": len(grip),
+            "grip": sum(grip) / n, "motion": sum(motion) / n, "motion_0.1": sum(tight) / n, "unlabelable": dict(unl), "phases": {k: dict(v) for k, v in phases.items()}}
 
 
 @dataclass
@@ -240,6 +246,7 @@ class RelabelCheckArgs(ExperimentArgs):
     patience: int = 10  # unlabelable steps in a row that end a recovery as a failure
     policy: str = ""  # a policy checkpoint that drives the steps before the switch instead of the noisy expert
     extra_steps: int = 0  # recovery episodes run this many steps past the env's limit (success within it: apart)
+    agreement_noise: str = ""  # agreement on this preset's noisy expert episodes, against its intended actions
 
     def __post_init__(self):
         super().__post_init__()
@@ -248,6 +255,12 @@ class RelabelCheckArgs(ExperimentArgs):
             raise ValueError("recovery_seed, k_min, k_max, random_steps and extra_steps must be >= 0 and patience >= 1")
         if self.k_max < max(self.k_min, self.random_steps):
             raise ValueError("k_max must be >= k_min and >= random_steps")
+        if self.agreement_noise:
+            from dt_gym.experts import ExpertNoise
+
+            if ExpertNoise.preset(self.agreement_noise).waypoint_std:
+                raise ValueError(f"agreement_noise needs a preset without waypoint offsets (e.g. 'actuation'): with "
+                                 f"them the expert means to reach the wrong place; got {self.agreement_noise!r}")
         if not (self.tol > 0 and self.random_scale >= 0):
             raise ValueError(f"tol must be > 0 and random_scale >= 0, got {self.tol}, {self.random_scale}")
 
@@ -265,7 +278,8 @@ def main(argv: list[str] | None = None) -> int:
         policy = DreamTrajectoryPolicy.from_pretrained(args.policy)
     for env_id in args.ids:
         def work(env_id=env_id):
-            ag = agreement(env_id, range(args.seed, args.seed + args.episodes), args.tol)
+            ag = agreement(env_id, range(args.seed, args.seed + args.episodes), args.tol,
+                           noise=args.agreement_noise)
             seeds = range(args.recovery_seed, args.recovery_seed + args.episodes)
             eps = recovery(env_id, seeds, args.noise, (args.k_min, args.k_max), args.random_steps,
                            args.random_scale, args.patience, progress=True, policy=policy,
