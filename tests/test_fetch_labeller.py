@@ -17,9 +17,10 @@ pytestmark = [pytest.mark.maniskill, pytest.mark.usefixtures("one_thread"),
               pytest.mark.filterwarnings("ignore:__array_wrap__:DeprecationWarning"),
               pytest.mark.skipif(render_device_unavailable() is not None, reason=str(render_device_unavailable()))]
 IDS = ("dt_gym/FetchSetTable-OpenDrawer-v0", "dt_gym/FetchSetTable-CloseDrawer-v0")
-# Measured over 20 clean episodes per drawer (seeds 300000+, `dt-gym exp relabel-check`, docs/results.md "State-only
-# labels for the Fetch drawers"); the bounds leave room for the one seed tested here. The labels part from the script
-# where it holds a remembered pose (the push's arm, the retract's start orientation) or waits a fixed count.
+# Measured over 20 clean episodes per drawer (seeds 301000+, `dt-gym exp relabel-check`, docs/results.md "State-only
+# labels for the Fetch scene"): grip 100%, motion 98.5% / 95.8%; the bounds leave room for the one seed tested here.
+# The labels part from the script where it holds a remembered pose (the retract's start orientation) or waits a
+# fixed count.
 GRIP, MOTION = 0.98, 0.9
 
 

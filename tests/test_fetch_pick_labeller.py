@@ -14,8 +14,9 @@ from dt_gym.experiments.relabel_check import agreement, recovery, recovery_row
 pytestmark = [pytest.mark.maniskill, pytest.mark.usefixtures("one_thread"),
               pytest.mark.filterwarnings("ignore:__array_wrap__:DeprecationWarning"),
               pytest.mark.skipif(render_device_unavailable() is not None, reason=str(render_device_unavailable()))]
-# Measured over 20 clean episodes per pick (`dt-gym exp relabel-check`, docs/results.md "State-only labels for the
-# Fetch scene"); the bounds leave room for the one seed tested here.
+# Measured over 20 clean episodes per pick (seeds 301000+, `dt-gym exp relabel-check`, docs/results.md "State-only
+# labels for the Fetch scene"): grip 99.5% each, motion 95.6% (bowl) / 85.8% (apple); the bounds leave room for the
+# one seed tested here.
 BOUNDS = {"dt_gym/FetchSetTable-PickBowl-v0": (0.98, 0.9), "dt_gym/FetchSetTable-PickApple-v0": (0.98, 0.8)}
 
 

@@ -100,7 +100,7 @@ def _generated(root: Path) -> dict[Path, str]:
         out[path.with_suffix(".md")] = pixel_modular_table(json.loads(path.read_text())["cells"])[0]
     for name in CONFIRMED + SECONDARY:  # pre-registered runs: the analysis of every committed cell, under the plan
         out[res / f"confirm_{name}" / "confirm.md"] = _confirmed_table(root, name)
-    for d in ("approach", "contact"):  # dt-gym exp relabel-check on the Fetch drawers, switch early / at contact
+    for d in ("approach", "contact", "dart"):  # dt-gym exp relabel-check on the Fetch scene (dart: noisy states)
         report = json.loads((res / "relabel_check_fetch" / d / "relabel_check.json").read_text())
         out[res / "relabel_check_fetch" / d / "relabel_check.md"] = relabel_table(report)
     for d in EXPERTS:
@@ -420,6 +420,25 @@ def test_a_fetch_relabel_episode_changed_after_the_run_fails_its_table_and_resul
     (path.parent / "relabel_check.md").write_text(relabel_table(data))  # regenerated: results.md's copy is stale
     assert any("docs/results.md row is in no generated table: | dt_gym/FetchSetTable-CloseDrawer-v0" in p
                for p in check_results(tmp_path))
+
+
+def test_the_fetch_dagger_rows_quote_the_paired_comparison_with_the_policy_before():
+    """results.md's DAgger rows for the Fetch CloseDrawer state policy quote each round's paired comparison with the
+    policy it started from (same seeds, exact McNemar), from the committed cells; each round's cells name the
+    DAgger data it trained on and its state policy differs from the one before."""
+    res = ROOT / "docs" / "results" / "pixel_modular" / "fetch_close_drawer"
+    before = json.loads((res / "validation200_d1000_dart2000" / "pixel_modular.json").read_text())["cells"][0]
+    text = (ROOT / "docs" / "results.md").read_text()
+    for labels in ("path", "step"):
+        run = json.loads((res / f"validation200_dagger_{labels}" / "pixel_modular.json").read_text())
+        after = run["cells"][0]
+        assert after["control_rounds"] == 1 and [d["labels"] for d in run["dagger"]] == [labels]
+        assert after["models_sha256"]["state_policy"] != before["models_sha256"]["state_policy"]
+        a, b = paired_by_seed(after, before)
+        wins, losses = sum(x and not y for x, y in zip(a, b)), sum(y and not x for x, y in zip(a, b))
+        quoted = f"+{wins} / -{losses} (McNemar p = {mcnemar_exact(a, b):.2g})"
+        row = next(line for line in text.splitlines() if f"/validation200_dagger_{labels}/" in line)
+        assert quoted in row, (quoted, row)
 
 
 def _plan(name: str) -> dict:

@@ -8,7 +8,9 @@
   embodiment's ``gripper_action`` channel) have the same sign, and on the motion when every other channel (base,
   lift or torso, arm, head) is within ``--tol`` (normalized units) of the expert's. The expert's fixed waits
   (settle, close, release) are where the two part: the labeller ends a wait when the state says it is over (the arm
-  has caught up, the fingers have stopped), one to three steps apart.
+  has caught up, the fingers have stopped), one to three steps apart. ``--agreement-noise PRESET`` measures it off
+  the clean path: on that preset's noise-injected expert episodes, against the action the expert meant at each state
+  (``intended_action``; a preset without waypoint offsets, such as ``actuation``).
 * **Recovery** (seeds from ``--recovery-seed``): the noise-injected expert (``--noise``) acts for ``K ~ U[--k-min,
   --k-max]`` steps, then ``--random-steps`` smooth random motions (the grip held, as :class:`ExpertNoise`'s
   perturbations do), then the labeller alone until success or the env's step limit. On a state it cannot label the
@@ -116,7 +118,8 @@ def agreement(env_id: str, seeds, tol: float = 0.3, make_labeller=None, noise: s
         env.close()
     n = max(len(grip), 1)
     return {"env_id": env_id, "tol": tol, **({"noise": noise} if noise else {}), "steps": len(grip),
-            "grip": sum(grip) / n, "motion": sum(motion) / n, "motion_0.1": sum(tight) / n, "unlabelable": dict(unl), "phases": {k: dict(v) for k, v in phases.items()}}
+            "grip": sum(grip) / n, "motion": sum(motion) / n, "motion_0.1": sum(tight) / n, "unlabelable": dict(unl),
+            "phases": {k: dict(v) for k, v in phases.items()}}
 
 
 @dataclass

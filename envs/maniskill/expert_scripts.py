@@ -19,7 +19,7 @@ from dt_gym.geometry import wrap_angle
 if TYPE_CHECKING:  # the expert calls these scripts; they only use its primitives
     from dt_gym.envs.maniskill.experts import FetchSetTableExpert
 
-__all__ = ["SCRIPTS", "base_path", "Q_TOPDOWN", "OPEN", "CLOSED", "HALF", "REACH"]
+__all__ = ["SCRIPTS", "base_path", "Q_TOPDOWN", "OPEN", "CLOSED", "HALF", "REACH", "APPLE_REACH"]
 
 OPEN, CLOSED = 1.0, -1.0
 HALF = 1.0 / 3.0  # finger targets 0.03 m: open enough for a 2 cm bar, narrow enough to fit behind it
