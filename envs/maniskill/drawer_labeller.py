@@ -16,9 +16,10 @@ Phases (``phase`` after :meth:`DrawerLabeller.label`), in the order the state is
 
 * open: ``pull`` (fingers round the bar, the drawer not yet out) / ``close`` (at the grasp point, fingers open or
   still closing) / ``reopen`` (closed on nothing at the bar) / ``release`` (out, fingers still shut) / ``retract``
-  (out, gripper still at the bar) / ``descend`` (over the bar) / ``above`` / ``approach`` / ``rest`` / ``done``;
+  (out, gripper still at the bar) / ``descend`` (over the bar) / ``above`` / ``approach`` / ``clear`` (a gripper low
+  over the counter backs out first) / ``fold`` (an arm left out folds before the base drives) / ``rest`` / ``done``;
 * close: ``push`` (finger pad against the bar's front, the drawer not yet shut) / ``retract`` / ``descend`` /
-  ``above`` / ``approach`` / ``rest`` / ``done``.
+  ``above`` / ``approach`` / ``clear`` / ``fold`` / ``rest`` / ``done``.
 
 The approach, pre-shape, pre-grasp move and descent are :meth:`ScriptLabeller.reach
 <dt_gym.envs.maniskill.script_labeller.ScriptLabeller.reach>`, shared with the picks.
