@@ -151,13 +151,11 @@ class ScriptLabeller:
         along = float(np.dot(base_goal[:2] - [x, y], [np.cos(th), np.sin(th)]))
         # parked: the drive has ended (drive_to's own test), or it ended and the base drifted a little while the
         # arm swung (the arm is then near its pre-shape; the script does not drive again)
-        drifted = (abs(along) < 0.06 and abs(wrap_angle(base_goal[2] - th)) < 0.1 and arm is not None
-                   and np.max(np.abs(arm - self.motion.arm_joints())) < 0.3)
+        drifted = abs(along) < 0.06 and abs(wrap_angle(base_goal[2] - th)) < 0.1 and off < SWUNG
         if rho < 0.15 and (drifted or next(ex.drive_to(base_goal[:2], base_goal[2], grip=grip, arm=arm), None)
                            is None):
             # parked. The pre-shape puts the gripper near `above` (the base's lateral error is left to the arm):
-            # once the arm is there, or the gripper is on the straight line from there to `above` (the move that
-            # follows the pre-shape), that move goes on
+            # once the arm is there, or past it on the straight move to `above` that follows, that move goes on
             near = arm is None or off < PRESHAPED
             if not near:  # late in the pre-shape or past it, and the gripper no farther from `above` than it puts it
                 q8 = np.concatenate([self.motion.arm_q()[:1], arm])
