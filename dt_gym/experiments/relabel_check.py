@@ -63,12 +63,13 @@ def _grip_channel(env) -> int:
     return int(emb.gripper_action[0]) if emb is not None and emb.gripper_action else env.action_space.shape[0] - 1
 
 
-def _grip_as_it_is(env, last: np.ndarray | None) -> float:
-    """The grip command that keeps the gripper as it is: an ARX robot's finger target, else the last action's."""
+def _grip_as_it_is(env, last: np.ndarray | None, channel: int) -> float:
+    """The grip command that keeps the gripper as it is: an ARX robot's finger target (its recoveries' committed
+    numbers were measured so), else the last action's grip channel."""
     robot = getattr(env.unwrapped, "robot", None)
     if robot is not None and hasattr(robot, "finger_target"):
         return 1.0 if robot.finger_target > 0.022 else -1.0
-    return float(last[_grip_channel(env)]) if last is not None else 1.0
+    return float(last[channel]) if last is not None else 1.0
 
 
 def agreement(env_id: str, seeds, tol: float = 0.3, make_labeller=None, noise: str = "") -> dict:
@@ -172,7 +173,7 @@ def recovery(env_id: str, seeds, noise: str = "high", k_range: tuple[int, int] =
                 elif t < switch:
                     w = (t - switch + random_steps) / max(random_steps - 1, 1)
                     a = np.clip((1 - w) * a0 + w * a1, -1, 1).astype(np.float32)
-                    a[g_idx] = _grip_as_it_is(env, last)
+                    a[g_idx] = _grip_as_it_is(env, last, g_idx)
                 else:
                     try:
                         a, waiting = labeller.label(obs, info), 0
@@ -183,7 +184,7 @@ def recovery(env_id: str, seeds, noise: str = "high", k_range: tuple[int, int] =
                             failure, ended = f"unlabelable:{e.reason}", True
                             continue
                         a = np.zeros(env.action_space.shape, np.float32)
-                        a[g_idx] = _grip_as_it_is(env, last)
+                        a[g_idx] = _grip_as_it_is(env, last, g_idx)
                 obs, _, terminated, truncated, info = env.step(a)
                 last = a
                 t += 1

@@ -29,8 +29,8 @@ import numpy as np
 
 from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
 
-__all__ = ["StateCeilingArgs", "ARMS", "DART_LABELS", "record_windows", "state_input", "run_state_policy",
-           "image_policy_episodes", "tables", "main"]
+__all__ = ["StateCeilingArgs", "ARMS", "DART_LABELS", "record_windows", "state_input", "state_env", "padded_chunk",
+           "run_state_policy", "image_policy_episodes", "tables", "main"]
 
 ARMS = ("image_policy", "state_demos", "state_dart")
 DART_LABELS = ("labeller", "intended")  # record_windows' DART labels: a state-only labeller's chunk, or intended
@@ -97,10 +97,18 @@ def state_input(env, obs: dict) -> np.ndarray:
     return np.concatenate([np.asarray(obs["state"], np.float32), privileged()])
 
 
-def _make_env(env_id: str, max_steps: int):
+def state_env(env_id: str, max_steps: int):
+    """``env_id`` made in state mode (no rendering), cut at ``max_steps`` (0: its own limit)."""
     import gymnasium as gym
 
     return gym.make(env_id, obs_mode="state", **({"max_episode_steps": max_steps} if max_steps else {}))
+
+
+def padded_chunk(chunk: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+    """A window's ``(targets (horizon, A), mask (horizon,))`` from the ``h <= horizon`` actions ``chunk (h, A)``:
+    the last action repeated past ``h``, masked out."""
+    h = len(chunk)
+    return np.concatenate([chunk, np.repeat(chunk[-1:], horizon - h, 0)]), np.arange(horizon) < h
 
 
 def record_windows(env_id: str, seeds, horizon: int = 16, noise: str = "none", max_steps: int = 0,
@@ -130,7 +138,7 @@ def record_windows(env_id: str, seeds, horizon: int = 16, noise: str = "none", m
     intended = labels == "intended" and not expert_noise.is_clean
     if intended and expert_noise.waypoint_std > 0:  # the expert would mean to reach the wrong place
         raise ValueError(f"labels='intended' needs a noise without waypoint offsets (e.g. 'actuation'), got {noise!r}")
-    env = _make_env(env_id, max_steps)
+    env = state_env(env_id, max_steps)
     inputs, targets, mask, episode = [], [], [], []
     success, skipped = [], {}
     try:
@@ -162,10 +170,10 @@ def record_windows(env_id: str, seeds, horizon: int = 16, noise: str = "none", m
                 chunk = acts[t:t + horizon] if labeller is None else chunks[t]
                 if chunk is None:
                     continue
-                h = len(chunk)
+                target, valid = padded_chunk(chunk, horizon)
                 inputs.append(row)
-                targets.append(np.concatenate([chunk, np.repeat(chunk[-1:], horizon - h, 0)]))
-                mask.append(np.arange(horizon) < h)
+                targets.append(target)
+                mask.append(valid)
                 episode.append(int(seed))
     finally:
         env.close()
@@ -197,7 +205,7 @@ def run_state_policy(model, env_id: str, seeds, execute: int = 8, max_steps: int
 
     from dt_gym.evaluation.failures import EpisodeTrace, classify_failure
 
-    env = _make_env(env_id, max_steps)
+    env = state_env(env_id, max_steps)
     out = []
     try:
         for seed in tqdm(list(seeds), desc=f"state policy {env_id.split('/')[-1]}", disable=not progress):

@@ -43,7 +43,7 @@ def policy_windows(model, env_id: str, seeds, horizon: int = 16, execute: int = 
 
     from dt_gym.envs.errors import LabelUnavailable
     from dt_gym.experiments.relabel import expert_chunk, make_labeller
-    from dt_gym.experiments.state_ceiling import _make_env, state_input
+    from dt_gym.experiments.state_ceiling import padded_chunk, state_env, state_input
 
     if label_every < 1 or not 1 <= execute <= horizon:
         raise ValueError(f"policy_windows: label_every must be >= 1 and execute in [1, {horizon}], got "
@@ -52,9 +52,14 @@ def policy_windows(model, env_id: str, seeds, horizon: int = 16, execute: int = 
         raise ValueError(f"policy_windows: beta must be in [0, 1], got {beta}")
     if labels not in LABELS:
         raise ValueError(f"policy_windows: labels must be one of {LABELS}, got {labels!r}")
-    env = _make_env(env_id, max_steps)
+    env = state_env(env_id, max_steps)
     inputs, targets, mask, episode = [], [], [], []
     successes, skipped, expert_chunks = [], {}, 0
+
+    def window(row: np.ndarray, chunk: np.ndarray, seed: int) -> None:
+        target, valid = padded_chunk(chunk, horizon)
+        inputs.append(row), targets.append(target), mask.append(valid), episode.append(seed)
+
     try:
         for seed in tqdm(list(seeds), desc=f"dagger {env_id.split('/')[-1]} (beta {beta:g})", disable=not progress):
             obs, info = env.reset(seed=int(seed))
@@ -77,11 +82,7 @@ def policy_windows(model, env_id: str, seeds, horizon: int = 16, execute: int = 
                     except LabelUnavailable as e:
                         skipped[e.reason] = skipped.get(e.reason, 0) + 1
                 if chunk is not None:
-                    h = len(chunk)
-                    inputs.append(row)
-                    targets.append(np.concatenate([chunk, np.repeat(chunk[-1:], horizon - h, 0)]))
-                    mask.append(np.arange(horizon) < h)
-                    episode.append(int(seed))
+                    window(row, chunk, int(seed))
                 if not queue:
                     expert_turn = rng.random() < beta  # drawn at every replan, label or not
                     if expert_turn and chunk is None:
@@ -104,11 +105,7 @@ def policy_windows(model, env_id: str, seeds, horizon: int = 16, execute: int = 
                         break
                     run.append(a)
                 if run:
-                    run = np.stack(run)
-                    inputs.append(rows[i])
-                    targets.append(np.concatenate([run, np.repeat(run[-1:], horizon - len(run), 0)]))
-                    mask.append(np.arange(horizon) < len(run))
-                    episode.append(int(seed))
+                    window(rows[i], np.stack(run), int(seed))
     finally:
         env.close()
     if not inputs:

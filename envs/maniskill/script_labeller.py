@@ -15,6 +15,7 @@ points are and what comes after (:mod:`~dt_gym.envs.maniskill.drawer_labeller`,
 
 from __future__ import annotations
 
+import abc
 from collections.abc import Callable
 
 import numpy as np
@@ -22,6 +23,7 @@ import numpy as np
 from dt_gym.envs.maniskill.expert_scripts import base_path
 from dt_gym.envs.maniskill.experts import FetchSetTableExpert
 from dt_gym.envs.maniskill.motion import ARM_REST, TORSO_ARM_REST, Command
+from dt_gym.envs.maniskill.spawn import nearest_on_segment
 from dt_gym.geometry import pose_compose, wrap_angle
 
 __all__ = ["ScriptLabeller", "FINGERS", "AT_REST", "PRESHAPED", "FINGERS_STILL"]
@@ -36,26 +38,12 @@ OFF_PATH = 0.25  # m off the path planned from the spawn beyond which the labell
 SWUNG = 0.3  # rad: an arm this near its pre-shape is at the pre-shape's end or past it; this near rest, folded
 
 
-def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-    """Distance (m) from point ``p`` to the segment ``a -> b``."""
-    ab = b - a
-    s = float(np.clip(np.dot(p - a, ab) / max(float(np.dot(ab, ab)), 1e-12), 0.0, 1.0))
-    return float(np.linalg.norm(p - (a + s * ab)))
-
-
-def _joint_segment_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-    """Largest joint offset (rad) of ``q`` from the nearest point of the joint-space segment ``a -> b``."""
-    ab = b - a
-    s = float(np.clip(np.dot(q - a, ab) / max(float(np.dot(ab, ab)), 1e-12), 0.0, 1.0))
-    return float(np.max(np.abs(q - (a + s * ab))))
-
-
 def np_first(t) -> np.ndarray:
     """The first env's row of a batched ManiSkill tensor, as float64."""
     return t[0].cpu().numpy().astype(np.float64)
 
 
-class ScriptLabeller:
+class ScriptLabeller(abc.ABC):
     """Base of the Fetch scene's state-only labellers (module docstring).
 
     Args:
@@ -85,9 +73,9 @@ class ScriptLabeller:
         :class:`~dt_gym.envs.errors.LabelUnavailable` on a state no scripted continuation exists for."""
         return np.clip(self.motion.action(self.command()), -1.0, 1.0).astype(np.float32)
 
+    @abc.abstractmethod
     def command(self) -> Command:
-        """The script's command at the current state (subclasses)."""
-        raise NotImplementedError
+        """The script's command at the current state."""
 
     # ------------------------------------------------------------------ state readers
     def gap(self) -> tuple[float, float]:
@@ -168,8 +156,8 @@ class ScriptLabeller:
                                                                                    lin_speed=0.25))
         ready = abs(wrap_angle(base_goal[2] - th)) < 0.6  # drive_to's arm_yaw: the script pre-shapes from here on
         q = self.motion.arm_joints()
-        if not ready and np.max(np.abs(ARM_REST - q)) > SWUNG and (arm is None or _joint_segment_distance(
-                q, ARM_REST, arm) > SWUNG):
+        if not ready and np.max(np.abs(ARM_REST - q)) > SWUNG and (arm is None or np.max(np.abs(
+                q - nearest_on_segment(q, ARM_REST, arm))) > SWUNG):
             # the script drives and turns with the arm folded, or part way along its pre-shape when a turn takes
             # the heading out of range; an arm left elsewhere by a perturbation would sweep the furniture: fold it
             cmd = self.first("fold", ex.move_joints(ARM_REST, grip, tol=SWUNG))
@@ -192,7 +180,7 @@ class ScriptLabeller:
         spawn = np.array([*init.robot_xy, init.robot_yaw], dtype=np.float64)
         vias = base_path(self.expert, base_goal, start=spawn)
         points = [spawn[:2], *vias, base_goal[:2]]
-        legs = [_segment_distance(xy, a, b) for a, b in zip(points[:-1], points[1:])]
+        legs = [np.linalg.norm(xy - nearest_on_segment(xy, a, b)) for a, b in zip(points[:-1], points[1:])]
         if min(legs) < OFF_PATH:
             return vias[int(np.argmin(legs)):]
         fresh = base_path(self.expert, base_goal)

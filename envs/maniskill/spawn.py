@@ -58,10 +58,15 @@ class EpisodeInit:
     robot_yaw: float  # robot heading
 
 
-def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+def nearest_on_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The point of the segment ``a -> b`` nearest to ``p`` (any dimension: positions, joint vectors)."""
     ab = b - a
     t = np.clip(np.dot(p - a, ab) / max(np.dot(ab, ab), 1e-12), 0.0, 1.0)
-    return float(np.linalg.norm(p - (a + t * ab)))
+    return a + t * ab
+
+
+def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.linalg.norm(p - nearest_on_segment(p, a, b)))
 
 
 def _box_distance(p: np.ndarray, lo: tuple[float, float], hi: tuple[float, float]) -> float:
