@@ -1,13 +1,12 @@
 """State-only expert labels of the Fetch scene's drawers (``env.unwrapped.make_labeller()``): on the clean expert's
 own states they say what the script did, from perturbed states (before and during contact) they finish the task,
-labelling reads the state without changing it, and a subtask without a labeller says so."""
+and labelling reads the state without changing it."""
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
 import dt_gym  # noqa: F401
-from dt_gym.env_attrs import env_attr
 from dt_gym.envs.maniskill.device import render_device_unavailable
 from dt_gym.envs.maniskill.drawer_labeller import DrawerLabeller
 from dt_gym.experiments.relabel import expert_chunk
@@ -81,12 +80,4 @@ def test_labelling_reads_the_state_and_changes_nothing_and_a_chunk_is_undone():
     actions, ee, base = expert_chunk(env, labeller, 16)  # the DAgger / DART label: simulated, then undone
     assert actions.shape == (16, 13) and ee.shape == (16, 7) and base.shape == (16, 3)
     assert all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(before, snapshot()))
-    env.close()
-
-
-def test_a_subtask_without_a_labeller_has_none():
-    env = gym.make("dt_gym/FetchSetTable-OpenFridge-v0", obs_mode="state")
-    assert env_attr(env, "make_labeller") is None  # callers see there is none (pixel-modular: --dart-labels intended)
-    with pytest.raises(TypeError, match="open_fridge"):
-        DrawerLabeller(env.unwrapped)
     env.close()

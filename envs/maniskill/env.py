@@ -206,6 +206,7 @@ def make_fetch_set_table_env(subtask: str, obs_mode: str = "rgb", image_size: in
     from dt_gym.envs.maniskill.adapter import FetchGymAdapter, check_obs_mode, check_render_mode
     from dt_gym.envs.maniskill.drawer_labeller import DRAWER_SUBTASKS, make_drawer_labeller
     from dt_gym.envs.maniskill.experts import make_set_table_expert
+    from dt_gym.envs.maniskill.fridge_labeller import FRIDGE_SUBTASKS, make_fridge_labeller
     from dt_gym.envs.maniskill.pick_labeller import PICK_SUBTASKS, make_pick_labeller
 
     check_obs_mode(obs_mode)
@@ -225,5 +226,7 @@ def make_fetch_set_table_env(subtask: str, obs_mode: str = "rgb", image_size: in
     return FetchGymAdapter(sim, task=sim.subtask.name, instruction=sim.subtask.instruction, obs_mode=obs_mode,
                            horizon=sim.subtask.horizon, expert_factory=make_set_table_expert,
                            labeller_factory={**dict.fromkeys(DRAWER_SUBTASKS, make_drawer_labeller),
-                                             **dict.fromkeys(PICK_SUBTASKS, make_pick_labeller)}.get(sim.subtask.name),
+                                             **dict.fromkeys(PICK_SUBTASKS, make_pick_labeller),
+                                             **dict.fromkeys(FRIDGE_SUBTASKS, make_fridge_labeller)
+                                             }.get(sim.subtask.name),
                            source="dt_gym synthetic set-table scene (MS-HAB-compatible interface)")

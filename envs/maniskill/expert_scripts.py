@@ -19,7 +19,8 @@ from dt_gym.geometry import wrap_angle
 if TYPE_CHECKING:  # the expert calls these scripts; they only use its primitives
     from dt_gym.envs.maniskill.experts import FetchSetTableExpert
 
-__all__ = ["SCRIPTS", "base_path", "Q_TOPDOWN", "OPEN", "CLOSED", "HALF", "REACH", "APPLE_REACH"]
+__all__ = ["SCRIPTS", "base_path", "door_point", "door_facing_base", "q_door", "Q_TOPDOWN", "OPEN", "CLOSED", "HALF",
+           "REACH", "APPLE_REACH", "DOOR_OPEN_TARGET"]
 
 OPEN, CLOSED = 1.0, -1.0
 HALF = 1.0 / 3.0  # finger targets 0.03 m: open enough for a 2 cm bar, narrow enough to fit behind it
@@ -241,7 +242,7 @@ def _door(ex: FetchSetTableExpert) -> float:
     return float(ex.sim.articulation.qpos[0, 0])
 
 
-def _door_point(ex: FetchSetTableExpert, x_d: float, y_d: float, z: float, angle: float | None = None) -> np.ndarray:
+def door_point(ex: FetchSetTableExpert, x_d: float, y_d: float, z: float, angle: float | None = None) -> np.ndarray:
     """World point at door-frame coordinates (``x_d`` along the inner normal, ``y_d`` from the hinge along the
     door) for door ``angle`` (default: the current one)."""
     L = ex.sim.layout
@@ -251,16 +252,17 @@ def _door_point(ex: FetchSetTableExpert, x_d: float, y_d: float, z: float, angle
     return np.array([h[0] + c * x_d - s * y_d, h[1] + s * x_d + c * y_d, z]) + ex.goal_offset
 
 
-def _q_door(angle: float) -> np.ndarray:
+def q_door(angle: float) -> np.ndarray:
     """Top-down gripper with the fingers closing along the door's normal at ``angle``."""
     return rotation([0, 0, -1], [np.cos(angle), np.sin(angle), 0])
 
 
-def _door_facing_base(ex: FetchSetTableExpert, point: np.ndarray, angle: float, reach: float,
-                      spread: float = 0.5) -> np.ndarray:
+def door_facing_base(ex: FetchSetTableExpert, point: np.ndarray, angle: float, reach: float,
+                     spread: float = 0.5, start: np.ndarray | None = None) -> np.ndarray:
     """Base pose ``reach`` m from ``point`` on the door's outer side, facing it along the line from where the robot
-    stands (no turn next to the door) but at most ``spread`` rad off the door's normal."""
-    start = ex.motion.base_se2()[:2]
+    stands (``start``: from this xy instead; no turn next to the door) but at most ``spread`` rad off the door's
+    normal."""
+    start = ex.motion.base_se2()[:2] if start is None else np.asarray(start, dtype=np.float64)
     direct = float(np.arctan2(*(point[:2] - start)[::-1]))
     yaw = angle + float(np.clip(wrap_angle(direct - angle), -spread, spread))
     xy = point[:2] - reach * np.array([np.cos(yaw), np.sin(yaw)])
@@ -272,14 +274,14 @@ def open_fridge(ex: FetchSetTableExpert) -> Iterator[Command]:
     max_a = L.door_max_angle
     bar_x = -(0.5 * L.wall + L.handle_standoff)
     th0 = _door(ex)
-    handle = _door_point(ex, bar_x, L.door_radius, L.door_handle_z - 0.004, th0)
-    base_goal = _door_facing_base(ex, handle, th0, REACH, spread=0.0)
-    above = _pose(handle + [0, 0, 0.1], _q_door(th0))
+    handle = door_point(ex, bar_x, L.door_radius, L.door_handle_z - 0.004, th0)
+    base_goal = door_facing_base(ex, handle, th0, REACH, spread=0.0)
+    above = _pose(handle + [0, 0, 0.1], q_door(th0))
     yield from _drive(ex, base_goal, ex.motion.plan(above, base_goal), grip=HALF)
-    yield from ex.move_ee(lambda: _pose(_door_point(ex, bar_x, L.door_radius, L.door_handle_z + 0.1),
-                                        _q_door(_door(ex))), HALF, tol=0.015, ang_tol=0.08)
-    yield from ex.move_ee(lambda: _pose(_door_point(ex, bar_x, L.door_radius, L.door_handle_z - 0.004),
-                                        _q_door(_door(ex))), HALF, tol=0.006, lin_speed=0.25)
+    yield from ex.move_ee(lambda: _pose(door_point(ex, bar_x, L.door_radius, L.door_handle_z + 0.1),
+                                        q_door(_door(ex))), HALF, tol=0.015, ang_tol=0.08)
+    yield from ex.move_ee(lambda: _pose(door_point(ex, bar_x, L.door_radius, L.door_handle_z - 0.004),
+                                        q_door(_door(ex))), HALF, tol=0.006, lin_speed=0.25)
     yield from ex.hold(5, CLOSED)
     # pull the handle round the hinge (the target leads the door) past the success threshold while the base backs
     # off and turns to keep the handle within reach (the door may brush the elbow near the end: a small force)
@@ -287,7 +289,7 @@ def open_fridge(ex: FetchSetTableExpert) -> Iterator[Command]:
 
     def pulled():
         a = min(_door(ex) + 0.25, pull_to + 0.05)
-        return _pose(_door_point(ex, bar_x, L.door_radius, L.door_handle_z - 0.004, a), _q_door(a))
+        return _pose(door_point(ex, bar_x, L.door_radius, L.door_handle_z - 0.004, a), q_door(a))
 
     yield from ex.track(pulled, CLOSED, done=lambda: _door(ex) > pull_to, max_steps=100, lin_speed=0.5)
     yield from ex.hold(3, HALF)
@@ -295,7 +297,7 @@ def open_fridge(ex: FetchSetTableExpert) -> Iterator[Command]:
     a = _door(ex)
     z_up = L.door_handle_z + 0.1
     for y_d in (L.door_radius, L.fridge_width + 0.15):
-        yield from ex.move_ee(_pose(_door_point(ex, bar_x, y_d, z_up, a), _q_door(a)), HALF, tol=0.03, ang_tol=0.3,
+        yield from ex.move_ee(_pose(door_point(ex, bar_x, y_d, z_up, a), q_door(a)), HALF, tol=0.03, ang_tol=0.3,
                               max_steps=12, lin_speed=0.6)
     yield from _retreat_and_rest(ex, HALF, np.zeros(3))
 
@@ -306,19 +308,19 @@ def close_fridge(ex: FetchSetTableExpert) -> Iterator[Command]:
     z_push = L.door_handle_z + 0.1
     y_push = L.door_radius + 0.05
     th0 = _door(ex)
-    start = _door_point(ex, side, y_push, z_push, th0)
-    base_goal = _door_facing_base(ex, start, th0, REACH)
-    above = _pose(start + [0, 0, 0.08], _q_door(th0))
+    start = door_point(ex, side, y_push, z_push, th0)
+    base_goal = door_facing_base(ex, start, th0, REACH)
+    above = _pose(start + [0, 0, 0.08], q_door(th0))
     yield from _drive(ex, base_goal, ex.motion.plan(above, base_goal), grip=CLOSED)
-    yield from ex.move_ee(lambda: _pose(_door_point(ex, side, y_push, z_push + 0.08), _q_door(_door(ex))), CLOSED,
+    yield from ex.move_ee(lambda: _pose(door_point(ex, side, y_push, z_push + 0.08), q_door(_door(ex))), CLOSED,
                           tol=0.015, ang_tol=0.08)
-    yield from ex.move_ee(lambda: _pose(_door_point(ex, side, y_push, z_push), _q_door(_door(ex))), CLOSED,
+    yield from ex.move_ee(lambda: _pose(door_point(ex, side, y_push, z_push), q_door(_door(ex))), CLOSED,
                           tol=0.01, lin_speed=0.25)
     closed = 0.004 * L.door_max_angle
 
     def pushed():
         a = max(_door(ex) - 0.15, -0.02)
-        return _pose(_door_point(ex, side + 0.015, y_push, z_push, a), _q_door(max(a, 0.0)))
+        return _pose(door_point(ex, side + 0.015, y_push, z_push, a), q_door(max(a, 0.0)))
 
     yield from ex.track(pushed, CLOSED, done=lambda: _door(ex) < closed, max_steps=90)
     yield from _retreat_and_rest(ex, CLOSED, np.array([-0.06, 0.0, 0.05]))

@@ -10,7 +10,7 @@ already reached its goal ends at once, so the next phase answers.
 planner's staging points still ahead), pre-shape the arm for the pre-grasp pose (planned from the reset pose, as the
 script plans it once at its start), move straight above the grasp point, descend. Subclasses say where those
 points are and what comes after (:mod:`~dt_gym.envs.maniskill.drawer_labeller`,
-:mod:`~dt_gym.envs.maniskill.pick_labeller`).
+:mod:`~dt_gym.envs.maniskill.pick_labeller`, :mod:`~dt_gym.envs.maniskill.fridge_labeller`).
 """
 
 from __future__ import annotations
@@ -108,8 +108,8 @@ class ScriptLabeller(abc.ABC):
         return Command(arm=ARM_REST, grip=grip)
 
     def reach(self, target: Callable[[], np.ndarray], above: Callable[[], np.ndarray], base_goal: np.ndarray,
-              grip: float, tol: float, clear: Callable[[np.ndarray], np.ndarray | None] | None = None
-              ) -> Command | None:
+              grip: float, tol: float, clear: Callable[[np.ndarray], np.ndarray | None] | None = None,
+              preshape: np.ndarray | None = None) -> Command | None:
         """Approach, pre-shape, come above the grasp point and descend to it; ``None`` once the gripper is there.
 
         Args:
@@ -119,6 +119,7 @@ class ScriptLabeller(abc.ABC):
             grip: the grip the script approaches with.
             tol: the descent's position tolerance (m).
             clear: ``ee_pose -> goal`` of a straight move out of the furniture first, or ``None`` where none is needed.
+            preshape: the pose the script plans its pre-shape for, where that is not ``above()`` (``(7,)``).
         """
         ex, ee = self.expert, self.motion.ee_pose()
         t, a = target(), above()
@@ -127,7 +128,7 @@ class ScriptLabeller(abc.ABC):
             return self.first("descend", ex.move_ee(target, grip, tol=tol, lin_speed=0.25))
         # the script plans the pre-shape once, from the reset pose it starts in; so does the label, at every state
         # (the arm is redundant: planned from where it is half way, the IK would land elsewhere on the solutions)
-        arm = self.motion.plan(a, base_goal, from_q=TORSO_ARM_REST)
+        arm = self.motion.plan(a if preshape is None else preshape, base_goal, from_q=TORSO_ARM_REST)
         off = np.inf if arm is None else np.max(np.abs(arm - self.motion.arm_joints()))
         goal = clear(ee) if clear is not None and off >= SWUNG else None  # not the pre-shape's own end
         if goal is not None:
