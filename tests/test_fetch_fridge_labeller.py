@@ -19,9 +19,10 @@ pytestmark = [pytest.mark.maniskill, pytest.mark.usefixtures("one_thread"),
               pytest.mark.filterwarnings("ignore:__array_wrap__:DeprecationWarning"),
               pytest.mark.skipif(render_device_unavailable() is not None, reason=str(render_device_unavailable()))]
 IDS = ("dt_gym/FetchSetTable-OpenFridge-v0", "dt_gym/FetchSetTable-CloseFridge-v0")
-# Tuned on seeds 300000..300005 (grip 100%, motion 90.1% open / 85.9% close; recoveries 310000..310009); the fresh-seed figures are in
-# docs/results.md "State-only labels for the Fetch scene". The labels part from the script where it waits a fixed
-# count (5 steps to close, 10 backing steps) or moves relative to where a move began (the close's retract).
+# Tuned on seeds 300000..300005 (grip 100%, motion 90.1% open / 85.9% close) and recoveries 310000..310009; the
+# fresh-seed figures are in docs/results.md "State-only labels for the Fetch scene". The labels part from the script
+# where it waits a fixed count (5 steps to close, 10 backing steps) or moves relative to where a move began (the
+# close's retract).
 GRIP, MOTION = 0.98, 0.8
 
 

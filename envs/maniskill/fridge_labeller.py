@@ -52,6 +52,7 @@ SHUT = 0.004  # fraction of the door's range below which close_fridge stops push
 SPRING_BACK = 0.06  # rad the door may swing back after the pull lets go (still opened, as the script has it; measured
 #   up to 0.04, and 0.06 stays above the success threshold)
 OUT_ALONG = 0.12  # m along the bar past its grasp point up to which the gripper moves out before folding
+OUT_HEIGHT = 0.06  # m above the grasp point over which the move out runs (lower, off the bar's middle: the fold)
 DOOR_STILL = 0.05  # rad/s, door speed below which the door is at rest
 FOLDED_BACK = {"open_fridge": 0.4, "close_fridge": 1.55}  # rad, arm to rest (max over joints) below which the fold
 #   stops backing the base (where the script's 10 backing steps end: median of 8 clean episodes, seeds 300000+)
@@ -165,8 +166,8 @@ class FridgeLabeller(ScriptLabeller):
         out_y = L.fridge_width + 0.15
         # (the script's move out ends after 12 steps, 9..20 cm along the bar, where the arm runs out of reach,
         # and folds from there: past OUT_ALONG the label folds too)
-        lift = ee[2] < z_up - 0.03 and abs(d[0]) < 0.05 and -0.05 < d[1] < 0.03  # still down at the bar
-        if lift or (abs(d[0]) < 0.12 and -0.05 < d[1] < OUT_ALONG and d[2] > 0.03):
+        lift = ee[2] < z_up - 0.03 and abs(d[0]) < 0.05 and abs(d[1]) < 0.05  # still down at the bar
+        if lift or (abs(d[0]) < 0.12 and -0.05 < d[1] < OUT_ALONG and d[2] > OUT_HEIGHT):
             target = _pose(self._world([self.grasp[0], self.grasp[1] if lift else out_y, z_up], a), q_door(a))
             phase = "lift" if lift else "out"
             cmd = self.first(phase, ex.move_ee(target, HALF, tol=0.03, ang_tol=0.3, max_steps=12, lin_speed=0.6))
