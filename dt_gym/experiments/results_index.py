@@ -25,9 +25,10 @@ __all__ = ["STUDIES", "episode_records", "index_markdown", "main"]
 STUDIES: dict[str, tuple[str, str, str]] = {
     "experts": ("scripted-expert success (ARX 0..99, noise levels, held-out 100000+, Fetch 0..49)",
                 "dt-gym exp expert-success", "scripted-experts"),
-    "relabel_check_fetch": ("the Fetch drawers' and picks' state-only labels against the script (its clean path / "
+    "relabel_check_fetch": ("the Fetch set-table subtasks' state-only labels against the script (its clean path / "
                             "noisy DART states), and recoveries by them from perturbed states (switch early / at "
-                            "contact)", "dt-gym exp relabel-check",
+                            "contact; fridge_*: the door subtasks, fridge_first: their first version)",
+                            "dt-gym exp relabel-check",
                             "state-only-labels-for-the-fetch-scene"),
     "policy_offline_arx": ("policy offline metrics on held-out demo windows", "dt-gym eval-policy",
                            "policy-offline-metrics"),
