@@ -73,10 +73,13 @@ SCALES = {
     ("arx_lift", "shipped"): Scale({"pick_place": 240, "open_drawer": 120, "close_drawer": 120}, 40, 8, 24000, 64,
                                    4000, 64, 1000, save_every=3000),
     ("arx_lift", "ci"): Scale({t: 2 for t in SUITES["arx_lift"]}, 1, 1, 4, 8, 4, 8, 2, max_episode_steps=60),
-    # what a user with one GPU would run: 4x the demos, 40x the policy samples, 20x the world-model samples
-    # (not run here: no GPU was available to this project; on this CPU it would take ~4 days)
-    ("arx_lift", "gpu"): Scale({"pick_place": 960, "open_drawer": 480, "close_drawer": 480}, 160, 8, 60000, 256,
-                               20000, 256, 2000, save_every=10000),
+    # what a user with one GPU would run, set from the budget curves (docs/results.md "What a bigger budget buys"):
+    # 4x the demos; policy samples in proportion to the data (the shipped demos' curve is flat past ~0.8 M samples:
+    # 15000 x 256 = 3.8 M, 4.8x that point for 4x the demos) with a snapshot every 2500 steps for the curve; the
+    # world model 20x its samples (its data-scaling run was still improving at the shipped budget). Not run here:
+    # no GPU was available to this project.
+    ("arx_lift", "gpu"): Scale({"pick_place": 960, "open_drawer": 480, "close_drawer": 480}, 160, 8, 15000, 256,
+                               20000, 256, 2000, save_every=2500),
     # Fetch episodes last up to 200 steps at ~10 rendered steps/s on a CPU: a reduced scale (see docs/results.md)
     ("fetch", "shipped"): Scale({t: 40 for t in SUITES["fetch"]}, 8, 2, 4000, 64, 3000, 64, 500),
     # Fetch expert episodes run up to 200 rendered steps (~30 s each on a CPU): cut at 60 in CI
@@ -86,8 +89,10 @@ SCALES = {
        for suite in ("pick_cube_joint", "pick_cube_ee")},
     **{(suite, "ci"): Scale({"pick_cube": 2}, 1, 1, 4, 8, 4, 8, 2, max_episode_steps=40)
        for suite in ("pick_cube_joint", "pick_cube_ee")},
+    # Fetch's curve was still rising at its last snapshot (768 k samples, 40 demos per subtask): 5x the demos and
+    # 13x the samples, a snapshot every 5000 steps
     ("fetch", "gpu"): Scale({t: 200 for t in SUITES["fetch"]}, 40, 4, 40000, 256, 20000, 256, 2000,
-                            save_every=10000),
+                            save_every=5000),
 }
 BUDGETS = ("ci", "shipped", "gpu")
 _ALIASES = {"full": "shipped"}  # the first release called the shipped scale "full"
