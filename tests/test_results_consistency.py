@@ -100,8 +100,8 @@ def _generated(root: Path) -> dict[Path, str]:
         out[path.with_suffix(".md")] = pixel_modular_table(json.loads(path.read_text())["cells"])[0]
     for name in CONFIRMED + SECONDARY:  # pre-registered runs: the analysis of every committed cell, under the plan
         out[res / f"confirm_{name}" / "confirm.md"] = _confirmed_table(root, name)
-    for d in ("approach", "contact", "dart", "fridge_approach", "fridge_contact", "fridge_dart", "fridge_first/approach",
-              "fridge_first/contact"):  # dt-gym exp relabel-check on the Fetch scene (dart: noisy states)
+    for d in ("approach", "contact", "dart", "fridge_approach", "fridge_contact", "fridge_dart",
+              "fridge_first/approach", "fridge_first/contact"):  # dt-gym exp relabel-check, Fetch (dart: noisy states)
         report = json.loads((res / "relabel_check_fetch" / d / "relabel_check.json").read_text())
         out[res / "relabel_check_fetch" / d / "relabel_check.md"] = relabel_table(report)
     for d in EXPERTS:
