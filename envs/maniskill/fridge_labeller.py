@@ -9,18 +9,19 @@ and infers the script's place from it, the door's angle and the fingers (see
 
 * open: ``pull`` (fingers shut round the bar, the door not yet past the script's target: the whole-body track that
   swings the handle round the hinge) / ``close`` (at the grasp point, fingers open or closing) / ``reopen`` (shut on
-  nothing at the bar) / ``release`` (opened, fingers still shut) / ``lift`` (up off the bar) / ``out`` (past the
-  door's free edge, so folding cannot drag the door back) / ``descend`` / ``above`` / ``approach`` / ``fold`` /
-  ``rest`` / ``done``;
+  nothing at the bar) / ``release`` (opened, fingers still shut) / ``lift`` (up off the bar) / ``out`` (along the
+  bar towards the door's free edge, so folding cannot drag the door back) / ``descend`` / ``above`` / ``approach`` /
+  ``fold`` / ``rest`` / ``done``;
 * close: ``push`` (the closed finger pad on the door's outer face, the door not yet shut: the whole-body track that
   pushes it round) / ``retract`` (shut, the gripper still at the door) / ``descend`` / ``above`` / ``approach`` /
   ``fold`` / ``rest`` / ``done``.
 
-What the scripts remember, the state stands in for: the stand-off is planned from the door angle and robot pose the
-episode started with (``sim.episode_init``), the 5-step close and 3-step release become conditions on the fingers,
-and the fold's 10 backing steps become "back while the base is nearer the fridge than ``BACKED``". Every door angle
-has a scripted continuation (a door let go half way is grasped again where it now is), so this labeller refuses
-none.
+What the scripts remember, the state stands in for: the stand-off is planned from the door angle and robot position
+the episode started with (``sim.episode_init``; once the door has moved more than ``MOVED`` off it, from the door and
+robot now), the 5-step close and 3-step release become conditions on the fingers, and the fold's 10 backing steps
+become "back while the arm is farther from rest than ``FOLDED_BACK`` and the base is near the fridge". Every door
+angle has a scripted continuation (a door let go half way is grasped again where it now is), so this labeller
+refuses none.
 
 Example:
     >>> # labeller = env.unwrapped.make_labeller(); a = labeller.label()   # (13,) float32 in [-1, 1]
@@ -52,10 +53,12 @@ SHUT = 0.004  # fraction of the door's range below which close_fridge stops push
 SPRING_BACK = 0.06  # rad the door may swing back after the pull lets go (still opened, as the script has it; measured
 #   up to 0.04, and 0.06 stays above the success threshold)
 OUT_ALONG = 0.12  # m along the bar past its grasp point up to which the gripper moves out before folding
-OUT_HEIGHT = 0.06  # m above the grasp point over which the move out runs (lower, off the bar's middle: the fold)
+OUT_HEIGHT = 0.06  # m above the grasp point above which the gripper moves out along the bar (lower and off the
+#   bar's middle, the arm folds, as after the script's move out stalls)
 DOOR_STILL = 0.05  # rad/s, door speed below which the door is at rest
 FOLDED_BACK = {"open_fridge": 0.4, "close_fridge": 1.55}  # rad, arm to rest (max over joints) below which the fold
-#   stops backing the base (where the script's 10 backing steps end: median of 8 clean episodes, seeds 300000+)
+#   stops backing the base (where the script's 10 backing steps end over 8 clean episodes, seeds 300000+: open
+#   0.31..0.46, close 1.45..1.81)
 MOVED = 0.1  # rad off its starting angle beyond which the door has been moved (the approach is planned afresh)
 NEAR_FRIDGE = 0.9  # m, base centre to the fridge and its door within which a folding arm backs the base
 PUSH_HEIGHT = -0.015  # m above the push point below which the pad is down at the door: a descent to a door that
@@ -142,8 +145,8 @@ class FridgeLabeller(ScriptLabeller):
         pull_to = DOOR_OPEN_TARGET * L.door_max_angle
         if a <= pull_to and at_bar and gap < OPEN_GAP:
             if gap < EMPTY_GAP or (speed > FINGERS_STILL and abs(self._door_speed()) < DOOR_STILL):
-                # shut on nothing: open again before the next try (and go on opening; fingers the pull forces
-                # apart open while the door moves)
+                # shut on nothing: open again before the next try, and go on opening (the pull also forces the
+                # fingers apart, but with the door moving)
                 return self.hold("reopen", HALF)
             if speed < -FINGERS_STILL and gap > 1.25 * L.handle_bar and abs(self._door_speed()) < DOOR_STILL:
                 return self.hold("close", CLOSED)  # the fingers are still closing round the bar: let them
@@ -202,7 +205,7 @@ class FridgeLabeller(ScriptLabeller):
             return self._reach(CLOSED, 0.01) or self.hold("push", CLOSED)
         # shut: back off the door and up, by (-6, 0, +5) cm from where the push ended (the script); a state does not
         # show where that was, so the move goes on until the gripper is 3 cm above the push height (where the
-        # script's ends, measured)
+        # script's ended in the episodes traced while tuning)
         if -0.2 < d[0] < 0.04 and abs(d[1]) < 0.2 and -0.1 < d[2] < 0.03:
             k = min(1.0, (0.04 - d[2]) / 0.05)
             target = _pose(ee[:3] + k * np.array([-0.06, 0.0, 0.05]), ee[3:])
