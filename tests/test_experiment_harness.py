@@ -258,6 +258,26 @@ def test_relabel_check_keeps_one_cell_per_env_id_and_resumes(tmp_path, monkeypat
         relabel_check.main([*argv, "--k-min", "60"])
 
 
+def test_relabel_check_waits_for_an_env_id_another_process_is_running(tmp_path, monkeypatch):
+    from dt_gym.experiments import relabel_check
+    from dt_gym.experiments.cell_store import CellStore
+
+    busy, real_run = {"dt_gym_ArxLift-CloseDrawer-v0"}, CellStore.run
+
+    def run(self, key, work):  # the first call finds the cell claimed by another process
+        if key in busy:
+            busy.discard(key)
+            return None
+        return real_run(self, key, work)
+
+    monkeypatch.setattr(CellStore, "run", run)
+    out = tmp_path / "rc"
+    ids = [ENV, "dt_gym/ArxLift-CloseDrawer-v0"]
+    assert relabel_check.main(["--ids", *ids, "--episodes", "1", "--out", str(out)]) == 0
+    report = json.loads((out / "relabel_check.json").read_text())
+    assert [a["env_id"] for a in report["agreement"]] == ids and set(report["recovery"]) == set(ids)
+
+
 def test_efficiency_measures_every_row_in_one_run(tmp_path):
     from dt_gym.experiments import efficiency
 

@@ -22,7 +22,8 @@
   learned policy drives the steps before the switch instead (``--random-steps 0``): the labeller then takes over
   from the states DAgger rollouts visit (a missed grasp, a handle lost mid-pull).
 
-One resumable cell per env id in ``OUT/cells/``; writes ``relabel_check.json`` (every episode) and ``.md``.
+One resumable cell per env id in ``OUT/cells/`` (processes sharing ``OUT`` split the env ids and wait for each
+other's cells, so each writes the whole table); writes ``relabel_check.json`` (every episode) and ``.md``.
 """
 
 from __future__ import annotations
@@ -280,22 +281,21 @@ def main(argv: list[str] | None = None) -> int:
         from dt_gym.policy import DreamTrajectoryPolicy
 
         policy = DreamTrajectoryPolicy.from_pretrained(args.policy)
-    for env_id in args.ids:
-        def work(env_id=env_id):
-            ag = agreement(env_id, range(args.seed, args.seed + args.episodes), args.tol,
-                           noise=args.agreement_noise)
-            seeds = range(args.recovery_seed, args.recovery_seed + args.episodes)
-            eps = recovery(env_id, seeds, args.noise, (args.k_min, args.k_max), args.random_steps,
-                           args.random_scale, args.patience, progress=True, policy=policy,
-                           extra_steps=args.extra_steps)
-            return {"agreement": ag, "recovery": {**recovery_row(eps), "episodes_detail": [asdict(e) for e in eps]}}, \
-                None
+    def work(env_id):
+        ag = agreement(env_id, range(args.seed, args.seed + args.episodes), args.tol, noise=args.agreement_noise)
+        seeds = range(args.recovery_seed, args.recovery_seed + args.episodes)
+        eps = recovery(env_id, seeds, args.noise, (args.k_min, args.k_max), args.random_steps, args.random_scale,
+                       args.patience, progress=True, policy=policy, extra_steps=args.extra_steps)
+        return {"agreement": ag, "recovery": {**recovery_row(eps), "episodes_detail": [asdict(e) for e in eps]}}, None
 
-        cell = store.run(env_id.replace("/", "_"), work)
-        if cell is None:
-            continue  # another process is running this env id
-        report["agreement"].append(cell["agreement"])
-        report["recovery"][env_id] = cell["recovery"]
+    cells = {env_id: store.run(env_id.replace("/", "_"), lambda e=env_id: work(e)) for env_id in args.ids}
+    for env_id in [e for e, c in cells.items() if c is None]:
+        # another process on this directory is running it: wait for its cell, so every process's report holds
+        # every env id asked for (the last to finish no longer overwrites a full table with a partial one)
+        cells[env_id] = store.run_or_wait(env_id.replace("/", "_"), lambda e=env_id: work(e))
+    for env_id in args.ids:
+        report["agreement"].append(cells[env_id]["agreement"])
+        report["recovery"][env_id] = cells[env_id]["recovery"]
     table = report_table(report)
     before = f"policy {args.policy}" if args.policy else f"noise {args.noise}"
     print(f"relabel check, {args.episodes} episodes per task and check, tol {args.tol}, {before} before the switch, "
