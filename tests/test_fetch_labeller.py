@@ -42,6 +42,11 @@ def test_labels_agree_with_what_the_clean_script_did(env_id):
     # every phase of the script is visited and labelled as such
     assert {"approach", "descend", "rest", "done"} <= set(ag["phases"])
     assert ("pull" if "Open" in env_id else "push") in ag["phases"]
+    # where the two meet, by what the script was doing: its own pull / push loop against the labeller's phase
+    pairs = ag["by_primitive"]
+    assert sum(v["steps"] for v in pairs.values()) == ag["steps"]
+    act = pairs["pull / pull" if "Open" in env_id else "push / push"]
+    assert "drive_to / approach" in pairs and act["motion"] >= 0.9 * act["steps"] > 0
     if "Open" in env_id:
         blind = agreement(env_id, [300000], make_labeller=_ApproachOnly)
         assert blind["motion"] < 0.6, blind  # the metric tells a wrong labeller apart

@@ -82,7 +82,9 @@ def agreement(env_id: str, seeds, tol: float = 0.3, make_labeller=None, noise: s
 
     ``make_labeller(env)`` (default: the env's own) lets a test check a broken labeller fails. Returns
     ``{"steps", "grip", "motion", "motion_0.1", "unlabelable", "phases": {expert phase: {...}}}`` (fractions of the
-    labelled steps; ``unlabelable`` counts the states the labeller refused, by reason)."""
+    labelled steps; ``unlabelable`` counts the states the labeller refused, by reason); with an expert that names the
+    primitive it is in (the Fetch scene's ``primitive``), also ``"by_primitive": {"<primitive> / <labeller phase>":
+    {"steps", "grip", "motion"}}`` (counts): where the two part, by what the script was doing."""
     from dt_gym.envs.errors import LabelUnavailable
     from dt_gym.experts import ExpertNoise
 
@@ -90,6 +92,7 @@ def agreement(env_id: str, seeds, tol: float = 0.3, make_labeller=None, noise: s
     g_idx = _grip_channel(env)
     grip, motion, tight, unl = [], [], [], Counter()
     phases: dict = defaultdict(lambda: {"steps": 0, "grip": 0, "motion": 0})
+    pairs: dict = defaultdict(lambda: {"steps": 0, "grip": 0, "motion": 0})  # (expert primitive, labeller phase)
     try:
         labeller = make_labeller(env) if make_labeller is not None else env.unwrapped.make_labeller()
         moves = np.arange(env.action_space.shape[0]) != g_idx
@@ -109,10 +112,13 @@ def agreement(env_id: str, seeds, tol: float = 0.3, make_labeller=None, noise: s
                     g = bool(np.sign(label[g_idx]) == np.sign(action[g_idx]))
                     grip.append(g), motion.append(d <= tol), tight.append(d <= 0.1)
                     # the expert's phase where it names one (ARX), else the one the labeller inferred (Fetch)
-                    ph = phases[getattr(expert, "phase", None) or getattr(labeller, "phase", "")]
-                    ph["steps"] += 1
-                    ph["grip"] += g
-                    ph["motion"] += d <= tol
+                    rows = [phases[getattr(expert, "phase", None) or getattr(labeller, "phase", "")]]
+                    if getattr(expert, "primitive", None) is not None:  # the Fetch expert names its primitive
+                        rows.append(pairs[f"{expert.primitive or '-'} / {getattr(labeller, 'phase', '')}"])
+                    for ph in rows:
+                        ph["steps"] += 1
+                        ph["grip"] += g
+                        ph["motion"] += d <= tol
                 obs, _, _, truncated, info = env.step(executed)
                 if truncated or expert.done:  # on past success, as the demonstrations are recorded
                     break
@@ -121,7 +127,8 @@ def agreement(env_id: str, seeds, tol: float = 0.3, make_labeller=None, noise: s
     n = max(len(grip), 1)
     return {"env_id": env_id, "tol": tol, **({"noise": noise} if noise else {}), "steps": len(grip),
             "grip": sum(grip) / n, "motion": sum(motion) / n, "motion_0.1": sum(tight) / n, "unlabelable": dict(unl),
-            "phases": {k: dict(v) for k, v in phases.items()}}
+            "phases": {k: dict(v) for k, v in phases.items()},
+            **({"by_primitive": {k: dict(v) for k, v in pairs.items()}} if pairs else {})}
 
 
 @dataclass

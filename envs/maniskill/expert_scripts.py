@@ -166,6 +166,7 @@ def open_drawer(ex: FetchSetTableExpert) -> Iterator[Command]:
     for _ in range(60):
         if float(sim.articulation.qpos[0, 0]) > 0.97 * L.drawer_travel:
             break
+        ex.primitive = "pull"
         yield Command(arm=arm, grip=CLOSED, v=-0.25)
     yield from ex.hold(4, HALF, arm)
     yield from _retract_and_rest(ex, HALF, np.array([0.0, 0.0, 0.08]))
@@ -187,6 +188,7 @@ def close_drawer(ex: FetchSetTableExpert) -> Iterator[Command]:
     for _ in range(80):
         if float(sim.articulation.qpos[0, 0]) < 0.002:
             break
+        ex.primitive = "push"
         yield Command(arm=arm, grip=CLOSED, v=0.25)
     yield from ex.hold(2, CLOSED, arm)
     yield from _retract_and_rest(ex, CLOSED, np.array([-0.03, 0.0, 0.08]))

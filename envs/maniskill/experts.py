@@ -56,6 +56,7 @@ class FetchSetTableExpert(ScriptedExpert):
         self._script: Iterator[Command] = SCRIPTS[self.subtask.name](self)
         self.done = False
         self._last_grip = GRIP_OPEN
+        self.primitive = ""  # the primitive behind the latest command (relabel-check's breakdown reads it)
 
     def act(self, obs: dict, info: dict) -> np.ndarray:
         if self.done:
@@ -135,6 +136,7 @@ class FetchSetTableExpert(ScriptedExpert):
                 w = float(np.clip(3.0 * err, -2.0, 2.0))
                 if abs(err) >= yaw_tol:
                     w = float(np.sign(w) * max(abs(w), 0.15))
+            self.primitive = "drive_to"
             yield Command(arm=q_arm, grip=grip, v=v, w=w)
 
     def move_ee(self, target, grip: float, tol: float = 0.01, ang_tol: float = 0.05, lin_speed: float = 0.35,
@@ -152,6 +154,7 @@ class FetchSetTableExpert(ScriptedExpert):
             if len(history) > 8 and history[-9] - history[-1] < 0.002:  # stalled (target out of reach): move on
                 return
             v, w = base() if base is not None else (0.0, 0.0)
+            self.primitive = "move_ee"
             yield Command(arm=q_arm, grip=grip, v=v, w=w)
 
     def track(self, target, grip: float, done, nominal: tuple[float, float] = (0.6, 0.0), max_steps: int = 80,
@@ -168,6 +171,7 @@ class FetchSetTableExpert(ScriptedExpert):
             rel = pose_compose(pose_inverse(self.motion.base_pose()), tgt)[:3]
             v = float(np.clip(2.0 * (rel[0] - nominal[0]), -v_max, v_max))
             w = float(np.clip(2.0 * np.arctan2(rel[1] - nominal[1], max(rel[0], 0.2)), -w_max, w_max))
+            self.primitive = "track"
             yield Command(arm=q_arm, grip=grip, v=v, w=w)
 
     def move_joints(self, q_arm, grip: float, tol: float = 0.03, max_steps: int = 60, base=None
@@ -178,11 +182,13 @@ class FetchSetTableExpert(ScriptedExpert):
             if np.max(np.abs(q_goal - self.motion.arm_joints())) < tol:
                 return
             v, w = base() if base is not None else (0.0, 0.0)
+            self.primitive = "move_joints"
             yield Command(arm=self._arm_towards(q_goal), grip=grip, v=v, w=w)
 
     def hold(self, steps: int, grip: float, arm: np.ndarray | None = None) -> Iterator[Command]:
         arm = self.motion.arm_joints() if arm is None else arm
         for _ in range(steps):
+            self.primitive = "hold"
             yield Command(arm=arm, grip=grip)
 
     def settle(self, grip: float, max_steps: int = 40) -> Iterator[Command]:
@@ -190,6 +196,7 @@ class FetchSetTableExpert(ScriptedExpert):
         for _ in range(max_steps):
             if self.adapter._last_info.get("success", False):
                 return
+            self.primitive = "settle"
             yield Command(arm=ARM_REST, grip=grip)
 
 
