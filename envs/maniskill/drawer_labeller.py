@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dt_gym.envs.maniskill.expert_scripts import CLOSED, HALF, Q_TOPDOWN, REACH
+from dt_gym.envs.maniskill.expert_scripts import CLOSED, HALF, Q_TOPDOWN, REACH, pose
 from dt_gym.envs.maniskill.script_labeller import FINGERS_STILL, ScriptLabeller, np_first
 
 __all__ = ["DrawerLabeller", "make_drawer_labeller", "DRAWER_SUBTASKS"]
@@ -53,7 +53,7 @@ CLEAR_Z = 0.15  # m, gripper_link height above the counter top below which a gri
 
 
 def _pose(p, q=Q_TOPDOWN) -> np.ndarray:
-    return np.concatenate([np.asarray(p, dtype=np.float64), q])
+    return pose(p, q)
 
 
 class DrawerLabeller(ScriptLabeller):
@@ -82,9 +82,6 @@ class DrawerLabeller(ScriptLabeller):
     def _handle(self) -> np.ndarray:
         return np_first(self.sim.handle_pos_world())
 
-    def _drawer(self) -> float:
-        return float(self.sim.articulation.qpos[0, 0])
-
     def command(self):
         return self._pull_phase() if self.opening else self._push_phase()
 
@@ -93,7 +90,7 @@ class DrawerLabeller(ScriptLabeller):
         d = ee[:3] - (h + self.offset)
         gap, speed = self.gap()
         at_bar = abs(d[0]) < 0.02 and abs(d[1]) < 0.02 and -0.016 < d[2] < 0.016
-        out = self._drawer() > OPENED * self.sim.layout.drawer_travel
+        out = self.joint() > OPENED * self.sim.layout.drawer_travel
         if not out:
             if at_bar and speed < -FINGERS_STILL:
                 return self.hold("close", CLOSED)  # the fingers are closing round the bar: let them
@@ -114,7 +111,7 @@ class DrawerLabeller(ScriptLabeller):
     def _push_phase(self):
         h, ee = self._handle(), self.motion.ee_pose()
         d = ee[:3] - (h + self.offset)
-        shut = self._drawer() < SHUT
+        shut = self.joint() < SHUT
         # between the descent's end (the pad 3.5 cm before the bar) and contact (the pad on the bar's front)
         pushing = 0.006 < d[0] < 0.03 and abs(d[1]) < 0.02 and abs(d[2]) < 0.012
         if not shut:

@@ -19,8 +19,8 @@ from dt_gym.geometry import wrap_angle
 if TYPE_CHECKING:  # the expert calls these scripts; they only use its primitives
     from dt_gym.envs.maniskill.experts import FetchSetTableExpert
 
-__all__ = ["SCRIPTS", "base_path", "door_point", "door_facing_base", "q_door", "Q_TOPDOWN", "OPEN", "CLOSED", "HALF",
-           "REACH", "APPLE_REACH", "DOOR_OPEN_TARGET"]
+__all__ = ["SCRIPTS", "base_path", "pose", "door_point", "door_frame", "door_facing_base", "q_door", "Q_TOPDOWN",
+           "OPEN", "CLOSED", "HALF", "REACH", "APPLE_REACH", "DOOR_OPEN_TARGET"]
 
 OPEN, CLOSED = 1.0, -1.0
 HALF = 1.0 / 3.0  # finger targets 0.03 m: open enough for a 2 cm bar, narrow enough to fit behind it
@@ -34,7 +34,8 @@ def _np(t) -> np.ndarray:
     return t[0].cpu().numpy().astype(np.float64)
 
 
-def _pose(p, q) -> np.ndarray:
+def pose(p, q) -> np.ndarray:
+    """World pose ``(7,)``: position ``p`` and quaternion ``q`` (w, x, y, z)."""
     return np.concatenate([np.asarray(p, dtype=np.float64), q])
 
 
@@ -128,7 +129,7 @@ def _retreat_and_rest(ex: FetchSetTableExpert, grip: float, clear: np.ndarray, b
     """Move the gripper by ``clear`` (world, m) off what it touched, then fold the arm to rest while the base backs
     away for ``back_steps`` steps (so the unfolding arm cannot hit the furniture in front), and wait."""
     start = ex.motion.ee_pose()
-    yield from ex.move_ee(_pose(start[:3] + clear, start[3:]), grip, tol=0.02, ang_tol=0.2, max_steps=10)
+    yield from ex.move_ee(pose(start[:3] + clear, start[3:]), grip, tol=0.02, ang_tol=0.2, max_steps=10)
     steps = iter(range(10**6))
 
     def backing() -> tuple[float, float]:
@@ -141,7 +142,7 @@ def _retreat_and_rest(ex: FetchSetTableExpert, grip: float, clear: np.ndarray, b
 def _retract_and_rest(ex: FetchSetTableExpert, grip: float, back: np.ndarray, base=None) -> Iterator[Command]:
     """Move the gripper by ``back`` (world, m), fold the arm to rest, wait for the success checks."""
     start = ex.motion.ee_pose()
-    yield from ex.move_ee(_pose(start[:3] + back, start[3:]), grip, tol=0.02, ang_tol=0.2, max_steps=25, base=base)
+    yield from ex.move_ee(pose(start[:3] + back, start[3:]), grip, tol=0.02, ang_tol=0.2, max_steps=25, base=base)
     yield from ex.move_joints(ARM_REST, grip, max_steps=60)
     yield from ex.settle(grip)
 
@@ -156,10 +157,10 @@ def open_drawer(ex: FetchSetTableExpert) -> Iterator[Command]:
     handle = _handle(ex)
     h0 = handle()
     base_goal = np.array([h0[0] - REACH, h0[1], 0.0])
-    above = _pose(h0 + [0, 0, 0.1], Q_TOPDOWN)
+    above = pose(h0 + [0, 0, 0.1], Q_TOPDOWN)
     yield from _drive(ex, base_goal, ex.motion.plan(above, base_goal), grip=HALF)
-    yield from ex.move_ee(lambda: _pose(handle() + [0, 0, 0.1], Q_TOPDOWN), HALF, tol=0.015, ang_tol=0.08)
-    yield from ex.move_ee(lambda: _pose(handle() - [0, 0, 0.004], Q_TOPDOWN), HALF, tol=0.006, lin_speed=0.25)
+    yield from ex.move_ee(lambda: pose(handle() + [0, 0, 0.1], Q_TOPDOWN), HALF, tol=0.015, ang_tol=0.08)
+    yield from ex.move_ee(lambda: pose(handle() - [0, 0, 0.004], Q_TOPDOWN), HALF, tol=0.006, lin_speed=0.25)
     arm = _arm_now(ex)
     yield from ex.hold(5, CLOSED, arm)
     # whole-body pull: the arm holds its joints and the base backs off, dragging the drawer out
@@ -179,10 +180,10 @@ def close_drawer(ex: FetchSetTableExpert) -> Iterator[Command]:
     # closed fingers in front of the bar; the side of the front finger pad pushes it
     push = np.array([-(0.5 * L.handle_bar + 0.035), 0.0, 0.0])
     base_goal = np.array([h0[0] - REACH, h0[1], 0.0])
-    above = _pose(h0 + push + [0, 0, 0.1], Q_TOPDOWN)
+    above = pose(h0 + push + [0, 0, 0.1], Q_TOPDOWN)
     yield from _drive(ex, base_goal, ex.motion.plan(above, base_goal), grip=CLOSED)
-    yield from ex.move_ee(lambda: _pose(handle() + push + [0, 0, 0.1], Q_TOPDOWN), CLOSED, tol=0.015, ang_tol=0.08)
-    yield from ex.move_ee(lambda: _pose(handle() + push, Q_TOPDOWN), CLOSED, tol=0.008, lin_speed=0.25)
+    yield from ex.move_ee(lambda: pose(handle() + push + [0, 0, 0.1], Q_TOPDOWN), CLOSED, tol=0.015, ang_tol=0.08)
+    yield from ex.move_ee(lambda: pose(handle() + push, Q_TOPDOWN), CLOSED, tol=0.008, lin_speed=0.25)
     arm = _arm_now(ex)
     # whole-body push: the arm holds its joints and the base drives the drawer home
     for _ in range(80):
@@ -201,13 +202,13 @@ def pick_bowl(ex: FetchSetTableExpert) -> Iterator[Command]:
     rim_top = bowl[2] + L.bowl_height
     grasp = np.array([bowl[0] - L.bowl_radius + 0.004, bowl[1], rim_top - 0.004]) + ex.goal_offset
     base_goal = np.array([grasp[0] - REACH, grasp[1], 0.0])
-    above = _pose(grasp + [0, 0, 0.12], Q_TOPDOWN)
+    above = pose(grasp + [0, 0, 0.12], Q_TOPDOWN)
     yield from _drive(ex, base_goal, ex.motion.plan(above, base_goal))
     yield from ex.move_ee(above, OPEN, tol=0.015, ang_tol=0.08)
-    yield from ex.move_ee(_pose(grasp, Q_TOPDOWN), OPEN, tol=0.006, lin_speed=0.25)
+    yield from ex.move_ee(pose(grasp, Q_TOPDOWN), OPEN, tol=0.006, lin_speed=0.25)
     yield from ex.hold(6, CLOSED)
     lift = ex.motion.ee_pose()
-    yield from ex.move_ee(_pose(lift[:3] + [0, 0, 0.15], lift[3:]), CLOSED, tol=0.02, ang_tol=0.2, max_steps=25)
+    yield from ex.move_ee(pose(lift[:3] + [0, 0, 0.15], lift[3:]), CLOSED, tol=0.02, ang_tol=0.2, max_steps=25)
     yield from ex.move_joints(ARM_REST, CLOSED, max_steps=60)
     yield from ex.settle(CLOSED)
 
@@ -228,13 +229,13 @@ def pick_apple(ex: FetchSetTableExpert) -> Iterator[Command]:
     base_goal = np.array([base_xy[0], base_xy[1], yaw])
     q_grasp = rotation([0, 0, -1], [np.cos(yaw), np.sin(yaw), 0])
     grasp = apple + [0, 0, 0.005]
-    above = _pose(grasp + [0, 0, 0.12], q_grasp)
+    above = pose(grasp + [0, 0, 0.12], q_grasp)
     yield from _drive(ex, base_goal, ex.motion.plan(above, base_goal))
     yield from ex.move_ee(above, OPEN, tol=0.015, ang_tol=0.08)
-    yield from ex.move_ee(_pose(grasp, q_grasp), OPEN, tol=0.006, lin_speed=0.25)
+    yield from ex.move_ee(pose(grasp, q_grasp), OPEN, tol=0.006, lin_speed=0.25)
     yield from ex.hold(6, CLOSED)
     lift = ex.motion.ee_pose()
-    yield from ex.move_ee(_pose(lift[:3] + [0, 0, 0.1], lift[3:]), CLOSED, tol=0.015, ang_tol=0.2, max_steps=12)
+    yield from ex.move_ee(pose(lift[:3] + [0, 0, 0.1], lift[3:]), CLOSED, tol=0.015, ang_tol=0.2, max_steps=12)
     # whole-body retreat: the base backs out of the fridge while the arm folds
     yield from _retreat_and_rest(ex, CLOSED, np.zeros(3))
 
@@ -252,6 +253,14 @@ def door_point(ex: FetchSetTableExpert, x_d: float, y_d: float, z: float, angle:
     c, s = np.cos(a), np.sin(a)
     h = L.door_hinge
     return np.array([h[0] + c * x_d - s * y_d, h[1] + s * x_d + c * y_d, z]) + ex.goal_offset
+
+
+def door_frame(ex: FetchSetTableExpert, p: np.ndarray, angle: float) -> np.ndarray:
+    """:func:`door_point`'s inverse: the door-frame coordinates ``(x_d, y_d, z)`` of world point ``p`` for door
+    ``angle``."""
+    c, s = np.cos(angle), np.sin(angle)
+    d = np.asarray(p[:2], dtype=np.float64) - ex.goal_offset[:2] - ex.sim.layout.door_hinge
+    return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1], p[2] - ex.goal_offset[2]])
 
 
 def q_door(angle: float) -> np.ndarray:
@@ -278,11 +287,11 @@ def open_fridge(ex: FetchSetTableExpert) -> Iterator[Command]:
     th0 = _door(ex)
     handle = door_point(ex, bar_x, L.door_radius, L.door_handle_z - 0.004, th0)
     base_goal = door_facing_base(ex, handle, th0, REACH, spread=0.0)
-    above = _pose(handle + [0, 0, 0.1], q_door(th0))
+    above = pose(handle + [0, 0, 0.1], q_door(th0))
     yield from _drive(ex, base_goal, ex.motion.plan(above, base_goal), grip=HALF)
-    yield from ex.move_ee(lambda: _pose(door_point(ex, bar_x, L.door_radius, L.door_handle_z + 0.1),
+    yield from ex.move_ee(lambda: pose(door_point(ex, bar_x, L.door_radius, L.door_handle_z + 0.1),
                                         q_door(_door(ex))), HALF, tol=0.015, ang_tol=0.08)
-    yield from ex.move_ee(lambda: _pose(door_point(ex, bar_x, L.door_radius, L.door_handle_z - 0.004),
+    yield from ex.move_ee(lambda: pose(door_point(ex, bar_x, L.door_radius, L.door_handle_z - 0.004),
                                         q_door(_door(ex))), HALF, tol=0.006, lin_speed=0.25)
     yield from ex.hold(5, CLOSED)
     # pull the handle round the hinge (the target leads the door) past the success threshold while the base backs
@@ -291,7 +300,7 @@ def open_fridge(ex: FetchSetTableExpert) -> Iterator[Command]:
 
     def pulled():
         a = min(_door(ex) + 0.25, pull_to + 0.05)
-        return _pose(door_point(ex, bar_x, L.door_radius, L.door_handle_z - 0.004, a), q_door(a))
+        return pose(door_point(ex, bar_x, L.door_radius, L.door_handle_z - 0.004, a), q_door(a))
 
     yield from ex.track(pulled, CLOSED, done=lambda: _door(ex) > pull_to, max_steps=100, lin_speed=0.5)
     yield from ex.hold(3, HALF)
@@ -299,7 +308,7 @@ def open_fridge(ex: FetchSetTableExpert) -> Iterator[Command]:
     a = _door(ex)
     z_up = L.door_handle_z + 0.1
     for y_d in (L.door_radius, L.fridge_width + 0.15):
-        yield from ex.move_ee(_pose(door_point(ex, bar_x, y_d, z_up, a), q_door(a)), HALF, tol=0.03, ang_tol=0.3,
+        yield from ex.move_ee(pose(door_point(ex, bar_x, y_d, z_up, a), q_door(a)), HALF, tol=0.03, ang_tol=0.3,
                               max_steps=12, lin_speed=0.6)
     yield from _retreat_and_rest(ex, HALF, np.zeros(3))
 
@@ -312,17 +321,17 @@ def close_fridge(ex: FetchSetTableExpert) -> Iterator[Command]:
     th0 = _door(ex)
     start = door_point(ex, side, y_push, z_push, th0)
     base_goal = door_facing_base(ex, start, th0, REACH)
-    above = _pose(start + [0, 0, 0.08], q_door(th0))
+    above = pose(start + [0, 0, 0.08], q_door(th0))
     yield from _drive(ex, base_goal, ex.motion.plan(above, base_goal), grip=CLOSED)
-    yield from ex.move_ee(lambda: _pose(door_point(ex, side, y_push, z_push + 0.08), q_door(_door(ex))), CLOSED,
+    yield from ex.move_ee(lambda: pose(door_point(ex, side, y_push, z_push + 0.08), q_door(_door(ex))), CLOSED,
                           tol=0.015, ang_tol=0.08)
-    yield from ex.move_ee(lambda: _pose(door_point(ex, side, y_push, z_push), q_door(_door(ex))), CLOSED,
+    yield from ex.move_ee(lambda: pose(door_point(ex, side, y_push, z_push), q_door(_door(ex))), CLOSED,
                           tol=0.01, lin_speed=0.25)
     closed = 0.004 * L.door_max_angle
 
     def pushed():
         a = max(_door(ex) - 0.15, -0.02)
-        return _pose(door_point(ex, side + 0.015, y_push, z_push, a), q_door(max(a, 0.0)))
+        return pose(door_point(ex, side + 0.015, y_push, z_push, a), q_door(max(a, 0.0)))
 
     yield from ex.track(pushed, CLOSED, done=lambda: _door(ex) < closed, max_steps=90)
     yield from _retreat_and_rest(ex, CLOSED, np.array([-0.06, 0.0, 0.05]))

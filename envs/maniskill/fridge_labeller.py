@@ -37,7 +37,9 @@ from dt_gym.envs.maniskill.expert_scripts import (
     HALF,
     REACH,
     door_facing_base,
+    door_frame,
     door_point,
+    pose,
     q_door,
 )
 from dt_gym.envs.maniskill.motion import ARM_REST
@@ -65,10 +67,6 @@ PUSH_HEIGHT = -0.015  # m above the push point below which the pad is down at th
 #   swings away overshoots the point by 1..2 cm before the script's track takes over
 
 
-def _pose(p, q) -> np.ndarray:
-    return np.concatenate([np.asarray(p, dtype=np.float64), q])
-
-
 class FridgeLabeller(ScriptLabeller):
     """The clean fridge expert's action at the env's current state, from that state alone (module docstring).
 
@@ -89,20 +87,8 @@ class FridgeLabeller(ScriptLabeller):
             self.up = 0.08
 
     # ------------------------------------------------------------------ door frame
-    def _door(self) -> float:
-        return float(self.sim.articulation.qpos[0, 0])
-
     def _world(self, p_d: np.ndarray, angle: float | None = None) -> np.ndarray:
         return door_point(self.expert, float(p_d[0]), float(p_d[1]), float(p_d[2]), angle)
-
-    def _door_speed(self) -> float:
-        return float(self.sim.articulation.qvel[0, 0])
-
-    def _in_door(self, p: np.ndarray, angle: float) -> np.ndarray:
-        """World point ``p`` in the door frame at ``angle`` (``door_point``'s inverse)."""
-        c, s = np.cos(angle), np.sin(angle)
-        d = p[:2] - self.sim.layout.door_hinge
-        return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1], p[2]])
 
     def _start(self) -> tuple[float, np.ndarray]:
         """``(door angle, robot xy)`` the script plans its approach from: the episode's start, as the simulator
@@ -111,31 +97,31 @@ class FridgeLabeller(ScriptLabeller):
         script started over from here would plan so)."""
         init = self.sim.episode_init
         th0 = float(np.float32(init.door))
-        if abs(self._door() - th0) <= MOVED:
+        if abs(self.joint() - th0) <= MOVED:
             return th0, np.asarray(init.robot_xy, dtype=np.float64)
-        return self._door(), self.motion.base_se2()[:2]
+        return self.joint(), self.motion.base_se2()[:2]
 
-    def _base_goal(self) -> np.ndarray:
-        """The stand-off the script drives to."""
-        th, xy = self._start()
+    def _base_goal(self, th: float, xy: np.ndarray) -> np.ndarray:
+        """The stand-off the script drives to, planned from door angle ``th`` and robot position ``xy``."""
         return door_facing_base(self.expert, self._world(self.grasp, th), th, REACH,
                                 spread=0.0 if self.opening else 0.5, start=xy)
 
     # ------------------------------------------------------------------ phases
     def command(self):
-        a = self._door()
+        a = self.joint()
         ee = self.motion.ee_pose()
-        d = self._in_door(ee[:3], a) - self.grasp
+        d = door_frame(self.expert, ee[:3], a) - self.grasp
         return self._open(a, ee, d) if self.opening else self._close(a, ee, d)
 
     def _reach(self, grip: float, tol: float):
         def at(dz: float):
-            return lambda: _pose(self._world(self.grasp + [0.0, 0.0, dz]), q_door(self._door()))
+            return lambda: pose(self._world(self.grasp + [0.0, 0.0, dz]), q_door(self.joint()))
 
         # the script plans the pre-shape for the pre-grasp point at the door's angle it starts from, 10 / 8 cm up
-        th0, up = self._start()[0], 0.1 if self.opening else 0.08
-        preshape = _pose(self._world(self.grasp + [0.0, 0.0, up], th0), q_door(th0))
-        return self.reach(at(0.0), at(self.up), self._base_goal(), grip, tol=tol, preshape=preshape)
+        th0, xy0 = self._start()
+        up = 0.1 if self.opening else 0.08
+        preshape = pose(self._world(self.grasp + [0.0, 0.0, up], th0), q_door(th0))
+        return self.reach(at(0.0), at(self.up), self._base_goal(th0, xy0), grip, tol=tol, preshape=preshape)
 
     def _open(self, a: float, ee: np.ndarray, d: np.ndarray):
         L, ex = self.sim.layout, self.expert
@@ -144,19 +130,19 @@ class FridgeLabeller(ScriptLabeller):
         at_bar = abs(d[0]) < 0.03 and abs(d[1]) < 0.05 and abs(d[2]) < 0.016
         pull_to = DOOR_OPEN_TARGET * L.door_max_angle
         if a <= pull_to and at_bar and gap < OPEN_GAP:
-            if gap < EMPTY_GAP or (speed > FINGERS_STILL and abs(self._door_speed()) < DOOR_STILL):
+            if gap < EMPTY_GAP or (speed > FINGERS_STILL and abs(self.joint_speed()) < DOOR_STILL):
                 # shut on nothing: open again before the next try, and go on opening (the pull also forces the
                 # fingers apart, but with the door moving)
                 return self.hold("reopen", HALF)
-            if speed < -FINGERS_STILL and gap > 1.25 * L.handle_bar and abs(self._door_speed()) < DOOR_STILL:
+            if speed < -FINGERS_STILL and gap > 1.25 * L.handle_bar and abs(self.joint_speed()) < DOOR_STILL:
                 return self.hold("close", CLOSED)  # the fingers are still closing round the bar: let them
             bar = self.grasp
 
             def pulled():  # the script's target: the handle 0.25 rad ahead of the door
-                b = min(self._door() + 0.25, pull_to + 0.05)
-                return _pose(self._world(bar, b), q_door(b))
+                b = min(self.joint() + 0.25, pull_to + 0.05)
+                return pose(self._world(bar, b), q_door(b))
 
-            cmd = self.first("pull", ex.track(pulled, CLOSED, done=lambda: self._door() > pull_to, max_steps=100,
+            cmd = self.first("pull", ex.track(pulled, CLOSED, done=lambda: self.joint() > pull_to, max_steps=100,
                                               lin_speed=0.5))
             if cmd is not None:
                 return cmd
@@ -171,7 +157,7 @@ class FridgeLabeller(ScriptLabeller):
         # and folds from there: past OUT_ALONG the label folds too)
         lift = ee[2] < z_up - 0.03 and abs(d[0]) < 0.05 and abs(d[1]) < 0.05  # still down at the bar
         if lift or (abs(d[0]) < 0.12 and -0.05 < d[1] < OUT_ALONG and d[2] > OUT_HEIGHT):
-            target = _pose(self._world([self.grasp[0], self.grasp[1] if lift else out_y, z_up], a), q_door(a))
+            target = pose(self._world([self.grasp[0], self.grasp[1] if lift else out_y, z_up], a), q_door(a))
             phase = "lift" if lift else "out"
             cmd = self.first(phase, ex.move_ee(target, HALF, tol=0.03, ang_tol=0.3, max_steps=12, lin_speed=0.6))
             if cmd is not None:
@@ -190,17 +176,17 @@ class FridgeLabeller(ScriptLabeller):
                 push = self.grasp + [0.015, 0.0, 0.0]
 
                 def pushed():  # the script's target: the pad 0.15 rad ahead of the door, a little into it
-                    b = max(self._door() - 0.15, -0.02)
-                    return _pose(self._world(push, b), q_door(max(b, 0.0)))
+                    b = max(self.joint() - 0.15, -0.02)
+                    return pose(self._world(push, b), q_door(max(b, 0.0)))
 
-                cmd = self.first("push", ex.track(pushed, CLOSED, done=lambda: self._door() < SHUT * L.door_max_angle,
+                cmd = self.first("push", ex.track(pushed, CLOSED, done=lambda: self.joint() < SHUT * L.door_max_angle,
                                                   max_steps=90))
                 if cmd is not None:
                     return cmd
             if -0.1 < d[0] < 0.02 and abs(d[1]) < 0.04 and PUSH_HEIGHT <= d[2] < self.up - 0.02:
                 # coming down to the push point of a door that moved away (reach's test of being over the point,
                 # in the world, would send the arm back to its pre-shape): the descent follows the door
-                return self.first("descend", ex.move_ee(lambda: _pose(self._world(self.grasp), q_door(self._door())),
+                return self.first("descend", ex.move_ee(lambda: pose(self._world(self.grasp), q_door(self.joint())),
                                                         CLOSED, tol=0.01, lin_speed=0.25)) or self.hold("push", CLOSED)
             return self._reach(CLOSED, 0.01) or self.hold("push", CLOSED)
         # shut: back off the door and up, by (-6, 0, +5) cm from where the push ended (the script); a state does not
@@ -208,7 +194,7 @@ class FridgeLabeller(ScriptLabeller):
         # script's ended in the episodes traced while tuning)
         if -0.2 < d[0] < 0.04 and abs(d[1]) < 0.2 and -0.1 < d[2] < 0.03:
             k = min(1.0, (0.04 - d[2]) / 0.05)
-            target = _pose(ee[:3] + k * np.array([-0.06, 0.0, 0.05]), ee[3:])
+            target = pose(ee[:3] + k * np.array([-0.06, 0.0, 0.05]), ee[3:])
             cmd = self.first("retract", ex.move_ee(target, CLOSED, tol=0.02, ang_tol=0.2, max_steps=10))
             if cmd is not None:
                 return cmd
@@ -218,7 +204,7 @@ class FridgeLabeller(ScriptLabeller):
         """The fold backs the base away for its first 10 steps (0.3 m/s): here, while the arm is farther from rest
         than where those 10 steps end (``FOLDED_BACK``) and the base is near the fridge."""
         x, y, _ = self.motion.base_se2()
-        near = fridge_clearance(self.sim.layout, np.array([x, y]), self._door()) < NEAR_FRIDGE
+        near = fridge_clearance(self.sim.layout, np.array([x, y]), self.joint()) < NEAR_FRIDGE
         far = np.max(np.abs(self.motion.arm_joints() - ARM_REST)) > FOLDED_BACK[self.subtask]
         return (-0.3 if near and far else 0.0), 0.0
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from dt_gym.envs.errors import LabelUnavailable
-from dt_gym.envs.maniskill.expert_scripts import APPLE_REACH, CLOSED, OPEN, Q_TOPDOWN, REACH
+from dt_gym.envs.maniskill.expert_scripts import APPLE_REACH, CLOSED, OPEN, Q_TOPDOWN, REACH, pose
 from dt_gym.envs.maniskill.motion import rotation
 from dt_gym.envs.maniskill.script_labeller import FINGERS_STILL, ScriptLabeller, np_first
 from dt_gym.envs.maniskill.spawn import base_clearance
@@ -40,10 +40,6 @@ AT_GRASP = 0.02  # m, gripper to grasp point within which closed fingers hold th
 DROPPED = 0.05  # m below its resting height at which an object has fallen off its support
 LIFTED = 0.02  # m above its resting height at which an object between closed fingers is carried
 BACK_OFF = 0.1  # m behind its stand-off at which the apple's fold stops backing the base (10 steps at 0.3 m/s)
-
-
-def _pose(p, q) -> np.ndarray:
-    return np.concatenate([np.asarray(p, dtype=np.float64), q])
 
 
 class PickLabeller(ScriptLabeller):
@@ -71,7 +67,7 @@ class PickLabeller(ScriptLabeller):
         L = self.sim.layout
         if self.bowl:
             p = np.array([obj[0] - L.bowl_radius + 0.004, obj[1], obj[2] + L.bowl_height - 0.004])
-            return _pose(p, Q_TOPDOWN), _pose(p + [0, 0, 0.12], Q_TOPDOWN), np.array([p[0] - REACH, p[1], 0.0])
+            return pose(p, Q_TOPDOWN), pose(p + [0, 0, 0.12], Q_TOPDOWN), np.array([p[0] - REACH, p[1], 0.0])
         apple = obj[:3]
         door = float(self.sim.scene_builder.fridge.qpos[0, 0])
         # the script's heading: along the line from where the robot stood at the episode's start (the scene's
@@ -85,7 +81,7 @@ class PickLabeller(ScriptLabeller):
                 break
         q = rotation([0, 0, -1], [np.cos(yaw), np.sin(yaw), 0])
         p = apple + [0, 0, 0.005]
-        return _pose(p, q), _pose(p + [0, 0, 0.12], q), np.array([xy[0], xy[1], yaw])
+        return pose(p, q), pose(p + [0, 0, 0.12], q), np.array([xy[0], xy[1], yaw])
 
     def command(self):
         obj = self._object()
@@ -103,7 +99,7 @@ class PickLabeller(ScriptLabeller):
             height > LIFTED and EMPTY_GAP <= gap < OPEN_GAP)  # off its support, so carried (a held bowl tilts)
         if held:
             if height < self.lift - 0.02:  # lift first: folding from the grasp would drag the object
-                goal = _pose(ee[:3] + [0, 0, self.lift - height], ee[3:])
+                goal = pose(ee[:3] + [0, 0, self.lift - height], ee[3:])
                 cmd = self.first("lift", self.expert.move_ee(goal, CLOSED, tol=0.02 if self.bowl else 0.015,
                                                              ang_tol=0.2, max_steps=25))
                 if cmd is not None:

@@ -78,6 +78,14 @@ class ScriptLabeller(abc.ABC):
         """The script's command at the current state."""
 
     # ------------------------------------------------------------------ state readers
+    def joint(self) -> float:
+        """The subtask articulation's joint value (drawer opening m, or door angle rad)."""
+        return float(self.sim.articulation.qpos[0, 0])
+
+    def joint_speed(self) -> float:
+        """Its joint speed (m/s or rad/s)."""
+        return float(self.sim.articulation.qvel[0, 0])
+
     def gap(self) -> tuple[float, float]:
         """``(finger gap m, mean finger joint speed m/s: < 0 closing, > 0 opening)``."""
         q = self.motion.qpos()
