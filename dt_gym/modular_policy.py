@@ -23,9 +23,12 @@ Checkpoint directory (``save_pretrained`` / ``from_pretrained``)::
     state_policy/         StateChunkPolicy, every task's unless it has its own
     state_policy_<task>/  a task's own StateChunkPolicy (only the tasks listed in task_state_policies)
     estimator_<task>/     ObjectEstimator, one per task
+    encoder/              the frozen image encoder the estimators were fitted on (dt_gym.models.frozen_encoder)
 
-The encoder comes from a checkpoint bundle's trajectory-guided policy (default: the shipped one); its weights'
-SHA-256 must equal the estimators' ``encoder_sha256``, so features of another encoder are refused by name.
+The encoder is the checkpoint's own ``encoder/`` (cut from the trajectory-guided policy it was fitted with, so a
+retrained policy can ship beside it); a checkpoint without one takes a bundle's trajectory-guided policy (default:
+the shipped one). Either way the source policy's SHA-256 must equal the estimators' ``encoder_sha256``, so
+features of another encoder are refused by name.
 The shipped checkpoint is ``dt_gym/assets/checkpoints/modular`` (:func:`ModularCameraPolicy.from_pretrained`
 with no directory).
 """
@@ -42,6 +45,7 @@ import torch
 from dt_gym.checkpoint import CheckpointError, read_composite_meta
 from dt_gym.chunk_queue import ChunkQueuePolicy
 from dt_gym.models.encoders import resize_images
+from dt_gym.models.frozen_encoder import load_frozen_encoder, save_frozen_encoder
 from dt_gym.models.object_estimator import ObjectEstimator, feature_rows, file_sha256
 from dt_gym.models.state_policy import StateChunkPolicy
 from dt_gym.safe_io import atomic_write_text
@@ -54,6 +58,7 @@ PRIVILEGED_ORDER = ("is_pick_place", "is_open_drawer", "is_close_drawer", "fruit
                     "bowl_y", "bowl_z", "handle_x", "handle_y", "handle_z", "normal_x", "normal_y", "opening")
 SHIPPED_MODULAR = "modular"  # dt_gym/assets/checkpoints/<this>
 _KIND = "modular_camera_policy"
+ENCODER_DIR = "encoder"  # the checkpoint's own frozen image encoder (optional: else the bundle's policy)
 
 
 class ModularCameraPolicy(ChunkQueuePolicy):
@@ -121,8 +126,9 @@ class ModularCameraPolicy(ChunkQueuePolicy):
     @classmethod
     def from_pretrained(cls, directory: str | Path | None = None, bundle=None, task: str | None = None,
                         execute: int | None = None) -> ModularCameraPolicy:
-        """Load a directory written by :meth:`save_pretrained` (default: the shipped one); the encoder is the
-        trajectory-guided policy of ``bundle`` (default: the shipped bundle)."""
+        """Load a directory written by :meth:`save_pretrained` (default: the shipped one); the encoder is its own
+        ``encoder/`` when it has one, else the trajectory-guided policy of ``bundle`` (default: the shipped
+        bundle)."""
         from dt_gym.bundle import CheckpointBundle, resolve_bundle
         from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
 
@@ -133,14 +139,20 @@ class ModularCameraPolicy(ChunkQueuePolicy):
         d = Path(directory)
         meta, _ = read_composite_meta(d, "modular.json", _KIND, ("tasks", "execute", "encoder_sha256"),
                                       "modular policy", "ModularCameraPolicy.save_pretrained")
-        resolved = bundle if isinstance(bundle, CheckpointBundle) else resolve_bundle(bundle)
-        policy_dir = resolved.require("policy_traj", "the modular policy's camera encoder")
-        encoder = TrajectoryGuidedPolicyModel.from_pretrained(policy_dir)
-        digest = file_sha256(policy_dir / "model.safetensors")
-        if digest != meta["encoder_sha256"]:
-            raise CheckpointError(f"modular policy {d} was fitted on the encoder {meta['encoder_sha256'][:12]}..., "
-                                  f"the bundle's policy {policy_dir} is {digest[:12]}... (pass the bundle it was "
-                                  f"fitted with)")
+        if (d / ENCODER_DIR).is_dir():  # its own frozen encoder: whatever trajectory-guided policy ships now
+            encoder, digest = load_frozen_encoder(d / ENCODER_DIR)
+            if digest != meta["encoder_sha256"]:
+                raise CheckpointError(f"modular policy {d}: its {ENCODER_DIR}/ was cut from the policy {digest[:12]}"
+                                      f"..., its estimators were fitted on {meta['encoder_sha256'][:12]}...")
+        else:
+            resolved = bundle if isinstance(bundle, CheckpointBundle) else resolve_bundle(bundle)
+            policy_dir = resolved.require("policy_traj", "the modular policy's camera encoder")
+            encoder = TrajectoryGuidedPolicyModel.from_pretrained(policy_dir)
+            digest = file_sha256(policy_dir / "model.safetensors")
+            if digest != meta["encoder_sha256"]:
+                raise CheckpointError(f"modular policy {d} was fitted on the encoder {meta['encoder_sha256'][:12]}"
+                                      f"..., the bundle's policy {policy_dir} is {digest[:12]}... (pass the bundle "
+                                      f"it was fitted with)")
         estimators = {t: ObjectEstimator.from_pretrained(d / f"estimator_{t}") for t in meta["tasks"]}
         state_policy = StateChunkPolicy.from_pretrained(d / "state_policy")
         own = meta.get("task_state_policies", [])
@@ -160,7 +172,8 @@ class ModularCameraPolicy(ChunkQueuePolicy):
             weights_dtype: a part's directory name -> the precision its weights are stored at (e.g.
                 ``{"state_policy_close_drawer": "float16"}``; default: the precision a part was loaded at, float32
                 for a new one; see :func:`~dt_gym.checkpoint.save_checkpoint`).
-            parts: write only these part directories (default: all); the others must be in ``directory`` already.
+            parts: write only these part directories (default: all, ``encoder/`` included: the frozen image
+                encoder, :mod:`dt_gym.models.frozen_encoder`); the others must be in ``directory`` already.
                 Adding a task's state policy to a copy of a checkpoint so leaves the copied files byte-identical
                 (safetensors orders its header freely, so a re-save of the same tensors may change a file digest
                 a pre-registration names).
@@ -170,8 +183,8 @@ class ModularCameraPolicy(ChunkQueuePolicy):
                                                        self.task_state_policies.items()},
                  **{f"estimator_{t}": est for t, est in self.estimators.items()}}
         dtypes = dict(weights_dtype or {})
-        chosen = tuple(every) if parts is None else tuple(parts)
-        unknown = sorted((set(dtypes) | set(chosen)) - set(every))
+        chosen = (*every, ENCODER_DIR) if parts is None else tuple(parts)
+        unknown = sorted((set(dtypes) | set(chosen)) - set(every) - {ENCODER_DIR})
         if unknown:
             raise ValueError(f"save_pretrained: {unknown} are not parts of this policy (has {sorted(every)})")
         absent = sorted(n for n in every if n not in chosen and not (d / n / "model.safetensors").is_file())
@@ -179,7 +192,10 @@ class ModularCameraPolicy(ChunkQueuePolicy):
             raise ValueError(f"save_pretrained: {d} lacks {absent}, which parts= leaves out")
         d.mkdir(parents=True, exist_ok=True)
         for name in chosen:
-            every[name].save_pretrained(d / name, weights_dtype=dtypes.get(name))
+            if name == ENCODER_DIR:
+                save_frozen_encoder(self.encoder_model, self.encoder_sha256, d / name)
+            else:
+                every[name].save_pretrained(d / name, weights_dtype=dtypes.get(name))
         meta = {"kind": _KIND, "execute": self.execute, "tasks": sorted(self.estimators, key=TASK_ORDER.index),
                 "encoder_sha256": self.encoder_sha256}
         if self.task_state_policies:

@@ -19,7 +19,7 @@ from dt_gym.experiments.modular_policy import estimator_model, fit_estimator
 from dt_gym.models.object_estimator import ObjectEstimator, file_sha256
 from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
 from dt_gym.models.state_policy import StatePolicyConfig
-from dt_gym.modular_policy import PRIVILEGED_ORDER, TASK_ORDER, ModularCameraPolicy
+from dt_gym.modular_policy import PRIVILEGED_ORDER, SHIPPED_MODULAR, TASK_ORDER, ModularCameraPolicy
 from dt_gym.training.state_policy import fit_state_policy
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -115,8 +115,11 @@ def test_features_of_another_encoder_and_bad_input_are_refused_by_name(parts, tm
     policy.save_pretrained(tmp_path / "m")
     meta = json.loads((tmp_path / "m" / "modular.json").read_text())
     (tmp_path / "m" / "modular.json").write_text(json.dumps({**meta, "encoder_sha256": "0" * 64}))
+    with pytest.raises(CheckpointError, match="estimators were fitted on 000000000000"):
+        ModularCameraPolicy.from_pretrained(tmp_path / "m")  # its own encoder/ was cut from another policy
+    shutil.rmtree(tmp_path / "m" / "encoder")
     with pytest.raises(CheckpointError, match="fitted on the encoder 000000000000"):
-        ModularCameraPolicy.from_pretrained(tmp_path / "m")
+        ModularCameraPolicy.from_pretrained(tmp_path / "m")  # the bundle's policy is another one
     (tmp_path / "m" / "modular.json").unlink()
     with pytest.raises(CheckpointError, match="no modular.json"):
         ModularCameraPolicy.from_pretrained(tmp_path / "m")
@@ -138,17 +141,57 @@ def test_features_of_another_encoder_and_bad_input_are_refused_by_name(parts, tm
         ModularCameraPolicy(encoder, estimators, sp, execute=17)
 
 
-def test_the_shipped_modular_policy_loads_with_the_shipped_encoder(tmp_path):
-    policy = ModularCameraPolicy.from_pretrained(task="pick_place")
-    assert set(policy.estimators) <= set(TASK_ORDER) and "pick_place" in policy.estimators
-    assert policy.encoder_sha256 == file_sha256(ENCODER_DIR / "model.safetensors")
-    # with another policy's encoder (the shipped action-only policy) it refuses to run
+def _other_bundle(tmp_path) -> Path:
+    """A bundle whose trajectory-guided policy is another network (the shipped action-only policy's weights)."""
     other = tmp_path / "bundle"
     (other / "policy_traj").mkdir(parents=True)
     for f in Path(shipped_bundle() / "policy_action_only").iterdir():
         shutil.copy(f, other / "policy_traj" / f.name)
-    with pytest.raises(CheckpointError, match="pass the bundle it was fitted with"):
-        ModularCameraPolicy.from_pretrained(bundle=str(other))
+    return other
+
+
+def test_the_shipped_modular_policy_loads_with_the_encoder_it_was_fitted_on(tmp_path):
+    policy = ModularCameraPolicy.from_pretrained(task="pick_place")
+    assert set(policy.estimators) <= set(TASK_ORDER) and "pick_place" in policy.estimators
+    meta = json.loads((shipped_bundle(SHIPPED_MODULAR) / "modular.json").read_text())
+    assert policy.encoder_sha256 == meta["encoder_sha256"]
+    if not (shipped_bundle(SHIPPED_MODULAR) / "encoder").is_dir():  # fitted on the shipped policy's encoder
+        assert policy.encoder_sha256 == file_sha256(ENCODER_DIR / "model.safetensors")
+        with pytest.raises(CheckpointError, match="pass the bundle it was fitted with"):
+            ModularCameraPolicy.from_pretrained(bundle=str(_other_bundle(tmp_path)))
+    else:  # it carries its own: another bundle's policy changes nothing
+        obs = _obs()
+        again = ModularCameraPolicy.from_pretrained(bundle=str(_other_bundle(tmp_path)), task="pick_place")
+        np.testing.assert_array_equal(again.predict_chunk(obs), policy.predict_chunk(obs))
+
+
+def test_a_checkpoint_with_its_own_encoder_ignores_the_bundle_and_keeps_its_features(parts, tmp_path):
+    """The frozen encoder save_pretrained writes (encoder/) is a fraction of the policy's bytes and gives the same
+    features bit for bit, whatever policy the bundle holds; a policy checkpoint is not a frozen encoder."""
+    from dt_gym.models.frozen_encoder import load_frozen_encoder
+
+    encoder, estimators, sp, digest = parts
+    policy = ModularCameraPolicy(encoder, estimators, sp, task="pick_place", encoder_sha256=digest)
+    policy.save_pretrained(tmp_path / "m")
+    size = (tmp_path / "m" / "encoder" / "model.safetensors").stat().st_size
+    assert size < (ENCODER_DIR / "model.safetensors").stat().st_size / 3
+    other = _other_bundle(tmp_path)
+    loaded = ModularCameraPolicy.from_pretrained(tmp_path / "m", bundle=str(other), task="pick_place")
+    obs = _obs(2, "open_drawer")
+    np.testing.assert_array_equal(loaded.features(obs), policy.features(obs))
+    np.testing.assert_array_equal(loaded.predict_chunk(obs, task="open_drawer"),
+                                  policy.predict_chunk(obs, task="open_drawer"))
+    model, source = load_frozen_encoder(tmp_path / "m" / "encoder")
+    assert source == digest and not model.training
+    with pytest.raises(CheckpointError, match="not a frozen image encoder"):
+        load_frozen_encoder(ENCODER_DIR)
+    # adding the encoder to a checkpoint that lacks one writes it alone
+    shutil.rmtree(tmp_path / "m" / "encoder")
+    before = {p.name: p.read_bytes() for p in (tmp_path / "m" / "estimator_pick_place").iterdir()}
+    policy.save_pretrained(tmp_path / "m", parts=("encoder",))
+    assert {p.name: p.read_bytes() for p in (tmp_path / "m" / "estimator_pick_place").iterdir()} == before
+    np.testing.assert_array_equal(ModularCameraPolicy.from_pretrained(tmp_path / "m", bundle=str(other))
+                                  .features(obs), policy.features(obs))
 
 
 def test_modular_eval_pairs_a_checkpoint_with_the_image_policy_and_never_mixes_checkpoints(parts, tmp_path):
@@ -168,7 +211,8 @@ def test_modular_eval_pairs_a_checkpoint_with_the_image_policy_and_never_mixes_c
     assert "first_error_cm" in cells["modular"]["per_episode"][0]
     assert set(data["settings"]["checkpoint_sha256"]) == {"modular.json", "state_policy/model.safetensors",
                                                           "estimator_pick_place/model.safetensors",
-                                                          "estimator_open_drawer/model.safetensors"}
+                                                          "estimator_open_drawer/model.safetensors",
+                                                          "encoder/model.safetensors"}
     markdown, _ = modular_eval.tables(data["cells"])
     assert markdown == (tmp_path / "run" / "modular_eval.md").read_text().strip()
     # another checkpoint in the same output directory is refused, not mixed
