@@ -18,6 +18,8 @@ EXPERIMENTS: dict[str, tuple[str, str]] = {
     "ablation": ("dt_gym.experiments.ablation", "the paper's closed-loop ablation table (variants x tasks)"),
     "budget-curve": ("dt_gym.experiments.budget_curve", "success of training snapshots on validation seeds"),
     "confirm": ("dt_gym.experiments.preregistered", "run and analyse a pre-registered confirmatory evaluation"),
+    "confirm-policies": ("dt_gym.experiments.policy_confirm",
+                         "run and analyse a pre-registered comparison of policy checkpoints over tasks"),
     "dagger": ("dt_gym.experiments.dagger", "DART + DAgger rounds: relabelled policy rollouts, fine-tuning"),
     "efficiency": ("dt_gym.experiments.efficiency", "refinement overhead per replan against the policy alone"),
     "expert-success": ("dt_gym.experiments.expert_success",
