@@ -79,6 +79,22 @@ STUDIES: dict[str, tuple[str, str, str]] = {
     "confirm_first_replan_consensus_close_drawer": (
         "pre-registered: the same on CloseDrawer, n = 300 per arm", "dt-gym exp confirm",
         "the-secondary-tasks-pickplace-and-closedrawer"),
+    "dagger_traj_policy": ("pre-registered: the trajectory-guided policy after one all-task DAgger round against the "
+                           "shipped one, unrefined, every ARX task, fresh seeds 103600..104099",
+                           "dt-gym exp confirm-policies --prereg docs/preregistration/dagger_traj_policy.md",
+                           "dagger-for-the-trajectory-guided-policy-on-every-task-pre-registered-the-candidate-"
+                           "collapsed"),
+    "dagger_traj_policy_diagnosis": ("300-step fine-tunes of the shipped policy on each part of that round's data "
+                                     "(and on clean demos), OpenDrawer validation seeds 300000..300019",
+                                     "dt-gym train-policy --init-from ... --steps 300; dt-gym eval",
+                                     "dagger-for-the-trajectory-guided-policy-on-every-task-pre-registered-the-"
+                                     "candidate-collapsed"),
+    "confirm_dagger_first_replan_consensus": ("pre-registered, stopped after 62 of 400 seeds: first-replan "
+                                              "refinement on that candidate (its unrefined arm only ran)",
+                                              "dt-gym exp confirm --prereg "
+                                              "docs/preregistration/dagger_first_replan_consensus.md",
+                                              "dagger-for-the-trajectory-guided-policy-on-every-task-pre-registered-"
+                                              "the-candidate-collapsed"),
     "dagger_open_drawer": ("DAgger rounds on OpenDrawer: each round's policy, unrefined, validation seeds",
                            "dt-gym exp dagger + dt-gym eval", "dagger-on-opendrawer"),
     "labels_open_drawer": ("counterfactual candidate labels, OpenDrawer validation: where the chunk effect is",
