@@ -184,7 +184,7 @@ class ModularCameraPolicy(ChunkQueuePolicy):
                  **{f"estimator_{t}": est for t, est in self.estimators.items()}}
         dtypes = dict(weights_dtype or {})
         chosen = (*every, ENCODER_DIR) if parts is None else tuple(parts)
-        unknown = sorted((set(dtypes) | set(chosen)) - set(every) - {ENCODER_DIR})
+        unknown = sorted((set(dtypes) - set(every)) | (set(chosen) - set(every) - {ENCODER_DIR}))
         if unknown:
             raise ValueError(f"save_pretrained: {unknown} are not parts of this policy (has {sorted(every)})")
         absent = sorted(n for n in every if n not in chosen and not (d / n / "model.safetensors").is_file())

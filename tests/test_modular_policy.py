@@ -327,6 +327,10 @@ def test_a_task_with_its_own_state_policy_runs_it_saves_it_and_loads_it_back(par
         tmp_path / "m" / "estimator_pick_place" / "model.safetensors")
     with pytest.raises(ValueError, match="lacks"):
         loaded.save_pretrained(tmp_path / "empty", parts=("state_policy_open_drawer",))
+    # the frozen encoder is stored at its source precision: a dtype for it would be ignored, so it is refused
+    with pytest.raises(ValueError, match=r"\['encoder'\] are not parts"):
+        loaded.save_pretrained(tmp_path / "enc16", weights_dtype={"encoder": "float16"})
+    assert not (tmp_path / "enc16").exists()
     with pytest.raises(ValueError, match="which have no estimator"):
         ModularCameraPolicy(encoder, estimators, sp, task_state_policies={"close_drawer": other})
     meta["task_state_policies"] = ["close_drawer"]
