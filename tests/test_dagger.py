@@ -180,6 +180,9 @@ def test_the_dagger_loop_resumes_per_round_and_counts_provenance(tmp_path, monke
     assert s2["aggregate"]["provenance"] == {"dagger": 2, "dart": 1}
     assert s1["labelled_steps"] + s1["unlabelable_steps"] == s1["steps"] == 5
     assert s0["labelled_steps"] == s0["steps"] == 5  # round 0's noisy expert, every state labelled (--dart-labels)
+    # each round's labels measured against the normalization of the policy fine-tuned on them
+    assert s0["label_spread"]["windows"] == 5 and s1["label_spread"]["windows"] == s1["labelled_steps"]
+    assert set(s1["label_spread"]["mean_abs_z"]) == set(ARX_LIFT.action_names)
     with EpisodeFile(round_dir(out, 2) / f"dagger_{DRAWER.split('/')[-1][:-3]}.h5") as f:
         meta = f.episode(0, images=False).meta
     assert (meta["source"], meta["round"], meta["beta"], meta["labelled"]) == ("dagger", 2, 0.0, True)

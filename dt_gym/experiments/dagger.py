@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import sys
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -266,6 +267,23 @@ def _train(cfg: DaggerConfig, files: list[str], out: Path, init_from: str | None
             "init_from": init_from, "train_windows": data["train_windows"]}
 
 
+def _spread(files: list[str], policy: str | None, r: int) -> dict:
+    """``{"label_spread": ...}`` of a round's data against the normalization of the policy about to be fine-tuned
+    on it (none when round 0 trains one from scratch: its statistics come from these data), with a warning on
+    stderr when the labels lie far outside it (:mod:`dt_gym.data.label_spread`)."""
+    if policy is None:
+        return {}
+    from dt_gym.checkpoint import read_stats
+    from dt_gym.data.label_spread import label_spread, spread_warning
+
+    names = json.loads((Path(policy) / "config.json").read_text())["embodiment"].get("action_names")
+    spread = label_spread(files, read_stats(policy)["actions"], channel_names=names)
+    warning = spread_warning(spread, f"round {r}")
+    if warning:
+        print(f"warning: {warning}", file=sys.stderr, flush=True)
+    return {"label_spread": spread}
+
+
 def _episode_stats(files: list[str]) -> dict:
     """Episodes, steps and (for labelled episodes) labelled / unlabelable steps of files, from their sidecars."""
     from dt_gym.data.hdf5 import EpisodeFile
@@ -336,12 +354,13 @@ def _run_round(cfg: DaggerConfig, store, r: int, d: Path, key: str, files: list[
         stats["seconds"] = round(time.time() - t0, 1)
         store.put(f"{key}_data", stats)
     files = [*files, *stats["files"]]
+    spread = _spread(stats["files"], policy, r)
     if r == 0 and cfg.init_policy:
         train = {"skipped": f"round 0's policy is --init-policy {cfg.init_policy}"}
     else:
         train = _train(cfg, files, d / "policy", policy, progress)
         policy = str(d / "policy")
-    summary = {"round": r, "beta": cfg.beta(r), **stats, "policy": policy, "train": train,
+    summary = {"round": r, "beta": cfg.beta(r), **stats, **spread, "policy": policy, "train": train,
                "aggregate": {"files": files, "provenance": count_provenance(files)},
                "round_seconds": round(time.time() - t0, 1)}
     atomic_write_text(d / "summary.json", json.dumps(summary, indent=1))

@@ -29,6 +29,8 @@ EXPERIMENTS: dict[str, tuple[str, str]] = {
                          "success probability of each candidate at a state, from repeated rollouts"),
     "label-references": ("dt_gym.experiments.reference_labels",
                          "cheap same-state labels: each candidate's distance to the scripted expert's chunk"),
+    "label-spread": ("dt_gym.experiments.label_spread",
+                     "how far labelled data lie outside a policy's action normalization (before fine-tuning)"),
     "label-consistency": ("dt_gym.experiments.label_consistency", "trajectory vs action labels of the demos"),
     "label-noise": ("dt_gym.experiments.label_noise", "how odometry noise enters the trajectory labels"),
     "modular-curve": ("dt_gym.experiments.modular_curve",
