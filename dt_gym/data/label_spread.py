@@ -5,7 +5,7 @@ and computes its loss in that space. Expert labels of states the demos never vis
 barely did: on the ARX LIFT analogue the shipped trajectory-guided policy's base-yaw channel has a standard
 deviation of 0.082 (normalized units), and the state-only expert, asked at the states the policy's own rollouts
 reach, turns the base at its limit (1.0, 12 standard deviations) for whole drives. Fine-tuning on a round of such
-labels collapsed the policy (docs/results.md, "What broke the pre-registered candidate"), while a round with half
+labels collapsed the policy (docs/results.md, "What broke the candidate: a pure first round"), while a round with half
 the steps driven by the expert (beta 0.5) stayed close to the demos and improved it. :func:`label_spread`
 measures this before any training: the share of windows whose target chunk has an entry beyond
 ``threshold_sd`` standard deviations, and the mean absolute standardized entry per channel.

@@ -13,15 +13,20 @@
   expert's action is executed with probability ``beta_r`` (``--beta0 * --beta-decay ** (r - 1)``; the last
   ``--pure-rounds`` rounds run the policy alone), and every visited state is labelled with the expert's chunk
   (:mod:`dt_gym.experiments.relabel`). Round r's policy is round r - 1's fine-tuned (``train-policy
-  --init-from``: weights only, fresh optimizer) on every round's data so far.
+  --init-from``: weights only, fresh optimizer) on every round's data so far. Keep a beta-mixed round before
+  the pure ones: a pure first round of the shipped ARX policy took OpenDrawer from 56 to 7 of 100, the same
+  round after a beta-0.5 one left it at 63 (docs/results.md, "What broke the candidate"); each round's
+  ``label_spread`` (:mod:`dt_gym.data.label_spread`) measures how far its labels lie from the demos, and a
+  warning says when more than half of them are far out.
 
 Output: ``OUT/round_NN/`` holds the round's episode files (``dart_<task>.h5`` / ``dagger_<task>.h5``, each
 episode's provenance in its meta: ``source``, ``round``, ``beta``, ``labelled`` and the unlabelable steps it
 skipped), ``policy/`` and ``summary.json`` (episodes, steps, labelled and unlabelable steps by reason, the
-rollouts' success, the aggregate's provenance counts, training). Resuming goes through the experiment cell store
-(``OUT/cells/``): the cell ``round_NN_data`` marks a round's data as complete and ``round_NN`` the whole round; a
-rerun skips finished rounds, goes on training a round whose data is complete (from its ``policy/train_state.pt``
-where one was written), and starts any other round over. A second process on the same ``OUT`` is refused.
+rollouts' success, the aggregate's provenance counts, the labels' spread, training). Resuming goes through the
+experiment cell store (``OUT/cells/``): the cell ``round_NN_data`` marks a round's data as complete and
+``round_NN`` the whole round; a rerun skips finished rounds, goes on training a round whose data is complete (from
+its ``policy/train_state.pt`` where one was written), and starts any other round over. A second process on the
+same ``OUT`` is refused.
 """
 
 from __future__ import annotations

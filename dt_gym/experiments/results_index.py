@@ -89,6 +89,11 @@ STUDIES: dict[str, tuple[str, str, str]] = {
                                      "dt-gym train-policy --init-from ... --steps 300; dt-gym eval",
                                      "dagger-for-the-trajectory-guided-policy-on-every-task-pre-registered-the-"
                                      "candidate-collapsed"),
+    "dagger_recipe": ("what broke the candidate: a pure first DAgger round against a beta-0.5 one (and its labels "
+                      "clipped), OpenDrawer only, validation seeds 300000..300099; the labels' spread",
+                      "dt-gym exp dagger --env-ids dt_gym/ArxLift-OpenDrawer-v0 ...; dt-gym eval; "
+                      "dt-gym exp label-spread",
+                      "what-broke-the-candidate-a-pure-first-round-validation-exploratory"),
     "confirm_dagger_first_replan_consensus": ("pre-registered, stopped after 62 of 400 seeds: first-replan "
                                               "refinement on that candidate (its unrefined arm only ran)",
                                               "dt-gym exp confirm --prereg "

@@ -1,0 +1,86 @@
+"""docs/results.md's "What broke the candidate" tables against their committed episodes, training logs and label
+spread (docs/results/dagger_recipe/): every row is what the cells give, paired by seed with the shipped policy."""
+
+import json
+from pathlib import Path
+
+from dt_gym.evaluation.stats import format_rate, mcnemar_exact, paired_counts
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "docs" / "results" / "dagger_recipe"
+SEEDS = list(range(300000, 300100))
+MODES = ("missed handle", "partial pull", "released early")
+# eval dir -> (row label, training summary or None): the table's rows, in order
+ROWS = (("eval_shipped", "nothing (the shipped policy)", None),
+        ("eval_mixed_round_01", "DART + a beta-0.5 round (round 1 of the earlier recipe)",
+         "mixed_od/train_round_01"),
+        ("eval_mixed_round_02", "... + a pure round (round 2 of the earlier recipe)", "mixed_od/train_round_02"),
+        ("eval_pure_round_01", "DART + a pure round (the candidate's recipe)", "pure_od/train_round_01"),
+        ("eval_clip3", "DART + the pure round, expert actions clipped to 3 sd", "clip3"))
+SPREAD_CHANNELS = ("wz", "dq1", "dq5")
+
+
+def _episodes(eval_dir: str) -> dict[int, dict]:
+    eps = {}
+    for p in (RESULTS / eval_dir / "cells").glob("*.json"):
+        e = json.loads(p.read_text())["episode"]
+        eps[e["seed"]] = e
+    return eps
+
+
+def _p(p: float) -> str:
+    return f"{p:.2f}" if p >= 0.01 else f"{p:.1e}"
+
+
+def recipe_rows() -> list[str]:
+    base = _episodes("eval_shipped")
+    rows = []
+    for eval_dir, what, train in ROWS:
+        eps = _episodes(eval_dir)
+        assert sorted(eps) == SEEDS == sorted(base), eval_dir
+        a, b = [base[s]["success"] for s in SEEDS], [eps[s]["success"] for s in SEEDS]
+        modes = " | ".join(str(sum(eps[s]["failure"] == m for s in SEEDS)) for m in MODES)
+        if train is None:
+            rows.append(f"| {what} | - | {format_rate(sum(b), len(b))} | - | - | {modes} |")
+            continue
+        loss = json.loads((RESULTS / train / "train_summary.json").read_text())["best_val_loss"]
+        losses, wins = paired_counts(a, b)
+        rows.append(f"| {what} | {loss:.3f} | {format_rate(sum(b), len(b))} | +{wins} / -{losses} | "
+                    f"{_p(mcnemar_exact(a, b))} | {modes} |")
+    return rows
+
+
+def spread_rows() -> list[str]:
+    spread = json.loads((RESULTS / "label_spread" / "label_spread.json").read_text())["spread"]
+    return [f"| {name} | {s['windows']} | {s['beyond']} ({s['share']:.0%}) | "
+            + " | ".join(f"{s['mean_abs_z'][c]:.2f}" for c in SPREAD_CHANNELS) + " |" for name, s in spread.items()]
+
+
+def test_the_recipe_tables_are_what_the_committed_runs_give():
+    text = (ROOT / "docs" / "results.md").read_text().splitlines()
+    missing = [r for r in recipe_rows() + spread_rows() if r not in text]
+    assert not missing, missing
+    # the two runs' DART rounds: the earlier run's 30 episodes and this one's record the same number of states
+    earlier = json.loads((RESULTS.parent / "dagger_open_drawer" / "round_00_summary.json").read_text())
+    again = json.loads((RESULTS / "mixed_od" / "round_00_summary.json").read_text())
+    assert earlier["steps"] == again["steps"] and f"this machine's {again['steps']}" in "\n".join(text)
+    # the baseline is the shipped checkpoint (the earlier run's shipped arm has the same content key), every other
+    # row another checkpoint
+    def keys(d):
+        return {p.name.split("__")[2] for p in (d / "cells").glob("*.json")}
+
+    shipped = keys(RESULTS / "eval_shipped")
+    assert len(shipped) == 1 and shipped == keys(RESULTS.parent / "dagger_open_drawer" / "eval_shipped")
+    others = [keys(RESULTS / d) for d, _, train in ROWS if train]
+    assert all(len(k) == 1 and not k & shipped for k in others) and len(set.union(*others)) == len(others)
+
+
+def test_the_readme_quotes_the_recipe_runs():
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    k = {d: sum(e["success"] for e in _episodes(d).values()) for d, _, _ in ROWS}
+    spread = json.loads((RESULTS / "label_spread" / "label_spread.json").read_text())["spread"]
+    pure, mixed = spread["pure first: round 1 (beta 0)"]["share"], spread["beta 0.5 first: round 1 (beta 0.5)"]["share"]
+    for phrase in (f"from {k['eval_shipped']} to {k['eval_pure_round_01']} of 100",
+                   f"takes it to {k['eval_mixed_round_01']}", f"({k['eval_clip3']} of 100)",
+                   f"{pure:.0%} of the windows", f"against {mixed:.0%} after a beta-0.5 round"):
+        assert phrase in readme, phrase
