@@ -95,5 +95,5 @@ def spread_warning(spread: Mapping, what: str, warn_share: float = WARN_SHARE) -
     worst = sorted(spread["mean_abs_z"].items(), key=lambda kv: -(kv[1] or 0.0))[:3]
     return (f"{what}: {share:.0%} of {spread['windows']} windows have a target entry beyond "
             f"{spread['threshold_sd']:g} standard deviations of the policy's action normalization (largest mean "
-            f"|z|: {', '.join(f'{n} {v:.2f}' for n, v in worst)}); fine-tuning on labels this far from the demos "
-            f"collapsed the ARX policy, so start with a beta-mixed round (--beta0 0.5, --rounds >= 2)")
+            f"|z|: {', '.join(f'{n} {v:.2f}' for n, v in worst)}); a first round this far from the demos collapsed "
+            f"the ARX policy: keep a beta-mixed round before the pure ones (--beta0 0.5, --rounds >= 2)")
