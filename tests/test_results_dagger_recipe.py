@@ -84,3 +84,48 @@ def test_the_readme_quotes_the_recipe_runs():
                    f"takes it to {k['eval_mixed_round_01']}", f"({k['eval_clip3']} of 100)",
                    f"{pure:.0%} of the windows", f"against {mixed:.0%} after a beta-0.5 round"):
         assert phrase in readme, phrase
+
+
+BASES = {"OpenDrawer": "eval_shipped", "CloseDrawer": "eval_shipped_cd", "PickPlace": "eval_shipped_pp"}
+# (what was fine-tuned, where its training summary is, {task: eval dir}): the per-task table, in order
+TASK_ROWS = (("OpenDrawer: DART + a beta-0.5 round", "mixed_od/train_round_01", {"OpenDrawer": "eval_mixed_round_01"}),
+             ("OpenDrawer: the same data", "steps_od_500", {"OpenDrawer": "eval_od_500"}),
+             ("every task: DART + a beta-0.5 round", "mixed_all/train_round_01",
+              {"OpenDrawer": "eval_all_r1_od", "CloseDrawer": "eval_all_r1_cd", "PickPlace": "eval_all_r1_pp"}),
+             ("every task: the same data", "steps_all_4500",
+              {"OpenDrawer": "eval_all_4500_od", "CloseDrawer": "eval_all_4500_cd", "PickPlace": "eval_all_4500_pp"}))
+
+
+def task_rows() -> list[str]:
+    """docs/results.md's table of fine-tuning steps per task, from the committed cells and training summaries."""
+    def cell(eval_dir, base_dir):
+        eps, base = _episodes(eval_dir), _episodes(base_dir)
+        assert sorted(eps) == SEEDS == sorted(base), eval_dir
+        a, b = [base[s]["success"] for s in SEEDS], [eps[s]["success"] for s in SEEDS]
+        losses, wins = paired_counts(a, b)
+        return f"{format_rate(sum(b), len(b))} | +{wins} / -{losses}, p = {_p(mcnemar_exact(a, b))}"
+
+    rows = ["| nothing (the shipped policy) | - | - | " + " | ".join(
+        f"{format_rate(sum(e['success'] for e in _episodes(d).values()), 100)} | -" for d in BASES.values()) + " |"]
+    for what, train, evals in TASK_ROWS:
+        summary = json.loads((RESULTS / train / "train_summary.json").read_text())
+        cells = " | ".join(cell(evals[t], BASES[t]) if t in evals else "- | -" for t in BASES)
+        rows.append(f"| {what} | {summary['steps']} | {summary['data']['train_windows']} | {cells} |")
+    return rows
+
+
+def test_the_steps_per_task_table_is_what_the_committed_runs_give():
+    text = (ROOT / "docs" / "results.md").read_text().splitlines()
+    missing = [r for r in task_rows() if r not in text]
+    assert not missing, missing
+
+
+def test_the_readme_quotes_the_all_task_rows():
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    k = {d: sum(e["success"] for e in _episodes(d).values())
+         for d in ("eval_all_r1_od", "eval_all_r1_cd", "eval_all_4500_od", "eval_all_4500_cd", "eval_shipped",
+                   "eval_shipped_cd")}
+    for phrase in (f"(OpenDrawer {k['eval_all_r1_od']}, CloseDrawer {k['eval_all_r1_cd']} of 100, against "
+                   f"{k['eval_shipped']} and {k['eval_shipped_cd']})",
+                   f"bring OpenDrawer back ({k['eval_all_4500_od']}) but not CloseDrawer ({k['eval_all_4500_cd']})"):
+        assert phrase in readme, phrase
