@@ -35,7 +35,7 @@ from pathlib import Path
 
 from dt_gym.config_checks import check_numbers
 from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
-from dt_gym.experiments.preregistered import check_code_commit, holm
+from dt_gym.experiments.preregistered import check_code_commit, check_protocol, holm, read_plan
 from dt_gym.experiments.registry import run_experiment_main
 from dt_gym.safe_io import atomic_write_text
 
@@ -76,16 +76,7 @@ class PolicyPlan:
         traj = [v for v, spec in VARIANTS.items() if spec.component == "policy_traj"]
         if self.variant not in traj:  # each arm's checkpoint is dt-gym eval's --policy, a trajectory-guided one
             raise ValueError(f"{who}: variant {self.variant!r} is not one of the trajectory-guided variants {traj}")
-        if len(self.seeds) != 2 or not 0 <= self.seeds[0] <= self.seeds[1]:
-            raise ValueError(f"{who}: seeds must be [first, last], got {list(self.seeds)}")
-        if not 0 < self.alpha < 1:
-            raise ValueError(f"{who}: alpha must be in (0, 1), got {self.alpha}")
-        for name, value, allowed in (("endpoint", self.endpoint, "success"), ("test", self.test, "mcnemar_exact"),
-                                     ("correction", self.correction, "holm")):
-            if value != allowed:
-                raise ValueError(f"{who}: {name} {value!r} is not defined (use {allowed!r})")
-        if not re.fullmatch(r"[0-9a-f]{7,40}", self.code_commit):
-            raise ValueError(f"{who}: code_commit {self.code_commit!r} is not a commit hash")
+        check_protocol(self, who)
 
     @property
     def seed_list(self) -> list[int]:
@@ -98,23 +89,7 @@ class PolicyPlan:
 
 def read_policy_plan(path: str | Path) -> PolicyPlan:
     """The plan in the first fenced ``json`` block of the markdown file ``path`` (one error naming what is wrong)."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"--prereg {path}: no such file")
-    m = re.search(r"```json\s*\n(.*?)\n```", path.read_text(), re.DOTALL)
-    if m is None:
-        raise ValueError(f"{path}: no fenced json block holding the plan")
-    try:
-        plan = json.loads(m.group(1))
-    except ValueError as e:
-        raise ValueError(f"{path}: the plan is not valid JSON ({e})") from None
-    extra = sorted(set(plan) - set(PolicyPlan.__dataclass_fields__))
-    if extra:
-        raise ValueError(f"{path}: unknown plan fields {extra}")
-    try:
-        return PolicyPlan(**plan)
-    except TypeError as e:
-        raise ValueError(f"{path}: {e}") from None
+    return read_plan(path, PolicyPlan)
 
 
 def task_name(env_id: str) -> str:

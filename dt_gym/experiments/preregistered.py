@@ -33,7 +33,8 @@ from dt_gym.config_checks import check_numbers
 from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
 from dt_gym.experiments.registry import run_experiment_main
 
-__all__ = ["Preregistration", "read_preregistration", "holm", "analyse", "check_code_commit", "main"]
+__all__ = ["Preregistration", "read_preregistration", "read_plan", "check_protocol", "holm", "analyse",
+           "check_code_commit", "main"]
 
 CODE_DIRS = ("dt_gym", "envs", "wrappers")
 
@@ -68,24 +69,31 @@ class Preregistration:
                              f"no comparison the baseline")
         if not self.comparisons:
             raise ValueError(f"preregistration {self.name!r}: declare at least one comparison")
-        if len(self.seeds) != 2 or not 0 <= self.seeds[0] <= self.seeds[1]:
-            raise ValueError(f"preregistration {self.name!r}: seeds must be [first, last], got {list(self.seeds)}")
-        if not 0 < self.alpha < 1:
-            raise ValueError(f"preregistration {self.name!r}: alpha must be in (0, 1), got {self.alpha}")
-        for field, value, allowed in (("endpoint", self.endpoint, "success"), ("test", self.test, "mcnemar_exact"),
-                                      ("correction", self.correction, "holm")):
-            if value != allowed:
-                raise ValueError(f"preregistration {self.name!r}: {field} {value!r} is not defined (use {allowed!r})")
-        if not re.fullmatch(r"[0-9a-f]{7,40}", self.code_commit):
-            raise ValueError(f"preregistration {self.name!r}: code_commit {self.code_commit!r} is not a commit hash")
+        check_protocol(self, f"preregistration {self.name!r}")
 
     @property
     def seed_list(self) -> list[int]:
         return list(range(self.seeds[0], self.seeds[1] + 1))
 
 
-def read_preregistration(path: str | Path) -> Preregistration:
-    """The plan in the first fenced ``json`` block of the markdown file ``path``."""
+def check_protocol(plan, who: str) -> None:
+    """The fields every registered plan shares (``seeds`` ``[first, last]``, ``alpha``, ``endpoint``, ``test``,
+    ``correction``, ``code_commit``), checked the same way for each kind of plan; ``who`` starts each message."""
+    if len(plan.seeds) != 2 or not 0 <= plan.seeds[0] <= plan.seeds[1]:
+        raise ValueError(f"{who}: seeds must be [first, last], got {list(plan.seeds)}")
+    if not 0 < plan.alpha < 1:
+        raise ValueError(f"{who}: alpha must be in (0, 1), got {plan.alpha}")
+    for name, value, allowed in (("endpoint", plan.endpoint, "success"), ("test", plan.test, "mcnemar_exact"),
+                                 ("correction", plan.correction, "holm")):
+        if value != allowed:
+            raise ValueError(f"{who}: {name} {value!r} is not defined (use {allowed!r})")
+    if not re.fullmatch(r"[0-9a-f]{7,40}", plan.code_commit):
+        raise ValueError(f"{who}: code_commit {plan.code_commit!r} is not a commit hash")
+
+
+def read_plan(path: str | Path, cls):
+    """The plan of dataclass ``cls`` in the first fenced ``json`` block of the markdown file ``path`` (one error
+    naming what is wrong: no file, no block, bad JSON, unknown or missing fields, or what ``cls`` refuses)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"--prereg {path}: no such file")
@@ -96,14 +104,18 @@ def read_preregistration(path: str | Path) -> Preregistration:
         plan = json.loads(m.group(1))
     except ValueError as e:
         raise ValueError(f"{path}: the plan is not valid JSON ({e})") from None
-    fields = set(Preregistration.__dataclass_fields__)
-    extra = sorted(set(plan) - fields)
+    extra = sorted(set(plan) - set(cls.__dataclass_fields__))
     if extra:
         raise ValueError(f"{path}: unknown plan fields {extra}")
     try:
-        return Preregistration(**plan)
+        return cls(**plan)
     except TypeError as e:
         raise ValueError(f"{path}: {e}") from None
+
+
+def read_preregistration(path: str | Path) -> Preregistration:
+    """The plan in the first fenced ``json`` block of the markdown file ``path``."""
+    return read_plan(path, Preregistration)
 
 
 def check_code_commit(commit: str, root: Path | None = None) -> None:
