@@ -272,3 +272,31 @@ def test_step_labels_keep_only_the_experts_action_at_the_visited_state():
     np.testing.assert_array_equal(step["targets"][:, 0], path["targets"][:, 0])  # the same first label
     with pytest.raises(ValueError, match="labels"):
         policy_windows(_ZeroChunks(), "dt_gym/ArxLift-CloseDrawer-v0", [0], labels="chunks")
+
+
+def test_base_data_joins_every_rounds_aggregate_as_demos(tmp_path, monkeypatch):
+    """DAgger's D_0: --base-data files (the init policy's own demos) are in the data every fine-tune sees."""
+    init, demos = tmp_path / "init", tmp_path / "demos.h5"
+    tiny_policy_model().save_pretrained(init)
+    collect_episodes(DRAWER, 1, demos, seed=5, progress=False,
+                     env_kwargs={"image_size": 32, "max_episode_steps": 6})
+    cfg = DaggerConfig(env_ids=(DRAWER,), rounds=1, episodes=1, dart_episodes=1, init_policy=str(init),
+                       image_size=32, max_steps=5, steps=2, batch_size=4, pure_rounds=0, base_data=(str(demos),))
+    import dt_gym.training.train_policy as tp
+    seen, real = [], tp.train_policy
+
+    def spy(files, *a, **kw):
+        seen.append(list(files))
+        return real(files, *a, **kw)
+
+    monkeypatch.setattr(tp, "train_policy", spy)
+    s0, s1 = run_dagger(cfg, tmp_path / "dagger", progress=False)
+    assert s0["aggregate"]["provenance"] == {"dart": 1, "demo": 1}
+    assert s1["aggregate"]["provenance"] == {"dagger": 1, "dart": 1, "demo": 1}
+    assert len(seen) == 1 and seen[0][0] == str(demos) and seen[0][1:] == s1["aggregate"]["files"][1:]
+    # without base data the same round trains on fewer windows: the demo's are in the fine-tune
+    s1_plain = run_dagger(dataclasses.replace(cfg, base_data=()), tmp_path / "plain", progress=False)[1]
+    assert s1["train"]["train_windows"] > s1_plain["train"]["train_windows"]
+    with pytest.raises(UsageError, match="missing.h5"):
+        run_dagger(dataclasses.replace(cfg, base_data=(str(tmp_path / "missing.h5"),)), tmp_path / "x",
+                   progress=False)

@@ -17,7 +17,8 @@
   the pure ones: a pure first round of the shipped ARX policy took OpenDrawer from 56 to 7 of 100, the same
   round after a beta-0.5 one left it at 63 (docs/results.md, "What broke the candidate"); each round's
   ``label_spread`` (:mod:`dt_gym.data.label_spread`) measures how far its labels lie from the demos, and a
-  warning says when more than half of them are far out.
+  warning says when more than half of them are far out. ``--base-data FILE ...``: files in every round's
+  aggregate (DAgger's D_0, e.g. the demos ``--init-policy`` was trained on).
 
 Output: ``OUT/round_NN/`` holds the round's episode files (``dart_<task>.h5`` / ``dagger_<task>.h5``, each
 episode's provenance in its meta: ``source``, ``round``, ``beta``, ``labelled`` and the unlabelable steps it
@@ -68,6 +69,7 @@ class DaggerConfig:
     dart_episodes: int = 10  # round 0 demonstrations per task (without --demos)
     dart_labels: bool = True  # label round 0's states with the clean expert's chunks (DART; else: the noisy actions)
     demos: tuple[str, ...] = ()  # existing demonstration files: round 0's data instead of DART
+    base_data: tuple[str, ...] = ()  # files in every round's aggregate (DAgger's D_0: --init-policy's own demos)
     init_policy: str | None = None  # round 0's policy checkpoint (None: one is trained on round 0's data)
     trajectory_guidance: bool = True  # trajectory-guided policy (else action-only); must match --init-policy
     preset: str = "small"  # architecture of a policy trained from scratch
@@ -85,6 +87,7 @@ class DaggerConfig:
 
     def __post_init__(self):
         self.env_ids, self.demos = tuple(self.env_ids), tuple(str(d) for d in self.demos)
+        self.base_data = tuple(str(d) for d in self.base_data)
         check_numbers(self)
         from dt_gym.experts import ExpertNoise
 
@@ -111,8 +114,9 @@ class DaggerConfig:
             return 1.0
         return 0.0 if r > self.rounds - self.pure_rounds else self.beta0 * self.beta_decay ** (r - 1)
 
-    def to_dict(self) -> dict:
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+    def to_dict(self) -> dict:  # without an empty base_data, so runs from before it existed continue
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()
+                if k != "base_data" or v}
 
 
 def round_dir(out: str | Path, r: int) -> Path:
@@ -312,11 +316,12 @@ def run_dagger(cfg: DaggerConfig, out: str | Path, progress: bool = True,
     is called after each rollout episode is written (tests interrupt a round there)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    missing = [p for p in (*cfg.demos, *([cfg.init_policy] if cfg.init_policy else [])) if not Path(p).exists()]
+    missing = [p for p in (*cfg.demos, *cfg.base_data, *([cfg.init_policy] if cfg.init_policy else []))
+               if not Path(p).exists()]
     if missing:
         raise UsageError(f"dagger: {missing} do not exist")
     store = _store(out, cfg)
-    summaries, files, policy = [], [], cfg.init_policy
+    summaries, files, policy = [], list(cfg.base_data), cfg.init_policy
     for r in range(cfg.rounds + 1):
         d, key = round_dir(out, r), f"round_{r:02d}"
         _adopt_legacy_markers(store, d, key)
