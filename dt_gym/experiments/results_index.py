@@ -90,8 +90,9 @@ STUDIES: dict[str, tuple[str, str, str]] = {
                                      "dagger-for-the-trajectory-guided-policy-on-every-task-pre-registered-the-"
                                      "candidate-collapsed"),
     "dagger_recipe": ("what broke the candidate: a pure first DAgger round against a beta-0.5 one (and its labels "
-                      "clipped) on OpenDrawer, the beta-0.5 round on every task at 1500 and 4500 steps, validation "
-                      "seeds 300000..300099; the labels' spread",
+                      "clipped) on OpenDrawer, the beta-0.5 round on every task at 1500 and 4500 steps, with and "
+                      "without the shipped policy's demos (DAgger's D_0), validation seeds 300000..300099; the "
+                      "labels' spread",
                       "dt-gym exp dagger --env-ids dt_gym/ArxLift-OpenDrawer-v0 ...; dt-gym eval; "
                       "dt-gym exp label-spread",
                       "what-broke-the-candidate-a-pure-first-round-validation-exploratory"),
