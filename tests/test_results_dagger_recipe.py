@@ -93,7 +93,13 @@ TASK_ROWS = (("OpenDrawer: DART + a beta-0.5 round", "mixed_od/train_round_01", 
              ("every task: DART + a beta-0.5 round", "mixed_all/train_round_01",
               {"OpenDrawer": "eval_all_r1_od", "CloseDrawer": "eval_all_r1_cd", "PickPlace": "eval_all_r1_pp"}),
              ("every task: the same data", "steps_all_4500",
-              {"OpenDrawer": "eval_all_4500_od", "CloseDrawer": "eval_all_4500_cd", "PickPlace": "eval_all_4500_pp"}))
+              {"OpenDrawer": "eval_all_4500_od", "CloseDrawer": "eval_all_4500_cd", "PickPlace": "eval_all_4500_pp"}),
+             *((what, f"steps_all_{arm}", {t: f"eval_{arm}_{s}" for t, s in zip(BASES, ("od", "cd", "pp"))})
+               for what, arm in (("every task: the demos + DART", "demos_dart_4500"),
+                                 ("every task: the demos + DART + a beta-0.5 round", "demos_4500"),
+                                 ("every task: the same data", "demos_9000"),
+                                 ("every task: CloseDrawer's demos + DART + a beta-0.5 round", "cd_demos_4500"))))
+DEMOS = ("pick_place", "open_drawer", "close_drawer")
 
 
 def task_rows() -> list[str]:
@@ -124,8 +130,49 @@ def test_the_readme_quotes_the_all_task_rows():
     readme = " ".join((ROOT / "README.md").read_text().split())
     k = {d: sum(e["success"] for e in _episodes(d).values())
          for d in ("eval_all_r1_od", "eval_all_r1_cd", "eval_all_4500_od", "eval_all_4500_cd", "eval_shipped",
-                   "eval_shipped_cd")}
+                   "eval_shipped_cd", "eval_demos_4500_od", "eval_demos_4500_cd", "eval_cd_demos_4500_od",
+                   "eval_cd_demos_4500_cd")}
     for phrase in (f"(OpenDrawer {k['eval_all_r1_od']}, CloseDrawer {k['eval_all_r1_cd']} of 100, against "
                    f"{k['eval_shipped']} and {k['eval_shipped_cd']})",
-                   f"bring OpenDrawer back ({k['eval_all_4500_od']}) but not CloseDrawer ({k['eval_all_4500_cd']})"):
+                   f"bring OpenDrawer back ({k['eval_all_4500_od']}) but not CloseDrawer ({k['eval_all_4500_cd']})",
+                   f"(CloseDrawer {k['eval_demos_4500_cd']}, OpenDrawer {k['eval_demos_4500_od']})",
+                   f"gives OpenDrawer {k['eval_cd_demos_4500_od']} and CloseDrawer {k['eval_cd_demos_4500_cd']}"):
         assert phrase in readme, phrase
+
+
+def test_the_demos_kept_in_the_fine_tune_are_the_shipped_policys_own():
+    """The regenerated demos have the shipped policy's training windows, every fine-tune "with the demos" read
+    them (and the round's files), and the no-demo arm did not."""
+    demos = json.loads((RESULTS / "demos" / "demos_summary.json").read_text())["files"]
+    shipped = json.loads((ROOT / "dt_gym" / "assets" / "checkpoints" / "arx_lift" / "policy_traj" /
+                          "train_summary.json").read_text())["data"]
+    assert [Path(f).name for f in shipped["files"]] == [f"demos_{t}.h5" for t in DEMOS] == [Path(f).name for f in demos]
+    assert sum(d["episodes"] for d in demos.values()) == shipped["train_episodes"] + shipped["val_episodes"]
+    assert sum(d["steps"] for d in demos.values()) == shipped["train_windows"] + shipped["val_windows"]
+    assert all(d["successes"] == d["episodes"] and d["sources"] == ["expert"] for d in demos.values())
+
+    def files(arm):
+        return [Path(f).name for f in json.loads((RESULTS / arm / "train_summary.json").read_text())["data"]["files"]]
+
+    demo_names = {f"demos_{t}.h5" for t in DEMOS}
+    rollouts = files("steps_all_4500")
+    assert not demo_names & set(rollouts) and len(rollouts) == 6
+    assert files("steps_all_demos_4500") == files("steps_all_demos_9000") == [f"demos_{t}.h5" for t in DEMOS] + rollouts
+    assert files("steps_all_demos_dart_4500") == [f"demos_{t}.h5" for t in DEMOS] + rollouts[:3]
+    assert files("steps_all_cd_demos_4500") == ["demos_close_drawer.h5"] + rollouts
+
+
+def test_the_registered_follow_up_is_the_arm_chosen_here_on_fresh_seeds():
+    """docs/preregistration/dagger_cd_demos.md registers the validation table's best drawer arm (CloseDrawer's demos
+    kept) on seeds no earlier policy registration used, and quotes its validation pairs."""
+    from dt_gym.experiments.policy_confirm import read_policy_plan
+
+    path = ROOT / "docs" / "preregistration" / "dagger_cd_demos.md"
+    plan = read_policy_plan(path)
+    earlier = [read_policy_plan(ROOT / "docs" / "preregistration" / "dagger_traj_policy.md").seeds, (104100, 104499)]
+    assert all(plan.seeds[0] > hi for _, hi in earlier) and plan.shipped_digest == "37734509da4398da"
+    text = " ".join(path.read_text().split())
+    for t, s in zip(BASES, ("od", "cd", "pp")):
+        eps, base = _episodes(f"eval_cd_demos_4500_{s}"), _episodes(BASES[t])
+        losses, wins = paired_counts([base[x]["success"] for x in SEEDS], [eps[x]["success"] for x in SEEDS])
+        assert f"+{wins} / -{losses}" in text, t
