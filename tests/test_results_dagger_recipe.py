@@ -102,12 +102,17 @@ TASK_ROWS = (("OpenDrawer: DART + a beta-0.5 round", "mixed_od/train_round_01", 
 DEMOS = ("pick_place", "open_drawer", "close_drawer")
 
 
+def _paired(eval_dir: str, base_dir: str) -> tuple[list[bool], list[bool]]:
+    """(the baseline's, the arm's) success per validation seed, in seed order; every seed in both."""
+    eps, base = _episodes(eval_dir), _episodes(base_dir)
+    assert sorted(eps) == SEEDS == sorted(base), eval_dir
+    return [base[s]["success"] for s in SEEDS], [eps[s]["success"] for s in SEEDS]
+
+
 def task_rows() -> list[str]:
     """docs/results.md's table of fine-tuning steps per task, from the committed cells and training summaries."""
     def cell(eval_dir, base_dir):
-        eps, base = _episodes(eval_dir), _episodes(base_dir)
-        assert sorted(eps) == SEEDS == sorted(base), eval_dir
-        a, b = [base[s]["success"] for s in SEEDS], [eps[s]["success"] for s in SEEDS]
+        a, b = _paired(eval_dir, base_dir)
         losses, wins = paired_counts(a, b)
         return f"{format_rate(sum(b), len(b))} | +{wins} / -{losses}, p = {_p(mcnemar_exact(a, b))}"
 
@@ -166,13 +171,13 @@ def test_the_registered_follow_up_is_the_arm_chosen_here_on_fresh_seeds():
     """docs/preregistration/dagger_cd_demos.md registers the validation table's best drawer arm (CloseDrawer's demos
     kept) on seeds no earlier policy registration used, and quotes its validation pairs."""
     from dt_gym.experiments.policy_confirm import read_policy_plan
+    from dt_gym.experiments.preregistered import read_preregistration
 
-    path = ROOT / "docs" / "preregistration" / "dagger_cd_demos.md"
-    plan = read_policy_plan(path)
-    earlier = [read_policy_plan(ROOT / "docs" / "preregistration" / "dagger_traj_policy.md").seeds, (104100, 104499)]
-    assert all(plan.seeds[0] > hi for _, hi in earlier) and plan.shipped_digest == "37734509da4398da"
-    text = " ".join(path.read_text().split())
+    plans = ROOT / "docs" / "preregistration"
+    plan, previous = read_policy_plan(plans / "dagger_cd_demos.md"), read_policy_plan(plans / "dagger_traj_policy.md")
+    earlier = [previous.seeds, read_preregistration(plans / "dagger_first_replan_consensus.md").seeds]
+    assert all(plan.seeds[0] > hi for _, hi in earlier) and plan.shipped_digest == previous.shipped_digest
+    text = " ".join((plans / "dagger_cd_demos.md").read_text().split())
     for t, s in zip(BASES, ("od", "cd", "pp")):
-        eps, base = _episodes(f"eval_cd_demos_4500_{s}"), _episodes(BASES[t])
-        losses, wins = paired_counts([base[x]["success"] for x in SEEDS], [eps[x]["success"] for x in SEEDS])
+        losses, wins = paired_counts(*_paired(f"eval_cd_demos_4500_{s}", BASES[t]))
         assert f"+{wins} / -{losses}" in text, t
