@@ -1,42 +1,62 @@
-"""docs/preregistration/dagger_traj_policy.md against its committed run (docs/results/dagger_traj_policy/): every
-arm on every registered seed and task, at the registered library code with nothing uncommitted, the baseline the
-registered checkpoint, the table what the episodes give, the decision the one the plan fixed, and the shipped
-trajectory-guided policy the one that decision leaves."""
+"""The registered trajectory-guided policy runs against their committed results: docs/preregistration/<name>.md
+and docs/results/<name>/ for each name in RUNS, every arm on every registered seed and task, at the registered
+library code with nothing uncommitted, the baseline the registered checkpoint, the table what the episodes give, and
+the decision the one the plan fixed; and the shipped trajectory-guided policy the one those decisions leave, in the
+order they were registered."""
 
 import json
 import subprocess
 from pathlib import Path
 
+import pytest
+
 from dt_gym.experiments.policy_confirm import analyse_policies, read_episodes, read_policy_plan
 
 ROOT = Path(__file__).resolve().parents[1]
-PLAN = ROOT / "docs" / "preregistration" / "dagger_traj_policy.md"
+RUNS = ("dagger_traj_policy", "dagger_cd_demos")  # in the order they were registered and run
 RESULTS = ROOT / "docs" / "results" / "dagger_traj_policy"
 
 
-def test_the_dagger_policy_preregistration_is_what_its_committed_run_did():
-    from dt_gym.assets import shipped_bundle
-    from dt_gym.bundle import read_bundle
-    from dt_gym.evaluation.episode_job import checkpoint_digests
-
-    plan = read_policy_plan(PLAN)
-    collected = read_episodes(RESULTS)
+def _run(name: str):
+    plan = read_policy_plan(ROOT / "docs" / "preregistration" / f"{name}.md")
+    results = ROOT / "docs" / "results" / name
+    collected = read_episodes(results)
     result, md = analyse_policies(plan, collected)  # raises on a missing seed or another baseline checkpoint
-    assert md == (RESULTS / "confirm_policies.md").read_text().strip()
-    assert json.loads((RESULTS / "confirm_policies.json").read_text())["decisions"] == result["decisions"]
+    return plan, results, collected, result, md
+
+
+@pytest.mark.parametrize("name", RUNS)
+def test_a_registered_policy_run_is_what_its_plan_fixed(name):
+    plan, results, collected, result, md = _run(name)
+    assert md == (results / "confirm_policies.md").read_text().strip()
+    assert json.loads((results / "confirm_policies.json").read_text())["decisions"] == result["decisions"]
     codes = {e["code"] for a in collected.values() for t in a["tasks"].values() for e in t["episodes"].values()}
     for code in codes:  # every episode at a commit whose library code is the registered one, nothing uncommitted
         assert code and not code.endswith("+dirty"), code
         diff = subprocess.run(["git", "diff", "--quiet", plan.code_commit, code, "--", "dt_gym", "envs", "wrappers"],
                               cwd=ROOT, capture_output=True)
         assert diff.returncode == 0, f"{code} runs other library code than {plan.code_commit}"
-    shipped = checkpoint_digests(read_bundle(shipped_bundle()))["policy_traj"]
-    replaced = result["decisions"]["dagger"]["replaces_baseline"]
-    assert shipped == (collected["dagger"]["digest"] if replaced else plan.shipped_digest)
     # results.md quotes the registered table's rows
     text = (ROOT / "docs" / "results.md").read_text().splitlines()
     rows = [line for line in md.splitlines() if line.startswith("| ArxLift-") and "%" in line]  # the main table
     assert rows and all(row in text for row in rows)
+
+
+def test_the_shipped_policy_is_the_one_the_registered_decisions_leave():
+    """Each run's baseline is the checkpoint shipped when it was registered; a run whose candidate passed replaced
+    it; the shipped checkpoint now is the last one standing."""
+    from dt_gym.assets import shipped_bundle
+    from dt_gym.bundle import read_bundle
+    from dt_gym.evaluation.episode_job import checkpoint_digests
+
+    standing = None
+    for name in RUNS:
+        plan, _, collected, result, _ = _run(name)
+        assert standing in (None, plan.shipped_digest), f"{name} registered against {plan.shipped_digest}"
+        standing = plan.shipped_digest
+        if result["decisions"]["dagger"]["replaces_baseline"]:
+            standing = collected["dagger"]["digest"]
+    assert checkpoint_digests(read_bundle(shipped_bundle()))["policy_traj"] == standing
 
 
 DIAGNOSIS = RESULTS.parent / "dagger_traj_policy_diagnosis"

@@ -96,6 +96,11 @@ STUDIES: dict[str, tuple[str, str, str]] = {
                       "dt-gym exp dagger --env-ids dt_gym/ArxLift-OpenDrawer-v0 ...; dt-gym eval; "
                       "dt-gym exp label-spread",
                       "what-broke-the-candidate-a-pure-first-round-validation-exploratory"),
+    "dagger_cd_demos": ("pre-registered: the shipped trajectory-guided policy fine-tuned on one DART + one beta-0.5 "
+                        "DAgger round of every ARX task with CloseDrawer's demos kept, against the shipped one, "
+                        "unrefined, every ARX task, fresh seeds 104500..104999; the candidate's recipe files",
+                        "dt-gym exp confirm-policies --prereg docs/preregistration/dagger_cd_demos.md",
+                        "dagger-with-closedrawers-demos-kept-held-out-pre-registered-no-better-not-shipped"),
     "confirm_dagger_first_replan_consensus": ("pre-registered, stopped after 62 of 400 seeds: first-replan "
                                               "refinement on that candidate (its unrefined arm only ran)",
                                               "dt-gym exp confirm --prereg "
