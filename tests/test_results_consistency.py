@@ -73,9 +73,9 @@ def _generated(root: Path) -> dict[Path, str]:
     out[res / "demo" / "results.md"] = ablation_markdown(demo["results"])
     from dt_gym.experiments.policy_confirm import analyse_policies, read_episodes, read_policy_plan
 
-    plan = read_policy_plan(root / "docs" / "preregistration" / "dagger_traj_policy.md")
-    out[res / "dagger_traj_policy" / "confirm_policies.md"] = analyse_policies(
-        plan, read_episodes(res / "dagger_traj_policy"))[1]
+    for name in ("dagger_traj_policy", "dagger_cd_demos"):  # the registered policy runs
+        plan = read_policy_plan(root / "docs" / "preregistration" / f"{name}.md")
+        out[res / name / "confirm_policies.md"] = analyse_policies(plan, read_episodes(res / name))[1]
     for d in ("labels_open_drawer/val_full", "labels_open_drawer/val_t0", "labels_pick_place/val_t0"):
         # counterfactual labels: the headroom tables from every decision's outcomes
         out[res / d / "headroom.md"] = _headroom_table((res / d / "decisions.json").read_text())

@@ -87,3 +87,14 @@ def test_the_readme_quotes_the_registered_run():
                    f"during the pull ({f_d['released early']} against {f_s['released early']})"):
         assert phrase in readme, phrase
     assert not result["decisions"]["dagger"]["replaces_baseline"] and "no DAgger checkpoint is shipped" in readme
+
+
+def test_the_readme_quotes_the_shipped_arm_as_the_shipped_policys_fresh_seed_rates():
+    from dt_gym.evaluation.stats import format_rate
+    from dt_gym.experiments.policy_confirm import analyse_policies, read_episodes, read_policy_plan
+
+    result, _ = analyse_policies(read_policy_plan(PLAN), read_episodes(RESULTS))
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    rates = [f"{task} {format_rate(result['tasks'][f'dt_gym/ArxLift-{task}-v0']['shipped']['successes'], 500)}"
+             for task in TASKS]
+    assert ", ".join(rates) in readme
