@@ -87,3 +87,29 @@ def test_two_sweeps_of_one_cell_run_it_once_and_a_resume_with_more_episodes_adds
     assert run.returncode == 0 and "(k/n)" in (out / "sweep.md").read_text()
     assert "/3)" in (out / "sweep.md").read_text()
     assert json.loads((out / "store.json").read_text())["settings"] == {"bundle": "None"}
+
+
+def test_code_version_is_dirty_for_uncommitted_code_but_not_for_docs_or_tests(tmp_path):
+    """A registered run's cells stay clean while its report (docs, tests) is written beside it; an uncommitted
+    library edit marks them."""
+    import subprocess
+
+    from dt_gym.experiments.cell_store import code_version
+
+    def git(*args):
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    for f in ("dt_gym/core.py", "docs/results.md", "tests/test_x.py", "README.md"):
+        (tmp_path / f).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / f).write_text("a\n")
+    git("init", "-q")
+    git("add", "-A")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "c")
+    clean = code_version(tmp_path)
+    assert len(clean) == 12 and not clean.endswith("+dirty")
+    for f in ("docs/results.md", "tests/test_x.py", "README.md"):
+        (tmp_path / f).write_text("b\n")
+    (tmp_path / "notes.txt").write_text("untracked\n")
+    assert code_version(tmp_path) == clean
+    (tmp_path / "dt_gym" / "core.py").write_text("b\n")
+    assert code_version(tmp_path) == clean + "+dirty"

@@ -40,18 +40,24 @@ def _jsonable(x):
     return json.loads(json.dumps(x, default=str))
 
 
-def code_version() -> str:
-    """The git commit of the dt_gym checkout running (``+dirty`` with uncommitted changes), or the package
-    version outside a checkout: each cell records what computed it."""
+# Tracked paths whose uncommitted edits do not make a result "+dirty": prose and the test suite compute nothing a
+# cell records, and a registered run's cells must stay clean while its report is being written beside it.
+NOT_CODE = ("docs", "tests", "README.md")
+
+
+def code_version(root: str | Path | None = None) -> str:
+    """The git commit of the dt_gym checkout running (``+dirty`` with uncommitted changes to anything but
+    ``NOT_CODE``), or the package version outside a checkout: each cell records what computed it."""
     import subprocess
 
     import dt_gym
 
-    root = Path(dt_gym.__file__).resolve().parents[1]
+    root = Path(root) if root is not None else Path(dt_gym.__file__).resolve().parents[1]
     try:
         commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=root, capture_output=True, text=True,
                                 timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
+                                *(f":(exclude){p}" for p in NOT_CODE)], cwd=root,
                                capture_output=True, text=True, timeout=10).stdout.strip()
         return commit + ("+dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
