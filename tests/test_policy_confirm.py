@@ -126,3 +126,46 @@ def test_confirm_policies_on_real_evaluations_keeps_only_each_checkpoints_cells(
     assert main(["--prereg", str(prereg), "--analyse-only", "--out", "res"]) == 0
     assert Path("res/confirm_policies.md").read_text() == md
     assert read_episodes(Path("res"))["new"]["tasks"][OD]["key"] == key
+
+
+def test_a_partial_run_is_written_without_analysis_and_restored_on_a_fresh_machine(tmp_path, monkeypatch):
+    """--partial writes the episodes so far and no table; on a machine without the runs, those committed episodes
+    go back into the eval store under the plan's own cell keys, so only the missing seeds would run; an arm whose
+    checkpoint changed is not restored."""
+    import argparse
+
+    from dt_gym.assets import shipped_bundle
+    from dt_gym.bundle import read_bundle
+    from dt_gym.evaluation import eval_cli
+    from dt_gym.experiments.cell_store import CellStore
+    from dt_gym.experiments.policy_confirm import _eval_argv, _plan_job, restore_runs
+
+    monkeypatch.chdir(tmp_path)
+    shipped = read_bundle(shipped_bundle()).policy_traj
+    shutil.copytree(shipped, "copy")
+    plan = {**PLAN, "tasks": [OD], "arms": {"old": str(shipped), "new": "copy"}, "seeds": [300000, 300001]}
+    prereg = _plan_file(tmp_path, plan)
+    parser = argparse.ArgumentParser()
+    eval_cli.add_arguments(parser)
+    argv = _eval_argv(PolicyPlan(**plan), "old", OD, Path("runs/t"), 1)
+    argv[argv.index("--episodes") + 1] = "1"  # stopped after its first episode; "new" not started
+    assert eval_cli.run(parser.parse_args(argv)) == 0
+    original = next(Path("runs/t/old/ArxLift-OpenDrawer/cells").glob("*__300000.json")).read_text()
+    assert main(["--prereg", str(prereg), "--partial", "--out", "res"]) == 0
+    assert json.loads(Path("res/partial.json").read_text())["episodes"] == {"old": {"ArxLift-OpenDrawer": 1},
+                                                                           "new": {"ArxLift-OpenDrawer": 0}}
+    assert [p.name for p in Path("res/cells/old/ArxLift-OpenDrawer").glob("*.json")] == ["300000.json"]
+    assert not Path("res/confirm_policies.md").exists()
+    shutil.rmtree("runs")  # a fresh machine
+    with pytest.raises(ValueError, match="lacks 1 of the plan's 2 seeds"):
+        main(["--prereg", str(prereg), "--analyse-only", "--out", "res"])  # a partial run decides nothing
+    assert restore_runs(PolicyPlan(**plan), Path("res"), Path("runs/t")) == 1
+    job = _plan_job(PolicyPlan(**plan), "old", OD, Path("runs/t"))
+    store = CellStore(Path("runs/t/old/ArxLift-OpenDrawer"), {})
+    assert store.has(job.cell(300000)) and not store.has(job.cell(300001))
+    assert json.loads(next(store.cells.glob("*__300000.json")).read_text()) == json.loads(original)
+    assert restore_runs(PolicyPlan(**plan), Path("res"), Path("runs/t")) == 0  # nothing twice
+    shutil.rmtree("runs")
+    (Path("copy") / "stats.json").write_text((Path("copy") / "stats.json").read_text() + " ")
+    plan_changed = {**plan, "arms": {"old": "copy", "new": str(shipped)}}  # "old" now names another checkpoint
+    assert restore_runs(PolicyPlan(**plan_changed), Path("res"), Path("runs/t")) == 0

@@ -23,6 +23,11 @@ modes and the decision the plan fixed: H1 holds if the primary task is better af
 the baseline only if H1 holds and no task is worse. It writes ``--out`` (default docs/results/<name>/): the
 episodes (``cells/<arm>/<TASKNAME>/<seed>.json``), ``arms.json`` (per arm its checkpoint, digest and cell keys),
 ``confirm_policies.json`` and ``confirm_policies.md``; ``--analyse-only`` without the runs reads that directory back.
+
+A run that outlives a session: ``--partial`` writes the episodes the runs hold so far (``cells/``, ``arms.json``
+and ``partial.json`` with the counts; no analysis: a partial table decides nothing), to be committed; a later run
+on a fresh machine first restores those committed episodes into its dt-gym eval stores (only for an arm whose
+checkpoint here has the committed digest and the plan's cell key), so only the missing episodes run.
 """
 
 from __future__ import annotations
@@ -40,7 +45,7 @@ from dt_gym.experiments.registry import run_experiment_main
 from dt_gym.safe_io import atomic_write_text
 
 __all__ = ["PolicyPlan", "read_policy_plan", "task_name", "collect_runs", "write_episodes", "read_episodes",
-           "analyse_policies", "main"]
+           "collect_partial", "write_partial", "restore_runs", "analyse_policies", "main"]
 
 NAME = "confirm_policies"
 
@@ -172,6 +177,84 @@ def read_episodes(out: Path) -> dict:
     return collected
 
 
+def _plan_job(plan: PolicyPlan, arm: str, env_id: str, runs: Path):
+    """The dt-gym eval job the plan's own argv runs for (arm, task): built as ``dt-gym eval`` builds it, so its
+    cell keys are the ones that run writes, before any results.json exists."""
+    from dt_gym.bundle import resolve_bundle
+    from dt_gym.cli_args import OneLineParser
+    from dt_gym.evaluation import eval_cli
+    from dt_gym.evaluation.episode_job import job_for
+
+    parser = OneLineParser(prog="dt-gym eval")
+    eval_cli.add_arguments(parser)
+    args = parser.parse_args(_eval_argv(plan, arm, env_id, runs, 1))
+    bundle = resolve_bundle(args.policy, args.action_only_policy, args.world_model, args.verifier)
+    env_kwargs = eval_cli._camera_kwargs(bundle, env_id, args.env_kwargs, [plan.variant])
+    return job_for(bundle, env_id, plan.variant, eval_cli.refiner_from_args(args), args.execute, env_kwargs,
+                   device=args.device)
+
+
+def collect_partial(plan: PolicyPlan, runs: Path) -> dict:
+    """:func:`collect_runs`' form for runs still going (or stopped): per arm and task the episodes so far of the
+    plan's own job, none where an arm has not started."""
+    from dt_gym.experiments.cell_store import CellStore
+    from dt_gym.variants import VARIANTS
+
+    out = {}
+    for arm, checkpoint in plan.arms.items():
+        if not Path(checkpoint).is_dir():
+            raise FileNotFoundError(f"arm {arm!r}: checkpoint {checkpoint} is not here")
+        entry = {"checkpoint": checkpoint, "digest": None, "tasks": {}}
+        for env_id in plan.tasks:
+            job = _plan_job(plan, arm, env_id, runs)
+            entry["digest"] = job.checkpoints[VARIANTS[plan.variant].component]["digest"]
+            run_dir, episodes = runs / arm / task_name(env_id), {}
+            if (run_dir / "cells").is_dir():
+                store = CellStore(run_dir, {})
+                for s in plan.seed_list:
+                    if store.has(job.cell(s)):
+                        cell = store.get(job.cell(s))
+                        episodes[s] = {**cell["episode"], "code": cell.get("code", "")}
+            entry["tasks"][env_id] = {"key": job.key(), "episodes": episodes}
+        out[arm] = entry
+    return out
+
+
+def write_partial(plan: PolicyPlan, runs: Path, out: Path) -> dict:
+    """``--partial``: the episodes so far under ``out`` (as :func:`write_episodes`) and ``out/partial.json``
+    (``{arm: {TASKNAME: episodes}}``); returns those counts."""
+    collected = collect_partial(plan, runs)
+    write_episodes(collected, out, plan.seed_list)
+    counts = {arm: {task_name(t): len(v["episodes"]) for t, v in e["tasks"].items()} for arm, e in collected.items()}
+    atomic_write_text(out / "partial.json", json.dumps({"seeds": list(plan.seeds), "episodes": counts}, indent=1))
+    return counts
+
+
+def restore_runs(plan: PolicyPlan, out: Path, runs: Path) -> int:
+    """Put the episodes committed under ``out`` back into the arms' dt-gym eval stores under ``runs`` (where an
+    arm's checkpoint here has the committed digest and the plan's job the committed cell key; other arms are left
+    to run from scratch); returns how many cells were restored."""
+    from dt_gym.experiments.cell_store import CellStore
+
+    if not (out / "arms.json").is_file():
+        return 0
+    restored, committed = 0, read_episodes(out)
+    for arm, entry in committed.items():
+        if arm not in plan.arms or not Path(plan.arms[arm]).is_dir():
+            continue
+        for env_id, task in entry["tasks"].items():
+            job = _plan_job(plan, arm, env_id, runs)
+            if task["key"] != job.key():  # another checkpoint (its digest is in the key) or other settings
+                continue
+            store = CellStore(runs / arm / task_name(env_id), {})
+            for s, ep in task["episodes"].items():
+                if s in plan.seed_list and not store.has(job.cell(s)):
+                    episode = {k: v for k, v in ep.items() if k != "code"}
+                    store.put(job.cell(s), {"episode": episode, "code": ep.get("code", "")})
+                    restored += 1
+    return restored
+
+
 def analyse_policies(plan: PolicyPlan, collected: dict) -> tuple[dict, str]:
     """``(result, markdown)`` of the plan on ``collected`` episodes; raises if an arm lacks a seed of a task or the
     baseline's checkpoint is not the registered one (a confirmatory table is complete or not reported)."""
@@ -258,6 +341,7 @@ class ConfirmPoliciesArgs(ExperimentArgs):
     prereg: str = ""  # the preregistration file (docs/preregistration/<name>.md)
     runs: str = "auto"  # where the arms' dt-gym eval outputs are ("auto": runs/<plan name>)
     analyse_only: bool = False  # analyse without running (the runs if here, else the results directory)
+    partial: bool = False  # write the episodes so far (no analysis) to commit a run that has not finished
     threads: int = 1  # torch CPU threads of the evaluations
 
     def __post_init__(self):
@@ -271,6 +355,12 @@ def main(argv: list[str] | None = None) -> int:
     plan = read_policy_plan(args.prereg)
     out = Path(f"docs/results/{plan.name}" if args.out == "auto" else args.out)
     runs = Path(f"runs/{plan.name}" if args.runs == "auto" else args.runs)
+    if args.partial:
+        counts = write_partial(plan, runs, out)
+        done = sum(n for c in counts.values() for n in c.values())
+        print(f"{done} of {len(plan.seed_list) * len(plan.tasks) * len(plan.arms)} episodes written to {out} "
+              f"(partial: no analysis): {counts}")
+        return 0
     if not args.analyse_only:
         from dt_gym.cli_args import OneLineParser
         from dt_gym.evaluation import eval_cli
@@ -279,6 +369,9 @@ def main(argv: list[str] | None = None) -> int:
         missing = [f"{a} ({c})" for a, c in plan.arms.items() if not Path(c).is_dir()]
         if missing:
             raise FileNotFoundError(f"arms without their checkpoint here: {', '.join(missing)}")
+        restored = restore_runs(plan, out, runs)
+        if restored:
+            print(f"restored {restored} committed episodes from {out} into {runs}", flush=True)
         parser = OneLineParser(prog="dt-gym eval")
         eval_cli.add_arguments(parser)
         for arm in plan.arms:
@@ -293,6 +386,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         result, md = analyse_policies(plan, read_episodes(out))
     output.write(result, md)
+    (out / "partial.json").unlink(missing_ok=True)  # complete now
     print(md)
     return 0
 
