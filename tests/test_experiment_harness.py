@@ -357,15 +357,15 @@ def test_world_models_trains_each_architecture_once_and_resumes_from_the_cells(t
 def test_eval_renders_at_the_policys_camera_size_unless_told_otherwise(bundle, tmp_path):
     from dt_gym.bundle import resolve_bundle
     from dt_gym.cli_args import UsageError
-    from dt_gym.evaluation.eval_cli import _camera_kwargs
+    from dt_gym.evaluation.eval_cli import camera_kwargs
 
     b = resolve_bundle(str(bundle))
-    assert _camera_kwargs(b, ENV, {}, ["traj"]) == {"image_size": IMG}  # the env's default (96) is not the policy's
-    assert _camera_kwargs(b, ENV, {"max_episode_steps": 5}, ["traj"]) == {"max_episode_steps": 5, "image_size": IMG}
-    assert _camera_kwargs(b, ENV, {"image_size": 48}, ["traj"]) == {"image_size": 48}  # the user's wins
+    assert camera_kwargs(b, ENV, {}, ["traj"]) == {"image_size": IMG}  # the env's default (96) is not the policy's
+    assert camera_kwargs(b, ENV, {"max_episode_steps": 5}, ["traj"]) == {"max_episode_steps": 5, "image_size": IMG}
+    assert camera_kwargs(b, ENV, {"image_size": 48}, ["traj"]) == {"image_size": 48}  # the user's wins
     other = tiny_policy_model()
     other.config.image_size = (48, 48)
     other.save_pretrained(tmp_path / "ao")
     two = resolve_bundle(str(bundle), action_only=str(tmp_path / "ao"))
     with pytest.raises(UsageError, match="the policies see"):
-        _camera_kwargs(two, ENV, {}, ["traj", "action_only"])
+        camera_kwargs(two, ENV, {}, ["traj", "action_only"])

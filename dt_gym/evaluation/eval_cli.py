@@ -26,7 +26,7 @@ from dt_gym.refine import RefinerConfig
 from dt_gym.variants import VARIANTS, variant_refiner
 
 __all__ = ["add_arguments", "add_refiner_arguments", "refiner_from_args", "check_variants_keep_flags", "parse_variants",
-           "run"]
+           "camera_kwargs", "run"]
 
 
 def add_refiner_arguments(p: argparse.ArgumentParser) -> None:
@@ -120,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--video and --batch-inference need --backend local (Ray runs one episode per task)")
     bundle = resolve_bundle(args.policy, args.action_only_policy, args.world_model, args.verifier)  # paths only
     # each env made once here: an unknown id, bad kwargs or a missing backend fails before any checkpoint is loaded
-    env_kwargs = {env_id: _camera_kwargs(bundle, env_id, args.env_kwargs, variants) for env_id in args.env}
+    env_kwargs = {env_id: camera_kwargs(bundle, env_id, args.env_kwargs, variants) for env_id in args.env}
     backend = make_backend(args.backend, args.address)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -149,7 +149,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _camera_kwargs(bundle, env_id: str, env_kwargs: dict, variants: list[str]) -> dict:
+def camera_kwargs(bundle, env_id: str, env_kwargs: dict, variants: list[str]) -> dict:
     """``env_kwargs`` plus ``image_size`` = the policies' camera resolution where the env takes one and none was
     given: an env rendering at its own default would hand the policy resized images, a shift every experiment
     (and the training data) avoids by rendering at the policy's size. Policies of two resolutions are refused.

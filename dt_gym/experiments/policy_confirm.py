@@ -189,7 +189,7 @@ def _plan_job(plan: PolicyPlan, arm: str, env_id: str, runs: Path):
     eval_cli.add_arguments(parser)
     args = parser.parse_args(_eval_argv(plan, arm, env_id, runs, 1))
     bundle = resolve_bundle(args.policy, args.action_only_policy, args.world_model, args.verifier)
-    env_kwargs = eval_cli._camera_kwargs(bundle, env_id, args.env_kwargs, [plan.variant])
+    env_kwargs = eval_cli.camera_kwargs(bundle, env_id, args.env_kwargs, [plan.variant])
     return job_for(bundle, env_id, plan.variant, eval_cli.refiner_from_args(args), args.execute, env_kwargs,
                    device=args.device)
 
