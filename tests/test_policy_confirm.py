@@ -88,24 +88,32 @@ def test_the_analysis_refuses_an_incomplete_run_or_another_baseline():
         analyse_policies(plan, _collected(ok, seeds, digests=("other", "d_new")))
 
 
-def test_confirm_policies_on_real_evaluations_keeps_only_each_checkpoints_cells(tmp_path, monkeypatch):
-    """Two arms (the shipped trajectory-guided policy and a copy of it), one task, two episodes each, run by the
-    registered dt-gym eval command; a stray cell of another checkpoint in an arm's run is not counted; the
-    results directory alone reproduces the analysis."""
+def _shipped_and_copy(tmp_path: Path):
+    """``(plan, prereg file, dt-gym eval parser)``: the shipped trajectory-guided policy ("old") against a copy of
+    it ("new") on OpenDrawer, seeds 300000..300001, in ``tmp_path`` (the cwd)."""
     import argparse
 
     from dt_gym.assets import shipped_bundle
     from dt_gym.bundle import read_bundle
     from dt_gym.evaluation import eval_cli
-    from dt_gym.experiments.policy_confirm import _eval_argv
 
-    monkeypatch.chdir(tmp_path)
     shipped = read_bundle(shipped_bundle()).policy_traj
     shutil.copytree(shipped, "copy")
     plan = {**PLAN, "tasks": [OD], "arms": {"old": str(shipped), "new": "copy"}, "seeds": [300000, 300001]}
-    prereg = _plan_file(tmp_path, plan)
     parser = argparse.ArgumentParser()
     eval_cli.add_arguments(parser)
+    return plan, _plan_file(tmp_path, plan), parser
+
+
+def test_confirm_policies_on_real_evaluations_keeps_only_each_checkpoints_cells(tmp_path, monkeypatch):
+    """Two arms (the shipped trajectory-guided policy and a copy of it), one task, two episodes each, run by the
+    registered dt-gym eval command; a stray cell of another checkpoint in an arm's run is not counted; the
+    results directory alone reproduces the analysis."""
+    from dt_gym.evaluation import eval_cli
+    from dt_gym.experiments.policy_confirm import _eval_argv
+
+    monkeypatch.chdir(tmp_path)
+    plan, prereg, parser = _shipped_and_copy(tmp_path)
     for arm in ("old", "new"):
         assert eval_cli.run(parser.parse_args(_eval_argv(PolicyPlan(**plan), arm, OD, Path("runs/t"), 1))) == 0
     cell = next(Path("runs/t/new/ArxLift-OpenDrawer/cells").glob("*__300000.json"))
@@ -132,21 +140,13 @@ def test_a_partial_run_is_written_without_analysis_and_restored_on_a_fresh_machi
     """--partial writes the episodes so far and no table; on a machine without the runs, those committed episodes
     go back into the eval store under the plan's own cell keys, so only the missing seeds would run; an arm whose
     checkpoint changed is not restored."""
-    import argparse
-
-    from dt_gym.assets import shipped_bundle
-    from dt_gym.bundle import read_bundle
     from dt_gym.evaluation import eval_cli
     from dt_gym.experiments.cell_store import CellStore
     from dt_gym.experiments.policy_confirm import _eval_argv, _plan_job, restore_runs
 
     monkeypatch.chdir(tmp_path)
-    shipped = read_bundle(shipped_bundle()).policy_traj
-    shutil.copytree(shipped, "copy")
-    plan = {**PLAN, "tasks": [OD], "arms": {"old": str(shipped), "new": "copy"}, "seeds": [300000, 300001]}
-    prereg = _plan_file(tmp_path, plan)
-    parser = argparse.ArgumentParser()
-    eval_cli.add_arguments(parser)
+    plan, prereg, parser = _shipped_and_copy(tmp_path)
+    shipped = plan["arms"]["old"]
     argv = _eval_argv(PolicyPlan(**plan), "old", OD, Path("runs/t"), 1)
     argv[argv.index("--episodes") + 1] = "1"  # stopped after its first episode; "new" not started
     assert eval_cli.run(parser.parse_args(argv)) == 0

@@ -3,6 +3,7 @@
 was chosen as: the same training curve at every validation, the digest apart only by what a checkpoint records
 about wall time. (The registered table itself: tests/test_results_dagger_traj_policy.py.)"""
 
+import functools
 import json
 from pathlib import Path
 
@@ -11,6 +12,14 @@ RESULTS = ROOT / "docs" / "results" / "dagger_cd_demos"
 RECIPE = RESULTS / "recipe"
 PLAN = ROOT / "docs" / "preregistration" / "dagger_cd_demos.md"
 TASKS = ("PickPlace", "OpenDrawer", "CloseDrawer")
+
+
+@functools.cache
+def _registered() -> tuple[dict, str]:
+    """``(result, markdown)`` of the registered analysis on the committed episodes."""
+    from dt_gym.experiments.policy_confirm import analyse_policies, read_episodes, read_policy_plan
+
+    return analyse_policies(read_policy_plan(PLAN), read_episodes(RESULTS))
 
 
 def _json(name: str):
@@ -55,9 +64,7 @@ def test_the_candidate_was_fine_tuned_on_the_registered_files_and_is_the_validat
 
 
 def test_results_md_quotes_the_registered_runs_failure_rows_and_gap():
-    from dt_gym.experiments.policy_confirm import analyse_policies, read_episodes, read_policy_plan
-
-    result, md = analyse_policies(read_policy_plan(PLAN), read_episodes(RESULTS))
+    result, md = _registered()
     text = (ROOT / "docs" / "results.md").read_text()
     failure = [line for line in md.splitlines() if line.startswith("| ArxLift-OpenDrawer |") and "%" not in line]
     assert len(failure) == 2 and all(line in text.splitlines() for line in failure)
@@ -67,9 +74,7 @@ def test_results_md_quotes_the_registered_runs_failure_rows_and_gap():
 
 
 def test_the_readme_quotes_the_registered_run():
-    from dt_gym.experiments.policy_confirm import analyse_policies, read_episodes, read_policy_plan
-
-    result, _ = analyse_policies(read_policy_plan(PLAN), read_episodes(RESULTS))
+    result, _ = _registered()
     readme = " ".join((ROOT / "README.md").read_text().split())
     t = result["tasks"]
 
@@ -91,9 +96,8 @@ def test_the_readme_quotes_the_registered_run():
 
 def test_the_readme_quotes_the_shipped_arm_as_the_shipped_policys_fresh_seed_rates():
     from dt_gym.evaluation.stats import format_rate
-    from dt_gym.experiments.policy_confirm import analyse_policies, read_episodes, read_policy_plan
 
-    result, _ = analyse_policies(read_policy_plan(PLAN), read_episodes(RESULTS))
+    result, _ = _registered()
     readme = " ".join((ROOT / "README.md").read_text().split())
     rates = [f"{task} {format_rate(result['tasks'][f'dt_gym/ArxLift-{task}-v0']['shipped']['successes'], 500)}"
              for task in TASKS]

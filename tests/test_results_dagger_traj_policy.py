@@ -4,6 +4,7 @@ library code with nothing uncommitted, the baseline the registered checkpoint, t
 the decision the one the plan fixed; and the shipped trajectory-guided policy the one those decisions leave, in the
 order they were registered."""
 
+import functools
 import json
 import subprocess
 from pathlib import Path
@@ -17,6 +18,7 @@ RUNS = ("dagger_traj_policy", "dagger_cd_demos")  # in the order they were regis
 RESULTS = ROOT / "docs" / "results" / "dagger_traj_policy"
 
 
+@functools.cache  # one analysis per run for the whole module
 def _run(name: str):
     plan = read_policy_plan(ROOT / "docs" / "preregistration" / f"{name}.md")
     results = ROOT / "docs" / "results" / name

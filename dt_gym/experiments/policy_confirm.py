@@ -45,7 +45,7 @@ from dt_gym.experiments.registry import run_experiment_main
 from dt_gym.safe_io import atomic_write_text
 
 __all__ = ["PolicyPlan", "read_policy_plan", "task_name", "collect_runs", "write_episodes", "read_episodes",
-           "collect_partial", "write_partial", "restore_runs", "analyse_policies", "main"]
+           "write_partial", "restore_runs", "analyse_policies", "main"]
 
 NAME = "confirm_policies"
 
@@ -110,41 +110,47 @@ def _eval_argv(plan: PolicyPlan, arm: str, env_id: str, runs: Path, threads: int
             "--out", str(runs / arm / task_name(env_id))]
 
 
-def _job_key(checkpoint: str, env_id: str, variant: str, run_dir: Path) -> tuple[str, str]:
-    """``(content digest, cell key)`` of ``checkpoint``'s job in the dt-gym eval output ``run_dir`` (its
-    results.json gives the refiner settings and env kwargs that run used)."""
+def _plan_job(plan: PolicyPlan, arm: str, env_id: str, runs: Path):
+    """The dt-gym eval job the plan's own argv runs for (arm, task): built as ``dt-gym eval`` builds it, so its
+    cell keys are the ones that run writes (while it runs, too: no results.json needed)."""
     from dt_gym.bundle import resolve_bundle
+    from dt_gym.cli_args import OneLineParser
+    from dt_gym.evaluation import eval_cli
     from dt_gym.evaluation.episode_job import job_for
-    from dt_gym.refine import RefinerConfig
-    from dt_gym.variants import VARIANTS
 
-    ran = json.loads((run_dir / "results.json").read_text())
-    job = job_for(resolve_bundle(checkpoint), env_id, variant, RefinerConfig.from_dict(ran["refiner"]),
-                  int(ran["args"]["execute"]), ran["env_kwargs"][env_id], device=str(ran["args"]["device"]))
-    return job.checkpoints[VARIANTS[variant].component]["digest"], job.key()
+    parser = OneLineParser(prog="dt-gym eval")
+    eval_cli.add_arguments(parser)
+    args = parser.parse_args(_eval_argv(plan, arm, env_id, runs, 1))
+    bundle = resolve_bundle(args.policy, args.action_only_policy, args.world_model, args.verifier)
+    env_kwargs = eval_cli.camera_kwargs(bundle, env_id, args.env_kwargs, [plan.variant])
+    return job_for(bundle, env_id, plan.variant, eval_cli.refiner_from_args(args), args.execute, env_kwargs,
+                   device=args.device)
 
 
 def collect_runs(plan: PolicyPlan, runs: Path) -> dict:
     """``{arm: {"checkpoint", "digest", "tasks": {env_id: {"key", "episodes": {seed: episode}}}}}`` from the
-    dt-gym eval outputs under ``runs``: per arm and task only the cells of that arm's checkpoint."""
+    dt-gym eval stores under ``runs``: per arm and task the plan's seeds that have a cell of the plan's own job
+    (that arm's checkpoint, by its digest in the key), so far; none where an arm has not started. Completeness is
+    :func:`analyse_policies`' check, so a run still going (``--partial``) is collected the same way."""
+    from dt_gym.experiments.cell_store import CellStore
+    from dt_gym.variants import VARIANTS
+
     out = {}
     for arm, checkpoint in plan.arms.items():
         if not Path(checkpoint).is_dir():
             raise FileNotFoundError(f"arm {arm!r}: checkpoint {checkpoint} is not here")
         entry = {"checkpoint": checkpoint, "digest": None, "tasks": {}}
         for env_id in plan.tasks:
-            run_dir = runs / arm / task_name(env_id)
-            if not (run_dir / "results.json").is_file():
-                raise FileNotFoundError(f"arm {arm!r}, {env_id}: no dt-gym eval output in {run_dir}")
-            digest, key = _job_key(checkpoint, env_id, plan.variant, run_dir)
-            if entry["digest"] not in (None, digest):
-                raise ValueError(f"arm {arm!r}: its checkpoint changed between tasks")
-            entry["digest"] = digest
-            episodes = {}
-            for p in sorted((run_dir / "cells").glob(f"*__{key}__*.json")):
-                cell = json.loads(p.read_text())
-                episodes[int(cell["episode"]["seed"])] = {**cell["episode"], "code": cell.get("code", "")}
-            entry["tasks"][env_id] = {"key": key, "episodes": episodes}
+            job = _plan_job(plan, arm, env_id, runs)
+            entry["digest"] = job.checkpoints[VARIANTS[plan.variant].component]["digest"]
+            run_dir, episodes = runs / arm / task_name(env_id), {}
+            if (run_dir / "cells").is_dir():
+                store = CellStore(run_dir, {})
+                for s in plan.seed_list:
+                    if store.has(job.cell(s)):
+                        cell = store.get(job.cell(s))
+                        episodes[s] = {**cell["episode"], "code": cell.get("code", "")}
+            entry["tasks"][env_id] = {"key": job.key(), "episodes": episodes}
         out[arm] = entry
     return out
 
@@ -177,53 +183,10 @@ def read_episodes(out: Path) -> dict:
     return collected
 
 
-def _plan_job(plan: PolicyPlan, arm: str, env_id: str, runs: Path):
-    """The dt-gym eval job the plan's own argv runs for (arm, task): built as ``dt-gym eval`` builds it, so its
-    cell keys are the ones that run writes, before any results.json exists."""
-    from dt_gym.bundle import resolve_bundle
-    from dt_gym.cli_args import OneLineParser
-    from dt_gym.evaluation import eval_cli
-    from dt_gym.evaluation.episode_job import job_for
-
-    parser = OneLineParser(prog="dt-gym eval")
-    eval_cli.add_arguments(parser)
-    args = parser.parse_args(_eval_argv(plan, arm, env_id, runs, 1))
-    bundle = resolve_bundle(args.policy, args.action_only_policy, args.world_model, args.verifier)
-    env_kwargs = eval_cli.camera_kwargs(bundle, env_id, args.env_kwargs, [plan.variant])
-    return job_for(bundle, env_id, plan.variant, eval_cli.refiner_from_args(args), args.execute, env_kwargs,
-                   device=args.device)
-
-
-def collect_partial(plan: PolicyPlan, runs: Path) -> dict:
-    """:func:`collect_runs`' form for runs still going (or stopped): per arm and task the episodes so far of the
-    plan's own job, none where an arm has not started."""
-    from dt_gym.experiments.cell_store import CellStore
-    from dt_gym.variants import VARIANTS
-
-    out = {}
-    for arm, checkpoint in plan.arms.items():
-        if not Path(checkpoint).is_dir():
-            raise FileNotFoundError(f"arm {arm!r}: checkpoint {checkpoint} is not here")
-        entry = {"checkpoint": checkpoint, "digest": None, "tasks": {}}
-        for env_id in plan.tasks:
-            job = _plan_job(plan, arm, env_id, runs)
-            entry["digest"] = job.checkpoints[VARIANTS[plan.variant].component]["digest"]
-            run_dir, episodes = runs / arm / task_name(env_id), {}
-            if (run_dir / "cells").is_dir():
-                store = CellStore(run_dir, {})
-                for s in plan.seed_list:
-                    if store.has(job.cell(s)):
-                        cell = store.get(job.cell(s))
-                        episodes[s] = {**cell["episode"], "code": cell.get("code", "")}
-            entry["tasks"][env_id] = {"key": job.key(), "episodes": episodes}
-        out[arm] = entry
-    return out
-
-
 def write_partial(plan: PolicyPlan, runs: Path, out: Path) -> dict:
     """``--partial``: the episodes so far under ``out`` (as :func:`write_episodes`) and ``out/partial.json``
     (``{arm: {TASKNAME: episodes}}``); returns those counts."""
-    collected = collect_partial(plan, runs)
+    collected = collect_runs(plan, runs)
     write_episodes(collected, out, plan.seed_list)
     counts = {arm: {task_name(t): len(v["episodes"]) for t, v in e["tasks"].items()} for arm, e in collected.items()}
     atomic_write_text(out / "partial.json", json.dumps({"seeds": list(plan.seeds), "episodes": counts}, indent=1))
