@@ -53,6 +53,8 @@ EXPERIMENTS: dict[str, tuple[str, str]] = {
     "sensitivity": ("dt_gym.experiments.sensitivity", "sensitivity of DT to its refiner hyperparameters"),
     "state-ceiling": ("dt_gym.experiments.state_ceiling",
                       "vision or data? a state-only policy on the image policy's demos, paired on validation seeds"),
+    "state-dagger": ("dt_gym.experiments.state_dagger",
+                     "DAgger rounds for one ARX task's state policy: its rollouts relabelled by the expert"),
     "verifier-offline": ("dt_gym.experiments.verifier_offline",
                          "same-state verifier vs consensus, value and expert-distance picks; its learning curve"),
     "world-models": ("dt_gym.experiments.world_models", "world-model accuracy table across architectures"),

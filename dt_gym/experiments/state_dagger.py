@@ -19,16 +19,35 @@ refuses gets no window and is counted by reason.
 The windows have :func:`~dt_gym.experiments.state_ceiling.record_windows`' layout, so a round's training set is the
 demos + DART windows plus those of every earlier round (``dt-gym exp pixel-modular --control-rounds R``). Their
 record says where they came from (``"source": "dagger"``, the round's ``beta``, the policy's own successes).
+
+``dt-gym exp state-dagger`` runs the loop for one ARX task's state policy (the shipped modular checkpoint's by
+default)::
+
+    dt-gym exp state-dagger --task close_drawer --rounds 1 --dagger-episodes 400 --out runs/state_dagger_close
+
+Round ``r`` rolls out round ``r - 1``'s policy (round 0: ``--init``) on seeds ``DAGGER_SEED + ...``, labels what
+it visits, and trains a policy from scratch on the clean demos of ``--demo-tasks`` plus every round's windows so
+far; every round's policy then runs with the true object state on the evaluation seeds (validation by default),
+paired by seed against round 0. Each stage is a cell (resumable); ``models/round_<r>/`` holds round ``r``'s
+policy, which ``dt-gym exp modular-eval --task-state-policy TASK=DIR`` puts behind the camera estimator.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from pathlib import Path
+
 import numpy as np
 
-__all__ = ["policy_windows", "LABELS"]
+from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
+
+__all__ = ["policy_windows", "LABELS", "StateDaggerArgs", "DAGGER_SEED", "main"]
 
 
 LABELS = ("chunk", "path", "step")
+# rollouts of the state policy's rounds: disjoint from the demos (0+), DART (20000+), the image policy's DAgger
+# (200000..), validation (300000+), labels (400000+) and every held-out range (100000..109999)
+DAGGER_SEED = 250_000
 
 
 def policy_windows(model, env_id: str, seeds, horizon: int = 16, execute: int = 8, label_every: int = 4,
@@ -116,3 +135,163 @@ def policy_windows(model, env_id: str, seeds, horizon: int = 16, execute: int = 
             "episodes": len(successes),
             "policy_successes": int(sum(successes)), "expert_chunks": int(expert_chunks), "windows": len(inputs),
             "skipped_states": skipped}, arrays
+
+
+@dataclass
+class StateDaggerArgs(ExperimentArgs):
+    """Flags of ``dt-gym exp state-dagger`` (module docstring)."""
+
+    out: str = "runs/state_dagger"  # output directory (cells/, models/round_<r>/, state_dagger.{json,md})
+    task: str = "close_drawer"  # ARX LIFT task whose state policy the rounds train (pick_place, open_drawer, ...)
+    init: str = ""  # round 0's state policy directory ("": the shipped modular checkpoint's policy for the task)
+    demo_tasks: tuple[str, ...] = ("task",)  # whose clean demos every round trains on ("task": --task's only)
+    demos: int = 0  # clean demos per demo task, seeds 0.. (0: the shipped policy's counts, 240 / 120 / 120)
+    rounds: int = 1  # DAgger rounds after round 0
+    dagger_episodes: int = 400  # rollouts per round (seeds DAGGER_SEED + (r - 1) * dagger_episodes ..)
+    label_every: int = 2  # label every this-many-th visited state (a chunk label costs 16 simulated steps)
+    beta: float = 0.0  # probability that a chunk is the expert's (0: the pure policy)
+    labels: str = "chunk"  # chunk, path or step (policy_windows)
+    train_steps: int = 20_000  # optimizer steps per round's policy (trained from scratch)
+    batch_size: int = 256  # windows per step
+    execute: int = 8  # actions run from each chunk before replanning
+    episodes: int = 1000  # evaluation episodes per round (seeds seed .. seed + episodes - 1)
+    seed: int = 300_100  # first evaluation seed (validation)
+    max_steps: int = 0  # cut every episode at this many steps (0: the task's limit; CI only)
+
+    def __post_init__(self):
+        from dt_gym.experiments.state_ceiling import TASK_ENVS
+
+        super().__post_init__()
+        known = set(TASK_ENVS)
+        if self.task not in known:
+            raise ValueError(f"task: unknown {self.task!r}; choose from {', '.join(sorted(known))}")
+        bad = [t for t in self.demo_tasks if t not in known | {"task"}]
+        if bad:
+            raise ValueError(f"demo_tasks: unknown {bad}; choose from task, {', '.join(sorted(known))}")
+        if self.labels not in LABELS:
+            raise ValueError(f"labels: unknown {self.labels!r}; choose from {', '.join(LABELS)}")
+        for name in ("rounds", "demos", "dagger_episodes", "label_every", "train_steps", "batch_size", "execute"):
+            least = 0 if name in ("rounds", "demos") else 1
+            if getattr(self, name) < least:
+                raise ValueError(f"{name} must be >= {least}, got {getattr(self, name)}")
+        if not 0.0 <= self.beta <= 1.0:
+            raise ValueError(f"beta must be in [0, 1], got {self.beta}")
+        if self.init and not (Path(self.init) / "config.json").is_file():
+            raise ValueError(f"init: {self.init} holds no state policy (no config.json)")
+
+    @property
+    def demo_task_names(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(self.task if t == "task" else t for t in self.demo_tasks))
+
+
+def table(evals: list[dict]) -> tuple[str, list[dict]]:
+    """Markdown and rows of the rounds' evaluations (``{round, per_episode}``), each paired by seed with round 0."""
+    from collections import Counter
+
+    from dt_gym.evaluation.stats import format_rate, mcnemar_exact, paired_by_seed, paired_counts, wilson_interval
+
+    evals = sorted(evals, key=lambda c: c["round"])
+    base = evals[0]
+    lines = ["| round | training windows | success [Wilson 95%] (k/n) | vs round 0: +wins / -losses | McNemar p | "
+             "failures |", "|---|---|---|---|---|---|"]
+    rows = []
+    for c in evals:
+        eps = c["per_episode"]
+        k, n = sum(e["success"] for e in eps), len(eps)
+        fails = Counter(e["failure"] or "?" for e in eps if not e["success"])
+        row = {"round": c["round"], "successes": k, "n": n, "wilson95": wilson_interval(k, n),
+               "windows": c.get("windows"), "failures": dict(fails)}
+        vs = "- | -"
+        if c is not base:
+            a, b = paired_by_seed(c, base)
+            row["wins"], row["losses"] = paired_counts(a, b)
+            row["mcnemar_p"] = mcnemar_exact(a, b)
+            vs = f"+{row['wins']} / -{row['losses']} | {row['mcnemar_p']:.3g}"
+        rows.append(row)
+        fail = ", ".join(f"{m} {v}" for m, v in fails.most_common()) or "-"
+        lines.append(f"| {c['round']} | {c.get('windows') or '-'} | {format_rate(k, n)} | {vs} | {fail} |")
+    return "\n".join(lines), rows
+
+
+def main(argv=None) -> int:
+    from dt_gym.experiments.state_ceiling import SHIPPED_DEMOS, TASK_ENVS, record_windows, run_state_policy
+    from dt_gym.models.state_policy import StateChunkPolicy, StatePolicyConfig
+    from dt_gym.training.state_policy import fit_state_policy
+
+    args = parse_experiment_args(StateDaggerArgs, argv, prog="dt-gym exp state-dagger", description=__doc__)
+    env_id = TASK_ENVS[args.task]
+    init = Path(args.init) if args.init else _shipped_state_policy(args.task)
+    output = ExperimentOutput(args.out, "state_dagger")
+    settings = {k: v for k, v in args.to_dict().items() if k not in ("out", "threads", "rounds", "episodes", "seed")}
+    settings["init_sha256"] = _digest(init / "model.safetensors")
+    store = output.store(settings)  # a store serves more rounds or other evaluation seeds of the same recipe
+    models = Path(args.out) / "models"
+    parts = []
+    for t in args.demo_task_names:
+        store.run(f"data_demos_{t}", lambda t=t: record_windows(TASK_ENVS[t], range(args.demos or SHIPPED_DEMOS[t]),
+                                                               max_steps=args.max_steps, progress=True))
+        parts.append(store.arrays(f"data_demos_{t}"))
+
+    def train(r: int, used: list[dict]):
+        data = {k: np.concatenate([p[k] for p in used]) for k in used[0]}
+        # a window's episode is its seed within one part: offset the parts so the validation split sees episodes
+        data["episode"] = np.concatenate([p["episode"] + 1_000_000 * i for i, p in enumerate(used)])
+        cfg = StatePolicyConfig(input_dim=data["inputs"].shape[1], horizon=data["targets"].shape[1],
+                                embodiment=policy.config.embodiment)
+        model, history = fit_state_policy(data["inputs"], data["targets"], data["mask"], data["episode"], cfg,
+                                          steps=args.train_steps, batch_size=args.batch_size,
+                                          embodiment=policy.embodiment)
+        model.save_pretrained(models / f"round_{r}")
+        return {"kind": "model", "round": r, "windows": int(len(data["inputs"])), "history": history}, None
+
+    policy = StateChunkPolicy.from_pretrained(init)
+    seeds = list(range(args.seed, args.seed + args.episodes))
+    span = f"{seeds[0]}-{seeds[-1]}"
+    evals, rounds = [], []
+    for r in range(args.rounds + 1):
+        if r:  # roll out the previous round's policy, label what it visits, retrain on everything so far
+            start = DAGGER_SEED + (r - 1) * args.dagger_episodes
+            store.run(f"data_dagger_r{r}", lambda start=start, model=policy: policy_windows(
+                model, env_id, range(start, start + args.dagger_episodes), execute=args.execute,
+                label_every=args.label_every, beta=args.beta, max_steps=args.max_steps, progress=True,
+                labels=args.labels))
+            parts.append(store.arrays(f"data_dagger_r{r}"))
+            rounds.append({**store.get(f"data_dagger_r{r}"), "round": r})
+            store.run(f"model_r{r}", lambda r=r, used=list(parts): train(r, used))
+            policy = StateChunkPolicy.from_pretrained(models / f"round_{r}")
+        store.run(f"eval_r{r}_{span}", lambda r=r, model=policy: (
+            {"kind": "eval", "round": r, "env_id": env_id,
+             "per_episode": run_state_policy(model, env_id, seeds, args.execute, args.max_steps, progress=True)},
+            None))
+        windows = store.get(f"model_r{r}")["windows"] if r else None
+        evals.append({**store.get(f"eval_r{r}_{span}"), "windows": windows})
+    markdown, rows = table(evals)
+    output.write({"settings": {**settings, "rounds": args.rounds, "episodes": args.episodes, "seed": args.seed},
+                  "init": str(init), "rows": rows, "rounds": rounds,
+                  "models": [{k: v for k, v in store.get(f"model_r{r}").items() if k != "kind"}
+                             for r in range(1, args.rounds + 1)],
+                  "cells": evals}, markdown=markdown)
+    print(markdown)
+    return 0
+
+
+def _shipped_state_policy(task: str) -> Path:
+    """The shipped modular checkpoint's state policy for ``task`` (its own, or the shared one)."""
+    from dt_gym.assets import shipped_bundle
+    from dt_gym.modular_policy import SHIPPED_MODULAR
+
+    root = Path(shipped_bundle(SHIPPED_MODULAR))
+    own = root / f"state_policy_{task}"
+    return own if own.is_dir() else root / "state_policy"
+
+
+def _digest(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+if __name__ == "__main__":
+    from dt_gym.experiments.registry import run_experiment_main
+
+    raise SystemExit(run_experiment_main(main, name="state-dagger"))

@@ -1,0 +1,94 @@
+"""``dt-gym exp state-dagger`` at CI scale: each round trains on the demos plus every round's relabelled rollouts
+so far, rolls out the previous round's policy on its own seeds, resumes round by round, and pairs every round with
+round 0 (the shipped state policy) on the same evaluation seeds."""
+
+import hashlib
+import json
+
+import numpy as np
+import pytest
+
+import dt_gym  # noqa: F401
+from dt_gym.experiments import state_dagger as sd
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+def _flags(out, rounds):
+    return ["--task", "close_drawer", "--demos", "2", "--dagger-episodes", "1", "--train-steps", "4",
+            "--batch-size", "8", "--episodes", "2", "--seed", "300000", "--max-steps", "24", "--rounds",
+            str(rounds), "--out", str(out)]
+
+
+def test_rounds_aggregate_their_rollouts_resume_and_pair_with_round_0(tmp_path, monkeypatch):
+    out = tmp_path / "sd"
+    rolled, fitted = [], []
+    real_windows, real_fit = sd.policy_windows, None
+    import dt_gym.training.state_policy as tsp
+
+    real_fit = tsp.fit_state_policy
+
+    def spy_windows(model, env_id, seeds, **kw):
+        rolled.append(list(seeds))
+        return real_windows(model, env_id, seeds, **kw)
+
+    def spy_fit(inputs, *a, **kw):
+        fitted.append(len(inputs))
+        return real_fit(inputs, *a, **kw)
+
+    monkeypatch.setattr(sd, "policy_windows", spy_windows)
+    monkeypatch.setattr(tsp, "fit_state_policy", spy_fit)
+    assert sd.main(_flags(out, 1)) == 0
+    cells = out / "cells"
+    demos = json.loads((cells / "data_demos_close_drawer.json").read_text())["windows"]
+    r1 = json.loads((cells / "data_dagger_r1.json").read_text())["windows"]
+    assert rolled == [[sd.DAGGER_SEED]] and fitted == [demos + r1]  # round 1: demos + its own rollouts
+    assert demos == 2 * 24 and r1 == 12  # two 24-step demos; one 24-step rollout labelled every 2nd state
+    # round 0 is the shipped checkpoint's own CloseDrawer state policy, named by digest
+    shipped = sd._shipped_state_policy("close_drawer")
+    assert shipped.name == "state_policy_close_drawer"
+    result = json.loads((out / "state_dagger.json").read_text())
+    assert result["settings"]["init_sha256"] == hashlib.sha256((shipped / "model.safetensors").read_bytes()).hexdigest()
+
+    # a second run with one more round rolls out round 1's policy on the next seeds and trains on all three parts;
+    # nothing of round 1 runs again
+    rolled.clear(), fitted.clear()
+    assert sd.main(_flags(out, 2)) == 0
+    r2 = json.loads((cells / "data_dagger_r2.json").read_text())["windows"]
+    assert rolled == [[sd.DAGGER_SEED + 1]] and fitted == [demos + r1 + r2]
+    result = json.loads((out / "state_dagger.json").read_text())
+    assert [r["round"] for r in result["rows"]] == [0, 1, 2]
+    base = {e["seed"]: e["success"] for e in result["cells"][0]["per_episode"]}
+    for row, cell in zip(result["rows"][1:], result["cells"][1:]):
+        mine = {e["seed"]: e["success"] for e in cell["per_episode"]}
+        assert mine.keys() == base.keys() == {300000, 300001}
+        assert row["wins"] == sum(mine[s] and not base[s] for s in base)
+        assert row["losses"] == sum(base[s] and not mine[s] for s in base)
+    assert result["models"][1]["windows"] == demos + r1 + r2
+    assert (out / "models" / "round_2" / "model.safetensors").is_file()
+    md = (out / "state_dagger.md").read_text()
+    assert md.count("\n| ") == 3 and "vs round 0" in md
+
+
+def test_the_table_pairs_by_seed_and_counts_failures():
+    def eps(ok):
+        return [{"seed": s, "success": o, "failure": "" if o else "partial push"} for s, o in enumerate(ok)]
+
+    md, rows = sd.table([{"round": 1, "windows": 10, "per_episode": eps([1, 1, 0, 1])},
+                         {"round": 0, "per_episode": eps([0, 1, 1, 0])}])
+    assert [r["round"] for r in rows] == [0, 1]  # sorted: round 0 is the baseline whatever the order given
+    assert (rows[1]["wins"], rows[1]["losses"]) == (2, 1) and rows[1]["failures"] == {"partial push": 1}
+    assert rows[0]["failures"] == {"partial push": 2} and np.isclose(rows[1]["mcnemar_p"], 1.0)
+    assert "| 1 | 10 | 75.0%" in md
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--task", "fly"], "task: unknown 'fly'"),
+    (["--demo-tasks", "sweep"], "demo_tasks: unknown"),
+    (["--beta", "2"], "beta must be in"),
+    (["--init", "/nonexistent/policy"], "holds no state policy"),
+])
+def test_bad_flags_are_one_line_naming_them(tmp_path, capsys, flags, message):
+    with pytest.raises(SystemExit) as e:
+        sd.main(flags + ["--out", str(tmp_path / "x")])
+    assert e.value.code == 2 and message in capsys.readouterr().err
