@@ -80,3 +80,10 @@ def test_labelling_reads_the_state_and_changes_nothing(env_id):
     after = (u.robot.proprio(), u.robot.get_state()["arm_target"], u.robot.base_pose_estimate)
     assert all(np.array_equal(x, y) for x, y in zip(before, after))
     env.close()
+
+
+def test_agreement_off_the_path_needs_an_expert_that_reports_its_meant_action():
+    # the ARX experts correct noise through their waypoints and report no intended_action: one clear error, not a
+    # comparison with None
+    with pytest.raises(ValueError, match="reports no intended_action"):
+        agreement("dt_gym/ArxLift-CloseDrawer-v0", [300000], noise="actuation")

@@ -67,7 +67,13 @@ def test_rounds_aggregate_their_rollouts_resume_and_pair_with_round_0(tmp_path, 
     assert result["models"][1]["windows"] == demos + r1 + r2
     assert (out / "models" / "round_2" / "model.safetensors").is_file()
     md = (out / "state_dagger.md").read_text()
-    assert md.count("\n| ") == 3 and "vs round 0" in md
+    assert "vs round 0" in md and md.count("\n| ") == 3 + 3  # 3 rounds; then 2 rounds of rollouts + a header
+    # each round's label gap is the previous round's policy against the round's labels, from the stored windows
+    from dt_gym.models.state_policy import StateChunkPolicy
+
+    r1_windows = dict(np.load(cells / "data_dagger_r1.npz"))
+    gap = sd.first_action_gap(StateChunkPolicy.from_pretrained(shipped), r1_windows)
+    assert [r["round"] for r in result["rounds"]] == [1, 2] and result["rounds"][0]["label_gap"] == gap
 
 
 def test_the_table_pairs_by_seed_and_counts_failures():
@@ -80,6 +86,30 @@ def test_the_table_pairs_by_seed_and_counts_failures():
     assert (rows[1]["wins"], rows[1]["losses"]) == (2, 1) and rows[1]["failures"] == {"partial push": 1}
     assert rows[0]["failures"] == {"partial push": 2} and np.isclose(rows[1]["mcnemar_p"], 1.0)
     assert "| 1 | 10 | 75.0%" in md
+
+
+class _Shifted:
+    """A stand-in policy: the windows' own first actions plus ``shift``."""
+
+    def __init__(self, targets, shift):
+        self.targets, self.shift = targets, shift
+
+    def predict_chunk(self, inputs):
+        import torch
+
+        return torch.from_numpy(self.targets[inputs[:, 0].astype(int)] + self.shift)
+
+
+def test_the_label_gap_is_the_mean_first_action_distance():
+    rng = np.random.default_rng(0)
+    targets = rng.normal(size=(50, 4, 3)).astype(np.float32)
+    windows = {"inputs": np.arange(50, dtype=np.float32)[:, None], "targets": targets}
+    assert sd.first_action_gap(_Shifted(targets, 0.0), windows) == 0.0
+    assert np.isclose(sd.first_action_gap(_Shifted(targets, 0.25), windows), 0.25)
+    # only the first action counts: a policy off on later steps of the chunk has no gap
+    later = np.zeros_like(targets)
+    later[:, 1:] = 1.0
+    assert sd.first_action_gap(_Shifted(targets, later), windows) == 0.0
 
 
 @pytest.mark.parametrize("flags, message", [

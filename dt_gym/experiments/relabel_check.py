@@ -107,6 +107,9 @@ def agreement(env_id: str, seeds, tol: float = 0.3, make_labeller=None, noise: s
                     unl[e.reason] += 1
                 executed = expert.act(obs, info)
                 action = expert.intended_action if noise else executed
+                if action is None:  # an expert that corrects noise by its waypoints, not per step (ARX)
+                    raise ValueError(f"agreement_noise {noise!r}: the expert of {env_id} reports no "
+                                     f"intended_action, so its noisy episodes have no meant action to compare with")
                 if label is not None:
                     d = float(np.abs(label[moves] - action[moves]).max())
                     g = bool(np.sign(label[g_idx]) == np.sign(action[g_idx]))

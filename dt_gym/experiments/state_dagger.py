@@ -213,6 +213,28 @@ def table(evals: list[dict]) -> tuple[str, list[dict]]:
     return "\n".join(lines), rows
 
 
+def first_action_gap(policy, windows: dict, n: int = 4000) -> float:
+    """Mean ``|label - policy|`` of the first action of up to ``n`` windows (a fixed subsample), averaged over
+    the action dims, in the policy's normalized action units: how far ``windows``' targets sit from what ``policy``
+    does at their states."""
+    import torch
+
+    idx = np.random.default_rng(0).permutation(len(windows["inputs"]))[:n]
+    with torch.no_grad():
+        pred = policy.predict_chunk(windows["inputs"][idx]).numpy()[:, 0]
+    return float(np.abs(pred - windows["targets"][idx, 0]).mean())
+
+
+def gap_table(rounds: list[dict]) -> str:
+    """Markdown of each round's rollouts and how far their labels sit from the rolled-out policy (first_action_gap)."""
+    lines = ["| round | rollouts (policy successes) | labelled windows | first-action gap, labels vs the rolled-out "
+             "policy | the same on its demos |", "|---|---|---|---|---|"]
+    for r in rounds:
+        lines.append(f"| {r['round']} | {r['episodes']} ({r['policy_successes']}) | {r['windows']} | "
+                     f"{r['label_gap']:.3f} | {r['demo_gap']:.3f} |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     from dt_gym.experiments.state_ceiling import SHIPPED_DEMOS, TASK_ENVS, record_windows, run_state_policy
     from dt_gym.models.state_policy import StateChunkPolicy, StatePolicyConfig
@@ -231,6 +253,9 @@ def main(argv=None) -> int:
         store.run(f"data_demos_{t}", lambda t=t: record_windows(TASK_ENVS[t], range(args.demos or SHIPPED_DEMOS[t]),
                                                                max_steps=args.max_steps, progress=True))
         parts.append(store.arrays(f"data_demos_{t}"))
+    names = args.demo_task_names  # the gap's reference: the task's own demos (else every demo task's)
+    task_demos = parts[names.index(args.task)] if args.task in names else \
+        {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
     def train(r: int, used: list[dict]):
         data = {k: np.concatenate([p[k] for p in used]) for k in used[0]}
@@ -256,7 +281,11 @@ def main(argv=None) -> int:
                 label_every=args.label_every, beta=args.beta, max_steps=args.max_steps, progress=True,
                 labels=args.labels))
             parts.append(store.arrays(f"data_dagger_r{r}"))
-            rounds.append({**store.get(f"data_dagger_r{r}"), "round": r})
+            # how far the labels sit from what the rolled-out policy does there, against the same on the demos it
+            # learned from: a labeller that agrees with the demos' teacher adds little gap on near-demo states
+            rounds.append({**store.get(f"data_dagger_r{r}"), "round": r,
+                           "label_gap": first_action_gap(policy, parts[-1]),
+                           "demo_gap": first_action_gap(policy, task_demos)})
             store.run(f"model_r{r}", lambda r=r, used=list(parts): train(r, used))
             policy = StateChunkPolicy.from_pretrained(models / f"round_{r}")
         store.run(f"eval_r{r}_{span}", lambda r=r, model=policy: (
@@ -266,6 +295,8 @@ def main(argv=None) -> int:
         windows = store.get(f"model_r{r}")["windows"] if r else None
         evals.append({**store.get(f"eval_r{r}_{span}"), "windows": windows})
     markdown, rows = table(evals)
+    if rounds:
+        markdown += "\n\n" + gap_table(rounds)
     output.write({"settings": {**settings, "rounds": args.rounds, "episodes": args.episodes, "seed": args.seed},
                   "init": str(init), "rows": rows, "rounds": rounds,
                   "models": [{k: v for k, v in store.get(f"model_r{r}").items() if k != "kind"}
