@@ -51,9 +51,13 @@ DAGGER_SEED = 250_000
 
 
 def policy_windows(model, env_id: str, seeds, horizon: int = 16, execute: int = 8, label_every: int = 4,
-                   beta: float = 0.0, max_steps: int = 0, progress: bool = False, labels: str = "chunk"
-                   ) -> tuple[dict, dict]:
+                   beta: float = 0.0, max_steps: int = 0, progress: bool = False, labels: str = "chunk",
+                   only_failures: bool = False) -> tuple[dict, dict]:
     """Roll ``model`` out from each seed and label what it visits (module docstring).
+
+    ``only_failures``: first roll each seed out unlabelled and label (roll out again, the same deterministic path)
+    only the episodes the policy fails: windows where the policy needs a correction, none along the paths it
+    already solves (needs ``beta = 0``). Their count is ``labelled_episodes`` in the record.
 
     Returns ``(record, arrays)`` (a cell store's work): ``record`` ``{kind, source, labels, env_id, beta, episodes,
     policy_successes, expert_chunks, windows, skipped_states}``; ``arrays`` ``inputs (N, D)``, ``targets (N, H,
@@ -71,9 +75,12 @@ def policy_windows(model, env_id: str, seeds, horizon: int = 16, execute: int = 
         raise ValueError(f"policy_windows: beta must be in [0, 1], got {beta}")
     if labels not in LABELS:
         raise ValueError(f"policy_windows: labels must be one of {LABELS}, got {labels!r}")
+    if only_failures and beta > 0:
+        raise ValueError("policy_windows: only_failures needs beta = 0 (the unlabelled pass must be the path "
+                         "the labelled one takes)")
     env = state_env(env_id, max_steps)
     inputs, targets, mask, episode = [], [], [], []
-    successes, skipped, expert_chunks = [], {}, 0
+    successes, skipped, expert_chunks, labelled = [], {}, 0, 0
 
     def window(row: np.ndarray, chunk: np.ndarray, seed: int) -> None:
         target, valid = padded_chunk(chunk, horizon)
@@ -81,6 +88,10 @@ def policy_windows(model, env_id: str, seeds, horizon: int = 16, execute: int = 
 
     try:
         for seed in tqdm(list(seeds), desc=f"dagger {env_id.split('/')[-1]} (beta {beta:g})", disable=not progress):
+            if only_failures and _solves(model, env, int(seed), execute):
+                successes.append(True)
+                continue
+            labelled += 1
             obs, info = env.reset(seed=int(seed))
             labeller = make_labeller(env)  # made after the reset: it may read the episode's layout
             rng = np.random.default_rng([int(seed), 11])
@@ -127,6 +138,9 @@ def policy_windows(model, env_id: str, seeds, horizon: int = 16, execute: int = 
                     window(rows[i], np.stack(run), int(seed))
     finally:
         env.close()
+    if not inputs and only_failures and not labelled:
+        raise RuntimeError(f"policy_windows: the policy solved all {len(successes)} rollouts of {env_id}, so "
+                           f"only_failures has nothing to label; roll out more episodes")
     if not inputs:
         raise RuntimeError(f"policy_windows: no state of {env_id}'s rollouts could be labelled ({skipped})")
     arrays = {"inputs": np.stack(inputs), "targets": np.stack(targets).astype(np.float32),
@@ -134,7 +148,21 @@ def policy_windows(model, env_id: str, seeds, horizon: int = 16, execute: int = 
     return {"kind": "data", "source": "dagger", "labels": labels, "env_id": env_id, "beta": float(beta),
             "episodes": len(successes),
             "policy_successes": int(sum(successes)), "expert_chunks": int(expert_chunks), "windows": len(inputs),
-            "skipped_states": skipped}, arrays
+            "skipped_states": skipped, **({"labelled_episodes": labelled} if only_failures else {})}, arrays
+
+
+def _solves(model, env, seed: int, execute: int) -> bool:
+    """Whether ``model`` solves the episode of ``seed`` (a chunk every ``execute`` steps, as policy_windows runs it)."""
+    from dt_gym.experiments.state_ceiling import state_input
+
+    obs, info = env.reset(seed=seed)
+    queue, done = [], False
+    while not done:
+        if not queue:
+            queue = list(np.asarray(model.predict_chunk(state_input(env, obs))[0].numpy()[:execute], np.float32))
+        obs, _, terminated, truncated, info = env.step(queue.pop(0))
+        done = terminated or truncated
+    return bool(info["is_success"])
 
 
 @dataclass
@@ -151,6 +179,7 @@ class StateDaggerArgs(ExperimentArgs):
     label_every: int = 2  # label every this-many-th visited state (a chunk label costs 16 simulated steps)
     beta: float = 0.0  # probability that a chunk is the expert's (0: the pure policy)
     labels: str = "chunk"  # chunk, path or step (policy_windows)
+    only_failures: bool = False  # label only the rollouts the policy fails (none of the paths it solves)
     train_steps: int = 20_000  # optimizer steps per round's policy (trained from scratch)
     batch_size: int = 256  # windows per step
     execute: int = 8  # actions run from each chunk before replanning
@@ -176,6 +205,8 @@ class StateDaggerArgs(ExperimentArgs):
                 raise ValueError(f"{name} must be >= {least}, got {getattr(self, name)}")
         if not 0.0 <= self.beta <= 1.0:
             raise ValueError(f"beta must be in [0, 1], got {self.beta}")
+        if self.only_failures and self.beta > 0:
+            raise ValueError("only_failures needs beta 0 (the unlabelled pass must take the labelled one's path)")
         if self.init and not (Path(self.init) / "config.json").is_file():
             raise ValueError(f"init: {self.init} holds no state policy (no config.json)")
 
@@ -246,6 +277,8 @@ def main(argv=None) -> int:
     output = ExperimentOutput(args.out, "state_dagger")
     settings = {k: v for k, v in args.to_dict().items() if k not in ("out", "threads", "rounds", "episodes", "seed")}
     settings["init_sha256"] = _digest(init / "model.safetensors")
+    if not settings["only_failures"]:  # the default: the settings of stores from before the option
+        del settings["only_failures"]
     store = output.store(settings)  # a store serves more rounds or other evaluation seeds of the same recipe
     models = Path(args.out) / "models"
     parts = []
@@ -279,7 +312,7 @@ def main(argv=None) -> int:
             store.run(f"data_dagger_r{r}", lambda start=start, model=policy: policy_windows(
                 model, env_id, range(start, start + args.dagger_episodes), execute=args.execute,
                 label_every=args.label_every, beta=args.beta, max_steps=args.max_steps, progress=True,
-                labels=args.labels))
+                labels=args.labels, only_failures=args.only_failures))
             parts.append(store.arrays(f"data_dagger_r{r}"))
             # how far the labels sit from what the rolled-out policy does there, against the same on the demos it
             # learned from: a labeller that agrees with the demos' teacher adds little gap on near-demo states
