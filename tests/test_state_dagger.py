@@ -116,9 +116,29 @@ def test_the_label_gap_is_the_mean_first_action_distance():
     (["--task", "fly"], "task: unknown 'fly'"),
     (["--demo-tasks", "sweep"], "demo_tasks: unknown"),
     (["--beta", "2"], "beta must be in"),
+    (["--only-failures", "--beta", "0.5"], "only_failures needs beta 0"),
     (["--init", "/nonexistent/policy"], "holds no state policy"),
 ])
 def test_bad_flags_are_one_line_naming_them(tmp_path, capsys, flags, message):
     with pytest.raises(SystemExit) as e:
         sd.main(flags + ["--out", str(tmp_path / "x")])
     assert e.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_only_failures_labels_the_rollouts_the_policy_fails_on_the_same_path():
+    from dt_gym.models.state_policy import StateChunkPolicy
+
+    policy = StateChunkPolicy.from_pretrained(sd._shipped_state_policy("close_drawer"))
+    env_id = "dt_gym/ArxLift-CloseDrawer-v0"
+    # validation seeds the shipped CloseDrawer state policy solves (300100) and fails (300108: a partial push)
+    rec, arr = sd.policy_windows(policy, env_id, [300100, 300108], label_every=8, only_failures=True)
+    assert rec["labelled_episodes"] == 1 and rec["policy_successes"] == 1 and rec["episodes"] == 2
+    assert set(arr["episode"].tolist()) == {300108} and rec["windows"] == 200 // 8
+    # the labelled pass took the path the unlabelled one judged: its windows are those of labelling it outright
+    _, plain = sd.policy_windows(policy, env_id, [300108], label_every=8)
+    for k in ("inputs", "targets", "mask"):
+        np.testing.assert_array_equal(arr[k], plain[k])
+    with pytest.raises(RuntimeError, match="solved all 1 rollouts"):
+        sd.policy_windows(policy, env_id, [300100], only_failures=True)
+    with pytest.raises(ValueError, match="only_failures needs beta = 0"):
+        sd.policy_windows(policy, env_id, [300100], only_failures=True, beta=0.5)
