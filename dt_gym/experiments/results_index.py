@@ -132,6 +132,10 @@ STUDIES: dict[str, tuple[str, str, str]] = {
                           "rollouts vs the shipped checkpoint; better (972 vs 950 of 1000), shipped",
                           "dt-gym exp modular-eval",
                           "closedrawer-with-its-estimator-refit-on-its-own-rollouts-pre-registered-shipped"),
+    "state_dagger": ("DAgger rounds for CloseDrawer's state policy (true positions, validation seeds): its "
+                     "rollouts relabelled by the state-only expert, and each round's label gap",
+                     "dt-gym exp state-dagger",
+                     "dagger-for-closedrawers-state-policy-validation-exploratory-worse"),
     "perception_probe": ("how precisely the image policy's frozen camera features locate the object",
                          "dt-gym exp perception-probe", "vision-or-data-a-state-only-ceiling"),
     "verifier_open_drawer": ("same-state verifier vs consensus, value and the expert's chunk, OpenDrawer validation "
