@@ -55,9 +55,12 @@ def policy_windows(model, env_id: str, seeds, horizon: int = 16, execute: int = 
                    only_failures: bool = False) -> tuple[dict, dict]:
     """Roll ``model`` out from each seed and label what it visits (module docstring).
 
-    ``only_failures``: first roll each seed out unlabelled and label (roll out again, the same deterministic path)
-    only the episodes the policy fails: windows where the policy needs a correction, none along the paths it
-    already solves (needs ``beta = 0``). Their count is ``labelled_episodes`` in the record.
+    ``only_failures``: first roll each seed out unlabelled and label (roll out again, the same actions from the
+    same start) only the episodes the policy fails: windows where the policy needs a correction, none along the
+    paths it already solves (needs ``beta = 0``). Their count is ``labelled_episodes`` in the record. A look-ahead
+    and its restore can leave the physics ~1e-6 off (seen on ARX CloseDrawer), which grows over an episode, so a
+    labelled pass may part from its unlabelled one and even succeed: ``policy_successes`` counts the labelled
+    passes' own outcomes.
 
     Returns ``(record, arrays)`` (a cell store's work): ``record`` ``{kind, source, labels, env_id, beta, episodes,
     policy_successes, expert_chunks, windows, skipped_states}``; ``arrays`` ``inputs (N, D)``, ``targets (N, H,
@@ -331,7 +334,7 @@ def main(argv=None) -> int:
     if rounds:
         markdown += "\n\n" + gap_table(rounds)
     output.write({"settings": {**settings, "rounds": args.rounds, "episodes": args.episodes, "seed": args.seed},
-                  "init": str(init), "rows": rows, "rounds": rounds,
+                  "init": _shown(init), "rows": rows, "rounds": rounds,
                   "models": [{k: v for k, v in store.get(f"model_r{r}").items() if k != "kind"}
                              for r in range(1, args.rounds + 1)],
                   "cells": evals}, markdown=markdown)
@@ -347,6 +350,14 @@ def _shipped_state_policy(task: str) -> Path:
     root = Path(shipped_bundle(SHIPPED_MODULAR))
     own = root / f"state_policy_{task}"
     return own if own.is_dir() else root / "state_policy"
+
+
+def _shown(path: Path) -> str:
+    """``path`` relative to the working directory when inside it (a committed result names no machine's paths)."""
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
 
 
 def _digest(path: Path) -> str:
