@@ -142,3 +142,31 @@ def test_only_failures_labels_the_rollouts_the_policy_fails_on_the_same_path():
         sd.policy_windows(policy, env_id, [300100], only_failures=True)
     with pytest.raises(ValueError, match="only_failures needs beta = 0"):
         sd.policy_windows(policy, env_id, [300100], only_failures=True, beta=0.5)
+
+
+@pytest.mark.xfail(strict=True, reason="known leak: the step after the labeller's look-ahead at step 8 of seed "
+                   "250234 differs from the plain rollout's by up to 5.3e-6 (not tracked down; likely physics-engine "
+                   "state restoreState does not hold); strict, so a fix shows up here")
+def test_a_look_ahead_leaves_the_next_step_bit_exact():
+    from dt_gym.experiments.relabel import expert_chunk, make_labeller
+    from dt_gym.experiments.state_ceiling import state_env, state_input
+    from dt_gym.models.state_policy import StateChunkPolicy
+
+    policy = StateChunkPolicy.from_pretrained(sd._shipped_state_policy("close_drawer"))
+    plain, labelled = (state_env("dt_gym/ArxLift-CloseDrawer-v0", 0) for _ in range(2))
+    obs, _ = plain.reset(seed=250234)
+    labelled.reset(seed=250234)
+    labeller = make_labeller(labelled)
+    chunk = []
+    try:
+        for t in range(10):
+            if t % 2 == 0:
+                expert_chunk(labelled, labeller, 16)  # simulated and undone
+            if not chunk:
+                chunk = list(policy.predict_chunk(state_input(plain, obs))[0, :8].numpy())
+            a = chunk.pop(0)
+            obs, *_ = plain.step(a)
+            other, *_ = labelled.step(a)
+            np.testing.assert_array_equal(obs["state"], other["state"], err_msg=f"step {t}")
+    finally:
+        plain.close(), labelled.close()
