@@ -30,6 +30,10 @@ it visits, and trains a policy from scratch on the clean demos of ``--demo-tasks
 far; every round's policy then runs with the true object state on the evaluation seeds (validation by default),
 paired by seed against round 0. Each stage is a cell (resumable); ``models/round_<r>/`` holds round ``r``'s
 policy, which ``dt-gym exp modular-eval --task-state-policy TASK=DIR`` puts behind the camera estimator.
+
+Read the label gap (:func:`first_action_gap`) before trusting a round: on ARX CloseDrawer the labels sat 0.154
+from the shipped policy's first action where its demos sit 0.020, and every round we ran made it worse (docs/
+results.md, "DAgger for CloseDrawer's state policy").
 """
 
 from __future__ import annotations
@@ -46,7 +50,7 @@ __all__ = ["policy_windows", "LABELS", "StateDaggerArgs", "DAGGER_SEED", "main"]
 
 LABELS = ("chunk", "path", "step")
 # rollouts of the state policy's rounds: disjoint from the demos (0+), DART (20000+), the image policy's DAgger
-# (200000..), validation (300000+), labels (400000+) and every held-out range (100000..109999)
+# (200000 + a few hundred), validation (300000+), labels (400000+) and every held-out range (100000..109999)
 DAGGER_SEED = 250_000
 
 
