@@ -238,7 +238,7 @@ def rollouts(env_id: str, image_size: int, seeds, policy=None, noise: str = "med
 
 def main(argv=None) -> int:
     args = parse_experiment_args(PixelModularArgs, argv, prog="dt-gym exp pixel-modular", description=__doc__)
-    from dt_gym.experiments.state_ceiling import record_windows, run_state_policy
+    from dt_gym.experiments.state_ceiling import join_windows, record_windows, run_state_policy
     from dt_gym.experiments.state_dagger import policy_windows
     from dt_gym.models.pixel_estimator import PixelEstimatorConfig, PixelObjectEstimator
     from dt_gym.models.state_policy import StateChunkPolicy, StatePolicyConfig
@@ -331,8 +331,7 @@ def main(argv=None) -> int:
         return store.arrays(f"data_{source}")
 
     def train_state(parts: list[dict], name: str):
-        data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-        data["episode"] = np.concatenate([p["episode"] + 1_000_000 * i for i, p in enumerate(parts)])
+        data = join_windows(parts)
         cfg = StatePolicyConfig(input_dim=data["inputs"].shape[1], horizon=data["targets"].shape[1],
                                 embodiment=emb.name)
         noise = None

@@ -110,17 +110,24 @@ def _eval_argv(plan: PolicyPlan, arm: str, env_id: str, runs: Path, threads: int
             "--out", str(runs / arm / task_name(env_id))]
 
 
+def _eval_args(plan: PolicyPlan, arm: str, env_id: str, runs: Path, threads: int):
+    """The parsed ``dt-gym eval`` flags of the plan's argv for (arm, task)."""
+    from dt_gym.cli_args import OneLineParser
+    from dt_gym.evaluation import eval_cli
+
+    parser = OneLineParser(prog="dt-gym eval")
+    eval_cli.add_arguments(parser)
+    return parser.parse_args(_eval_argv(plan, arm, env_id, runs, threads))
+
+
 def _plan_job(plan: PolicyPlan, arm: str, env_id: str, runs: Path):
     """The dt-gym eval job the plan's own argv runs for (arm, task): built as ``dt-gym eval`` builds it, so its
     cell keys are the ones that run writes (while it runs, too: no results.json needed)."""
     from dt_gym.bundle import resolve_bundle
-    from dt_gym.cli_args import OneLineParser
     from dt_gym.evaluation import eval_cli
     from dt_gym.evaluation.episode_job import job_for
 
-    parser = OneLineParser(prog="dt-gym eval")
-    eval_cli.add_arguments(parser)
-    args = parser.parse_args(_eval_argv(plan, arm, env_id, runs, 1))
+    args = _eval_args(plan, arm, env_id, runs, 1)
     bundle = resolve_bundle(args.policy, args.action_only_policy, args.world_model, args.verifier)
     env_kwargs = eval_cli.camera_kwargs(bundle, env_id, args.env_kwargs, [plan.variant])
     return job_for(bundle, env_id, plan.variant, eval_cli.refiner_from_args(args), args.execute, env_kwargs,
@@ -325,7 +332,6 @@ def main(argv: list[str] | None = None) -> int:
               f"(partial: no analysis): {counts}")
         return 0
     if not args.analyse_only:
-        from dt_gym.cli_args import OneLineParser
         from dt_gym.evaluation import eval_cli
 
         check_code_commit(plan.code_commit)
@@ -335,12 +341,10 @@ def main(argv: list[str] | None = None) -> int:
         restored = restore_runs(plan, out, runs)
         if restored:
             print(f"restored {restored} committed episodes from {out} into {runs}", flush=True)
-        parser = OneLineParser(prog="dt-gym eval")
-        eval_cli.add_arguments(parser)
         for arm in plan.arms:
             for env_id in plan.tasks:
                 print(f"{arm} on {env_id}:", flush=True)
-                eval_cli.run(parser.parse_args(_eval_argv(plan, arm, env_id, runs, args.threads)))
+                eval_cli.run(_eval_args(plan, arm, env_id, runs, args.threads))
     output = ExperimentOutput(out, NAME)
     if runs.is_dir() and all(Path(c).is_dir() for c in plan.arms.values()):
         collected = collect_runs(plan, runs)

@@ -29,8 +29,8 @@ import numpy as np
 
 from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
 
-__all__ = ["StateCeilingArgs", "ARMS", "DART_LABELS", "record_windows", "state_input", "state_env", "padded_chunk",
-           "run_state_policy", "image_policy_episodes", "tables", "main"]
+__all__ = ["StateCeilingArgs", "ARMS", "DART_LABELS", "record_windows", "join_windows", "state_input", "state_env",
+           "padded_chunk", "run_state_policy", "image_policy_episodes", "tables", "main"]
 
 ARMS = ("image_policy", "state_demos", "state_dart")
 DART_LABELS = ("labeller", "intended")  # record_windows' DART labels: a state-only labeller's chunk, or intended
@@ -318,15 +318,22 @@ def _figure(summary: dict):
     return draw
 
 
+def join_windows(parts: list[dict]) -> dict:
+    """One training set from window sets of :func:`record_windows`' layout (demos, DART, DAgger rounds...): their
+    arrays concatenated, each part's ``episode`` ids offset by ``1_000_000 x`` its index, since a window's episode
+    is its seed within one part and the validation split must see distinct episodes."""
+    data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    data["episode"] = np.concatenate([p["episode"] + 1_000_000 * i for i, p in enumerate(parts)])
+    return data
+
+
 def _trained(store, arm: str, parts: list[dict], model_dir: Path, args: StateCeilingArgs):
     """The arm's state policy: trained on the windows ``parts`` (one cell), or loaded when that cell is done."""
     from dt_gym.models.state_policy import StateChunkPolicy, StatePolicyConfig
     from dt_gym.training.state_policy import fit_state_policy
 
     def train():
-        data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-        # a window's episode is its seed within one part; parts are offset so the validation split sees episodes
-        data["episode"] = np.concatenate([p["episode"] + 1_000_000 * i for i, p in enumerate(parts)])
+        data = join_windows(parts)
         cfg = StatePolicyConfig(input_dim=data["inputs"].shape[1], horizon=data["targets"].shape[1])
         model, history = fit_state_policy(data["inputs"], data["targets"], data["mask"], data["episode"], cfg,
                                           steps=args.train_steps, batch_size=args.batch_size)

@@ -73,7 +73,7 @@ def policy_windows(model, env_id: str, seeds, horizon: int = 16, execute: int = 
 
     from dt_gym.envs.errors import LabelUnavailable
     from dt_gym.experiments.relabel import expert_chunk, make_labeller
-    from dt_gym.experiments.state_ceiling import padded_chunk, state_env, state_input
+    from dt_gym.experiments.state_ceiling import padded_chunk, run_state_policy, state_env, state_input
 
     if label_every < 1 or not 1 <= execute <= horizon:
         raise ValueError(f"policy_windows: label_every must be >= 1 and execute in [1, {horizon}], got "
@@ -85,6 +85,9 @@ def policy_windows(model, env_id: str, seeds, horizon: int = 16, execute: int = 
     if only_failures and beta > 0:
         raise ValueError("policy_windows: only_failures needs beta = 0 (the unlabelled pass must be the path "
                          "the labelled one takes)")
+    seeds, solved = [int(s) for s in seeds], set()
+    if only_failures:  # the unlabelled pass, as the policy's own evaluation runs it
+        solved = {e["seed"] for e in run_state_policy(model, env_id, seeds, execute, max_steps) if e["success"]}
     env = state_env(env_id, max_steps)
     inputs, targets, mask, episode = [], [], [], []
     successes, skipped, expert_chunks, labelled = [], {}, 0, 0
@@ -94,8 +97,8 @@ def policy_windows(model, env_id: str, seeds, horizon: int = 16, execute: int = 
         inputs.append(row), targets.append(target), mask.append(valid), episode.append(seed)
 
     try:
-        for seed in tqdm(list(seeds), desc=f"dagger {env_id.split('/')[-1]} (beta {beta:g})", disable=not progress):
-            if only_failures and _solves(model, env, int(seed), execute):
+        for seed in tqdm(seeds, desc=f"dagger {env_id.split('/')[-1]} (beta {beta:g})", disable=not progress):
+            if seed in solved:
                 successes.append(True)
                 continue
             labelled += 1
@@ -156,20 +159,6 @@ def policy_windows(model, env_id: str, seeds, horizon: int = 16, execute: int = 
             "episodes": len(successes),
             "policy_successes": int(sum(successes)), "expert_chunks": int(expert_chunks), "windows": len(inputs),
             "skipped_states": skipped, **({"labelled_episodes": labelled} if only_failures else {})}, arrays
-
-
-def _solves(model, env, seed: int, execute: int) -> bool:
-    """Whether ``model`` solves the episode of ``seed`` (a chunk every ``execute`` steps, as policy_windows runs it)."""
-    from dt_gym.experiments.state_ceiling import state_input
-
-    obs, info = env.reset(seed=seed)
-    queue, done = [], False
-    while not done:
-        if not queue:
-            queue = list(np.asarray(model.predict_chunk(state_input(env, obs))[0].numpy()[:execute], np.float32))
-        obs, _, terminated, truncated, info = env.step(queue.pop(0))
-        done = terminated or truncated
-    return bool(info["is_success"])
 
 
 @dataclass
@@ -274,7 +263,14 @@ def gap_table(rounds: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
-    from dt_gym.experiments.state_ceiling import SHIPPED_DEMOS, TASK_ENVS, record_windows, run_state_policy
+    from dt_gym.experiments.state_ceiling import (
+        SHIPPED_DEMOS,
+        TASK_ENVS,
+        join_windows,
+        record_windows,
+        run_state_policy,
+    )
+    from dt_gym.models.object_estimator import file_sha256
     from dt_gym.models.state_policy import StateChunkPolicy, StatePolicyConfig
     from dt_gym.training.state_policy import fit_state_policy
 
@@ -283,7 +279,7 @@ def main(argv=None) -> int:
     init = Path(args.init) if args.init else _shipped_state_policy(args.task)
     output = ExperimentOutput(args.out, "state_dagger")
     settings = {k: v for k, v in args.to_dict().items() if k not in ("out", "threads", "rounds", "episodes", "seed")}
-    settings["init_sha256"] = _digest(init / "model.safetensors")
+    settings["init_sha256"] = file_sha256(init / "model.safetensors")
     if not settings["only_failures"]:  # the default: the settings of stores from before the option
         del settings["only_failures"]
     store = output.store(settings)  # a store serves more rounds or other evaluation seeds of the same recipe
@@ -294,18 +290,15 @@ def main(argv=None) -> int:
                                                                max_steps=args.max_steps, progress=True))
         parts.append(store.arrays(f"data_demos_{t}"))
     names = args.demo_task_names  # the gap's reference: the task's own demos (else every demo task's)
-    task_demos = parts[names.index(args.task)] if args.task in names else \
-        {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    task_demos = parts[names.index(args.task)] if args.task in names else join_windows(parts)
 
     def train(r: int, used: list[dict]):
-        data = {k: np.concatenate([p[k] for p in used]) for k in used[0]}
-        # a window's episode is its seed within one part: offset the parts so the validation split sees episodes
-        data["episode"] = np.concatenate([p["episode"] + 1_000_000 * i for i, p in enumerate(used)])
+        data = join_windows(used)
         cfg = StatePolicyConfig(input_dim=data["inputs"].shape[1], horizon=data["targets"].shape[1],
                                 embodiment=policy.config.embodiment)
         model, history = fit_state_policy(data["inputs"], data["targets"], data["mask"], data["episode"], cfg,
                                           steps=args.train_steps, batch_size=args.batch_size,
-                                          embodiment=policy.embodiment)
+                                          embodiment=policy.embodiment)  # every round: the init's robot
         model.save_pretrained(models / f"round_{r}")
         return {"kind": "model", "round": r, "windows": int(len(data["inputs"])), "history": history}, None
 
@@ -362,12 +355,6 @@ def _shown(path: Path) -> str:
         return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
     except ValueError:
         return str(path)
-
-
-def _digest(path: Path) -> str:
-    import hashlib
-
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 if __name__ == "__main__":
