@@ -22,7 +22,9 @@ Checkpoint directory (``save_pretrained`` / ``from_pretrained``)::
                            "task_state_policies": [tasks with their own state policy] (absent: none)}
     state_policy/         StateChunkPolicy, every task's unless it has its own
     state_policy_<task>/  a task's own StateChunkPolicy (only the tasks listed in task_state_policies)
-    estimator_<task>/     ObjectEstimator, one per task
+    estimator_<task>/     ObjectEstimator, one per task (an ensemble's first fit)
+    estimator_<task>_fit<i>/  the other fits of a task's ensemble, i = 1 .. K-1 ("estimator_fits": {task: K} in
+                          modular.json; absent: one fit per task)
     encoder/              the frozen image encoder the estimators were fitted on (dt_gym.models.frozen_encoder)
 
 The encoder is the checkpoint's own ``encoder/`` (cut from the trajectory-guided policy it was fitted with, so a
@@ -36,7 +38,7 @@ with no directory).
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +52,8 @@ from dt_gym.models.object_estimator import ObjectEstimator, feature_rows, file_s
 from dt_gym.models.state_policy import StateChunkPolicy
 from dt_gym.safe_io import atomic_write_text
 
-__all__ = ["ModularCameraPolicy", "TASK_ORDER", "PRIVILEGED_ORDER", "SHIPPED_MODULAR"]
+__all__ = ["ModularCameraPolicy", "TASK_ORDER", "PRIVILEGED_ORDER", "SHIPPED_MODULAR", "estimator_dir",
+           "load_estimators"]
 
 # ArxLiftEnv.privileged_state()'s layout (envs/pybullet/env.py PRIVILEGED_NAMES; not imported: envs sit beside)
 TASK_ORDER = ("pick_place", "open_drawer", "close_drawer")
@@ -61,13 +64,39 @@ _KIND = "modular_camera_policy"
 ENCODER_DIR = "encoder"  # the checkpoint's own frozen image encoder (optional: else the bundle's policy)
 
 
+def estimator_dir(task: str, fit: int = 0) -> str:
+    """The directory of ``task``'s estimator fit ``fit`` in a checkpoint (the first fit: ``estimator_<task>``)."""
+    return f"estimator_{task}" if fit == 0 else f"estimator_{task}_fit{fit}"
+
+
+def load_estimators(directory: str | Path, meta: dict) -> dict[str, list[ObjectEstimator]]:
+    """Every task's estimator fits of the checkpoint at ``directory`` whose ``modular.json`` is ``meta``."""
+    d = Path(directory)
+    counts = meta.get("estimator_fits", {})
+    if not isinstance(counts, dict) or any(t not in meta["tasks"] or not isinstance(k, int) or isinstance(k, bool)
+                                           or k < 1 for t, k in counts.items()):
+        raise CheckpointError(f"modular policy {d}/modular.json: estimator_fits must map tasks of {meta['tasks']} "
+                              f"to a number of fits >= 1, got {counts!r}")
+    out = {}
+    for t in meta["tasks"]:
+        dirs = [d / estimator_dir(t, i) for i in range(counts.get(t, 1))]
+        missing = [p.name for p in dirs if not p.is_dir()]
+        if missing:
+            raise CheckpointError(f"modular policy {d}: modular.json lists {len(dirs)} estimator fit(s) of {t!r}, "
+                                  f"{missing} missing")
+        out[t] = [ObjectEstimator.from_pretrained(p) for p in dirs]
+    return out
+
+
 class ModularCameraPolicy(ChunkQueuePolicy):
     """Frozen camera encoder -> per-task object estimator -> state chunk policy, replanning every ``execute`` steps.
 
     Args:
         encoder_model: a :class:`~dt_gym.models.policy_model.TrajectoryGuidedPolicyModel` whose image encoder(s)
             give the features (only the encoder runs).
-        estimators: ``{task: ObjectEstimator}``.
+        estimators: ``{task: ObjectEstimator}``, or ``{task: [ObjectEstimator, ...]}`` for an ensemble: fits of
+            the same outputs whose estimates are averaged (one fit: its estimate exactly). ``self.estimators`` holds
+            each task's first fit, ``self.estimator_fits`` every fit.
         state_policy: the :class:`StateChunkPolicy` (input: ``state_dim`` proprioception + 15 object entries) of
             every task not in ``task_state_policies``.
         execute: actions run from each chunk before replanning (``1 <= execute <= H``).
@@ -78,12 +107,19 @@ class ModularCameraPolicy(ChunkQueuePolicy):
             difference in its pre-registered run, docs/preregistration/modular_shipped_2.md).
     """
 
-    def __init__(self, encoder_model, estimators: Mapping[str, ObjectEstimator], state_policy: StateChunkPolicy,
-                 execute: int = 8, task: str | None = None, encoder_sha256: str = "",
+    def __init__(self, encoder_model, estimators: Mapping[str, ObjectEstimator | Sequence[ObjectEstimator]],
+                 state_policy: StateChunkPolicy, execute: int = 8, task: str | None = None, encoder_sha256: str = "",
                  task_state_policies: Mapping[str, StateChunkPolicy] | None = None):
         if not estimators:
             raise ValueError("ModularCameraPolicy: at least one estimator is needed")
-        for name, est in estimators.items():
+        fits = {t: [e] if isinstance(e, ObjectEstimator) else list(e) for t, e in estimators.items()}
+        for name, members in fits.items():
+            if not members:
+                raise ValueError(f"ModularCameraPolicy: estimator {name!r} is an empty ensemble")
+            if any(m.config.outputs != members[0].config.outputs for m in members):
+                raise ValueError(f"ModularCameraPolicy: the fits of estimator {name!r} estimate different entries "
+                                 f"({sorted({tuple(m.config.outputs) for m in members})})")
+        for name, est in ((t, m) for t, members in fits.items() for m in members):
             if name not in TASK_ORDER or est.config.task != name:
                 raise ValueError(f"ModularCameraPolicy: estimator {name!r} (fitted for {est.config.task!r}) is not "
                                  f"one of the tasks {TASK_ORDER}")
@@ -95,7 +131,7 @@ class ModularCameraPolicy(ChunkQueuePolicy):
                                       f"{est.config.encoder_sha256[:12]}..., this encoder is "
                                       f"{encoder_sha256[:12]}... (another policy checkpoint)")
         own = dict(task_state_policies or {})
-        stray = sorted(t for t in own if t not in estimators)
+        stray = sorted(t for t in own if t not in fits)
         if stray:
             raise ValueError(f"ModularCameraPolicy: task_state_policies for {stray}, which have no estimator (has "
                              f"{sorted(estimators)})")
@@ -106,10 +142,11 @@ class ModularCameraPolicy(ChunkQueuePolicy):
                                  f"{state_dim} proprioception + {len(PRIVILEGED_ORDER)} object entries")
             if not 1 <= int(execute) <= sp.config.horizon:
                 raise ValueError(f"execute must be in [1, {sp.config.horizon}] ({name}'s horizon), got {execute}")
-        if task is not None and task not in estimators:
-            raise ValueError(f"task {task!r}: no estimator for it (has {sorted(estimators)})")
+        if task is not None and task not in fits:
+            raise ValueError(f"task {task!r}: no estimator for it (has {sorted(fits)})")
         self.encoder_model = encoder_model.eval()
-        self.estimators = dict(estimators)
+        self.estimator_fits = {t: [m.eval() for m in members] for t, members in fits.items()}
+        self.estimators = {t: members[0] for t, members in self.estimator_fits.items()}
         self.state_policy = state_policy.eval()
         self.task_state_policies = {t: sp.eval() for t, sp in own.items()}
         self.execute = int(execute)
@@ -153,7 +190,7 @@ class ModularCameraPolicy(ChunkQueuePolicy):
                 raise CheckpointError(f"modular policy {d} was fitted on the encoder {meta['encoder_sha256'][:12]}"
                                       f"..., the bundle's policy {policy_dir} is {digest[:12]}... (pass the bundle "
                                       f"it was fitted with)")
-        estimators = {t: ObjectEstimator.from_pretrained(d / f"estimator_{t}") for t in meta["tasks"]}
+        estimators = load_estimators(d, meta)
         state_policy = StateChunkPolicy.from_pretrained(d / "state_policy")
         own = meta.get("task_state_policies", [])
         if not isinstance(own, list) or any(t not in meta["tasks"] for t in own):
@@ -181,7 +218,8 @@ class ModularCameraPolicy(ChunkQueuePolicy):
         d = Path(directory)
         every = {"state_policy": self.state_policy, **{f"state_policy_{t}": sp for t, sp in
                                                        self.task_state_policies.items()},
-                 **{f"estimator_{t}": est for t, est in self.estimators.items()}}
+                 **{estimator_dir(t, i): est for t, members in self.estimator_fits.items()
+                    for i, est in enumerate(members)}}
         dtypes = dict(weights_dtype or {})
         chosen = (*every, ENCODER_DIR) if parts is None else tuple(parts)
         unknown = sorted((set(dtypes) - set(every)) | (set(chosen) - set(every) - {ENCODER_DIR}))
@@ -198,6 +236,9 @@ class ModularCameraPolicy(ChunkQueuePolicy):
                 every[name].save_pretrained(d / name, weights_dtype=dtypes.get(name))
         meta = {"kind": _KIND, "execute": self.execute, "tasks": sorted(self.estimators, key=TASK_ORDER.index),
                 "encoder_sha256": self.encoder_sha256}
+        ensembles = {t: len(m) for t, m in self.estimator_fits.items() if len(m) > 1}
+        if ensembles:
+            meta["estimator_fits"] = {t: ensembles[t] for t in sorted(ensembles, key=TASK_ORDER.index)}
         if self.task_state_policies:
             meta["task_state_policies"] = sorted(self.task_state_policies, key=TASK_ORDER.index)
         atomic_write_text(d / "modular.json", json.dumps(meta, indent=2))
@@ -238,7 +279,10 @@ class ModularCameraPolicy(ChunkQueuePolicy):
         est = self.estimators[t]
         out = np.zeros((len(features), len(PRIVILEGED_ORDER)), np.float32)
         out[:, TASK_ORDER.index(t)] = 1.0
-        out[:, [PRIVILEGED_ORDER.index(o) for o in est.config.outputs]] = est.estimate(features)
+        # an ensemble's mean (averaging fits cut the PickCube estimator's error in half, docs/results.md); the mean
+        # of one float32 array is that array exactly, so a single fit replays its committed episodes bit for bit
+        seen = np.mean([m.estimate(features) for m in self.estimator_fits[t]], 0, dtype=np.float32)
+        out[:, [PRIVILEGED_ORDER.index(o) for o in est.config.outputs]] = seen
         return out
 
     def predict_chunk(self, obs: Mapping, task: str | None = None) -> np.ndarray:

@@ -200,7 +200,7 @@ def main(argv=None) -> int:
         swapped = {t: rounded_state_policy(d, args.task_state_policy_dtype) for t, d in overrides.items()}
         try:  # the constructor checks each swapped policy (its task, its input size) by name
             policies["modular"] = ModularCameraPolicy(
-                base.encoder_model, base.estimators, base.state_policy, base.execute,
+                base.encoder_model, base.estimator_fits, base.state_policy, base.execute,
                 encoder_sha256=base.encoder_sha256, task_state_policies={**base.task_state_policies, **swapped})
         except ValueError as e:
             raise ValueError(f"task_state_policy: {e}") from None

@@ -15,6 +15,10 @@ visits with ``privileged_state()``, adds them to the expert frames and refits. T
 arm in the wrong place or the fruit already in the gripper; the rollouts do. ``--export DIR`` writes the result
 as a :class:`~dt_gym.modular_policy.ModularCameraPolicy` checkpoint (one estimator per task, added to ``DIR``).
 
+``--estimator-fits K`` fits the last round's frames K times (seeds 0 .. K-1, each with its own held-out episodes)
+and the policy averages the K estimates (an ensemble, as ``dt-gym exp pixel-modular --estimator-fits`` does for
+PickCube). The rounds' rollouts run fit 0 whatever K is, so one store serves every K and K = 1 is the plain run.
+
 Logged per episode besides success: the estimator's error (cm) on the manipulated object at the first replan and
 over all replans, so a failure can be put on perception or on control. The image policy and the state policy with
 true positions are the baselines, read from a state-ceiling run's committed cells on the same seeds.
@@ -53,6 +57,7 @@ class ModularPolicyArgs(ExperimentArgs):
     record_noise: str = "medium"  # their ExpertNoise preset
     estimator_steps: int = 4000  # optimizer steps of the estimator
     estimator_rounds: int = 0  # rounds of on-policy frames: roll the modular policy out, label its frames, refit
+    estimator_fits: int = 1  # fits of the last round's frames (seeds 0..K-1) whose estimates the policy averages
     execute: int = 8  # actions run per chunk
     max_steps: int = 0  # cut every episode at this many steps (0: the task's limit; CI only)
     export: str = ""  # also write the policy as a ModularCameraPolicy checkpoint here (adds this task's estimator)
@@ -64,9 +69,10 @@ class ModularPolicyArgs(ExperimentArgs):
 
         if self.task not in TASK_ENVS:
             raise ValueError(f"task: unknown {self.task!r}; choose from {', '.join(TASK_ENVS)}")
-        if self.record_episodes < 2 or self.estimator_steps < 1 or self.max_steps < 0 or self.estimator_rounds < 0:
-            raise ValueError("record_episodes must be >= 2, estimator_steps >= 1, max_steps and estimator_rounds "
-                             ">= 0")
+        if self.record_episodes < 2 or self.estimator_steps < 1 or self.max_steps < 0 or self.estimator_rounds < 0 \
+                or self.estimator_fits < 1:
+            raise ValueError("record_episodes must be >= 2, estimator_steps and estimator_fits >= 1, max_steps and "
+                             "estimator_rounds >= 0")
         if not 1 <= self.execute <= 16:
             raise ValueError(f"execute must be in [1, 16], got {self.execute}")
         if not (Path(self.state_policy) / "config.json").is_file():
@@ -191,9 +197,9 @@ def _onpolicy_frames(policy, env_id: str, args, seeds) -> tuple[dict, dict]:
             "success": sum(e["success"] for e in eps)}, arrays
 
 
-def table(cells: list[dict], baselines: list[dict], task: str, rounds: int = 0) -> str:
-    """Markdown: the modular policy (its estimator refit over ``rounds`` rounds of its own rollouts) against the
-    baselines' cells of the same task (paired by seed)."""
+def table(cells: list[dict], baselines: list[dict], task: str, rounds: int = 0, fits: int = 1) -> str:
+    """Markdown: the modular policy (its estimator refit over ``rounds`` rounds of its own rollouts, an ensemble of
+    ``fits``) against the baselines' cells of the same task (paired by seed)."""
     from dt_gym.evaluation.failures import count_failures, format_failures
     from dt_gym.evaluation.stats import format_rate, mcnemar_exact, paired_by_seed, paired_counts
 
@@ -203,8 +209,9 @@ def table(cells: list[dict], baselines: list[dict], task: str, rounds: int = 0) 
             "estimate error at the first replan (cm, median) | failures |", "|---|---|---|---|---|---|---|"]
     entries = [(f"{b['arm']} (true positions)" if b["arm"] != "image_policy" else "image_policy", b)
                for b in baselines if b["task"] == task and not b.get("position_noise_cm")]
-    label = "modular: estimator + state_policy" if not rounds else \
-        f"modular: estimator ({rounds} rounds on its rollouts) + state_policy"
+    what = ", ".join(([f"{rounds} rounds on its rollouts"] if rounds else []) + ([f"ensemble of {fits}"] if fits > 1
+                                                                                   else []))
+    label = f"modular: estimator{f' ({what})' if what else ''} + state_policy"
     for name, c in entries + [(label, run)]:
         eps = c["per_episode"]
         k = sum(e["success"] for e in eps)
@@ -227,17 +234,16 @@ def export_policy(directory: str | Path, policy, task: str, state_policy_dtype: 
     byte-identical (safetensors orders its header freely, so a re-save could change a digest a plan names)."""
     import shutil
 
-    from dt_gym.modular_policy import ModularCameraPolicy
+    from dt_gym.modular_policy import ModularCameraPolicy, estimator_dir, load_estimators
 
     d = Path(directory)
-    estimators = {task: policy.estimators[task]}
+    estimators = {task: policy.estimator_fits[task]}
     if not (d / "modular.json").is_file():
         return ModularCameraPolicy(policy.encoder_model, estimators, policy.state_policy, policy.execute,
                                    encoder_sha256=policy.encoder_sha256
                                    ).save_pretrained(d, weights_dtype={"state_policy": state_policy_dtype})
     import torch
 
-    from dt_gym.models.object_estimator import ObjectEstimator
     from dt_gym.models.state_policy import StateChunkPolicy
 
     old = json.loads((d / "modular.json").read_text())
@@ -247,11 +253,14 @@ def export_policy(directory: str | Path, policy, task: str, state_policy_dtype: 
     # tensors, not file digests: safetensors writes its metadata in no fixed order
     theirs, mine = shared.state_dict(), policy.state_policy.state_dict()
     same = theirs.keys() == mine.keys() and all(torch.equal(theirs[k], mine[k]) for k in mine)
-    estimators = {**{t: ObjectEstimator.from_pretrained(d / f"estimator_{t}") for t in old["tasks"]}, **estimators}
+    estimators = {**load_estimators(d, old), **estimators}
     # the other tasks' own state policies stay; this task's is the exported one unless that is the shared one
     own = {t: StateChunkPolicy.from_pretrained(d / f"state_policy_{t}")
            for t in old.get("task_state_policies", []) if t != task}
-    parts = (f"estimator_{task}",)
+    parts = tuple(estimator_dir(task, i) for i in range(len(estimators[task])))
+    for stale in d.glob(f"estimator_{task}_fit*"):  # a larger ensemble exported before: no longer listed, not shipped
+        if stale.name not in parts:
+            shutil.rmtree(stale)
     if not same:
         own[task] = policy.state_policy
         parts += (f"state_policy_{task}",)
@@ -275,19 +284,19 @@ def main(argv=None) -> int:
     settings = {k: v for k, v in args.to_dict().items() if k not in ("out", "threads")}
     # the estimator does not depend on the evaluation seeds: one run directory evaluates it on several ranges;
     # round r's cells depend only on the rounds before it, so a run with more rounds extends the same directory
-    store = output.store(settings, volatile=("seed", "episodes", "baseline", "estimator_rounds", "export",
-                                                 "export_state_policy_dtype"))
+    store = output.store(settings, volatile=("seed", "episodes", "baseline", "estimator_rounds", "estimator_fits",
+                                             "export", "export_state_policy_dtype"))
     policy_dir = resolve_bundle(args.bundle or None).require("policy_traj", "the modular policy's camera encoder")
     model = TrajectoryGuidedPolicyModel.from_pretrained(policy_dir)
     digest = file_sha256(Path(policy_dir) / "model.safetensors")
     state_policy = StateChunkPolicy.from_pretrained(args.state_policy)
 
-    def policy_of(key: str, rounds: int) -> ModularCameraPolicy:
-        est = estimator_model(store.arrays(key), args.task, digest, provenance={
+    def policy_of(keys: list[str], rounds: int) -> ModularCameraPolicy:
+        fits = [estimator_model(store.arrays(key), args.task, digest, provenance={
             "fit": {k: v for k, v in store.get(key).items() if k != "code"}, "record_episodes": args.record_episodes,
-            "estimator_rounds": rounds, "state_policy_sha256": file_sha256(
-                Path(args.state_policy) / "model.safetensors")})
-        return ModularCameraPolicy(model, {args.task: est}, state_policy, args.execute, task=args.task,
+            "estimator_rounds": rounds, "estimator_fit": i, "state_policy_sha256": file_sha256(
+                Path(args.state_policy) / "model.safetensors")}) for i, key in enumerate(keys)]
+        return ModularCameraPolicy(model, {args.task: fits}, state_policy, args.execute, task=args.task,
                                    encoder_sha256=digest)
 
     env_id = TASK_ENVS[args.task]
@@ -297,24 +306,29 @@ def main(argv=None) -> int:
     span = ESTIMATED[args.task][0]
     store.run("estimator", lambda: fit_estimator(frames["features"], frames["target"][:, span], frames["episode"],
                                                  args.estimator_steps))
-    policy = policy_of("estimator", 0)
+    policy = policy_of(["estimator"], 0)
+    joined = frames
     for r in range(1, args.estimator_rounds + 1):
         # round r: the modular policy with estimator r-1 on fresh seeds, its frames labelled, added, refit
         start = 36_000 + (r - 1) * args.record_episodes
         store.run(f"frames_onpolicy_{r}", lambda p=policy, s0=start: _onpolicy_frames(
             p, env_id, args, range(s0, s0 + args.record_episodes)))
 
-        def refit(r=r):
-            parts = [frames] + [store.arrays(f"frames_onpolicy_{i}") for i in range(1, r + 1)]
-            joined = {k: np.concatenate([p[k] for p in parts]) for k in ("features", "target", "episode")}
-            return fit_estimator(joined["features"], joined["target"][:, span], joined["episode"],
-                                 args.estimator_steps)
-
-        store.run(f"estimator_{r}", refit)
-        policy = policy_of(f"estimator_{r}", r)
+        parts = [frames] + [store.arrays(f"frames_onpolicy_{i}") for i in range(1, r + 1)]
+        joined = {k: np.concatenate([p[k] for p in parts]) for k in ("features", "target", "episode")}
+        store.run(f"estimator_{r}", lambda j=joined: fit_estimator(j["features"], j["target"][:, span], j["episode"],
+                                                                  args.estimator_steps))
+        policy = policy_of([f"estimator_{r}"], r)
+    last = f"estimator_{args.estimator_rounds}" if args.estimator_rounds else "estimator"
+    fit_keys = [last] + [f"{last}_fit{i}" for i in range(1, args.estimator_fits)]
+    for i, key in enumerate(fit_keys[1:], start=1):  # the ensemble's other fits, on the same frames
+        store.run(key, lambda s=i: fit_estimator(joined["features"], joined["target"][:, span], joined["episode"],
+                                                 args.estimator_steps, seed=s))
+    if args.estimator_fits > 1:
+        policy = policy_of(fit_keys, args.estimator_rounds)
     seeds = list(range(args.seed, args.seed + args.episodes))
-    key = f"eval_{seeds[0]}-{seeds[-1]}" if not args.estimator_rounds else \
-        f"eval_r{args.estimator_rounds}_{seeds[0]}-{seeds[-1]}"
+    key = ("eval_" + (f"r{args.estimator_rounds}_" if args.estimator_rounds else "")
+           + (f"x{args.estimator_fits}_" if args.estimator_fits > 1 else "") + f"{seeds[0]}-{seeds[-1]}")
     store.run(key, lambda: ({"kind": "eval", "task": args.task, "per_episode": run_modular(
         policy, env_id, args.task, seeds, args.max_steps, progress=True)}, None))
     if args.export:
@@ -325,8 +339,8 @@ def main(argv=None) -> int:
     baselines = [{**b, "per_episode": [e for e in b["per_episode"] if e["seed"] in set(seeds)]} for b in baselines]
     # the rounds' rollouts (their success with the estimator before them), the estimator that ran, its episodes
     records = [{**store.get(f"frames_onpolicy_{r}"), "round": r} for r in range(1, args.estimator_rounds + 1)] + [
-        store.get(f"estimator_{args.estimator_rounds}" if args.estimator_rounds else "estimator"), store.get(key)]
-    markdown = table(records, baselines, args.task, args.estimator_rounds)
+        {**store.get(k), "fit": i} for i, k in enumerate(fit_keys)] + [store.get(key)]
+    markdown = table(records, baselines, args.task, args.estimator_rounds, args.estimator_fits)
     output.write({"settings": settings, "cells": records}, markdown=markdown)
     print(markdown)
     return 0
