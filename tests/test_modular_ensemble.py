@@ -107,10 +107,14 @@ def test_estimator_fits_adds_fits_of_the_last_rounds_frames_and_redoes_nothing_e
                              StatePolicyConfig(hidden=32, depth=1), steps=20, progress=False)
     sp.save_pretrained(tmp_path / "sp")
     cells = tmp_path / "run" / "cells"
+    # a baseline file whose runs are on other seeds: nothing to pair with, so no baseline row (was an IndexError)
+    (tmp_path / "base.json").write_text(json.dumps({"cells": [{"arm": "image_policy", "task": "pick_place",
+                                                               "per_episode": [{"seed": 1, "success": True}]}]}))
     argv = ["--out", str(tmp_path / "run"), "--episodes", "2", "--record-episodes", "2", "--estimator-steps", "20",
             "--max-steps", "10", "--state-policy", str(tmp_path / "sp"), "--baseline", str(tmp_path / "none.json"),
             "--estimator-rounds", "1", "--export", str(tmp_path / "exported")]
-    assert mp.main([*argv, "--estimator-fits", "2"]) == 0
+    assert mp.main([*argv, "--estimator-fits", "2", "--baseline", str(tmp_path / "base.json")]) == 0
+    assert "image_policy" not in (tmp_path / "run" / "modular_policy.md").read_text()
     stamps = {p.name: p.stat().st_mtime_ns for p in cells.glob("*.json")}
     assert {"frames.json", "estimator.json", "frames_onpolicy_1.json", "estimator_1.json", "estimator_1_fit1.json",
             "eval_r1_x2_300000-300001.json"} <= set(stamps)

@@ -337,6 +337,7 @@ def main(argv=None) -> int:
     base_path = Path(args.baseline)
     baselines = [c for c in json.loads(base_path.read_text())["cells"]] if base_path.is_file() else []
     baselines = [{**b, "per_episode": [e for e in b["per_episode"] if e["seed"] in set(seeds)]} for b in baselines]
+    baselines = [b for b in baselines if b["per_episode"]]  # a baseline run on other seeds pairs with nothing here
     # the rounds' rollouts (their success with the estimator before them), the estimator that ran, its episodes
     records = [{**store.get(f"frames_onpolicy_{r}"), "round": r} for r in range(1, args.estimator_rounds + 1)] + [
         {**store.get(k), "fit": i} for i, k in enumerate(fit_keys)] + [store.get(key)]
