@@ -139,3 +139,45 @@ def test_estimator_fits_adds_fits_of_the_last_rounds_frames_and_redoes_nothing_e
     assert "estimator_fits" not in json.loads((tmp_path / "exported" / "modular.json").read_text())
     with pytest.raises(SystemExit):
         mp.main([*argv, "--estimator-fits", "0"])
+
+
+def test_export_stores_fits_at_the_asked_precision_and_leaves_a_tasks_own_state_policy_it_already_holds(
+        parts, tmp_path):
+    import copy
+
+    from safetensors import safe_open
+
+    encoder, fits, sp, digest, obs = parts
+    ModularCameraPolicy(encoder, {"pick_place": fits[0]}, sp, encoder_sha256=digest).save_pretrained(tmp_path / "m")
+    own = copy.deepcopy(sp)
+    with torch.no_grad():
+        next(own.parameters()).add_(0.5)  # another state policy: stored as the task's own
+    mp.export_policy(tmp_path / "m", ModularCameraPolicy(encoder, {"pick_place": fits[0]}, own, task="pick_place",
+                                                         encoder_sha256=digest), "pick_place")
+    own_file = tmp_path / "m" / "state_policy_pick_place" / "model.safetensors"
+    before = own_file.read_bytes()
+    policy = ModularCameraPolicy(encoder, {"pick_place": fits[:2]}, own, task="pick_place", encoder_sha256=digest)
+    mp.export_policy(tmp_path / "m", policy, "pick_place", estimator_dtype="float16")
+    assert own_file.read_bytes() == before  # the same weights already there: not rewritten
+    for name in ("estimator_pick_place", "estimator_pick_place_fit1"):
+        with safe_open(tmp_path / "m" / name / "model.safetensors", "np") as f:
+            assert {f.get_tensor(k).dtype for k in f.keys() if k.startswith("net.")} == {np.dtype("float16")}
+    loaded = ModularCameraPolicy.from_pretrained(tmp_path / "m", task="pick_place")
+    assert json.loads((tmp_path / "m" / "modular.json").read_text())["task_state_policies"] == ["pick_place"]
+    # float16 storage: the estimate moves by the rounding of the weights only
+    feats = policy.features(obs)
+    np.testing.assert_allclose(loaded.object_state(feats), policy.object_state(feats), atol=2e-2)
+    assert not np.array_equal(loaded.object_state(feats), policy.object_state(feats))
+
+
+def test_estimator_hidden_sets_the_fits_width_in_its_own_store(tmp_path):
+    feats = np.random.default_rng(1).normal(size=(100, 12)).astype(np.float32)
+    _, arrays = mp.fit_estimator(feats, feats[:, :6] * 0.1, np.arange(100) // 10, 5, hidden=16)
+    est = mp.estimator_model(arrays, "pick_place")
+    assert (est.config.hidden, est.config.depth) == (16, 2) and est.estimate(feats[:3]).shape == (3, 6)
+    assert mp.estimator_model(mp.fit_estimator(feats, feats[:, :6], np.arange(100) // 10, 5)[1],
+                              "pick_place").config.hidden == 256
+    with pytest.raises(ValueError, match="estimator_hidden"):
+        mp.ModularPolicyArgs(estimator_hidden=0, state_policy=str(ENCODER_DIR))
+    with pytest.raises(ValueError, match="export_estimator_dtype"):
+        mp.ModularPolicyArgs(export_estimator_dtype="int3", state_policy=str(ENCODER_DIR))

@@ -58,10 +58,12 @@ class ModularPolicyArgs(ExperimentArgs):
     estimator_steps: int = 4000  # optimizer steps of the estimator
     estimator_rounds: int = 0  # rounds of on-policy frames: roll the modular policy out, label its frames, refit
     estimator_fits: int = 1  # fits of the last round's frames (seeds 0..K-1) whose estimates the policy averages
+    estimator_hidden: int = 256  # the estimator MLP's width (every round's fits)
     execute: int = 8  # actions run per chunk
     max_steps: int = 0  # cut every episode at this many steps (0: the task's limit; CI only)
     export: str = ""  # also write the policy as a ModularCameraPolicy checkpoint here (adds this task's estimator)
     export_state_policy_dtype: str = "float32"  # precision --export stores a state policy's weights at
+    export_estimator_dtype: str = "float32"  # precision --export stores the estimator fits' weights at
 
     def __post_init__(self):
         super().__post_init__()
@@ -70,9 +72,9 @@ class ModularPolicyArgs(ExperimentArgs):
         if self.task not in TASK_ENVS:
             raise ValueError(f"task: unknown {self.task!r}; choose from {', '.join(TASK_ENVS)}")
         if self.record_episodes < 2 or self.estimator_steps < 1 or self.max_steps < 0 or self.estimator_rounds < 0 \
-                or self.estimator_fits < 1:
-            raise ValueError("record_episodes must be >= 2, estimator_steps and estimator_fits >= 1, max_steps and "
-                             "estimator_rounds >= 0")
+                or self.estimator_fits < 1 or self.estimator_hidden < 1:
+            raise ValueError("record_episodes must be >= 2, estimator_steps, estimator_fits and estimator_hidden "
+                             ">= 1, max_steps and estimator_rounds >= 0")
         if not 1 <= self.execute <= 16:
             raise ValueError(f"execute must be in [1, 16], got {self.execute}")
         if not (Path(self.state_policy) / "config.json").is_file():
@@ -80,9 +82,9 @@ class ModularPolicyArgs(ExperimentArgs):
         ExpertNoise.preset(self.record_noise)
         from dt_gym.checkpoint import WEIGHT_DTYPES
 
-        if self.export_state_policy_dtype not in WEIGHT_DTYPES:
-            raise ValueError(f"export_state_policy_dtype: unknown {self.export_state_policy_dtype!r}; choose from "
-                             f"{', '.join(WEIGHT_DTYPES)}")
+        for name in ("export_state_policy_dtype", "export_estimator_dtype"):
+            if getattr(self, name) not in WEIGHT_DTYPES:
+                raise ValueError(f"{name}: unknown {getattr(self, name)!r}; choose from {', '.join(WEIGHT_DTYPES)}")
 
 
 def record_frames(policy_model, env_id: str, seeds, noise: str, max_steps: int = 0,
@@ -122,19 +124,22 @@ def estimator_model(arrays: dict, task: str, encoder_sha256: str = "", provenanc
     from dt_gym.models.object_estimator import ObjectEstimator, ObjectEstimatorConfig
     from dt_gym.modular_policy import PRIVILEGED_ORDER
 
+    layers = sorted(int(k.split(".")[1]) for k in arrays if k.startswith("net.") and k.endswith(".weight"))
     config = ObjectEstimatorConfig(feature_dim=int(arrays["x_mean"].shape[0]),
                                    outputs=PRIVILEGED_ORDER[ESTIMATED[task][0]], task=task,
+                                   hidden=int(arrays[f"net.{layers[0]}.weight"].shape[0]), depth=len(layers) - 1,
                                    encoder_sha256=encoder_sha256)
     return ObjectEstimator.from_arrays(arrays, config, provenance)
 
 
 def fit_estimator(features: np.ndarray, target: np.ndarray, episode: np.ndarray, steps: int = 4000,
-                  seed: int = 0) -> tuple[dict, dict]:
-    """Fit on 4 in 5 episodes (:func:`~dt_gym.experiments.perception_probe.fit_regressor`); ``(record, arrays)``
-    with the held-out frames' position error (cm) of the first three targets and the estimator's weights."""
+                  seed: int = 0, hidden: int = 256) -> tuple[dict, dict]:
+    """Fit on 4 in 5 episodes (:func:`~dt_gym.experiments.perception_probe.fit_regressor`, ``hidden`` wide);
+    ``(record, arrays)`` with the held-out frames' position error (cm) of the first three targets and the
+    estimator's weights."""
     from dt_gym.experiments.perception_probe import fit_regressor, predict
 
-    net, stats, test = fit_regressor(features, target, episode, steps, seed)
+    net, stats, test = fit_regressor(features, target, episode, steps, seed, hidden)
     err = 100 * np.linalg.norm(predict(net, stats, features[test])[:, :3] - target[test, :3], axis=1)
     arrays = {**{k: v.astype(np.float32) for k, v in stats.items()},
               **{f"net.{k}": v.detach().numpy() for k, v in net.state_dict().items()}}
@@ -226,11 +231,21 @@ def table(cells: list[dict], baselines: list[dict], task: str, rounds: int = 0, 
     return "\n".join(rows)
 
 
-def export_policy(directory: str | Path, policy, task: str, state_policy_dtype: str = "float32") -> Path:
-    """Add ``policy``'s estimator for ``task`` to the ModularCameraPolicy checkpoint at ``directory`` (a new one if
-    there is none). The tasks already there are kept if they share the encoder; if ``policy``'s state policy is not
-    the checkpoint's shared one, it is stored as ``task``'s own (``state_policy_<task>/``, weights at
-    ``state_policy_dtype``). Only the parts this task adds and ``modular.json`` are written: the other files stay
+def _same_weights(a, b) -> bool:
+    # tensors, not file digests: safetensors writes its metadata in no fixed order
+    import torch
+
+    theirs, mine = a.state_dict(), b.state_dict()
+    return theirs.keys() == mine.keys() and all(torch.equal(theirs[k], mine[k]) for k in mine)
+
+
+def export_policy(directory: str | Path, policy, task: str, state_policy_dtype: str = "float32",
+                  estimator_dtype: str = "float32") -> Path:
+    """Add ``policy``'s estimator (every fit of its ensemble, weights at ``estimator_dtype``) for ``task`` to the
+    ModularCameraPolicy checkpoint at ``directory`` (a new one if there is none). The tasks already there are kept if
+    they share the encoder; if ``policy``'s state policy is not the checkpoint's shared one, it is stored as
+    ``task``'s own (``state_policy_<task>/``, weights at ``state_policy_dtype``; a copy of the same weights already
+    there is left as it is). Only the parts this task adds and ``modular.json`` are written: the other files stay
     byte-identical (safetensors orders its header freely, so a re-save could change a digest a plan names)."""
     import shutil
 
@@ -238,38 +253,37 @@ def export_policy(directory: str | Path, policy, task: str, state_policy_dtype: 
 
     d = Path(directory)
     estimators = {task: policy.estimator_fits[task]}
+    fit_dtypes = {estimator_dir(task, i): estimator_dtype for i in range(len(estimators[task]))}
     if not (d / "modular.json").is_file():
         return ModularCameraPolicy(policy.encoder_model, estimators, policy.state_policy, policy.execute,
                                    encoder_sha256=policy.encoder_sha256
-                                   ).save_pretrained(d, weights_dtype={"state_policy": state_policy_dtype})
-    import torch
-
+                                   ).save_pretrained(d, weights_dtype={"state_policy": state_policy_dtype,
+                                                                       **fit_dtypes})
     from dt_gym.models.state_policy import StateChunkPolicy
 
     old = json.loads((d / "modular.json").read_text())
     if old.get("encoder_sha256") != policy.encoder_sha256:
         raise ValueError(f"export: {d} holds a modular policy of another encoder; export to a new directory")
     shared = StateChunkPolicy.from_pretrained(d / "state_policy")
-    # tensors, not file digests: safetensors writes its metadata in no fixed order
-    theirs, mine = shared.state_dict(), policy.state_policy.state_dict()
-    same = theirs.keys() == mine.keys() and all(torch.equal(theirs[k], mine[k]) for k in mine)
+    same = _same_weights(shared, policy.state_policy)
     estimators = {**load_estimators(d, old), **estimators}
     # the other tasks' own state policies stay; this task's is the exported one unless that is the shared one
-    own = {t: StateChunkPolicy.from_pretrained(d / f"state_policy_{t}")
-           for t in old.get("task_state_policies", []) if t != task}
-    parts = tuple(estimator_dir(task, i) for i in range(len(estimators[task])))
+    own = {t: StateChunkPolicy.from_pretrained(d / f"state_policy_{t}") for t in old.get("task_state_policies", [])}
+    kept = task in own and _same_weights(own[task], policy.state_policy)  # already this task's own: left as it is
+    own.pop(task, None)
+    parts = tuple(fit_dtypes)
     for stale in d.glob(f"estimator_{task}_fit*"):  # a larger ensemble exported before: no longer listed, not shipped
         if stale.name not in parts:
             shutil.rmtree(stale)
     if not same:
         own[task] = policy.state_policy
-        parts += (f"state_policy_{task}",)
+        parts += () if kept else (f"state_policy_{task}",)
     elif (d / f"state_policy_{task}").is_dir():
         shutil.rmtree(d / f"state_policy_{task}")  # no longer listed in modular.json: do not ship it
     return ModularCameraPolicy(policy.encoder_model, estimators, shared, policy.execute,
                                encoder_sha256=policy.encoder_sha256, task_state_policies=own
-                               ).save_pretrained(d, parts=parts, weights_dtype=(
-                                   {f"state_policy_{task}": state_policy_dtype} if not same else None))
+                               ).save_pretrained(d, parts=parts, weights_dtype={
+                                   **fit_dtypes, **({f"state_policy_{task}": state_policy_dtype} if not same else {})})
 
 
 def main(argv=None) -> int:
@@ -282,10 +296,12 @@ def main(argv=None) -> int:
 
     output = ExperimentOutput(args.out, "modular_policy")
     settings = {k: v for k, v in args.to_dict().items() if k not in ("out", "threads")}
+    if settings["estimator_hidden"] == 256:  # the width every store before this option had: those stores stay open
+        del settings["estimator_hidden"]
     # the estimator does not depend on the evaluation seeds: one run directory evaluates it on several ranges;
     # round r's cells depend only on the rounds before it, so a run with more rounds extends the same directory
     store = output.store(settings, volatile=("seed", "episodes", "baseline", "estimator_rounds", "estimator_fits",
-                                             "export", "export_state_policy_dtype"))
+                                             "export", "export_state_policy_dtype", "export_estimator_dtype"))
     policy_dir = resolve_bundle(args.bundle or None).require("policy_traj", "the modular policy's camera encoder")
     model = TrajectoryGuidedPolicyModel.from_pretrained(policy_dir)
     digest = file_sha256(Path(policy_dir) / "model.safetensors")
@@ -305,7 +321,7 @@ def main(argv=None) -> int:
     frames = store.arrays("frames")
     span = ESTIMATED[args.task][0]
     store.run("estimator", lambda: fit_estimator(frames["features"], frames["target"][:, span], frames["episode"],
-                                                 args.estimator_steps))
+                                                 args.estimator_steps, hidden=args.estimator_hidden))
     policy = policy_of(["estimator"], 0)
     joined = frames
     for r in range(1, args.estimator_rounds + 1):
@@ -317,13 +333,13 @@ def main(argv=None) -> int:
         parts = [frames] + [store.arrays(f"frames_onpolicy_{i}") for i in range(1, r + 1)]
         joined = {k: np.concatenate([p[k] for p in parts]) for k in ("features", "target", "episode")}
         store.run(f"estimator_{r}", lambda j=joined: fit_estimator(j["features"], j["target"][:, span], j["episode"],
-                                                                  args.estimator_steps))
+                                                                  args.estimator_steps, hidden=args.estimator_hidden))
         policy = policy_of([f"estimator_{r}"], r)
     last = f"estimator_{args.estimator_rounds}" if args.estimator_rounds else "estimator"
     fit_keys = [last] + [f"{last}_fit{i}" for i in range(1, args.estimator_fits)]
     for i, key in enumerate(fit_keys[1:], start=1):  # the ensemble's other fits, on the same frames
         store.run(key, lambda s=i: fit_estimator(joined["features"], joined["target"][:, span], joined["episode"],
-                                                 args.estimator_steps, seed=s))
+                                                 args.estimator_steps, seed=s, hidden=args.estimator_hidden))
     if args.estimator_fits > 1:
         policy = policy_of(fit_keys, args.estimator_rounds)
     seeds = list(range(args.seed, args.seed + args.episodes))
@@ -332,7 +348,8 @@ def main(argv=None) -> int:
     store.run(key, lambda: ({"kind": "eval", "task": args.task, "per_episode": run_modular(
         policy, env_id, args.task, seeds, args.max_steps, progress=True)}, None))
     if args.export:
-        written = export_policy(args.export, policy, args.task, args.export_state_policy_dtype)
+        written = export_policy(args.export, policy, args.task, args.export_state_policy_dtype,
+                                args.export_estimator_dtype)
         print(f"exported the policy to {written}")
     base_path = Path(args.baseline)
     baselines = [c for c in json.loads(base_path.read_text())["cells"]] if base_path.is_file() else []

@@ -89,10 +89,10 @@ def record_features(policy_model, env_id: str, seeds, task: str, progress: bool 
 
 
 def fit_regressor(features: np.ndarray, target: np.ndarray, episode: np.ndarray, steps: int = 3000,
-                  seed: int = 0):
-    """Fit a standardized MLP (2 x 256) ``features (N, F) -> target (N, T)`` on 4 in 5 episodes (AdamW, batches of
-    256); returns ``(net, stats, test)``: the net in eval mode, the ``x_/y_ mean/std`` it standardizes with, and the
-    ``(N,)`` mask of the held-out episodes' frames. Deterministic for a ``seed``."""
+                  seed: int = 0, hidden: int = 256):
+    """Fit a standardized MLP (2 x ``hidden``) ``features (N, F) -> target (N, T)`` on 4 in 5 episodes (AdamW,
+    batches of 256); returns ``(net, stats, test)``: the net in eval mode, the ``x_/y_ mean/std`` it standardizes
+    with, and the ``(N,)`` mask of the held-out episodes' frames. Deterministic for a ``seed``."""
     import torch
 
     from dt_gym.models.encoders import MLP
@@ -106,7 +106,7 @@ def fit_regressor(features: np.ndarray, target: np.ndarray, episode: np.ndarray,
     xt = torch.from_numpy((x - stats["x_mean"]) / stats["x_std"])
     yt = torch.from_numpy((y - stats["y_mean"]) / stats["y_std"])
     torch.manual_seed(seed)
-    net = MLP(x.shape[1], 256, y.shape[1], depth=2)
+    net = MLP(x.shape[1], hidden, y.shape[1], depth=2)
     opt = torch.optim.AdamW(net.parameters(), lr=1e-3, weight_decay=1e-2)
     train_idx = np.flatnonzero(~test)
     for _ in range(steps):
