@@ -181,3 +181,34 @@ def test_estimator_hidden_sets_the_fits_width_in_its_own_store(tmp_path):
         mp.ModularPolicyArgs(estimator_hidden=0, state_policy=str(ENCODER_DIR))
     with pytest.raises(ValueError, match="export_estimator_dtype"):
         mp.ModularPolicyArgs(export_estimator_dtype="int3", state_policy=str(ENCODER_DIR))
+
+
+def test_modular_eval_pairs_a_candidate_with_the_compare_arm_another_run_computed(parts, tmp_path):
+    from dt_gym.experiments import modular_eval
+
+    encoder, fits, sp, digest, _ = parts
+    ModularCameraPolicy(encoder, {"pick_place": fits[0]}, sp, encoder_sha256=digest).save_pretrained(tmp_path / "a")
+    ModularCameraPolicy(encoder, {"pick_place": fits[:2]}, sp, encoder_sha256=digest).save_pretrained(tmp_path / "b")
+    common = ["--episodes", "2", "--tasks", "pick_place", "--max-steps", "10", "--seed", "7"]
+    # the baseline run: candidate a against the compare checkpoint b
+    assert modular_eval.main(["--out", str(tmp_path / "base"), "--checkpoint", str(tmp_path / "a"), "--arms",
+                              "modular", "compare", "--compare", str(tmp_path / "b"), *common]) == 0
+    base = json.loads((tmp_path / "base" / "modular_eval.json").read_text())
+    # candidate b in its own run, paired with the baseline run's compare cells: nothing of b's recomputed twice
+    argv = ["--out", str(tmp_path / "cand"), "--checkpoint", str(tmp_path / "b"), "--arms", "modular",
+            "--compare-run", str(tmp_path / "base"), *common]
+    assert modular_eval.main(argv) == 0
+    data = json.loads((tmp_path / "cand" / "modular_eval.json").read_text())
+    assert [c["arm"] for c in data["cells"]] == ["modular"]  # the borrowed cell is not this run's
+    assert data["compare_run"]["compare_sha256"] == base["settings"]["compare_sha256"]
+    (pair,) = data["summary"]["modular_vs_compare"]
+    assert pair["n"] == 2 and pair["wins"] == pair["losses"] == 0  # b against itself: the same episodes
+    assert data["cells"][0]["per_episode"] == next(c for c in base["cells"] if c["arm"] == "compare")["per_episode"]
+    markdown, _ = modular_eval.tables(data["cells"] + data["compare_run"]["cells"])
+    assert markdown == (tmp_path / "cand" / "modular_eval.md").read_text().strip() and "modular vs compare" in markdown
+    with pytest.raises(ValueError, match="ran seeds 7..8"):
+        modular_eval.main(["--out", str(tmp_path / "c2"), *argv[2:-1], "9"])
+    with pytest.raises(SystemExit):
+        modular_eval.main([*argv, "--compare", str(tmp_path / "a")])
+    with pytest.raises(SystemExit):
+        modular_eval.main(["--out", str(tmp_path / "c3"), "--compare-run", str(tmp_path / "nothing"), *common])

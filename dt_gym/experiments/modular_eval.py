@@ -12,6 +12,11 @@ unrefined, in one harness on the same seeds: the form a pre-registered held-out 
 * ``compare`` - a second ModularCameraPolicy directory (``--compare DIR``, e.g. the checkpoint a new one replaces),
   paired with ``modular`` in a second table.
 
+``--compare-run DIR`` pairs ``modular`` with the ``compare`` cells another run of this experiment already computed
+(``DIR/modular_eval.json``: its compare checkpoint, on the same seeds and tasks, checked), so several candidates are
+each paired with one baseline run instead of rerunning it per candidate; the borrowed cells and their run are
+named in the output, never put into this run's store.
+
 ``--task-state-policy TASK=DIR`` runs a task with another :class:`~dt_gym.models.state_policy.StateChunkPolicy`
 than the checkpoint's (its weights rounded to ``--task-state-policy-dtype`` first, so what runs is what
 ``--export DIR`` then stores: the checkpoint with that task's own state policy).
@@ -28,8 +33,8 @@ from pathlib import Path
 
 from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
 
-__all__ = ["ModularEvalArgs", "ARMS", "checkpoint_digests", "rounded_state_policy", "export", "tables",
-           "main"]
+__all__ = ["ModularEvalArgs", "ARMS", "checkpoint_digests", "rounded_state_policy", "export", "borrowed_compare",
+           "tables", "main"]
 
 ARMS = ("image_policy", "modular", "compare")
 
@@ -48,6 +53,7 @@ class ModularEvalArgs(ExperimentArgs):
     task_state_policy: tuple[str, ...] = ()  # TASK=DIR: run TASK with this StateChunkPolicy (the task's own)
     task_state_policy_dtype: str = "float32"  # the override's weights rounded to this (as --export stores them)
     export: str = ""  # write the evaluated policy (the checkpoint with its overrides) here
+    compare_run: str = ""  # another modular-eval run's directory whose "compare" cells pair with "modular" here
 
     def __post_init__(self):
         super().__post_init__()
@@ -64,6 +70,12 @@ class ModularEvalArgs(ExperimentArgs):
             d = getattr(self, name)
             if d and not (Path(d) / "modular.json").is_file():
                 raise ValueError(f"{name}: no modular.json in {d} (a ModularCameraPolicy directory)")
+        if self.compare_run and (self.compare or "compare" in self.arms):
+            raise ValueError("compare_run borrows the arm 'compare' from another run: give it without --compare and "
+                             "without the arm 'compare'")
+        if self.compare_run and not (Path(self.compare_run) / "modular_eval.json").is_file():
+            raise ValueError(f"compare_run: no modular_eval.json in {self.compare_run} (a dt-gym exp modular-eval "
+                             f"output directory)")
         if "compare" in self.arms and not self.compare:
             # (--compare without the arm is fine: the process that runs only "modular" of a split run names it too,
             # so both write one store)
@@ -117,6 +129,24 @@ def export(source: str | Path, directory: str | Path, policy, overrides, dtype: 
         shutil.copytree(src, dst, dirs_exist_ok=True)
     names = tuple(f"state_policy_{t}" for t in overrides)
     return policy.save_pretrained(dst, weights_dtype=dict.fromkeys(names, dtype), parts=names)
+
+
+def borrowed_compare(run_dir: str | Path, tasks, seeds: list[int]) -> dict:
+    """The ``compare`` cells of another modular-eval run (``run_dir/modular_eval.json``) for ``tasks``, each on
+    exactly ``seeds``: ``{"dir", "compare_sha256", "cells"}``. Refused by name when a task is missing there or ran
+    other seeds."""
+    run = json.loads((Path(run_dir) / "modular_eval.json").read_text())
+    digest = run.get("settings", {}).get("compare_sha256")
+    cells = {c["task"]: c for c in run.get("cells", []) if c.get("kind") == "eval" and c.get("arm") == "compare"}
+    missing = [t for t in tasks if t not in cells]
+    if not digest or missing:
+        raise ValueError(f"compare_run: {run_dir} has no compare arm for {missing or list(tasks)}")
+    for t in tasks:
+        theirs = [e["seed"] for e in cells[t]["per_episode"]]
+        if theirs != seeds:
+            raise ValueError(f"compare_run: {run_dir}'s compare arm of {t} ran seeds {theirs[0]}..{theirs[-1]} "
+                             f"({len(theirs)}), this run {seeds[0]}..{seeds[-1]} ({len(seeds)})")
+    return {"dir": str(run_dir), "compare_sha256": digest, "cells": [cells[t] for t in tasks]}
 
 
 def tables(cells: list[dict]) -> tuple[str, dict]:
@@ -182,7 +212,7 @@ def main(argv=None) -> int:
     output = ExperimentOutput(args.out, "modular_eval")
     digests = checkpoint_digests(directory)
     # settings a run without the newer options had stay as they were, so its store reopens
-    new_options = ("compare", "task_state_policy", "task_state_policy_dtype", "export")
+    new_options = ("compare", "task_state_policy", "task_state_policy_dtype", "export", "compare_run")
     settings = {**{k: v for k, v in args.to_dict().items() if k not in ("out", "threads", "checkpoint", *new_options)},
                 "checkpoint_sha256": digests}
     overrides = args.overrides()
@@ -221,9 +251,11 @@ def main(argv=None) -> int:
 
             store.run(f"eval_{arm}_{task}", evaluate)
     records = [r for r in store.records() if r.get("kind") == "eval"]
-    markdown, summary = tables(records)
+    borrowed = borrowed_compare(args.compare_run, args.tasks, seeds) if args.compare_run else None
+    markdown, summary = tables(records + (borrowed["cells"] if borrowed else []))
     output.write({"settings": settings, "checkpoint": json.loads((directory / "modular.json").read_text()),
-                  "summary": summary, "cells": records}, markdown=markdown)
+                  "summary": summary, "cells": records, **({"compare_run": borrowed} if borrowed else {})},
+                 markdown=markdown)
     print(markdown)
     if args.export:
         written = export(directory, args.export, policies["modular"], overrides, args.task_state_policy_dtype)
