@@ -50,7 +50,7 @@ MODULAR = ("validation", "heldout", "validation_open_drawer", "validation_close_
 # policy on validation, OpenDrawer's tried and dropped, and its pre-registered check)
 MODULAR_EVALS = ("modular_shipped", "modular_policy/validation_close_drawer_demos",
                  "modular_policy/validation_open_drawer_demos", "modular_shipped_2",
-                 "modular_policy/validation_close_drawer_demos_r2_export", "modular_shipped_3")
+                 "modular_policy/validation_close_drawer_demos_r2_export", "modular_shipped_3", "modular_shipped_4")
 PROBES = ("first_frames_400", "first_frames_1600_pick_place")  # docs/results/perception_probe/<name>/
 TASKS = ("ArxLift-PickPlace-v0", "ArxLift-OpenDrawer-v0", "ArxLift-CloseDrawer-v0")
 RATE = re.compile(r"(\d+(?:\.\d+)?)% \[(\d+(?:\.\d+)?), (\d+(?:\.\d+)?)\] \((\d+)/(\d+)\)")
@@ -556,13 +556,27 @@ def _assert_close_drawer_swap_run(plan: dict, previous: dict, results: str) -> d
 def test_the_close_drawer_estimator_refit_preregistration_is_what_its_committed_run_did():
     """docs/preregistration/modular_shipped_3.md against its run (docs/results/modular_shipped_3/): the candidate
     that ran is the registered one, the compared one the checkpoint modular_shipped.md registered, both arms on
-    every registered seed at the registered code, the table and p what the episodes give; and the wheel ships the
-    candidate exactly when H1 held (the registered decision rule), else the previous checkpoint."""
+    every registered seed at the registered code, the table and p what the episodes give; and the checkpoint
+    shipped after it (the one the next registered run, modular_shipped_4, compared against) is the candidate
+    exactly when H1 held (the registered decision rule), else the previous checkpoint."""
+    plan, previous = _plan("modular_shipped_3"), _plan("modular_shipped")
+    pair = _assert_close_drawer_swap_run(plan, previous, "modular_shipped_3")
+    h1 = pair["mcnemar_p"] < plan["alpha"] and pair["wins"] > pair["losses"]
+    after = json.loads((ROOT / "docs" / "results" / "modular_shipped_4" / "modular_eval.json").read_text())
+    assert after["settings"]["compare_sha256"] == (plan["checkpoint_sha256"] if h1 else previous["checkpoint_sha256"])
+
+
+def test_the_close_drawer_ensemble_preregistration_is_what_its_committed_run_did():
+    """docs/preregistration/modular_shipped_4.md against its run (docs/results/modular_shipped_4/): the ensemble
+    candidate that ran is the registered one, the compared one the checkpoint modular_shipped_3.md shipped, both arms
+    on every registered seed at the registered code, the table and p what the episodes give; and the wheel ships the
+    candidate exactly when H1 held, else the checkpoint it was compared with."""
     from dt_gym.assets import shipped_bundle
     from dt_gym.experiments.modular_eval import checkpoint_digests
 
-    plan, previous = _plan("modular_shipped_3"), _plan("modular_shipped")
-    pair = _assert_close_drawer_swap_run(plan, previous, "modular_shipped_3")
+    plan, previous = _plan("modular_shipped_4"), _plan("modular_shipped_3")
+    assert plan["checkpoint_sha256"]["estimator_close_drawer_fit1/model.safetensors"]  # the ensemble it registered
+    pair = _assert_close_drawer_swap_run(plan, previous, "modular_shipped_4")
     h1 = pair["mcnemar_p"] < plan["alpha"] and pair["wins"] > pair["losses"]
     shipped = checkpoint_digests(shipped_bundle("modular"))
     assert shipped == (plan["checkpoint_sha256"] if h1 else previous["checkpoint_sha256"])

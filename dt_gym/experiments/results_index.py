@@ -132,6 +132,14 @@ STUDIES: dict[str, tuple[str, str, str]] = {
                           "rollouts vs the shipped checkpoint; better (972 vs 950 of 1000), shipped",
                           "dt-gym exp modular-eval",
                           "closedrawer-with-its-estimator-refit-on-its-own-rollouts-pre-registered-shipped"),
+    "modular_ensemble": ("CloseDrawer's estimator as an ensemble of fits (60 or 400 expert episodes, 1/2/5 fits) "
+                         "against the shipped checkpoint, and the state policy with the true drawer state, on one "
+                         "range of validation seeds", "dt-gym exp modular-policy --estimator-fits + dt-gym exp "
+                         "modular-eval --compare-run", "closedrawers-estimator-as-an-ensemble-of-fits-pre-registered"),
+    "modular_shipped_4": ("pre-registered: CloseDrawer's estimator as an ensemble of two float16 fits vs the shipped "
+                          "checkpoint; not better (1955 vs 1947 of 2000), not shipped; state_true/: the true-state "
+                          "policy on the same seeds (descriptive)", "dt-gym exp modular-eval",
+                          "closedrawers-estimator-as-an-ensemble-of-fits-pre-registered"),
     "state_dagger": ("DAgger rounds for CloseDrawer's state policy (true positions, validation seeds): its "
                      "rollouts relabelled by the state-only expert, and each round's label gap",
                      "dt-gym exp state-dagger",
