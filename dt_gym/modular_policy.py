@@ -146,13 +146,17 @@ class ModularCameraPolicy(ChunkQueuePolicy):
             raise ValueError(f"task {task!r}: no estimator for it (has {sorted(fits)})")
         self.encoder_model = encoder_model.eval()
         self.estimator_fits = {t: [m.eval() for m in members] for t, members in fits.items()}
-        self.estimators = {t: members[0] for t, members in self.estimator_fits.items()}
         self.state_policy = state_policy.eval()
         self.task_state_policies = {t: sp.eval() for t, sp in own.items()}
         self.execute = int(execute)
         self.task = task
         self.encoder_sha256 = encoder_sha256
         self._init_queue("modular")
+
+    @property
+    def estimators(self) -> dict[str, ObjectEstimator]:
+        """Each task's first estimator fit (its outputs and provenance stand for the ensemble's)."""
+        return {t: members[0] for t, members in self.estimator_fits.items()}
 
     @property
     def embodiment(self):

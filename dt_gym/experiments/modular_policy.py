@@ -318,28 +318,28 @@ def main(argv=None) -> int:
     env_id = TASK_ENVS[args.task]
     store.run("frames", lambda: record_frames(model, env_id, range(35_000, 35_000 + args.record_episodes),
                                               args.record_noise, args.max_steps, progress=True))
-    frames = store.arrays("frames")
     span = ESTIMATED[args.task][0]
-    store.run("estimator", lambda: fit_estimator(frames["features"], frames["target"][:, span], frames["episode"],
-                                                 args.estimator_steps, hidden=args.estimator_hidden))
+
+    def fit(r: int, seed: int = 0) -> tuple[dict, dict]:
+        # the expert frames + rounds 1..r's rollout frames, loaded only when a fit is missing (GBs at 400 episodes)
+        parts = [store.arrays("frames")] + [store.arrays(f"frames_onpolicy_{i}") for i in range(1, r + 1)]
+        j = {k: np.concatenate([p[k] for p in parts]) for k in ("features", "target", "episode")}
+        return fit_estimator(j["features"], j["target"][:, span], j["episode"], args.estimator_steps, seed=seed,
+                             hidden=args.estimator_hidden)
+
+    store.run("estimator", lambda: fit(0))
     policy = policy_of(["estimator"], 0)
-    joined = frames
     for r in range(1, args.estimator_rounds + 1):
         # round r: the modular policy with estimator r-1 on fresh seeds, its frames labelled, added, refit
         start = 36_000 + (r - 1) * args.record_episodes
         store.run(f"frames_onpolicy_{r}", lambda p=policy, s0=start: _onpolicy_frames(
             p, env_id, args, range(s0, s0 + args.record_episodes)))
-
-        parts = [frames] + [store.arrays(f"frames_onpolicy_{i}") for i in range(1, r + 1)]
-        joined = {k: np.concatenate([p[k] for p in parts]) for k in ("features", "target", "episode")}
-        store.run(f"estimator_{r}", lambda j=joined: fit_estimator(j["features"], j["target"][:, span], j["episode"],
-                                                                  args.estimator_steps, hidden=args.estimator_hidden))
+        store.run(f"estimator_{r}", lambda r=r: fit(r))
         policy = policy_of([f"estimator_{r}"], r)
     last = f"estimator_{args.estimator_rounds}" if args.estimator_rounds else "estimator"
     fit_keys = [last] + [f"{last}_fit{i}" for i in range(1, args.estimator_fits)]
     for i, key in enumerate(fit_keys[1:], start=1):  # the ensemble's other fits, on the same frames
-        store.run(key, lambda s=i: fit_estimator(joined["features"], joined["target"][:, span], joined["episode"],
-                                                 args.estimator_steps, seed=s, hidden=args.estimator_hidden))
+        store.run(key, lambda s=i: fit(args.estimator_rounds, s))
     if args.estimator_fits > 1:
         policy = policy_of(fit_keys, args.estimator_rounds)
     seeds = list(range(args.seed, args.seed + args.episodes))
