@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from modular_toys import toy_state_policy
 
 import dt_gym  # noqa: F401  (registers the envs)
 from dt_gym.assets import shipped_bundle
@@ -15,9 +16,7 @@ from dt_gym.checkpoint import CheckpointError
 from dt_gym.experiments import modular_policy as mp
 from dt_gym.models.object_estimator import ObjectEstimator, ObjectEstimatorConfig, file_sha256
 from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
-from dt_gym.models.state_policy import StatePolicyConfig
 from dt_gym.modular_policy import PRIVILEGED_ORDER, ModularCameraPolicy, estimator_dir
-from dt_gym.training.state_policy import fit_state_policy
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -30,10 +29,7 @@ def parts():
     rng = np.random.default_rng(0)
     encoder = TrajectoryGuidedPolicyModel.from_pretrained(ENCODER_DIR)
     digest = file_sha256(ENCODER_DIR / "model.safetensors")
-    x = rng.normal(size=(200, 40)).astype(np.float32)
-    y = np.tanh(rng.normal(size=(200, 16, 11))).astype(np.float32)
-    sp, _ = fit_state_policy(x, y, np.ones((200, 16), bool), np.repeat(np.arange(20), 10),
-                             StatePolicyConfig(hidden=32, depth=1), steps=5, progress=False)
+    sp = toy_state_policy(rng)
     feats = rng.normal(size=(100, 4352)).astype(np.float32)
     target = rng.normal(size=(100, 6))
     fits = [mp.estimator_model(mp.fit_estimator(feats, target, np.arange(100) // 10, 5, seed=s)[1], "pick_place",
@@ -101,10 +97,7 @@ def test_an_ensemble_of_fits_of_other_entries_or_none_is_refused(parts):
 
 def test_estimator_fits_adds_fits_of_the_last_rounds_frames_and_redoes_nothing_else(tmp_path):
     rng = np.random.default_rng(0)
-    x = rng.normal(size=(400, 40)).astype(np.float32)
-    y = np.tanh(rng.normal(size=(400, 16, 11))).astype(np.float32)
-    sp, _ = fit_state_policy(x, y, np.ones((400, 16), bool), np.repeat(np.arange(40), 10),
-                             StatePolicyConfig(hidden=32, depth=1), steps=20, progress=False)
+    sp = toy_state_policy(rng, windows=400, steps=20)
     sp.save_pretrained(tmp_path / "sp")
     cells = tmp_path / "run" / "cells"
     # a baseline file whose runs are on other seeds: nothing to pair with, so no baseline row (was an IndexError)

@@ -9,6 +9,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from modular_toys import toy_state_policy
 
 import dt_gym  # noqa: F401  (registers the envs)
 from dt_gym.assets import shipped_bundle
@@ -18,9 +19,7 @@ from dt_gym.envs.pybullet.tasks import TASKS
 from dt_gym.experiments.modular_policy import estimator_model, fit_estimator
 from dt_gym.models.object_estimator import ObjectEstimator, file_sha256
 from dt_gym.models.policy_model import TrajectoryGuidedPolicyModel
-from dt_gym.models.state_policy import StatePolicyConfig
 from dt_gym.modular_policy import PRIVILEGED_ORDER, SHIPPED_MODULAR, TASK_ORDER, ModularCameraPolicy
-from dt_gym.training.state_policy import fit_state_policy
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -33,10 +32,7 @@ def parts():
     rng = np.random.default_rng(0)
     encoder = TrajectoryGuidedPolicyModel.from_pretrained(ENCODER_DIR)
     digest = file_sha256(ENCODER_DIR / "model.safetensors")
-    x = rng.normal(size=(200, 40)).astype(np.float32)
-    y = np.tanh(rng.normal(size=(200, 16, 11))).astype(np.float32)
-    sp, _ = fit_state_policy(x, y, np.ones((200, 16), bool), np.repeat(np.arange(20), 10),
-                             StatePolicyConfig(hidden=32, depth=1), steps=5, progress=False)
+    sp = toy_state_policy(rng)
     feats = rng.normal(size=(100, 4352)).astype(np.float32)
     estimators = {}
     for task, span in (("pick_place", slice(3, 9)), ("open_drawer", slice(9, 15))):
@@ -300,10 +296,7 @@ def test_half_precision_storage_halves_the_weights_keeps_the_statistics_and_load
 def test_a_task_with_its_own_state_policy_runs_it_saves_it_and_loads_it_back(parts, tmp_path):
     encoder, estimators, sp, digest = parts
     rng = np.random.default_rng(1)
-    x = rng.normal(size=(200, 40)).astype(np.float32)
-    y = np.tanh(rng.normal(size=(200, 16, 11))).astype(np.float32)
-    other, _ = fit_state_policy(x, y, np.ones((200, 16), bool), np.repeat(np.arange(20), 10),
-                                StatePolicyConfig(hidden=32, depth=1), steps=5, seed=1, progress=False)
+    other = toy_state_policy(rng, seed=1)
     shared = ModularCameraPolicy(encoder, estimators, sp, encoder_sha256=digest)
     mixed = ModularCameraPolicy(encoder, estimators, sp, encoder_sha256=digest,
                                 task_state_policies={"open_drawer": other})

@@ -6,6 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from modular_toys import toy_state_policy
 
 import dt_gym  # noqa: F401  (registers the envs)
 from dt_gym.envs.pybullet.env import PRIVILEGED_NAMES
@@ -189,10 +190,7 @@ def test_the_modular_policy_reads_only_cameras_and_proprioception_and_logs_its_e
     from dt_gym.experiments import modular_policy as mp
 
     rng = np.random.default_rng(0)
-    x = rng.normal(size=(400, 40)).astype(np.float32)
-    y = np.tanh(rng.normal(size=(400, 16, 11))).astype(np.float32)
-    sp, _ = fit_state_policy(x, y, np.ones((400, 16), bool), np.repeat(np.arange(40), 10),
-                             StatePolicyConfig(hidden=32, depth=1), steps=20, progress=False)
+    sp = toy_state_policy(rng, windows=400, steps=20)
     sp.save_pretrained(tmp_path / "sp")
     # an estimator whose features say exactly where the objects are: its held-out error is ~0
     feats = rng.normal(size=(300, 12)).astype(np.float32)
