@@ -199,8 +199,16 @@ def test_modular_eval_pairs_a_candidate_with_the_compare_arm_another_run_compute
     assert data["cells"][0]["per_episode"] == next(c for c in base["cells"] if c["arm"] == "compare")["per_episode"]
     markdown, _ = modular_eval.tables(data["cells"] + data["compare_run"]["cells"])
     assert markdown == (tmp_path / "cand" / "modular_eval.md").read_text().strip() and "modular vs compare" in markdown
+    # a candidate's run lends the compare arm it borrowed, named after the run that computed it
+    chained = ["--out", str(tmp_path / "chain"), "--checkpoint", str(tmp_path / "a"), "--arms", "modular",
+               "--compare-run", str(tmp_path / "cand"), *common]
+    assert modular_eval.main(chained) == 0
+    lent = json.loads((tmp_path / "chain" / "modular_eval.json").read_text())["compare_run"]
+    assert lent == {**data["compare_run"], "dir": str(tmp_path / "base")}
+    # a borrow that cannot pair is refused before any episode runs (nothing of the evaluation is lost to it)
     with pytest.raises(ValueError, match="ran seeds 7..8"):
         modular_eval.main(["--out", str(tmp_path / "c2"), *argv[2:-1], "9"])
+    assert not list((tmp_path / "c2").glob("cells/eval_*"))
     with pytest.raises(SystemExit):
         modular_eval.main([*argv, "--compare", str(tmp_path / "a")])
     with pytest.raises(SystemExit):

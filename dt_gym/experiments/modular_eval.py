@@ -133,11 +133,16 @@ def export(source: str | Path, directory: str | Path, policy, overrides, dtype: 
 
 def borrowed_compare(run_dir: str | Path, tasks, seeds: list[int]) -> dict:
     """The ``compare`` cells of another modular-eval run (``run_dir/modular_eval.json``) for ``tasks``, each on
-    exactly ``seeds``: ``{"dir", "compare_sha256", "cells"}``. Refused by name when a task is missing there or ran
-    other seeds."""
+    exactly ``seeds``: ``{"dir", "compare_sha256", "cells"}``. A run that borrowed its own compare arm lends that
+    one (``"dir"`` then names the run that computed it). Refused by name when a task is missing there or ran other
+    seeds."""
     run = json.loads((Path(run_dir) / "modular_eval.json").read_text())
     digest = run.get("settings", {}).get("compare_sha256")
     cells = {c["task"]: c for c in run.get("cells", []) if c.get("kind") == "eval" and c.get("arm") == "compare"}
+    source = run_dir
+    if not cells and run.get("compare_run"):  # a candidate's run: its compare arm is the one it borrowed
+        source, digest = run["compare_run"]["dir"], run["compare_run"]["compare_sha256"]
+        cells = {c["task"]: c for c in run["compare_run"]["cells"]}
     missing = [t for t in tasks if t not in cells]
     if not digest or missing:
         raise ValueError(f"compare_run: {run_dir} has no compare arm for {missing or list(tasks)}")
@@ -146,7 +151,7 @@ def borrowed_compare(run_dir: str | Path, tasks, seeds: list[int]) -> dict:
         if theirs != seeds:
             raise ValueError(f"compare_run: {run_dir}'s compare arm of {t} ran seeds {theirs[0]}..{theirs[-1]} "
                              f"({len(theirs)}), this run {seeds[0]}..{seeds[-1]} ({len(seeds)})")
-    return {"dir": str(run_dir), "compare_sha256": digest, "cells": [cells[t] for t in tasks]}
+    return {"dir": str(source), "compare_sha256": digest, "cells": [cells[t] for t in tasks]}
 
 
 def tables(cells: list[dict]) -> tuple[str, dict]:
@@ -221,8 +226,10 @@ def main(argv=None) -> int:
         settings["task_state_policy_dtype"] = args.task_state_policy_dtype
     if args.compare:
         settings["compare_sha256"] = checkpoint_digests(args.compare)
-    store = output.store(settings, volatile=("tasks", "arms"))
     seeds = list(range(args.seed, args.seed + args.episodes))
+    # checked before any episode: a --compare-run that cannot pair must not cost the evaluation first
+    borrowed = borrowed_compare(args.compare_run, args.tasks, seeds) if args.compare_run else None
+    store = output.store(settings, volatile=("tasks", "arms"))
     bundle = resolve_bundle(args.bundle or None)
     policies = {}
     if "modular" in args.arms or args.export:
@@ -251,7 +258,6 @@ def main(argv=None) -> int:
 
             store.run(f"eval_{arm}_{task}", evaluate)
     records = [r for r in store.records() if r.get("kind") == "eval"]
-    borrowed = borrowed_compare(args.compare_run, args.tasks, seeds) if args.compare_run else None
     markdown, summary = tables(records + (borrowed["cells"] if borrowed else []))
     output.write({"settings": settings, "checkpoint": json.loads((directory / "modular.json").read_text()),
                   "summary": summary, "cells": records, **({"compare_run": borrowed} if borrowed else {})},
