@@ -103,8 +103,8 @@ class ModularCameraPolicy(ChunkQueuePolicy):
         task: the default task (one of ``estimators``); ``predict`` / ``predict_chunk`` take ``task=`` too.
         encoder_sha256: digest of the encoder model's weights, checked against every estimator's (skipped if "").
         task_state_policies: ``{task: StateChunkPolicy}``, a task's own state policy (``dt-gym exp modular-eval
-            --task-state-policy`` tries one; the shipped checkpoint has none: CloseDrawer's demos-only swap made no
-            difference in its pre-registered run, docs/preregistration/modular_shipped_2.md).
+            --task-state-policy`` tries one; the shipped checkpoint gives CloseDrawer its own, the demos-only recipe
+            on 480 clean demos per task, docs/preregistration/modular_shipped_5.md).
     """
 
     def __init__(self, encoder_model, estimators: Mapping[str, ObjectEstimator | Sequence[ObjectEstimator]],

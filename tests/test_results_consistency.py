@@ -50,7 +50,8 @@ MODULAR = ("validation", "heldout", "validation_open_drawer", "validation_close_
 # policy on validation, OpenDrawer's tried and dropped, and its pre-registered check)
 MODULAR_EVALS = ("modular_shipped", "modular_policy/validation_close_drawer_demos",
                  "modular_policy/validation_open_drawer_demos", "modular_shipped_2",
-                 "modular_policy/validation_close_drawer_demos_r2_export", "modular_shipped_3", "modular_shipped_4")
+                 "modular_policy/validation_close_drawer_demos_r2_export", "modular_shipped_3", "modular_shipped_4",
+                 "modular_shipped_5")
 PROBES = ("first_frames_400", "first_frames_1600_pick_place")  # docs/results/perception_probe/<name>/
 TASKS = ("ArxLift-PickPlace-v0", "ArxLift-OpenDrawer-v0", "ArxLift-CloseDrawer-v0")
 RATE = re.compile(r"(\d+(?:\.\d+)?)% \[(\d+(?:\.\d+)?), (\d+(?:\.\d+)?)\] \((\d+)/(\d+)\)")
@@ -569,15 +570,46 @@ def test_the_close_drawer_estimator_refit_preregistration_is_what_its_committed_
 def test_the_close_drawer_ensemble_preregistration_is_what_its_committed_run_did():
     """docs/preregistration/modular_shipped_4.md against its run (docs/results/modular_shipped_4/): the ensemble
     candidate that ran is the registered one, the compared one the checkpoint modular_shipped_3.md shipped, both arms
-    on every registered seed at the registered code, the table and p what the episodes give; and the wheel ships the
-    candidate exactly when H1 held, else the checkpoint it was compared with."""
-    from dt_gym.assets import shipped_bundle
-    from dt_gym.experiments.modular_eval import checkpoint_digests
-
+    on every registered seed at the registered code, the table and p what the episodes give; and the checkpoint shipped
+    after it (the one modular_shipped_5 compared against) is the candidate exactly when H1 held, else the checkpoint
+    it was compared with."""
     plan, previous = _plan("modular_shipped_4"), _plan("modular_shipped_3")
     assert plan["checkpoint_sha256"]["estimator_close_drawer_fit1/model.safetensors"]  # the ensemble it registered
     pair = _assert_close_drawer_swap_run(plan, previous, "modular_shipped_4")
     h1 = pair["mcnemar_p"] < plan["alpha"] and pair["wins"] > pair["losses"]
+    # the checkpoint shipped after it is the one the next registered run (modular_shipped_5) compared against
+    after = json.loads((ROOT / "docs" / "results" / "modular_shipped_5" / "modular_eval.json").read_text())
+    assert after["settings"]["compare_sha256"] == (plan["checkpoint_sha256"] if h1 else previous["checkpoint_sha256"])
+
+
+def test_the_close_drawer_demos_preregistration_is_what_its_committed_run_did():
+    """docs/preregistration/modular_shipped_5.md against its run (docs/results/modular_shipped_5/): the candidate
+    (the 480-demo state policy behind modular_shipped_4's two fits) that ran is the registered one, the compared one
+    the checkpoint modular_shipped_3.md shipped, both arms on every registered seed at the registered code; H1
+    (McNemar) and H2 (success > 0.98, one-sided binomial) with Holm are what the episodes give and what
+    docs/results.md reports; and the wheel ships the candidate exactly when H1 held."""
+    from dt_gym.assets import shipped_bundle
+    from dt_gym.evaluation.stats import binomial_greater, format_rate
+    from dt_gym.experiments.modular_eval import checkpoint_digests
+    from dt_gym.experiments.preregistered import holm
+
+    plan, previous, ensemble = _plan("modular_shipped_5"), _plan("modular_shipped_3"), _plan("modular_shipped_4")
+    changed = {k for k in plan["checkpoint_sha256"] if plan["checkpoint_sha256"][k] != ensemble["checkpoint_sha256"][k]}
+    assert changed == {"state_policy_close_drawer/model.safetensors"}  # modular_shipped_4's candidate, one file swapped
+    pair = _assert_close_drawer_swap_run(plan, previous, "modular_shipped_5")
+    run = json.loads((ROOT / "docs" / "results" / "modular_shipped_5" / "modular_eval.json").read_text())
+    (cell,) = [c for c in run["cells"] if c["arm"] == "modular"]
+    k, n = sum(e["success"] for e in cell["per_episode"]), len(cell["per_episode"])
+    assert plan["goal_test"] == "binomial_greater" and plan["correction"] == "holm"
+    p = {"H1": pair["mcnemar_p"], "H2": binomial_greater(k, n, plan["goals"]["close_drawer"])}
+    adjusted = holm(p)
+    h1 = adjusted["H1"] < plan["alpha"] and pair["wins"] > pair["losses"]
+    h2 = adjusted["H2"] < plan["alpha"]
+    text = " ".join((ROOT / "docs" / "results.md").read_text().split())
+    assert (f"| H2: success > 98% (one-sided binomial) | {format_rate(k, n)} | {p['H2']:.2g} | "
+            f"{adjusted['H2']:.2g} | {'holds' if h2 else 'does not hold'} |") in text
+    assert (f"| H1: candidate vs shipped (McNemar) | +{pair['wins']} / -{pair['losses']} | {p['H1']:.2g} | "
+            f"{adjusted['H1']:.2g} | {'holds' if h1 else 'does not hold'} |") in text
     shipped = checkpoint_digests(shipped_bundle("modular"))
     assert shipped == (plan["checkpoint_sha256"] if h1 else previous["checkpoint_sha256"])
 

@@ -1,9 +1,9 @@
 """docs/results/state_dagger/: the committed DAgger rounds of CloseDrawer's state policy (`dt-gym exp
-state-dagger`, validation, exploratory) regenerate their tables, ran on validation seeds only from the shipped
-state policy, and docs/results.md quotes what they hold."""
+state-dagger`, validation, exploratory) regenerate their tables, ran on validation seeds only from the state policy
+shipped then (modular_shipped_3.md's), and docs/results.md quotes what they hold."""
 
-import hashlib
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -44,8 +44,10 @@ def test_a_run_regenerates_its_tables_from_its_episodes(name):
 @pytest.mark.parametrize("name", RUNS)
 def test_a_run_starts_from_the_shipped_state_policy_on_validation_seeds_at_committed_code(name):
     run = _run(name)
-    shipped = ROOT / "dt_gym" / "assets" / "checkpoints" / "modular" / "state_policy_close_drawer" / "model.safetensors"
-    assert run["settings"]["init_sha256"] == hashlib.sha256(shipped.read_bytes()).hexdigest()
+    # the CloseDrawer state policy shipped when these ran: the one modular_shipped_3.md registered
+    plan = (ROOT / "docs" / "preregistration" / "modular_shipped_3.md").read_text()
+    digests = json.loads(re.search(r"```json\n(.*?)\n```", plan, re.S)[1])["checkpoint_sha256"]
+    assert run["settings"]["init_sha256"] == digests["state_policy_close_drawer/model.safetensors"]
     seeds = list(range(run["settings"]["seed"], run["settings"]["seed"] + run["settings"]["episodes"]))
     assert seeds[0] >= 300_000 and len(seeds) == 1000  # validation: nothing here is a held-out claim
     for cell in run["cells"]:

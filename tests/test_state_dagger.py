@@ -128,9 +128,12 @@ def test_bad_flags_are_one_line_naming_them(tmp_path, capsys, flags, message):
 def test_only_failures_labels_the_rollouts_the_policy_fails_on_the_same_path():
     from dt_gym.models.state_policy import StateChunkPolicy
 
-    policy = StateChunkPolicy.from_pretrained(sd._shipped_state_policy("close_drawer"))
+    from dt_gym.assets import shipped_bundle
+
+    # the shipped checkpoint's shared (DART) state policy: on CloseDrawer it solves validation seed 300100 and fails
+    # 300108 (a partial push); CloseDrawer's own state policy solves both
+    policy = StateChunkPolicy.from_pretrained(shipped_bundle("modular") / "state_policy")
     env_id = "dt_gym/ArxLift-CloseDrawer-v0"
-    # validation seeds the shipped CloseDrawer state policy solves (300100) and fails (300108: a partial push)
     rec, arr = sd.policy_windows(policy, env_id, [300100, 300108], label_every=8, only_failures=True)
     assert rec["labelled_episodes"] == 1 and rec["policy_successes"] == 1 and rec["episodes"] == 2
     assert set(arr["episode"].tolist()) == {300108} and rec["windows"] == 200 // 8

@@ -140,6 +140,13 @@ STUDIES: dict[str, tuple[str, str, str]] = {
                           "checkpoint; not better (1955 vs 1947 of 2000), not shipped; state_true/: the true-state "
                           "policy on the same seeds (descriptive)", "dt-gym exp modular-eval",
                           "closedrawers-estimator-as-an-ensemble-of-fits-pre-registered"),
+    "close_drawer_demos": ("CloseDrawer's state policy on 120 / 240 / 480 clean demos per task with the true drawer "
+                           "state, and the 480-demo one behind the camera estimators, on validation seeds",
+                           "dt-gym exp state-ceiling --demos + dt-gym exp modular-eval --task-state-policy",
+                           "closedrawers-state-policy-on-more-demos-pre-registered-shipped"),
+    "modular_shipped_5": ("pre-registered: the 480-demo CloseDrawer state policy behind two float16 estimator fits vs "
+                          "the shipped checkpoint; 2000 vs 1948 of 2000, shipped", "dt-gym exp modular-eval",
+                          "closedrawers-state-policy-on-more-demos-pre-registered-shipped"),
     "state_dagger": ("DAgger rounds for CloseDrawer's state policy (true positions, validation seeds): its "
                      "rollouts relabelled by the state-only expert, and each round's label gap",
                      "dt-gym exp state-dagger",
