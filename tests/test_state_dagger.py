@@ -126,9 +126,8 @@ def test_bad_flags_are_one_line_naming_them(tmp_path, capsys, flags, message):
 
 
 def test_only_failures_labels_the_rollouts_the_policy_fails_on_the_same_path():
-    from dt_gym.models.state_policy import StateChunkPolicy
-
     from dt_gym.assets import shipped_bundle
+    from dt_gym.models.state_policy import StateChunkPolicy
 
     # the shipped checkpoint's shared (DART) state policy: on CloseDrawer it solves validation seed 300100 and fails
     # 300108 (a partial push); CloseDrawer's own state policy solves both
