@@ -46,7 +46,7 @@ def wheel(tmp_path_factory):
                            str(ROOT)], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     (whl,) = out.glob("*.whl")
-    return {i.filename: i.compress_size for i in zipfile.ZipFile(whl).infolist()}
+    return {i.filename: i for i in zipfile.ZipFile(whl).infolist()}
 
 
 def test_wheel_contains_subpackages_and_data(wheel):
@@ -65,4 +65,19 @@ def test_wheel_contains_subpackages_and_data(wheel):
         assert f in names, f
     assert not any(n.startswith(("wrappers/", "envs/")) for n in names)
     # the size budget of the shipped checkpoints in the wheel (issue 26): under 30 MB, compressed as shipped
-    assert sum(wheel.values()) < 30e6, f"the wheel is {sum(wheel.values()) / 1e6:.1f} MB"
+    size = sum(i.compress_size for i in wheel.values())
+    assert size < 30e6, f"the wheel is {size / 1e6:.1f} MB"
+
+
+def test_the_wheel_ships_the_checkpoints_of_this_checkout_byte_for_byte(wheel):
+    """Every shipped asset in the wheel is the file in the tree, by CRC: an in-tree build can reuse a stale build/
+    directory (seen once: a wheel with the previous modular checkpoint, and a size measured on it)."""
+    import zlib
+
+    assets = [p for p in (ROOT / "dt_gym" / "assets").rglob("*") if p.suffix in (".urdf", ".json", ".safetensors",
+                                                                                    ".md")]
+    assert any("checkpoints/modular" in str(p) for p in assets)
+    for path in assets:
+        name = path.relative_to(ROOT).as_posix()
+        assert name in wheel, f"{name} is not in the wheel"
+        assert wheel[name].CRC == zlib.crc32(path.read_bytes()), f"{name} in the wheel is not this checkout's"
