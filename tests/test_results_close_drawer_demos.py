@@ -125,3 +125,19 @@ def test_the_registered_runs_estimate_errors_and_failures_are_quoted():
     shipped = count_failures(cells["compare"])
     assert (f"the shipped checkpoint failed {sum(shipped.values())} of them ({shipped['partial push']} partial pushes, "
             f"{shipped['no push']} pushes that never started)") in section
+
+
+def test_the_shipped_estimators_failures_behind_the_480_demo_policy_are_perception():
+    """The section says three of the five failures of the 480-demo policy behind the shipped (single-fit) estimator
+    come with an episode-mean estimate error above 30 cm, and that the 240-demo policy's failures are new ones."""
+    (cell,) = _json(RES / "validation_x1_d480" / "modular_eval.json")["cells"]
+    fails = [e for e in cell["per_episode"] if not e["success"]]
+    section = _section()
+    words = {3: "three", 5: "five"}
+    big = sum(e["mean_error_cm"] > 30 for e in fails)
+    assert f"{words[big]} of its {words[len(fails)]} failures come with an episode-mean estimate error above 30 cm" \
+        in section
+    a, b = paired_by_seed(_state_cell(240), _state_cell(120))
+    w, l_ = paired_counts(a, b)
+    assert w == len(b) - sum(b)  # every failure of the 120-demo policy succeeds with 240 demos
+    assert f"every one of the {w} failures succeeds and {l_} new ones appear" in section
