@@ -4,6 +4,7 @@ tables on the validation seeds it names at committed code, the camera candidates
 shipped arm and differ from the checkpoints they name only where the plan says, and docs/results.md quotes what the
 cells give."""
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -141,3 +142,35 @@ def test_the_shipped_estimators_failures_behind_the_480_demo_policy_are_percepti
     w, l_ = paired_counts(a, b)
     assert w == len(b) - sum(b)  # every failure of the 120-demo policy succeeds with 240 demos
     assert f"every one of the {w} failures succeeds and {l_} new ones appear" in section
+
+
+def test_the_other_tasks_rows_are_their_cells():
+    """other_tasks/: the 480-demo network and the shipped shared state policy on PickPlace and OpenDrawer with the
+    true object state (validation, descriptive): the runs regenerate, share the seeds, the shared policy is the
+    shipped one, and docs/results.md's rows are what the pairs give."""
+    other = RES / "other_tasks"
+    demos = _json(other / "state_demos_480" / "state_ceiling.json")
+    assert state_ceiling_tables(demos["cells"])[0] == (other / "state_demos_480" / "state_ceiling.md").read_text(
+    ).strip()
+    cells = {c["task"]: c for c in demos["cells"]}
+    assert cells["close_drawer"]["per_episode"] == _state_cell(480)["per_episode"]  # the same store as state_true_480
+    shared = ROOT / "dt_gym" / "assets" / "checkpoints" / "modular" / "state_policy" / "model.safetensors"
+    section = _section()
+    for task, name, label in (("open_drawer", "shipped_open_drawer", "OpenDrawer"),
+                              ("pick_place", "shipped_pick_place", "PickPlace")):
+        run = _json(other / name / "state_dagger.json")
+        assert state_dagger_table(run["cells"])[0] == (other / name / "state_dagger.md").read_text().strip()
+        assert run["settings"]["task"] == task
+        assert run["settings"]["init_sha256"] == hashlib.sha256(shared.read_bytes()).hexdigest()
+        (shipped,) = run["cells"]
+        for c in (cells[task], shipped):
+            assert [e["seed"] for e in c["per_episode"]] == STATE_SEEDS and not c["code"].endswith("+dirty")
+        a, b = paired_by_seed(cells[task], shipped)
+        w, l_ = paired_counts(a, b)
+
+        def described(c):
+            eps = c["per_episode"]
+            return f"{format_rate(sum(e['success'] for e in eps), len(eps))}, {format_failures(count_failures(eps))}"
+
+        assert (f"| {label} | {described(cells[task])} | {described(shipped)} | +{w} / -{l_} | "
+                f"{mcnemar_exact(a, b):.2g} |") in section

@@ -141,7 +141,9 @@ STUDIES: dict[str, tuple[str, str, str]] = {
                           "policy on the same seeds (descriptive)", "dt-gym exp modular-eval",
                           "closedrawers-estimator-as-an-ensemble-of-fits-pre-registered"),
     "close_drawer_demos": ("CloseDrawer's state policy on 120 / 240 / 480 clean demos per task with the true drawer "
-                           "state, and the 480-demo one behind the camera estimators, on validation seeds",
+                           "state, and the 480-demo one behind the camera estimators, on validation seeds; "
+                           "other_tasks/: the 480-demo network and the shared DART one on PickPlace and OpenDrawer "
+                           "(descriptive)",
                            "dt-gym exp state-ceiling --demos + dt-gym exp modular-eval --task-state-policy",
                            "closedrawers-state-policy-on-more-demos-pre-registered-shipped"),
     "modular_shipped_5": ("pre-registered: the 480-demo CloseDrawer state policy behind two float16 estimator fits vs "
