@@ -39,6 +39,12 @@ def _state_cell(demos: int) -> dict:
     return cell
 
 
+def _described(cell: dict) -> str:
+    """``"k/n rate [Wilson], failures"`` of one cell's episodes, as the section's rows write it."""
+    eps = cell["per_episode"]
+    return f"{format_rate(sum(e['success'] for e in eps), len(eps))}, {format_failures(count_failures(eps))}"
+
+
 def _section() -> str:
     text = (ROOT / "docs" / "results.md").read_text()
     start = text.index(SECTION)
@@ -48,9 +54,9 @@ def _section() -> str:
 def test_the_true_state_runs_regenerate_on_the_same_validation_seeds_at_committed_code():
     shipped = _json(RES / "state_true_120" / "state_dagger.json")
     assert state_dagger_table(shipped["cells"])[0] == (RES / "state_true_120" / "state_dagger.md").read_text().strip()
-    # round 0 of state-dagger is the shipped CloseDrawer state policy, untouched
-    digest = _json(ROOT / "dt_gym" / "assets" / "checkpoints" / "modular" / "modular.json")
-    assert digest["task_state_policies"] == ["close_drawer"]
+    meta = _json(ROOT / "dt_gym" / "assets" / "checkpoints" / "modular" / "modular.json")
+    assert meta["task_state_policies"] == ["close_drawer"]
+    # round 0 of state-dagger is the CloseDrawer state policy shipped when it ran (the ensemble study's shipped arm)
     assert shipped["settings"]["init_sha256"] == _json(ENSEMBLE / "validation_shipped_x5" / "modular_eval.json")[
         "settings"]["compare_sha256"]["state_policy_close_drawer/model.safetensors"]
     for demos, name in STATE_RUNS.items():
@@ -155,22 +161,18 @@ def test_the_other_tasks_rows_are_their_cells():
     cells = {c["task"]: c for c in demos["cells"]}
     assert cells["close_drawer"]["per_episode"] == _state_cell(480)["per_episode"]  # the same store as state_true_480
     shared = ROOT / "dt_gym" / "assets" / "checkpoints" / "modular" / "state_policy" / "model.safetensors"
+    shared_sha256 = hashlib.sha256(shared.read_bytes()).hexdigest()
     section = _section()
     for task, name, label in (("open_drawer", "shipped_open_drawer", "OpenDrawer"),
                               ("pick_place", "shipped_pick_place", "PickPlace")):
         run = _json(other / name / "state_dagger.json")
         assert state_dagger_table(run["cells"])[0] == (other / name / "state_dagger.md").read_text().strip()
         assert run["settings"]["task"] == task
-        assert run["settings"]["init_sha256"] == hashlib.sha256(shared.read_bytes()).hexdigest()
+        assert run["settings"]["init_sha256"] == shared_sha256
         (shipped,) = run["cells"]
         for c in (cells[task], shipped):
             assert [e["seed"] for e in c["per_episode"]] == STATE_SEEDS and not c["code"].endswith("+dirty")
         a, b = paired_by_seed(cells[task], shipped)
         w, l_ = paired_counts(a, b)
-
-        def described(c):
-            eps = c["per_episode"]
-            return f"{format_rate(sum(e['success'] for e in eps), len(eps))}, {format_failures(count_failures(eps))}"
-
-        assert (f"| {label} | {described(cells[task])} | {described(shipped)} | +{w} / -{l_} | "
+        assert (f"| {label} | {_described(cells[task])} | {_described(shipped)} | +{w} / -{l_} | "
                 f"{mcnemar_exact(a, b):.2g} |") in section
