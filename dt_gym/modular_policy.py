@@ -52,11 +52,13 @@ from dt_gym.models.object_estimator import ObjectEstimator, feature_rows, file_s
 from dt_gym.models.state_policy import StateChunkPolicy
 from dt_gym.safe_io import atomic_write_text
 
-__all__ = ["ModularCameraPolicy", "TASK_ORDER", "PRIVILEGED_ORDER", "SHIPPED_MODULAR", "estimator_dir",
-           "load_estimators"]
+__all__ = ["ModularCameraPolicy", "TASK_ORDER", "TASK_ENVS", "PRIVILEGED_ORDER", "SHIPPED_MODULAR", "estimator_dir",
+           "load_estimators", "reference_for_env"]
 
 # ArxLiftEnv.privileged_state()'s layout (envs/pybullet/env.py PRIVILEGED_NAMES; not imported: envs sit beside)
 TASK_ORDER = ("pick_place", "open_drawer", "close_drawer")
+TASK_ENVS = {"pick_place": "dt_gym/ArxLift-PickPlace-v0", "open_drawer": "dt_gym/ArxLift-OpenDrawer-v0",
+             "close_drawer": "dt_gym/ArxLift-CloseDrawer-v0"}
 PRIVILEGED_ORDER = ("is_pick_place", "is_open_drawer", "is_close_drawer", "fruit_x", "fruit_y", "fruit_z", "bowl_x",
                     "bowl_y", "bowl_z", "handle_x", "handle_y", "handle_z", "normal_x", "normal_y", "opening")
 SHIPPED_MODULAR = "modular"  # dt_gym/assets/checkpoints/<this>
@@ -298,3 +300,29 @@ class ModularCameraPolicy(ChunkQueuePolicy):
         est = self.estimators[self._task(task)]
         self.last_estimate = {o: float(seen[0, PRIVILEGED_ORDER.index(o)]) for o in est.config.outputs}
         return chunk
+
+    def as_reference(self, task: str | None = None):
+        """This policy as a refiner's reference (:func:`dt_gym.refine.refiner.attach_reference`): a callable from
+        a batched observation (``(B, ...)`` arrays or tensors: both camera views and ``state``) to its ``(B, H, A)``
+        chunks for ``task`` (default: this policy's task), which ``RefinerConfig(w_reference > 0)`` scores the
+        candidates against."""
+        t = self._task(task)
+
+        def reference(obs: Mapping) -> np.ndarray:
+            arrays = {k: v.detach().cpu().numpy() if torch.is_tensor(v) else np.asarray(v) for k, v in obs.items()}
+            return self.predict_chunk(arrays, task=t)
+
+        reference.task = t
+        return reference
+
+
+def reference_for_env(env_id: str, directory: str | Path | None = None):
+    """The modular camera policy (``directory``, default: the shipped checkpoint) of the ARX task ``env_id`` as a
+    refiner's reference (:meth:`ModularCameraPolicy.as_reference`); one clear error for an env it has no task
+    for."""
+    task = {e: t for t, e in TASK_ENVS.items()}.get(env_id)
+    if task is None:
+        raise ValueError(f"reference_for_env: no modular camera policy for {env_id!r} (it covers "
+                         f"{sorted(TASK_ENVS.values())}); attach your own reference with "
+                         f"dt_gym.refine.refiner.attach_reference")
+    return ModularCameraPolicy.from_pretrained(directory, task=task).as_reference()

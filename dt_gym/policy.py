@@ -48,7 +48,7 @@ from dt_gym.models.precision import resolve_precision
 from dt_gym.refine import RefinerConfig, TrajectoryRefiner
 from dt_gym.refine.context import RefinementContext, batch_observation
 from dt_gym.refine.presets import named_config
-from dt_gym.refine.refiner import RefineResult, attach_verifier
+from dt_gym.refine.refiner import RefineResult, attach_reference, attach_verifier
 from dt_gym.refine.sampler import PolicyChunkSampler
 from dt_gym.variants import POLICY_COMPONENTS, VARIANTS, variant_refiner
 
@@ -148,7 +148,7 @@ class DreamTrajectoryPolicy:
     @classmethod
     def from_bundle(cls, bundle: str | Path | CheckpointBundle | None = None, variant: str | None = None,
                     refiner: RefinerConfig | str | None = None, seed: int = 0, policy: str | None = None,
-                    **kwargs) -> DreamTrajectoryPolicy:
+                    reference=None, **kwargs) -> DreamTrajectoryPolicy:
         """A policy from a checkpoint bundle (default: the shipped one), in one of two ways:
 
         * ``variant`` (:data:`dt_gym.variants.VARIANTS`, default ``"dt"``): a named setting; ``refiner`` is the
@@ -158,7 +158,10 @@ class DreamTrajectoryPolicy:
         * ``policy="traj" | "action_only"`` with ``refiner`` a :class:`RefinerConfig` or a name of
           :data:`dt_gym.refine.presets.NAMED_CONFIGS`: that exact configuration, unchanged.
 
-        Other keyword arguments go to the constructor (``execute``, ``oracle``, ``device``...).
+        ``reference``: a reference policy (``obs -> (B, H, A)`` chunks, e.g.
+        ``ModularCameraPolicy.from_pretrained(task=...).as_reference()``) for a refiner that scores agreement with
+        one (``w_reference > 0``; :func:`~dt_gym.refine.refiner.attach_reference`). Other keyword arguments go to
+        the constructor (``execute``, ``oracle``, ``device``...).
         """
         if policy is not None:
             if variant is not None:
@@ -192,6 +195,10 @@ class DreamTrajectoryPolicy:
             from dt_gym.models.world_models.verifier import load_verifier
 
             attach_verifier(out.world_model, load_verifier(bundle.require("verifier", what), wm_dir))
+        if rc.w_reference > 0 and reference is None:
+            raise ValueError(f"{what} scores agreement with a reference policy (w_reference = {rc.w_reference}): "
+                             f"pass reference= (e.g. ModularCameraPolicy.from_pretrained(task=...).as_reference())")
+        attach_reference(out.refiner, reference)
         out.variant_name = variant if policy is None else None
         return out
 

@@ -33,12 +33,11 @@ from pathlib import Path
 import numpy as np
 
 from dt_gym.experiments.harness import ExperimentArgs, ExperimentOutput, parse_experiment_args
+from dt_gym.modular_policy import TASK_ENVS
 
 __all__ = ["ModularPolicyArgs", "ESTIMATED", "record_frames", "fit_estimator", "estimator_model", "run_modular",
            "table", "main"]
 
-TASK_ENVS = {"pick_place": "dt_gym/ArxLift-PickPlace-v0", "open_drawer": "dt_gym/ArxLift-OpenDrawer-v0",
-             "close_drawer": "dt_gym/ArxLift-CloseDrawer-v0"}
 # the privileged_state() entries the estimator replaces, and the manipulated object's position among them
 ESTIMATED = {"pick_place": (slice(3, 9), slice(0, 3)), "open_drawer": (slice(9, 15), slice(0, 3)),
              "close_drawer": (slice(9, 15), slice(0, 3))}

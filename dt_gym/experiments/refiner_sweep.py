@@ -38,10 +38,17 @@ CONFIGS = NAMED_CONFIGS
 refiner_for = named_config
 
 
-def _policy(bundle, name: str):
+def _policy(bundle, name: str, task: str = ""):
+    """Configuration ``name`` exactly as named; one scoring a reference policy gets the shipped modular camera
+    policy of ``task`` (:func:`dt_gym.modular_policy.reference_for_env`)."""
     from dt_gym.policy import DreamTrajectoryPolicy
 
-    return DreamTrajectoryPolicy.from_bundle(bundle, policy="traj", refiner=name)  # exactly as named
+    reference = None
+    if named_config(name).w_reference > 0:
+        from dt_gym.modular_policy import reference_for_env
+
+        reference = reference_for_env(task)
+    return DreamTrajectoryPolicy.from_bundle(bundle, policy="traj", refiner=name, reference=reference)
 
 
 def _key(task: str, name: str, seed: int) -> str:
@@ -62,7 +69,7 @@ def _run_group(store, bundle, task: str, name: str, seeds: list[int], num_envs: 
             todo = [s for s in todo if not store.has(_key(task, name, s))]  # finished meanwhile elsewhere
             if not todo:
                 return 0
-            policy = _policy(bundle, name)
+            policy = _policy(bundle, name, task)
             rc = policy.refiner_config.to_dict()
             env_kwargs = {"image_size": policy.config.image_size[0]}
             if backend is not None and backend.name != "local":

@@ -11,8 +11,8 @@ A refinement is search -> predict -> score -> accept:
   simulator rollouts from the saved state (``"oracle"``, a baseline) or nothing (``"none"``: no refinement, or a
   random candidate under ``rule="random"``);
 * **score**: ``lam * S_plan + (1 - lam) * eta * S_smooth + w_consensus * S_consensus + w_coherence * S_coherence
-  + w_value * S_value + w_verifier * S_verifier`` (:mod:`dt_gym.refine.score`; the paper's objective is the first
-  two terms);
+  + w_value * S_value + w_verifier * S_verifier + w_reference * S_reference`` (:mod:`dt_gym.refine.score`; the
+  paper's objective is the first two terms);
 * **accept** (``rule``): ``"argmax"`` (the paper's), ``"margin"`` (leave the proposal only when the winner beats
   it by more than ``margin``), ``"softmax"`` or ``"random"`` (a uniformly random candidate: the control that
   asks whether a score beats luck; it needs no predictor).
@@ -73,6 +73,7 @@ class RefinerConfig:
     w_coherence: float = 0.0  # weight of agreement with the previous chunk's unexecuted remainder
     w_value: float = 0.0  # weight of the world model's success-to-go estimate (needs a value head)
     w_verifier: float = 0.0  # weight of the same-state verifier's logits (needs one: dt-gym train-verifier)
+    w_reference: float = 0.0  # weight of agreement with a reference policy's chunk (needs one: attach_reference)
     rot_weight: float = 0.1  # metres per radian of orientation error inside trajectory distances
     score_steps: int = 0  # score only the first this many waypoints / actions (0: all H)
     rule: str = "argmax"  # accept: argmax (paper) | margin | softmax | random (a random candidate, no predictor)
@@ -102,7 +103,7 @@ class RefinerConfig:
         for name in ("sigma_from_samples", "sample_steps", "score_steps", "refine_replans"):
             check_range(self, name, 0)
         for name in ("sigma", "eta", "rot_weight", "w_consensus", "w_coherence", "w_value", "w_verifier",
-                     "trust_region"):
+                     "w_reference", "trust_region"):
             check_range(self, name, 0)
         check_range(self, "rho", 0, 1, high_open=True)
         check_range(self, "lam", 0, 1)
@@ -181,9 +182,8 @@ class RefinerConfig:
         ``0.5 * S_traj + 0.5 * 1e-3 * S_smooth``, argmax (Sec. "Action Refinement with a Trajectory World
         Model")."""
         base = cls(predictor="world_model", source="perturb", num_candidates=30, sigma=0.05, rho=0.9, lam=0.5,
-                   eta=1e-3, w_consensus=0.0, w_coherence=0.0, w_value=0.0, w_verifier=0.0, score_steps=0,
-                   rule="argmax",
-                   perturb_dims=(), sigma_from_samples=0)
+                   eta=1e-3, w_consensus=0.0, w_coherence=0.0, w_value=0.0, w_verifier=0.0, w_reference=0.0,
+                   score_steps=0, rule="argmax", perturb_dims=(), sigma_from_samples=0)
         return base.replace(**changes)
 
 

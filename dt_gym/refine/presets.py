@@ -13,7 +13,8 @@ from dt_gym.refine.config import RefinerConfig
 __all__ = ["SCORERS", "PRESETS", "NAMED_CONFIGS", "scorer_config", "preset", "named_config", "available_scorers"]
 
 # each score term alone (other weights zero); "paper" is the paper's objective
-_OFF = {"lam": 0.0, "eta": 0.0, "w_consensus": 0.0, "w_coherence": 0.0, "w_value": 0.0, "w_verifier": 0.0}
+_OFF = {"lam": 0.0, "eta": 0.0, "w_consensus": 0.0, "w_coherence": 0.0, "w_value": 0.0, "w_verifier": 0.0,
+        "w_reference": 0.0}
 SCORERS: dict[str, dict] = {
     "paper": {**_OFF, "lam": 0.5, "eta": 1e-3},
     "plan": {**_OFF, "lam": 1.0},
@@ -22,9 +23,10 @@ SCORERS: dict[str, dict] = {
     "coherence": {**_OFF, "w_coherence": 1.0},
     "value": {**_OFF, "w_value": 1.0},  # needs a world model with a value head
     "verifier": {**_OFF, "w_verifier": 1.0},  # needs a same-state verifier (dt-gym train-verifier)
+    "reference": {**_OFF, "w_reference": 1.0},  # needs a reference policy on the refiner (attach_reference)
 }
-# the scorers that need more than a world model's predictions
-NEEDS = {"value": "has_value_head", "verifier": "verifier"}
+# the scorers that need more than a world model's predictions (a reference policy is never the world model's)
+NEEDS = {"value": "has_value_head", "verifier": "verifier", "reference": "reference_policy"}
 
 
 def available_scorers(world_model) -> list[str]:
@@ -86,6 +88,10 @@ NAMED_CONFIGS: dict[str, dict | str | None] = {
     "policy8_consensus_first1": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "refine_replans": 1},
     "policy8_consensus_first2": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "refine_replans": 2},
     "policy16_consensus_first1": {**_POLICY16, **_CONSENSUS, "refine_replans": 1},
+    # the policy's samples closest to a reference policy's chunk (the shipped modular camera policy of the task:
+    # dt_gym.experiments.reference_policy), at every replan or the first only
+    "policy16_reference": {**_POLICY16, "lam": 0.0, "eta": 0.0, "w_reference": 1.0},
+    "policy16_reference_first1": {**_POLICY16, "lam": 0.0, "eta": 0.0, "w_reference": 1.0, "refine_replans": 1},
     # the default's candidates (the proposal + 7 policy samples) under true simulator rollouts: what a perfect
     # world model would make of the same score
     "oracle_policy8": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "predictor": "oracle"},

@@ -34,9 +34,9 @@ from dt_gym.refine.sources import SourceRequest, get_source
 from dt_gym.seeding import randint
 
 __all__ = ["RefinerConfig", "RefineResult", "TrajectoryRefiner", "check_plan", "DIAGNOSTIC_KEYS",
-           "unbatch_diagnostics", "attach_verifier"]
+           "unbatch_diagnostics", "attach_verifier", "attach_reference"]
 
-SCORE_TERMS = ("s_traj", "s_smooth", "s_consensus", "s_coherence", "s_value", "s_verifier")
+SCORE_TERMS = ("s_traj", "s_smooth", "s_consensus", "s_coherence", "s_value", "s_verifier", "s_reference")
 
 
 @dataclass
@@ -56,6 +56,7 @@ class RefineResult:
     s_value: torch.Tensor | None = None  # (B, N) success-to-go estimates
     nonfinite: torch.Tensor | None = None  # (B,) candidates with non-finite predictions (fallback mode)
     s_verifier: torch.Tensor | None = None  # (B, N) the same-state verifier's logits
+    s_reference: torch.Tensor | None = None  # (B, N) agreement with the reference policy's chunk
     extra: dict = field(default_factory=dict)
 
     @classmethod
@@ -121,6 +122,17 @@ def attach_verifier(world_model, verifier) -> None:
     world_model.verifier = verifier
 
 
+def attach_reference(refiner, reference) -> None:
+    """Give ``refiner`` (a :class:`TrajectoryRefiner`) a reference policy for ``RefinerConfig(w_reference > 0)``:
+    a callable ``obs -> (B, H, A)`` chunks in the env's action space, ``obs`` the batched world-model observation
+    the refiner gets (camera views ``(B, Hi, Wi, 3)`` uint8, ``state`` ``(B, S)``), e.g.
+    ``ModularCameraPolicy.from_pretrained(task="open_drawer").as_reference()``. ``None`` detaches it."""
+    if reference is not None and not callable(reference):
+        raise TypeError(f"attach_reference: expected a callable obs -> (B, H, A) chunks, got "
+                        f"{type(reference).__name__}")
+    refiner.reference = reference
+
+
 def check_plan(plan: torch.Tensor, batch: int, horizon: int, tol: float) -> torch.Tensor:
     """Validate a ``(B, H, 7)`` planned trajectory; normalize quaternions within ``tol`` of unit norm."""
     if plan.shape != (batch, horizon, 7):
@@ -170,6 +182,7 @@ class TrajectoryRefiner:
         else:
             self.generator.seed()
         self.nonfinite_count = 0  # candidates whose prediction was non-finite (fallback mode), over the lifetime
+        self.reference = None  # a reference policy for w_reference (attach_reference)
         self.margin = self._resolve_margin()
 
     def _resolve_margin(self) -> float:
@@ -235,12 +248,22 @@ class TrajectoryRefiner:
         return torch.cat([actions[:, None], extra], dim=1)
 
     # ------------------------------------------------------------------ score
-    def _score(self, cand, pred, plan, prev, valid, remainder, remainder_mask, ctx) -> dict:
+    def _score(self, cand, pred, plan, prev, valid, remainder, remainder_mask, ctx, reference=None) -> dict:
         if (self.config.w_value > 0 or self.config.w_verifier > 0) and ctx is None:
             raise ValueError("RefinerConfig.w_value / w_verifier > 0 need world-model predictions (not the oracle)")
         return weighted_scores(self.config, cand, pred, plan, prev, valid, remainder, remainder_mask,
                                value=lambda: self.world_model.value(ctx, cand),
-                               verifier=lambda: self._verifier_scores(ctx, cand, pred))
+                               verifier=lambda: self._verifier_scores(ctx, cand, pred), reference=reference)
+
+    def _reference_chunks(self, obs) -> torch.Tensor | None:
+        """The attached reference policy's ``(B, H, A)`` chunks for ``obs`` (None without ``w_reference``)."""
+        if self.config.w_reference <= 0:
+            return None
+        if self.reference is None:
+            raise ValueError("RefinerConfig.w_reference > 0 needs a reference policy attached to the refiner: "
+                             "dt_gym.refine.refiner.attach_reference(refiner, ModularCameraPolicy.from_pretrained("
+                             "task=...).as_reference()), or reference= on DreamTrajectoryPolicy.from_bundle")
+        return _as_tensor(self.reference(obs), torch.float32, self.device)
 
     def _verifier_scores(self, ctx, cand: torch.Tensor, pred: torch.Tensor) -> torch.Tensor:
         """The attached same-state verifier's ``(B, N)`` logits (:func:`attach_verifier`)."""
@@ -330,7 +353,7 @@ class TrajectoryRefiner:
             return RefineResult(chosen, idx, cand, terms.get("scores"), terms.get("s_traj"), terms.get("s_smooth"),
                                 pred, {"predict": 1e3 * t_pred, "total": 1e3 * (time.perf_counter() - t0)},
                                 terms.get("s_consensus"), terms.get("s_coherence"), terms.get("s_value"), nonfinite,
-                                s_verifier=terms.get("s_verifier"))
+                                s_verifier=terms.get("s_verifier"), s_reference=terms.get("s_reference"))
 
         gen = self._gen(generators, B)
         if active is not None:
@@ -363,6 +386,7 @@ class TrajectoryRefiner:
         t_pred, ctx = 0.0, None
         src = get_source(cfg.source)
         rounds = src.rounds(cfg) if src.rounds is not None else 1
+        ref = self._reference_chunks(obs)  # one call per replan: the reference does not depend on the candidates
         for r in range(rounds):
             t1 = time.perf_counter()
             pred, ctx = self._predict(obs, cand, oracle, ctx)
@@ -370,7 +394,7 @@ class TrajectoryRefiner:
             if pred.shape != (B, N, H, 7):
                 raise ValueError(f"refine: trajectory predictor returned {tuple(pred.shape)}, expected {(B, N, H, 7)}")
             nonfinite = self._finite(pred)
-            terms = self._score(cand, torch.nan_to_num(pred), plan, prev, valid, rem, rem_mask, ctx)
+            terms = self._score(cand, torch.nan_to_num(pred), plan, prev, valid, rem, rem_mask, ctx, ref)
             if r + 1 < rounds:  # an iterative source (cem) refits its search to the scores
                 cand = src.refit(self._request(actions, plan, low, high, sampler, gen), cand, terms["scores"])
         idx = select(terms["scores"], cfg.rule, self.margin, cfg.temperature, gen)

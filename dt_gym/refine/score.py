@@ -25,6 +25,15 @@ dt_gym adds two scores for candidate sets drawn from the policy itself:
 with ``d`` the same per-waypoint distance as ``S_traj`` and ``r`` the previous chunk's ``R`` unexecuted actions.
 The consensus candidate is the one whose predicted outcome the others agree with most: with policy samples it
 picks the policy's typical behaviour as the world model sees it, not a sample's noise.
+
+A reference policy (any callable from the observation to an ``(B, H, A)`` chunk, e.g. a small camera policy
+trained on expert demos: :meth:`dt_gym.modular_policy.ModularCameraPolicy.as_reference`) scores by
+
+    S_reference(a) = -(1/(H*A)) * sum_h ||a_h - r_h||_2^2                          (RoboMonkey-style reference)
+
+with ``r`` its chunk at the same observation, in the env's action units: the candidate closest to what the
+reference would do. The scripted expert's chunk ranks a state's candidates this way well (docs/results.md, "A
+same-state verifier"); a learned reference makes that label deployable (it reads cameras, not the simulator).
 """
 
 from __future__ import annotations
@@ -35,8 +44,8 @@ import torch
 
 from dt_gym.geometry_torch import quat_angle, quat_normalize
 
-__all__ = ["trajectory_agreement", "trajectory_distance", "smoothness", "consensus", "coherence", "combined_score",
-           "weighted_scores"]
+__all__ = ["trajectory_agreement", "trajectory_distance", "smoothness", "consensus", "coherence",
+           "reference_agreement", "combined_score", "weighted_scores"]
 
 
 def trajectory_distance(a: torch.Tensor, b: torch.Tensor, rot_weight: float = 0.1,
@@ -78,6 +87,22 @@ def coherence(candidates: torch.Tensor, remainder: torch.Tensor | None, mask: to
     m = torch.ones(B, R, dtype=candidates.dtype, device=candidates.device) if mask is None else mask.to(candidates)
     sq = (candidates[:, :, :R] - remainder[:, None]).pow(2).sum(-1)  # (B, N, R)
     return -(sq * m[:, None]).sum(-1) / m.sum(-1, keepdim=True).clamp_min(1.0)
+
+
+def reference_agreement(candidates: torch.Tensor, reference: torch.Tensor, steps: int = 0) -> torch.Tensor:
+    """``S_reference``: ``(B, N, H, A)`` candidates vs a reference policy's ``(B, H, A)`` chunks -> ``(B, N)``
+    minus the mean squared action difference (env action units, <= 0), over the first ``steps`` steps when
+    ``steps > 0``."""
+    if candidates.dim() != 4:
+        raise ValueError(f"reference_agreement: candidates must be (B, N, H, A), got {tuple(candidates.shape)}")
+    B, _, H, A = candidates.shape
+    if tuple(reference.shape) != (B, H, A):
+        raise ValueError(f"reference_agreement: the reference chunk must be (B, H, A) = {(B, H, A)} like the "
+                         f"candidates, got {tuple(reference.shape)}")
+    if not torch.isfinite(reference).all():
+        raise ValueError("reference_agreement: the reference policy's chunk contains NaN or inf")
+    k = steps or H
+    return -(candidates[:, :, :k] - reference[:, None, :k].to(candidates)).pow(2).mean((-1, -2))
 
 
 def trajectory_agreement(predicted: torch.Tensor, planned: torch.Tensor, rot_weight: float = 0.1,
@@ -131,21 +156,25 @@ def weighted_scores(cfg, cand: torch.Tensor, pred: torch.Tensor, plan: torch.Ten
                     prev: torch.Tensor | None = None, valid: torch.Tensor | None = None,
                     remainder: torch.Tensor | None = None, remainder_mask: torch.Tensor | None = None,
                     value: torch.Tensor | Callable[[], torch.Tensor] | None = None,
-                    verifier: torch.Tensor | Callable[[], torch.Tensor] | None = None) -> dict:
+                    verifier: torch.Tensor | Callable[[], torch.Tensor] | None = None,
+                    reference: torch.Tensor | Callable[[], torch.Tensor] | None = None) -> dict:
     """The refiner's objective for a :class:`~dt_gym.refine.config.RefinerConfig` ``cfg``: ``(B, N, H, A)``
     candidates and their ``(B, N, H, 7)`` predicted trajectories -> ``{"scores": (B, N), "s_traj", "s_smooth",
-    "s_consensus", "s_coherence", "s_value"}`` (a term is None when its weight is zero).
+    "s_consensus", "s_coherence", "s_value", "s_verifier", "s_reference"}`` (a term is None when its weight is zero).
 
     ``scores = lam * S_traj + (1 - lam) * eta * S_smooth + w_consensus * S_consensus + w_coherence * S_coherence
-    + w_value * V + w_verifier * S_verifier`` (the first two: paper Eq. refinement_objective), with ``S_traj`` and
-    ``S_consensus`` over the first ``cfg.score_steps`` waypoints (0: all). ``value`` is the world model's ``(B, N)``
+    + w_value * V + w_verifier * S_verifier + w_reference * S_reference`` (the first two: paper Eq.
+    refinement_objective), with ``S_traj``, ``S_consensus`` and ``S_reference`` over the first ``cfg.score_steps``
+    waypoints / actions (0: all). ``reference``: a reference policy's ``(B, H, A)`` chunks or a callable computing
+    them, called only when ``w_reference > 0``. ``value`` is the world model's ``(B, N)``
     success-to-go estimate or a callable computing it, called only when ``w_value > 0``; ``verifier`` the same-state
     verifier's ``(B, N)`` logits (:mod:`dt_gym.models.world_models.verifier`), called only when
     ``w_verifier > 0``. The refiner and the offline re-scorer
     (:mod:`dt_gym.experiments.rescore`) both score through here, so they cannot drift apart.
     """
     k = cfg.score_steps
-    terms = {"s_traj": None, "s_consensus": None, "s_coherence": None, "s_value": None, "s_verifier": None}
+    terms = {"s_traj": None, "s_consensus": None, "s_coherence": None, "s_value": None, "s_verifier": None,
+             "s_reference": None}
     pred_k, cand_k = (pred[:, :, :k], cand[:, :, :k]) if k else (pred, cand)
     total = torch.zeros(cand.shape[:2], device=cand.device)
     if cfg.lam > 0 and plan is not None:
@@ -171,5 +200,13 @@ def weighted_scores(cfg, cand: torch.Tensor, pred: torch.Tensor, plan: torch.Ten
         v = verifier() if callable(verifier) else verifier
         terms["s_verifier"] = torch.as_tensor(v, dtype=torch.float32, device=cand.device)
         total = total + cfg.w_verifier * terms["s_verifier"]
+    if getattr(cfg, "w_reference", 0.0) > 0:
+        if reference is None:
+            raise ValueError("RefinerConfig.w_reference > 0 needs a reference policy: dt_gym.refine.refiner."
+                             "attach_reference(refiner, ModularCameraPolicy.from_pretrained(task=...).as_reference())")
+        r = reference() if callable(reference) else reference
+        terms["s_reference"] = reference_agreement(cand, torch.as_tensor(r, dtype=torch.float32, device=cand.device),
+                                                   k)
+        total = total + cfg.w_reference * terms["s_reference"]
     terms["scores"] = total
     return terms
