@@ -16,7 +16,7 @@ from dt_gym.embodiment import DEFAULT_IMAGE_KEYS
 from dt_gym.env_attrs import env_attr
 from dt_gym.refine import RefinerConfig, TrajectoryRefiner
 from dt_gym.refine.context import RefinementContext
-from dt_gym.refine.refiner import unbatch_diagnostics
+from dt_gym.refine.refiner import attach_reference, unbatch_diagnostics
 from dt_gym.refine.sampler import CallableSampler
 
 __all__ = ["DTRefineWrapper", "resolve_planner", "check_world_model_fits", "model_image_keys", "parse_action",
@@ -94,7 +94,7 @@ def parse_action(action, shape: tuple[int, ...], what: str) -> tuple[np.ndarray,
 
 
 def setup_refinement(wrapper, what: str, space: gym.spaces.Box, env_emb, observation_space, world_model, planner,
-                     config: RefinerConfig | None, obs_adapter, device, sampler, oracle) -> None:
+                     config: RefinerConfig | None, obs_adapter, device, sampler, oracle, reference=None) -> None:
     """What both refine wrappers set up alike: the config (dt_gym's default, or its sampler-free twin), the checks
     that the world model fits, the planner, the sampler, the refiner and its per-env context."""
     wrapper.horizon, wrapper.action_dim = space.shape
@@ -111,7 +111,12 @@ def setup_refinement(wrapper, what: str, space: gym.spaces.Box, env_emb, observa
         raise TypeError(f"{what}: sampler must be a function (obs, n) -> (n, H, A) chunks, got "
                         f"{type(sampler).__name__}")
     wrapper.sampler = sampler
+    if wrapper.config.w_reference > 0 and reference is None:
+        raise ValueError(f"{what}: RefinerConfig(w_reference={wrapper.config.w_reference}) scores agreement with a "
+                         f"reference policy: pass reference=fn(obs_batch) -> (B, H, A) chunks (e.g. "
+                         f"ModularCameraPolicy.from_pretrained(task=...).as_reference())")
     wrapper.refiner = TrajectoryRefiner(world_model, wrapper.config, space.low[0], space.high[0], device=device)
+    attach_reference(wrapper.refiner, reference)
     wrapper.context = RefinementContext(wrapper.refiner, model_image_keys(world_model, env_emb), wrapper.action_dim,
                                         oracle=oracle)
 
@@ -144,6 +149,8 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         sampler: for candidates drawn from the upstream policy itself (``RefinerConfig(source="policy")``):
             ``fn(obs, n) -> (n, H, A)``, ``n`` more chunks for this observation. Any stochastic chunked policy
             plugs in this way; the refiner never needs its class.
+        reference: for ``RefinerConfig(w_reference > 0)``: a reference policy ``fn(obs_batch) -> (B, H, A)``
+            chunks (the world model's observation batch), the candidates are scored by their closeness to.
 
     Example:
         >>> import gymnasium as gym, numpy as np, dt_gym
@@ -165,10 +172,11 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
 
     def __init__(self, env: gym.Env, world_model=None, planner=None, config: RefinerConfig | None = None,
                  obs_adapter: Callable[[dict], dict] | None = None, device: str | torch.device | None = None,
-                 sampler: Callable[[dict, int], np.ndarray] | None = None):
+                 sampler: Callable[[dict, int], np.ndarray] | None = None,
+                 reference: Callable[[dict], np.ndarray] | None = None):
         gym.utils.RecordConstructorArgs.__init__(self, world_model=world_model, planner=planner, config=config,
                                                  obs_adapter=obs_adapter, device=device, sampler=sampler,
-                                                 _disable_deepcopy=True)
+                                                 reference=reference, _disable_deepcopy=True)
         gym.ActionWrapper.__init__(self, env)
         space = env.action_space
         if not isinstance(space, gym.spaces.Box):
@@ -179,7 +187,7 @@ class DTRefineWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         oracle = config is not None and config.predictor == "oracle"  # the default config predicts by world model
         setup_refinement(self, "DTRefineWrapper", space, env_attr(env, "embodiment"), env.observation_space,
                          world_model, planner, config, obs_adapter, device, sampler,
-                         oracle=env if oracle else None)
+                         oracle=env if oracle else None, reference=reference)
         if self.planner is None:
             self.action_space = gym.spaces.Dict({
                 "actions": space,

@@ -46,7 +46,8 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
 
     def __init__(self, env: gym.vector.VectorEnv, world_model=None, planner=None,
                  config: RefinerConfig | None = None, obs_adapter: Callable[[dict], dict] | None = None,
-                 device: str | torch.device | None = None, sampler: Callable[[dict, int], np.ndarray] | None = None):
+                 device: str | torch.device | None = None, sampler: Callable[[dict, int], np.ndarray] | None = None,
+                 reference: Callable[[dict], np.ndarray] | None = None):
         super().__init__(env)
         space = env.single_action_space
         if not isinstance(space, gym.spaces.Box) or len(space.shape) != 2:
@@ -61,7 +62,7 @@ class DTRefineWrapper(gym.vector.VectorActionWrapper):
             oracle = list(env.envs)
         setup_refinement(self, "vector DTRefineWrapper", space, env_attr(probe, "embodiment") if probe else None,
                          env.single_observation_space, world_model, planner, config, obs_adapter, device, sampler,
-                         oracle)
+                         oracle, reference)
         if self.planner is None:
             n = env.num_envs
             self.single_action_space = gym.spaces.Dict({
