@@ -14,6 +14,11 @@ Example::
 
     python benchmarks/bench_refiner.py
     python benchmarks/bench_refiner.py --ns 4 8 16 32 --batch-envs 8 --repeats 20
+    python benchmarks/bench_refiner.py --sources policy --ns 8 16 --out docs/results/bench_refiner/reference
+
+The ``+ reference`` rows score by agreement with the shipped modular camera policy's chunk (``w_reference``;
+its encoder, estimator and state policy run inside each refinement). ``--out DIR`` writes ``bench_refiner.json``
+(every row's raw ``(policy call ms, refinement ms)`` pairs) and ``bench_refiner.md``.
 """
 
 from __future__ import annotations
@@ -35,6 +40,8 @@ SOURCES = (("perturb", {"source": "perturb"}), ("policy K=10", {"source": "polic
            ("policy K={k}", {"source": "policy"}),
            ("policy K=10 bf16", {"source": "policy", **_BF16}),
            ("policy K={k} bf16", {"source": "policy", **_BF16}),
+           ("policy K=10 + reference", {"source": "policy", "w_consensus": 0.0, "w_reference": 1.0}),
+           ("policy K=10 bf16 + reference", {"source": "policy", "w_consensus": 0.0, "w_reference": 1.0, **_BF16}),
            ("renoise s=0.5", {"source": "renoise"}),
            ("renoise s=0.5 bf16", {"source": "renoise", **_BF16}),
            ("cem x3", {"source": "cem"}))
@@ -51,11 +58,15 @@ def _observation(size: int) -> tuple[dict, str]:
     return {k: torch.as_tensor(v)[None] for k, v in obs.items()}, info["instruction"]
 
 
-def paired_ratio(fn, reference, repeats: int, warmup: int) -> tuple[float, float, float, float]:
+def paired_ratio(fn, reference, repeats: int, warmup: int, pairs_out: list | None = None
+                 ) -> tuple[float, float, float, float]:
     """Time ``fn`` and ``reference`` alternately, ``repeats`` pairs after ``warmup``: median ms of ``fn`` and the
     median and interquartile range of the per-pair ratios ``fn / reference``. Each ratio compares two calls made
-    moments apart, so load that drifts on a shared machine moves both sides of it."""
+    moments apart, so load that drifts on a shared machine moves both sides of it. ``pairs_out`` receives the raw
+    ``(reference ms, fn ms)`` pairs."""
     pairs = timed_pairs(fn, reference, repeats, warmup)
+    if pairs_out is not None:
+        pairs_out.extend(pairs)
     ratios = [b / a for a, b in pairs]
     q1, q3 = np.percentile(ratios, [25, 75])
     return statistics.median(b for _, b in pairs), statistics.median(ratios), float(q1), float(q3)
@@ -92,6 +103,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (0: torch's default)")
+    p.add_argument("--out", default="", help="directory for bench_refiner.json (raw pairs) and .md ('': none)")
     args = p.parse_args(argv)
     if args.threads > 0:
         torch.set_num_threads(args.threads)
@@ -108,7 +120,8 @@ def main(argv: list[str] | None = None) -> dict:
     B = args.batch_envs
     obs_np = {k: v[0].numpy() for k, v in obs.items()}
     batch_np = {k: v.expand(B, *v.shape[1:]).numpy() for k, v in obs.items()}
-    rows, out = {}, {}
+    rows, out, raw = {}, {}, {}
+    reference = None
     with torch.inference_mode():
         pobs = {**obs, "instruction": [instruction]}
         gen = torch.Generator().manual_seed(0)
@@ -129,10 +142,17 @@ def main(argv: list[str] | None = None) -> dict:
                 cfg = RefinerConfig(num_candidates=n, seed=0, sample_steps=steps,
                                     cem_elites=max(1, min(5, n // 4)), **fields)
                 ref = TrajectoryRefiner(wm, cfg)
+                if cfg.w_reference > 0:
+                    from dt_gym.modular_policy import reference_for_env
+                    from dt_gym.refine.refiner import attach_reference
+
+                    reference = reference or reference_for_env("dt_gym/ArxLift-OpenDrawer-v0")
+                    attach_reference(ref, reference)
                 policy.refiner_config = cfg  # the sampler reads sample_steps from it
                 s1, sB = policy.bind_sampler(obs_np, instruction), policy.bind_sampler(batch_np, instruction)
+                raw[f"{label} N={n}"] = []
                 one, ratio, q1, q3 = paired_ratio(lambda r=ref, s=s1: r.refine(obs, actions, plan, sampler=s),
-                                                  call, args.repeats, args.warmup)
+                                                  call, args.repeats, args.warmup, raw[f"{label} N={n}"])
                 many = time_call(lambda r=ref, s=sB: r.refine(bobs, bact, bplan, sampler=s), args.repeats,
                                  args.warmup, cpu)
                 rows[(label, n)] = (one, ratio, q1, q3, many)
@@ -151,12 +171,24 @@ def main(argv: list[str] | None = None) -> dict:
         lines.append(f"| {label} | {n} | {one:.1f} | {ratio:.2f}x ({q1:.2f}-{q3:.2f}) | {1 + ratio:.2f}x "
                      f"| {many:.1f} | {many / B:.1f} |")
         out[f"{label} N={n}"] = {"one_env_ms": one, "batched_ms": many, "per_policy_call": ratio,
-                                 "per_policy_call_iqr": [q1, q3]}
+                                 "per_policy_call_iqr": [q1, q3], "pairs_ms": raw[f"{label} N={n}"]}
     lines.append(f"\nbf16 vs fp32 extra samples on the same noise (16 samples, K=10): planned xyz max "
                  f"{bf16_change['plan_xyz_max_mm']:.2f} mm, mean {bf16_change['plan_xyz_mean_mm']:.2f} mm; action max "
                  f"|diff| {bf16_change['action_max_abs']:.4f} (normalized units)")
     print("\n".join(lines))
-    return {"policy_ms": policy_ms, "rows": out, "bf16_change": bf16_change, "markdown": "\n".join(lines)}
+    result = {"machine": machine_description(cpu), "policy_ms": policy_ms, "rows": out, "bf16_change": bf16_change,
+              "markdown": "\n".join(lines)}
+    if args.out:
+        import json
+        from pathlib import Path
+
+        from dt_gym.safe_io import atomic_write_text
+
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        atomic_write_text(Path(args.out) / "bench_refiner.json", json.dumps(result, indent=1))
+        atomic_write_text(Path(args.out) / "bench_refiner.md", f"machine: {result['machine']}\n\n{lines[0]}\n"
+                          + "\n".join(lines[1:]) + "\n")
+    return result
 
 
 if __name__ == "__main__":

@@ -7,21 +7,29 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
-def test_bench_refiner_reports_each_source_and_n(capsys, monkeypatch):
+def test_bench_refiner_reports_each_source_and_n(capsys, monkeypatch, tmp_path):
     monkeypatch.syspath_prepend(str(BENCH))
     sys.modules.pop("bench_refiner", None)
-    res = importlib.import_module("bench_refiner").main(["--ns", "4", "8", "--batch-envs", "2", "--repeats", "1",
-                                                         "--warmup", "0", "--sample-steps", "2"])
+    res = importlib.import_module("bench_refiner").main(["--ns", "4", "8", "--batch-envs", "2", "--repeats", "2",
+                                                         "--warmup", "0", "--sample-steps", "2",
+                                                         "--out", str(tmp_path)])
     out = capsys.readouterr().out
     labels = {k.rsplit(" N=", 1)[0] for k in res["rows"]}
     assert labels == {"perturb", "policy K=10", "policy K=2", "policy K=10 bf16", "policy K=2 bf16", "renoise s=0.5",
-                      "renoise s=0.5 bf16", "cem x3"}
+                      "renoise s=0.5 bf16", "cem x3", "policy K=10 + reference", "policy K=10 bf16 + reference"}
+    # the raw pairs are written and are what the medians come from
+    stored = json.loads((tmp_path / "bench_refiner.json").read_text())["rows"]
+    for name, r in res["rows"].items():
+        assert len(stored[name]["pairs_ms"]) == 2
+        assert r["per_policy_call"] == pytest.approx(float(np.median([b / a for a, b in stored[name]["pairs_ms"]])))
+    assert "| policy K=10 + reference | 8 |" in (tmp_path / "bench_refiner.md").read_text()
     assert {k.rsplit(" N=", 1)[1] for k in res["rows"]} == {"4", "8"}
     assert res["policy_ms"] > 0 and all(r["one_env_ms"] > 0 and r["batched_ms"] > 0 for r in res["rows"].values())
     assert "| policy K=2 | 8 |" in out and "2 envs in one call" in out

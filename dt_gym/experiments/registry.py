@@ -45,6 +45,8 @@ EXPERIMENTS: dict[str, tuple[str, str]] = {
                          "how precisely the image policy's frozen camera features locate the object (cm)"),
     "plan-execution": ("dt_gym.experiments.plan_execution", "how closely execution follows the policy's plan"),
     "precision-curves": ("dt_gym.experiments.precision_curves", "fp32 vs bf16 training loss curves"),
+    "reference-offline": ("dt_gym.experiments.reference_offline",
+                          "rank a state's labelled candidates by a reference policy's chunk (offline)"),
     "refiner-sweep": ("dt_gym.experiments.refiner_sweep", "named refiner configurations, paired by seed"),
     "relabel-check": ("dt_gym.experiments.relabel_check",
                       "state-only expert labels: agreement with the expert, recovery from perturbed states"),

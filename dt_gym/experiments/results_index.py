@@ -157,6 +157,8 @@ STUDIES: dict[str, tuple[str, str, str]] = {
                          "dt-gym exp perception-probe", "vision-or-data-a-state-only-ceiling"),
     "verifier_open_drawer": ("same-state verifier vs consensus, value and the expert's chunk, OpenDrawer validation "
                              "decisions, offline", "dt-gym exp verifier-offline", "a-same-state-verifier-offline"),
+    "reference_offline": ("a reference policy's chunk as the same-state scorer, the verifier study's OpenDrawer "
+                          "decisions, offline", "dt-gym exp reference-offline", "a-reference-policy-as-the-scorer"),
     "pick_cube": ("ManiSkill PickCube through ForeignEnvAdapter", "dt-gym eval",
                   "bring-your-own-env-maniskills-pickcube"),
     "demo": ("the README's demo run", "dt-gym demo", "closed-loop-ablation-arx-lift-analogue"),
