@@ -94,6 +94,7 @@ NAMED_CONFIGS: dict[str, dict | str | None] = {
     "policy16_reference": {**_POLICY16, "lam": 0.0, "eta": 0.0, "w_reference": 1.0},
     "policy16_reference_first1": {**_POLICY16, "lam": 0.0, "eta": 0.0, "w_reference": 1.0, "refine_replans": 1},
     "policy16_reference_first6": {**_POLICY16, "lam": 0.0, "eta": 0.0, "w_reference": 1.0, "refine_replans": 6},
+    "random_policy16_first6": {"predictor": "none", "rule": "random", **_POLICY16, "refine_replans": 6},  # its control
     # the default's candidates (the proposal + 7 policy samples) under true simulator rollouts: what a perfect
     # world model would make of the same score
     "oracle_policy8": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "predictor": "oracle"},
