@@ -18,8 +18,15 @@ def load(name):
 def test_every_example_has_a_test():
     tested = {"01_make_env_and_run_dt.py", "02_refine_a_foreign_policy.py", "03_stable_baselines3.py",
               "04_gymnasium_wrapper_stack.py", "05_bring_your_own_robot.py", "06_refine_a_lerobot_policy.py",
-              "07_modular_camera_policy.py"}
+              "07_modular_camera_policy.py", "08_refine_toward_a_reference.py"}
     assert {p.name for p in EXAMPLES.glob("*.py")} == tested
+
+
+def test_refine_toward_a_reference(capsys):
+    result = load("08_refine_toward_a_reference.py").main(["--episodes", "1", "--max-steps", "16"])
+    out = capsys.readouterr().out
+    assert "episode 0 (seed 300000): unrefined " in out and "toward the reference: " in out
+    assert set(result) == {"unrefined", "toward the reference"} and all(v in (0, 1) for v in result.values())
 
 
 @pytest.mark.slow

@@ -35,6 +35,7 @@ from dt_gym.experiments.verifier_offline import tables_from_data
 ROOT = Path(__file__).resolve().parents[1]
 ABLATIONS = ("ablation_arx", "ablation_arx_first_release", "ablation_fetch", "ablation_fetch_first_budget")
 SWEEPS = ("heldout", "validation", "validation_v2", "validation_first")
+REFERENCE_SWEEPS = ("reference_refine/validation",)  # docs/results/<dir>: refiner sweeps with the reference score
 EXPERTS = ("heldout", "fetch", "arx", "arx_noise")  # docs/results/experts/<name>/expert_success.{json,md}
 CONFIRMED = ("first_replan_consensus",)  # docs/preregistration/<name>.md, run into docs/results/confirm_<name>/
 # the same configuration's pre-registered runs on issue 25's secondary tasks (one family: Holm over the two)
@@ -67,6 +68,14 @@ def _generated(root: Path) -> dict[Path, str]:
     for d in SWEEPS:
         out[res / "refiner_sweep" / d / "sweep.md"] = sweep_markdown(
             json.loads((res / "refiner_sweep" / d / "cells.json").read_text()))
+    for d in REFERENCE_SWEEPS:  # refiner sweeps kept in a cell store (cells/ + store.json)
+        from dt_gym.experiments.cell_store import CellStore
+        from dt_gym.experiments.refiner_sweep import cells_from_store
+
+        store = CellStore(res / d, json.loads((res / d / "store.json").read_text())["settings"])
+        out[res / d / "sweep.md"] = sweep_markdown(cells_from_store(store))
+    out[res / "reference_offline" / "reference_offline.md"] = tables_from_data(
+        json.loads((res / "reference_offline" / "reference_offline.json").read_text()))[2]
     for d, _ in DAGGER:
         data = json.loads((res / "dagger_open_drawer" / d / "results.json").read_text())
         out[res / "dagger_open_drawer" / d / "results.md"] = ablation_markdown(data["results"])
