@@ -35,7 +35,8 @@ from dt_gym.experiments.verifier_offline import tables_from_data
 ROOT = Path(__file__).resolve().parents[1]
 ABLATIONS = ("ablation_arx", "ablation_arx_first_release", "ablation_fetch", "ablation_fetch_first_budget")
 SWEEPS = ("heldout", "validation", "validation_v2", "validation_first")
-REFERENCE_SWEEPS = ("reference_refine/validation",)  # docs/results/<dir>: refiner sweeps with the reference score
+# docs/results/<dir>: refiner sweeps with the reference score, kept in a cell store
+REFERENCE_SWEEPS = ("reference_refine/validation", "reference_refine/validation_secondary")
 EXPERTS = ("heldout", "fetch", "arx", "arx_noise")  # docs/results/experts/<name>/expert_success.{json,md}
 CONFIRMED = ("first_replan_consensus",)  # docs/preregistration/<name>.md, run into docs/results/confirm_<name>/
 # the same configuration's pre-registered runs on issue 25's secondary tasks (one family: Holm over the two)
