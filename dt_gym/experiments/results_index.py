@@ -157,6 +157,19 @@ STUDIES: dict[str, tuple[str, str, str]] = {
                          "dt-gym exp perception-probe", "vision-or-data-a-state-only-ceiling"),
     "verifier_open_drawer": ("same-state verifier vs consensus, value and the expert's chunk, OpenDrawer validation "
                              "decisions, offline", "dt-gym exp verifier-offline", "a-same-state-verifier-offline"),
+    "reference_refine": ("the policy's samples picked by closeness to a reference policy's chunk: OpenDrawer "
+                         "validation sweep, the other tasks' run check, the reference alone on the registered seeds",
+                         "dt-gym exp refiner-sweep", "a-reference-policy-as-the-scorer"),
+    "confirm_reference_refine": ("pre-registered: refine the first 6 replans toward the modular policy's chunk vs "
+                                 "unrefined, the default and a random candidate, OpenDrawer, n = 400 per arm",
+                                 "dt-gym exp confirm",
+                                 "confirmatory-run-refining-toward-the-reference-pre-registered"),
+    "confirm_reference_refine_pick_place": (
+        "pre-registered: the reference refiner vs unrefined on PickPlace (secondary), n = 200 per arm",
+        "dt-gym exp confirm", "confirmatory-run-refining-toward-the-reference-pre-registered"),
+    "confirm_reference_refine_close_drawer": (
+        "pre-registered: the same on CloseDrawer, n = 200 per arm", "dt-gym exp confirm",
+        "confirmatory-run-refining-toward-the-reference-pre-registered"),
     "reference_offline": ("a reference policy's chunk as the same-state scorer, the verifier study's OpenDrawer "
                           "decisions, offline", "dt-gym exp reference-offline", "a-reference-policy-as-the-scorer"),
     "pick_cube": ("ManiSkill PickCube through ForeignEnvAdapter", "dt-gym eval",

@@ -89,12 +89,14 @@ NAMED_CONFIGS: dict[str, dict | str | None] = {
     "policy8_consensus_first2": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "refine_replans": 2},
     "policy16_consensus_first1": {**_POLICY16, **_CONSENSUS, "refine_replans": 1},
     # the policy's samples closest to a reference policy's chunk (the shipped modular camera policy of the task:
-    # dt_gym.modular_policy.reference_for_env), at every replan or the first k only (k = 6 keeps the mean cost per
-    # replan near 3x an unrefined one over a 25-replan episode)
+    # dt_gym.modular_policy.reference_for_env), at every replan or the first k only
     "policy16_reference": {**_POLICY16, "lam": 0.0, "eta": 0.0, "w_reference": 1.0},
     "policy16_reference_first1": {**_POLICY16, "lam": 0.0, "eta": 0.0, "w_reference": 1.0, "refine_replans": 1},
     "policy16_reference_first6": {**_POLICY16, "lam": 0.0, "eta": 0.0, "w_reference": 1.0, "refine_replans": 6},
     "random_policy16_first6": {"predictor": "none", "rule": "random", **_POLICY16, "refine_replans": 6},  # its control
+    # half the candidates: about half the refined replan's cost (the registered 16-candidate arm cost 3.46x)
+    "policy8_reference_first6": {"source": "policy", "num_candidates": 8, "lam": 0.0, "eta": 0.0, "w_reference": 1.0,
+                                 "refine_replans": 6},
     # the default's candidates (the proposal + 7 policy samples) under true simulator rollouts: what a perfect
     # world model would make of the same score
     "oracle_policy8": {**_CONSENSUS, "source": "policy", "num_candidates": 8, "predictor": "oracle"},
