@@ -38,9 +38,11 @@ SWEEPS = ("heldout", "validation", "validation_v2", "validation_first")
 # docs/results/<dir>: refiner sweeps with the reference score, kept in a cell store
 REFERENCE_SWEEPS = ("reference_refine/validation", "reference_refine/validation_secondary")
 EXPERTS = ("heldout", "fetch", "arx", "arx_noise")  # docs/results/experts/<name>/expert_success.{json,md}
-CONFIRMED = ("first_replan_consensus",)  # docs/preregistration/<name>.md, run into docs/results/confirm_<name>/
+# docs/preregistration/<name>.md, run into docs/results/confirm_<name>/ (README's headline rows come from these)
+CONFIRMED = ("first_replan_consensus", "reference_refine", "reference_refine_cost")
 # the same configuration's pre-registered runs on issue 25's secondary tasks (one family: Holm over the two)
 SECONDARY = ("first_replan_consensus_pick_place", "first_replan_consensus_close_drawer")
+REFERENCE_SECONDARY = ("reference_refine_pick_place", "reference_refine_close_drawer")  # reference_refine's family
 # docs/results/dagger_open_drawer/<dir>: dt-gym eval of each DAgger round's policy and of the shipped one
 DAGGER = (("eval_shipped", "shipped policy"), ("eval_round_01", "DAgger round 1 (beta 0.5)"),
           ("eval_round_02", "DAgger round 2 (beta 0)"))
@@ -53,7 +55,7 @@ MODULAR = ("validation", "heldout", "validation_open_drawer", "validation_close_
 MODULAR_EVALS = ("modular_shipped", "modular_policy/validation_close_drawer_demos",
                  "modular_policy/validation_open_drawer_demos", "modular_shipped_2",
                  "modular_policy/validation_close_drawer_demos_r2_export", "modular_shipped_3", "modular_shipped_4",
-                 "modular_shipped_5")
+                 "modular_shipped_5", "reference_refine/modular_same_seeds")
 PROBES = ("first_frames_400", "first_frames_1600_pick_place")  # docs/results/perception_probe/<name>/
 TASKS = ("ArxLift-PickPlace-v0", "ArxLift-OpenDrawer-v0", "ArxLift-CloseDrawer-v0")
 RATE = re.compile(r"(\d+(?:\.\d+)?)% \[(\d+(?:\.\d+)?), (\d+(?:\.\d+)?)\] \((\d+)/(\d+)\)")
@@ -114,7 +116,8 @@ def _generated(root: Path) -> dict[Path, str]:
         collect_runs(res / "modular_policy", 300_000, 100, root))[0]
     for path in sorted((res / "pixel_modular").glob("*/*/pixel_modular.json")):  # dt-gym exp pixel-modular runs
         out[path.with_suffix(".md")] = pixel_modular_table(json.loads(path.read_text())["cells"])[0]
-    for name in CONFIRMED + SECONDARY:  # pre-registered runs: the analysis of every committed cell, under the plan
+    # pre-registered runs: the analysis of every committed cell, under the plan
+    for name in CONFIRMED + SECONDARY + REFERENCE_SECONDARY:
         out[res / f"confirm_{name}" / "confirm.md"] = _confirmed_table(root, name)
     for d in ("approach", "contact", "dart", "fridge_approach", "fridge_contact", "fridge_dart",
               "fridge_first/approach", "fridge_first/contact"):  # dt-gym exp relabel-check, Fetch (dart: noisy states)
@@ -129,14 +132,14 @@ def _generated(root: Path) -> dict[Path, str]:
     return out
 
 
-def _secondary_holm(root: Path) -> dict[str, float]:
-    """Holm over the SECONDARY runs' single comparisons (the family their plans declare), from the cells."""
+def _secondary_holm(root: Path, family: tuple[str, ...] = SECONDARY) -> dict[str, float]:
+    """Holm over the ``family`` runs' single comparisons (the family their plans declare), from the cells."""
     from dt_gym.experiments.cell_store import CellStore
     from dt_gym.experiments.preregistered import analyse, holm, read_preregistration
     from dt_gym.experiments.refiner_sweep import cells_from_store
 
     ps = {}
-    for name in SECONDARY:
+    for name in family:
         plan = read_preregistration(root / "docs" / "preregistration" / f"{name}.md")
         d = root / "docs" / "results" / f"confirm_{name}"
         store = CellStore(d, json.loads((d / "store.json").read_text())["settings"])
@@ -697,3 +700,25 @@ def test_the_second_pick_cube_check_quotes_the_paired_comparison_with_the_first_
     truth = [runs[d]["state_true"] for d in runs]
     assert truth[0]["per_episode"] == truth[1]["per_episode"]
     assert truth[0]["models_sha256"] == truth[1]["models_sha256"]
+
+
+def test_the_reference_preregistrations_are_what_their_committed_runs_did():
+    from dt_gym.experiments.cell_store import CellStore
+    from dt_gym.experiments.preregistered import read_preregistration
+    from dt_gym.refine.presets import named_config
+
+    for name in ("reference_refine", *REFERENCE_SECONDARY, "reference_refine_cost"):
+        plan = read_preregistration(ROOT / "docs" / "preregistration" / f"{name}.md")
+        d = ROOT / "docs" / "results" / f"confirm_{name}"
+        cells = CellStore(d, json.loads((d / "store.json").read_text())["settings"]).records()
+        # every arm on every registered seed, once, nothing else
+        assert sorted((c["config"], c["seed"]) for c in cells) == sorted(
+            (a, s) for a in plan.arms for s in plan.seed_list)
+        for cell in cells:
+            assert cell["env_id"] == plan.task and cell["refiner"] == named_config(cell["config"]).to_dict()
+            _assert_ran_registered_code(cell, plan.code_commit)
+    # the secondary family's Holm p-values, as docs/results.md quotes them
+    family = _secondary_holm(ROOT, REFERENCE_SECONDARY)
+    text = " ".join((ROOT / "docs" / "results.md").read_text().split())
+    quoted = ", ".join(f"{p:.2g}" if p < 1 else "1.0" for p in family.values())
+    assert f"Holm over the two secondary tasks: p = {quoted}" in text, family

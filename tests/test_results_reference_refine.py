@@ -5,9 +5,12 @@ import json
 from collections import Counter
 from pathlib import Path
 
+import numpy as np
+
 from dt_gym.experiments.cell_store import CellStore
 from dt_gym.experiments.preregistered import read_preregistration
 from dt_gym.experiments.refiner_sweep import cells_from_store, sweep_markdown
+from dt_gym.refine.presets import named_config
 
 ROOT = Path(__file__).resolve().parents[1]
 RES = ROOT / "docs" / "results"
@@ -53,3 +56,28 @@ def test_the_reference_plans_use_seeds_no_other_plan_or_study_used():
         lo, hi = plan["seeds"]
         assert not set(range(lo, hi + 1)) & set().union(*ranges), path.name
     assert min(min(r) for r in ranges) >= 109_000  # above every held-out seed spent before (100000..108999)
+
+
+def _mean_replan_cost(run: str, bench: str, label: str) -> tuple[float, int, int, float]:
+    """``(mean cost per replan, refined replans, replans, r)`` of a registered run's reference arm: ``1 + r *
+    refined / replans`` (the plans' definition), ``r`` the benchmark's paired ratio for a refined replan."""
+    plan = read_preregistration(ROOT / "docs" / "preregistration" / f"{run}.md")
+    arm = plan.comparisons[0]
+    k = named_config(arm).refine_replans
+    cells = [c for c in _store(RES / f"confirm_{run}").records() if c["config"] == arm]
+    replans = sum(c["replans"] for c in cells)
+    refined = sum(min(k, c["replans"]) for c in cells)
+    r = json.loads((RES / "bench_refiner" / bench / "bench_refiner.json").read_text())["rows"][label]
+    assert r["per_policy_call"] == np.median([b / a for a, b in r["pairs_ms"]])  # the stored raw pairs give it
+    return 1 + r["per_policy_call"] * refined / replans, refined, replans, r["per_policy_call"]
+
+
+def test_the_quoted_costs_are_what_the_cells_and_the_benchmark_give():
+    text = " ".join((ROOT / "docs" / "results.md").read_text().split())
+    cost, refined, replans, r = _mean_replan_cost("reference_refine", "reference", "policy K=10 + reference N=16")
+    assert (refined, replans) == (2400, 5064) and f"{r:.2f}x one policy call" in text
+    assert f"1 + {r:.2f} x {refined / replans:.3f} = {cost:.2f}x" in text and cost > 3  # the goal missed
+    cost, refined, replans, r = _mean_replan_cost("reference_refine_cost", "reference_n8",
+                                                  "policy K=10 + reference N=8")
+    assert (refined, replans) == (2400, 5314) and f"{r:.2f}x one policy call" in text
+    assert f"1 + {r:.2f} x {refined / replans:.3f} = {cost:.2f}x" in text and cost <= 3  # the goal met

@@ -170,6 +170,9 @@ STUDIES: dict[str, tuple[str, str, str]] = {
     "confirm_reference_refine_close_drawer": (
         "pre-registered: the same on CloseDrawer, n = 200 per arm", "dt-gym exp confirm",
         "confirmatory-run-refining-toward-the-reference-pre-registered"),
+    "confirm_reference_refine_cost": (
+        "pre-registered: the reference refiner on 8 candidates (the cost goal) vs unrefined, OpenDrawer, n = 400 per "
+        "arm", "dt-gym exp confirm", "confirmatory-run-refining-toward-the-reference-pre-registered"),
     "reference_offline": ("a reference policy's chunk as the same-state scorer, the verifier study's OpenDrawer "
                           "decisions, offline", "dt-gym exp reference-offline", "a-reference-policy-as-the-scorer"),
     "pick_cube": ("ManiSkill PickCube through ForeignEnvAdapter", "dt-gym eval",
