@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from dt_gym.experiments.candidate_labels import LabelSpec, setup_labelling
     from dt_gym.experiments.verifier_offline import tables_from_data
-    from dt_gym.modular_policy import TASK_ENVS, ModularCameraPolicy
+    from dt_gym.modular_policy import reference_for_env
     from dt_gym.refine.score import consensus
 
     args = parse_experiment_args(ReferenceOfflineArgs, argv, "dt-gym exp reference-offline",
@@ -98,12 +98,9 @@ def main(argv: list[str] | None = None) -> int:
     stored = np.asarray(study["scores"]["consensus"], np.float64)
     N = stored.shape[1]
     task = study["task"]
-    modular_task = {e: t for t, e in TASK_ENVS.items()}.get(task)
-    if modular_task is None:
-        raise ValueError(f"{args.decisions}: task {task!r} has no modular camera policy ({sorted(TASK_ENVS.values())})")
+    reference = reference_for_env(task, args.reference or None)  # before any work: one error for another task
     c = setup_labelling(LabelSpec(task=task, decisions=(0,), num_candidates=N, continuations=1))
     c["runner"].refiner_config = c["runner"].refiner_config.replace(sample_precision=args.sample_precision)
-    reference = ModularCameraPolicy.from_pretrained(args.reference or None, task=modular_task).as_reference()
     output = ExperimentOutput(args.out, "reference_offline")
     store = output.store({"decisions": args.decisions, "reference": args.reference,
                           "sample_precision": args.sample_precision})
